@@ -1,0 +1,98 @@
+"""Perspective pinhole camera with Mitsuba 3's `perspective` conventions.
+
+Camera space: +z looks forward, +x points left and +y up (Mitsuba's look-at frame is
+[left, up, forward]); image x grows to the right and image y downwards. A box pixel filter is a
+uniform jitter inside the pixel. Rays start at the near clip plane, as in Mitsuba.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .errors import ParameterError
+from .types import Rays
+
+FOV_AXES = ("x", "y", "diagonal", "smaller", "larger")
+
+
+def look_at(origin, target, up, dtype=torch.float64) -> Tensor:
+    """4x4 camera-to-world matrix (columns: left, up, forward, origin), as Mitsuba's look_at."""
+    o, t, u = (torch.as_tensor(x, dtype=dtype) for x in (origin, target, up))
+    fwd = t - o
+    fwd = fwd / fwd.norm()
+    left = torch.linalg.cross(u, fwd)
+    if left.norm() < 1e-12:
+        raise ParameterError("look_at: 'up' is parallel to the viewing direction")
+    left = left / left.norm()
+    new_up = torch.linalg.cross(fwd, left)
+    m = torch.eye(4, dtype=dtype)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = left, new_up, fwd, o
+    return m
+
+
+def x_fov(fov: float, fov_axis: str, width: int, height: int) -> float:
+    """Horizontal field of view in degrees for Mitsuba's fov/fov_axis pair."""
+    if fov_axis not in FOV_AXES:
+        raise ParameterError(f"fov_axis must be one of {FOV_AXES}, got {fov_axis!r}")
+    if not (0 < fov < 180):
+        raise ParameterError(f"fov must be in (0, 180) degrees, got {fov}")
+    aspect = width / height
+    if fov_axis == "smaller":
+        fov_axis = "y" if aspect > 1 else "x"
+    elif fov_axis == "larger":
+        fov_axis = "x" if aspect > 1 else "y"
+    t = math.tan(math.radians(fov) / 2)
+    if fov_axis == "x":
+        return fov
+    if fov_axis == "y":
+        return math.degrees(2 * math.atan(t * aspect))
+    return math.degrees(2 * math.atan(t * aspect / math.sqrt(1 + aspect * aspect)))
+
+
+@dataclass
+class PerspectiveCamera:
+    """to_world: (4, 4) camera-to-world matrix (may require grad: camera pose parameter)."""
+
+    to_world: Tensor
+    fov: float = 45.0
+    fov_axis: str = "x"
+    width: int = 256
+    height: int = 256
+    near_clip: float = 1e-2
+    far_clip: float = 1e4
+
+    def __post_init__(self):
+        if self.width < 1 or self.height < 1:
+            raise ParameterError(f"image size must be positive, got {self.width}x{self.height}")
+        self.fov_x = x_fov(self.fov, self.fov_axis, self.width, self.height)
+
+    def sample_rays(self, pixel: Tensor, jitter: Tensor, dtype=torch.float32) -> Rays:
+        """Rays through pixels.
+
+        pixel: (N,) int64 linear index (row-major, y * width + x); jitter: (N, 2) in [0, 1)²
+        (box filter). Returns unit-direction rays in world space starting at the near plane.
+
+        Example:
+            >>> cam = PerspectiveCamera(look_at([0, 0, 3], [0, 0, 0], [0, 1, 0]), 40, "x", 8, 8)
+            >>> r = cam.sample_rays(torch.arange(64), torch.full((64, 2), 0.5))
+        """
+        dev = pixel.device
+        px = (pixel % self.width).to(dtype) + jitter[:, 0]
+        py = torch.div(pixel, self.width, rounding_mode="floor").to(dtype) + jitter[:, 1]
+        tx = math.tan(math.radians(self.fov_x) / 2)
+        ty = tx * self.height / self.width
+        x = -(2 * px / self.width - 1) * tx  # image right = camera -x (camera +x is left)
+        y = -(2 * py / self.height - 1) * ty
+        d_cam = torch.stack([x, y, torch.ones_like(x)], -1)
+        m = self.to_world.to(device=dev, dtype=dtype)
+        d = d_cam @ m[:3, :3].T
+        d = d / d.norm(dim=-1, keepdim=True)
+        inv_z = d_cam.norm(dim=-1)  # 1 / cos(angle to the optical axis) (for unit dir)
+        # near/far planes are planes of constant camera-z: t = clip / cos
+        o = m[:3, 3].expand_as(d)
+        tmin = self.near_clip * inv_z
+        return Rays(o + d * tmin[:, None], d, torch.zeros_like(tmin),
+                    (self.far_clip - self.near_clip) * inv_z)

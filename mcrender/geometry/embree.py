@@ -1,0 +1,51 @@
+"""Optional Embree backend through `embreex` (CPU only), with the torch backends' contract."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..types import Hits, Rays
+
+
+def available() -> bool:
+    try:
+        import embreex  # noqa: F401
+        return True
+    except Exception:
+        return False
+
+
+class EmbreeBackend:
+    name = "embree"
+
+    def __init__(self, v0: Tensor, v1: Tensor, v2: Tensor):
+        from embreex import rtcore_scene as rtcs
+        from embreex.mesh_construction import TriangleMesh
+
+        tri = torch.stack([v0, v1, v2], 1).detach().cpu().numpy().astype(np.float32)
+        self._scene = rtcs.EmbreeScene()
+        self._mesh = TriangleMesh(self._scene, tri)
+
+    def intersect(self, rays: Rays) -> Hits:
+        dev, dt = rays.o.device, rays.o.dtype
+        o = rays.o.detach().cpu().numpy().astype(np.float32)
+        d = rays.d.detach().cpu().numpy().astype(np.float32)
+        tmin = rays.tmin.detach().cpu().numpy().astype(np.float32)
+        tmax = rays.tmax.detach().cpu().numpy().astype(np.float32)
+        # embreex has no per-ray tnear: start rays at tmin and shorten tmax accordingly
+        shift = np.where(tmin > 0, tmin, 0).astype(np.float32)
+        o2 = o + d * shift[:, None]
+        far = np.where(np.isfinite(tmax), tmax - shift, np.float32(3e38)).astype(np.float32)
+        res = self._scene.run(o2, d, dists=far, query="INTERSECT", output=1)
+        prim = torch.as_tensor(res["primID"].astype(np.int64))
+        hit = torch.as_tensor(res["geomID"].astype(np.int64)) >= 0
+        t = torch.as_tensor(res["tfar"].astype(np.float32)) + torch.as_tensor(shift)
+        prim = torch.where(hit, prim, torch.full_like(prim, -1))
+        t = torch.where(hit, t, torch.full_like(t, float("inf")))
+        u = torch.as_tensor(res["u"].astype(np.float32))
+        v = torch.as_tensor(res["v"].astype(np.float32))
+        return Hits(t.to(dev, dt), prim.to(dev), u.to(dev, dt), v.to(dev, dt))
+
+    def occluded(self, rays: Rays) -> Tensor:
+        return self.intersect(rays).valid

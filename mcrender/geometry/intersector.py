@@ -1,0 +1,33 @@
+"""Choosing an intersection backend: one contract, several implementations."""
+from __future__ import annotations
+
+from torch import Tensor
+
+from .bruteforce import BruteForce
+from .bvh import TorchBVH
+from . import embree as _embree
+
+BACKENDS = ("auto", "torch", "bruteforce", "embree")
+BRUTE_FORCE_MAX = 64  # triangles: below this a BVH costs more than it saves
+
+
+def make_intersector(v0: Tensor, v1: Tensor, v2: Tensor, backend: str = "auto"):
+    """Return an object with `intersect(rays) -> Hits` and `occluded(rays) -> (N,) bool`.
+
+    backend: 'auto' (brute force for <= 64 triangles, else the torch BVH), 'torch',
+    'bruteforce' or 'embree' (CPU, needs the optional `embreex` package).
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown intersection backend {backend!r}; choose one of {BACKENDS}")
+    if backend == "auto":
+        backend = "bruteforce" if v0.shape[0] <= BRUTE_FORCE_MAX else "torch"
+    if backend == "bruteforce":
+        return BruteForce(v0, v1, v2)
+    if backend == "torch":
+        return TorchBVH(v0, v1, v2)
+    if not _embree.available():
+        raise RuntimeError("backend 'embree' needs the optional package embreex "
+                           "(pip install 'mcrender[embree]')")
+    if v0.device.type != "cpu":
+        raise RuntimeError("backend 'embree' runs on the CPU only")
+    return _embree.EmbreeBackend(v0, v1, v2)

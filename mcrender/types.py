@@ -1,0 +1,99 @@
+"""Small frozen containers passed between pipeline stages (structure of arrays)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import torch
+from torch import Tensor
+
+
+@dataclass(frozen=True)
+class Rays:
+    """A batch of rays.
+
+    o: (N, 3) origins, d: (N, 3) unit directions, tmin/tmax: (N,) valid interval.
+    """
+
+    o: Tensor
+    d: Tensor
+    tmin: Tensor
+    tmax: Tensor
+
+    @staticmethod
+    def make(o: Tensor, d: Tensor, tmin=0.0, tmax=float("inf")) -> "Rays":
+        n = o.shape[0]
+        if not torch.is_tensor(tmin):
+            tmin = torch.full((n,), float(tmin), dtype=o.dtype, device=o.device)
+        if not torch.is_tensor(tmax):
+            tmax = torch.full((n,), float(tmax), dtype=o.dtype, device=o.device)
+        return Rays(o, d, tmin, tmax)
+
+    def __len__(self) -> int:
+        return self.o.shape[0]
+
+    def index(self, idx) -> "Rays":
+        return Rays(self.o[idx], self.d[idx], self.tmin[idx], self.tmax[idx])
+
+    def detach(self) -> "Rays":
+        return Rays(self.o.detach(), self.d.detach(), self.tmin.detach(), self.tmax.detach())
+
+
+@dataclass(frozen=True)
+class Hits:
+    """Closest-hit result (non-differentiable).
+
+    t: (N,) distance (inf on a miss), prim: (N,) int64 triangle index (-1 on a miss),
+    u, v: (N,) barycentrics of vertices 1 and 2 (p = (1-u-v) v0 + u v1 + v v2).
+    """
+
+    t: Tensor
+    prim: Tensor
+    u: Tensor
+    v: Tensor
+
+    @property
+    def valid(self) -> Tensor:
+        return self.prim >= 0
+
+    def index(self, idx) -> "Hits":
+        return Hits(self.t[idx], self.prim[idx], self.u[idx], self.v[idx])
+
+    @staticmethod
+    def empty(n: int, device, dtype=torch.float32) -> "Hits":
+        inf = torch.full((n,), float("inf"), device=device, dtype=dtype)
+        z = torch.zeros(n, device=device, dtype=dtype)
+        return Hits(inf, torch.full((n,), -1, device=device, dtype=torch.long), z, z.clone())
+
+
+@dataclass(frozen=True)
+class Interaction:
+    """A surface point, recomputed differentiably from vertex tensors.
+
+    p: (N, 3) position, ng: (N, 3) unit geometric normal (winding order),
+    ns: (N, 3) unit shading normal, uv: (N, 2) texture coordinates,
+    t: (N,) ray distance, prim: (N,) triangle, shape: (N,) shape id, valid: (N,) bool,
+    eps: (N,) ray-origin offset scaled to the magnitude of the coordinates.
+    """
+
+    p: Tensor
+    ng: Tensor
+    ns: Tensor
+    uv: Tensor
+    t: Tensor
+    prim: Tensor
+    shape: Tensor
+    valid: Tensor
+    eps: Tensor
+
+    def __len__(self) -> int:
+        return self.p.shape[0]
+
+    def index(self, idx) -> "Interaction":
+        return Interaction(*(getattr(self, f)[idx] for f in
+                             _FIELDS))
+
+    def replace(self, **kw) -> "Interaction":
+        return replace(self, **kw)
+
+
+_FIELDS = ("p", "ng", "ns", "uv", "t", "prim", "shape", "valid", "eps")

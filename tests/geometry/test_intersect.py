@@ -1,0 +1,207 @@
+import math
+
+import pytest
+import torch
+import trimesh
+
+from mcrender.geometry import embree
+from mcrender.geometry.bruteforce import BruteForce
+from mcrender.geometry.bvh import TorchBVH
+from mcrender.geometry.intersector import make_intersector
+from mcrender.geometry.interaction import spawn_ray, surface_interaction
+from mcrender.geometry.mesh import Mesh, TriangleSoup
+from mcrender.types import Rays
+
+
+def unit(x):
+    return x / x.norm(dim=-1, keepdim=True)
+
+
+def soup_of(mesh):
+    v = torch.tensor(mesh.vertices, dtype=torch.float32)
+    f = torch.tensor(mesh.faces, dtype=torch.long)
+    return TriangleSoup.from_meshes([Mesh(v, f)])
+
+
+def random_triangles(F, spread=2.0):
+    c = torch.rand(F, 3) * spread - spread / 2
+    return c + 0.3 * torch.randn(F, 3), c + 0.3 * torch.randn(F, 3), c + 0.3 * torch.randn(F, 3)
+
+
+def random_rays(N, scale=2.0):
+    o = torch.randn(N, 3) * scale
+    target = torch.rand(N, 3) - 0.5
+    return Rays.make(o, unit(target - o))
+
+
+def assert_same_hits(a, b, atol=1e-4):
+    assert torch.equal(a.valid, b.valid)
+    m = a.valid
+    assert torch.allclose(a.t[m], b.t[m], atol=atol, rtol=1e-4)
+    same = a.prim[m] == b.prim[m]
+    # different prims only on exact ties (shared edges at equal t)
+    assert same.float().mean() > 0.999
+    assert torch.allclose(a.u[m][same], b.u[m][same], atol=1e-3)
+    assert torch.allclose(a.v[m][same], b.v[m][same], atol=1e-3)
+
+
+@pytest.mark.parametrize("F", [1, 7, 300, 3000])
+def test_bvh_matches_bruteforce_random(F):
+    v0, v1, v2 = random_triangles(F)
+    rays = random_rays(4000)
+    bf, bvh = BruteForce(v0, v1, v2), TorchBVH(v0, v1, v2)
+    hb, ht = bf.intersect(rays), bvh.intersect(rays)
+    assert ht.valid.any()
+    assert_same_hits(hb, ht)
+    assert torch.equal(bf.occluded(rays), bvh.occluded(rays))
+
+
+def test_tmax_and_tmin_respected():
+    v0, v1, v2 = random_triangles(500)
+    rays = random_rays(3000)
+    full = BruteForce(v0, v1, v2).intersect(rays)
+    cut = Rays(rays.o, rays.d, torch.zeros(3000), torch.full((3000,), 2.0))
+    for be in (BruteForce(v0, v1, v2), TorchBVH(v0, v1, v2)):
+        h = be.intersect(cut)
+        assert torch.equal(h.valid, full.valid & (full.t <= 2.0))
+        occ = be.occluded(cut)
+        assert torch.equal(occ, h.valid)
+    late = Rays(rays.o, rays.d, torch.full((3000,), 2.0), torch.full((3000,), math.inf))
+    hb, ht = BruteForce(v0, v1, v2).intersect(late), TorchBVH(v0, v1, v2).intersect(late)
+    assert_same_hits(hb, ht)
+    assert (ht.t[ht.valid] >= 2.0).all()
+
+
+def test_rays_starting_on_surfaces_agree():
+    mesh = trimesh.creation.icosphere(3)
+    soup = soup_of(mesh)
+    bf, bvh = BruteForce(soup.v0, soup.v1, soup.v2), TorchBVH(soup.v0, soup.v1, soup.v2)
+    prim = torch.randint(0, len(soup), (2000,))
+    u, v = torch.rand(2000), torch.rand(2000)
+    flip = u + v > 1
+    u, v = torch.where(flip, 1 - u, u), torch.where(flip, 1 - v, v)
+    p = (1 - u - v)[:, None] * soup.v0[prim] + u[:, None] * soup.v1[prim] + v[:, None] * soup.v2[prim]
+    rays = Rays.make(p, unit(torch.randn(2000, 3)))
+    assert_same_hits(bf.intersect(rays), bvh.intersect(rays))
+
+
+def test_watertight_edges_and_vertices():
+    """Rays aimed exactly at shared vertices and edge midpoints of a closed mesh never miss."""
+    mesh = trimesh.creation.icosphere(2)
+    soup = soup_of(mesh)
+    verts = torch.tensor(mesh.vertices, dtype=torch.float32)
+    edges = torch.tensor(mesh.edges_unique, dtype=torch.long)
+    targets = torch.cat([verts, 0.5 * (verts[edges[:, 0]] + verts[edges[:, 1]])])
+    for o_scale in (0.0, 3.0):  # from inside (centre) and from outside
+        o = torch.randn(targets.shape[0], 3) * o_scale if o_scale else torch.zeros_like(targets)
+        if o_scale:
+            o = unit(o) * o_scale
+            # keep targets away from the silhouette, where a grazing ray may rightly miss
+            keep = (unit(targets) * unit(o - targets)).sum(-1) > 0.2
+            o, t = o[keep], targets[keep]
+        else:
+            t = targets
+        rays = Rays.make(o, unit(t - o))
+        for be in (BruteForce(soup.v0, soup.v1, soup.v2), TorchBVH(soup.v0, soup.v1, soup.v2)):
+            assert be.intersect(rays).valid.all(), be.name
+    # axis-aligned rays through a grid of exact edge coordinates of a cube
+    cube = trimesh.creation.box()
+    soup = soup_of(cube)
+    g = torch.tensor([-0.5, 0.0, 0.5])
+    xy = torch.cartesian_prod(g, g)
+    o = torch.cat([xy, torch.full((9, 1), 3.0)], 1)
+    rays = Rays.make(o, torch.tensor([[0.0, 0.0, -1.0]]).expand(9, 3))
+    for be in (BruteForce(soup.v0, soup.v1, soup.v2), TorchBVH(soup.v0, soup.v1, soup.v2)):
+        h = be.intersect(rays)
+        assert h.valid.all()
+        assert torch.allclose(h.t, torch.full((9,), 2.5))
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1.0, 1e2, 1e4])
+def test_spawned_rays_do_not_self_intersect(scale):
+    mesh = trimesh.creation.icosphere(3)
+    soup = soup_of(mesh)
+    soup.v0, soup.v1, soup.v2 = soup.v0 * scale, soup.v1 * scale, soup.v2 * scale
+    soup.v0 = soup.v0 + 0.37 * scale  # off-origin
+    soup.v1 = soup.v1 + 0.37 * scale
+    soup.v2 = soup.v2 + 0.37 * scale
+    bvh = TorchBVH(soup.v0, soup.v1, soup.v2)
+    N = 4000
+    o = unit(torch.randn(N, 3)) * 3 * scale + 0.37 * scale
+    rays = Rays.make(o, unit(0.37 * scale - o + 0.3 * scale * torch.randn(N, 3)))
+    hits = bvh.intersect(rays)
+    si = surface_interaction(soup, rays, hits).index(hits.valid)
+    n = si.ng
+    for side in (1.0, -1.0):  # leave above (reflection) and below (transmission)
+        w = unit(torch.randn(len(si), 3))
+        w = torch.where(((w * n).sum(-1, keepdim=True) * side) < 0, -w, w)
+        h2 = bvh.intersect(spawn_ray(si, w))
+        assert not (h2.prim == si.prim).any()
+        if side > 0:  # outside a convex closed mesh: nothing left to hit
+            assert (~h2.valid).float().mean() > 0.999
+
+
+def test_degenerate_triangles_and_axis_parallel_rays():
+    v0 = torch.tensor([[0.0, 0, 0], [0, 0, 0], [9, -1, 0]])
+    v1 = torch.tensor([[1.0, 0, 0], [0, 0, 0], [11, -1, 0]])
+    v2 = torch.tensor([[2.0, 0, 0], [0, 0, 0], [10, 1, 0]])  # line, point, proper
+    o = torch.tensor([[0.5, 0.0, 1.0], [0.0, 0.0, 1.0], [10.1, 0.1, 1.0], [15.0, 0.0, 0.0]])
+    d = torch.tensor([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+    rays = Rays.make(o, d)
+    for be in (BruteForce(v0, v1, v2), TorchBVH(v0, v1, v2)):
+        h = be.intersect(rays)
+        assert h.prim.tolist()[:3] == [-1, -1, 2]
+        assert torch.isfinite(h.u).all() and torch.isfinite(h.v).all()
+        assert not torch.isnan(h.t).any()
+
+
+def test_backend_choice():
+    v0, v1, v2 = random_triangles(10)
+    assert make_intersector(v0, v1, v2).name == "bruteforce"
+    v0, v1, v2 = random_triangles(1000)
+    assert make_intersector(v0, v1, v2).name == "torch"
+    with pytest.raises(ValueError):
+        make_intersector(v0, v1, v2, "optix")
+
+
+@pytest.mark.skipif(not embree.available(), reason="embreex not installed")
+def test_embree_agrees_with_torch():
+    mesh = trimesh.creation.icosphere(4)
+    soup = soup_of(mesh)
+    rays = random_rays(20000)
+    ht = make_intersector(soup.v0, soup.v1, soup.v2, "torch").intersect(rays)
+    he = make_intersector(soup.v0, soup.v1, soup.v2, "embree").intersect(rays)
+    assert ht.valid.sum() > 1000
+    assert (ht.valid == he.valid).float().mean() > 0.9999
+    m = ht.valid & he.valid
+    assert torch.allclose(ht.t[m], he.t[m], atol=1e-4)
+    assert (ht.prim[m] == he.prim[m]).float().mean() > 0.999
+
+
+def test_hit_position_gradient_matches_finite_differences():
+    torch.set_default_dtype(torch.float64)
+    try:
+        verts = torch.tensor([[-1.0, -1, 0.1], [1, -0.8, -0.2], [0.1, 1, 0.3]], requires_grad=True)
+        faces = torch.tensor([[0, 1, 2]])
+        rays = Rays.make(torch.tensor([[0.1, 0.05, 3.0], [-0.2, 0.1, 2.0]]),
+                         unit(torch.tensor([[0.02, 0.01, -1.0], [0.05, -0.03, -1.0]])))
+
+        def hit_point(v):
+            soup = TriangleSoup.from_meshes([Mesh(v, faces)])
+            hits = BruteForce(soup.v0, soup.v1, soup.v2).intersect(rays)
+            assert hits.valid.all()
+            return surface_interaction(soup, rays, hits).p
+
+        w = torch.randn(2, 3)
+        (hit_point(verts) * w).sum().backward()
+        num = torch.zeros(3, 3)
+        h = 1e-6
+        for i in range(3):
+            for j in range(3):
+                vp, vm = verts.detach().clone(), verts.detach().clone()
+                vp[i, j] += h
+                vm[i, j] -= h
+                num[i, j] = ((hit_point(vp) - hit_point(vm)) * w).sum() / (2 * h)
+        assert torch.allclose(verts.grad, num, atol=1e-6)
+    finally:
+        torch.set_default_dtype(torch.float32)
