@@ -1,0 +1,76 @@
+"""Energy-normalized modified Phong (Lafortune & Willems 1994):
+f = kd/π + ks (n+2)/(2π) cos^n α, α the angle between wi and the mirror direction of wo.
+Sampled as a mixture: cosine hemisphere with probability ∝ mean(kd), the power-cosine lobe
+around the mirror direction with probability ∝ mean(ks). Lobe samples below the surface fail.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..errors import ParameterError
+from ..sampling.frame import Frame
+from ..sampling.warps import sample_cosine_hemisphere, sample_power_cosine
+from .albedo_table import lookup, tabulate_albedo
+from .base import BSDF, as_param, reflect_local, smooth_sample_result
+
+
+class Phong(BSDF):
+    name = "phong"
+    param_names = ("diffuse_reflectance", "specular_reflectance", "exponent")
+
+    def __init__(self, diffuse_reflectance=0.5, specular_reflectance=0.2, exponent=30.0, device="cpu"):
+        self.diffuse_reflectance = as_param(diffuse_reflectance, "diffuse_reflectance", 3, 0, 1, device, owner="phong")
+        self.specular_reflectance = as_param(specular_reflectance, "specular_reflectance", 3, 0, 1, device, owner="phong")
+        self.exponent = as_param(exponent, "exponent", 1, 0, None, device, owner="phong")
+        if bool(((self.diffuse_reflectance + self.specular_reflectance).detach() > 1 + 1e-6).any()):
+            raise ParameterError("phong: diffuse_reflectance + specular_reflectance must be <= 1 "
+                                 "per channel (energy conservation)")
+        self._table = None
+
+    def _invalidate(self):
+        self._table = None
+
+    def _spec_prob(self):
+        kd = self.diffuse_reflectance.detach().mean()
+        ks = self.specular_reflectance.detach().mean()
+        tot = kd + ks
+        return (ks / tot) if tot > 0 else torch.zeros_like(tot)
+
+    def eval_local(self, wo, wi):
+        n = self.exponent
+        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+        ca = (wi * reflect_local(wo)).sum(-1).clamp(0, 1)
+        spec = (n + 2) / (2 * math.pi) * ca ** n
+        f = self.diffuse_reflectance / math.pi + self.specular_reflectance * spec[:, None]
+        return torch.where(ok[:, None], f * wi[:, 2:3], 0.0)
+
+    def pdf_local(self, wo, wi):
+        n = self.exponent.detach()
+        ps = self._spec_prob()
+        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+        ca = (wi * reflect_local(wo)).sum(-1).clamp(0, 1)
+        p = (1 - ps) * wi[:, 2] / math.pi + ps * (n + 1) / (2 * math.pi) * ca ** n
+        return torch.where(ok, p, 0.0)
+
+    def sample_local(self, wo, u1, u2):
+        ps = self._spec_prob()
+        lobe = Frame.from_normal(reflect_local(wo)).to_world(sample_power_cosine(u2, self.exponent.detach()))
+        wi = torch.where((u1 < ps)[:, None], lobe, sample_cosine_hemisphere(u2))
+        return smooth_sample_result(self, wo, wi, (wo[:, 2] > 0) & (wi[:, 2] > 0))
+
+    def albedo_local(self, wo):
+        if self._table is None:
+            # ρ_spec(μo) for ks = 1: the lobe integral clipped by the horizon
+            n = float(self.exponent.detach())
+            dev = self.exponent.device
+
+            def spec_weight(w, u1, u2):
+                wi = Frame.from_normal(reflect_local(w)).to_world(sample_power_cosine(u2, n))
+                return ((n + 2) / (n + 1) * wi[:, 2].clamp_min(0))[:, None].expand(-1, 3)
+
+            self._table = tabulate_albedo(spec_weight, device=dev)
+        kd = self.diffuse_reflectance.detach()
+        ks = self.specular_reflectance.detach()
+        return torch.where((wo[:, 2] > 0)[:, None], kd + ks * lookup(self._table, wo[:, 2]), 0.0)

@@ -1,0 +1,40 @@
+"""Orthonormal shading frames (z = normal)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+
+def coordinate_system(n: Tensor):
+    """Two tangents s, t with (s, t, n) right-handed orthonormal; branchless (Duff et al. 2017).
+
+    n: (N, 3) unit normals. Returns s, t: (N, 3).
+    """
+    sign = torch.where(n[:, 2] >= 0, 1.0, -1.0).to(n.dtype)
+    a = -1.0 / (sign + n[:, 2])
+    b = n[:, 0] * n[:, 1] * a
+    s = torch.stack([1 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], -1)
+    t = torch.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], -1)
+    return s, t
+
+
+@dataclass(frozen=True)
+class Frame:
+    """Local frame: s, t, n (N, 3) each."""
+
+    s: Tensor
+    t: Tensor
+    n: Tensor
+
+    @staticmethod
+    def from_normal(n: Tensor) -> "Frame":
+        s, t = coordinate_system(n)
+        return Frame(s, t, n)
+
+    def to_local(self, w: Tensor) -> Tensor:
+        return torch.stack([(w * self.s).sum(-1), (w * self.t).sum(-1), (w * self.n).sum(-1)], -1)
+
+    def to_world(self, w: Tensor) -> Tensor:
+        return w[:, 0:1] * self.s + w[:, 1:2] * self.t + w[:, 2:3] * self.n
