@@ -1,0 +1,96 @@
+"""Estimator configurations: which directions are sampled, how lights are sampled, how the
+two are combined. Named presets cover the notes' estimators."""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from ..errors import ConfigError
+from .heuristics import HEURISTICS
+
+DIRECTIONS = ("uniform", "cosine", "bsdf")
+LIGHT_MODES = ("area", "solid_angle")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """direction: 'uniform' (eq. 2) | 'cosine' | 'bsdf' (eq. 7) | None;
+    light: 'area' (eq. 5) | 'solid_angle' | None; heuristic: MIS weights (eq. 15-18) or None
+    (then a light-sampled estimator ignores emission found by direction sampling);
+    n_dir / n_light: samples per shading point for the direct-lighting estimator;
+    one_sample: one-sample MIS choosing the light technique with probability `light_prob`."""
+
+    direction: str | None = "bsdf"
+    light: str | None = "solid_angle"
+    heuristic: str | None = "power"
+    beta: float = 2.0
+    cutoff_alpha: float = 0.1
+    n_dir: int = 1
+    n_light: int = 1
+    one_sample: bool = False
+    light_prob: float = 0.5
+
+    def __post_init__(self):
+        if self.direction not in DIRECTIONS + (None,):
+            raise ConfigError(f"direction must be one of {DIRECTIONS} or null, got {self.direction!r}")
+        if self.light not in LIGHT_MODES + (None,):
+            raise ConfigError(f"light must be one of {LIGHT_MODES} or null, got {self.light!r}")
+        if self.heuristic not in HEURISTICS + (None,):
+            raise ConfigError(f"heuristic must be one of {HEURISTICS} or null, got {self.heuristic!r}")
+        if self.direction is None and self.light is None:
+            raise ConfigError("an estimator needs a direction or a light sampling technique")
+        if self.n_dir < 0 or self.n_light < 0 or (self.n_dir == 0 and self.n_light == 0):
+            raise ConfigError("n_dir and n_light must be >= 0 and not both 0")
+        if not 0 < self.light_prob < 1 and self.one_sample:
+            raise ConfigError("light_prob must be in (0, 1)")
+
+    @property
+    def uses_mis(self) -> bool:
+        return self.heuristic is not None and self.direction is not None and self.light is not None
+
+    @property
+    def dir_samples(self) -> int:
+        return 0 if self.direction is None else self.n_dir
+
+    @property
+    def light_samples(self) -> int:
+        return 0 if self.light is None else self.n_light
+
+
+PRESETS = {
+    "uniform": EstimatorConfig("uniform", None, None),
+    "cosine": EstimatorConfig("cosine", None, None),
+    "bsdf": EstimatorConfig("bsdf", None, None),
+    "light": EstimatorConfig(None, "solid_angle", None),
+    "light_area": EstimatorConfig(None, "area", None),
+    "light_solid_angle": EstimatorConfig(None, "solid_angle", None),
+    "mis": EstimatorConfig("bsdf", "solid_angle", "power"),
+    "mis_power": EstimatorConfig("bsdf", "solid_angle", "power"),
+    "mis_balance": EstimatorConfig("bsdf", "solid_angle", "balance"),
+    "mis_mean": EstimatorConfig("bsdf", "solid_angle", "mean"),
+    "mis_maximum": EstimatorConfig("bsdf", "solid_angle", "maximum"),
+    "mis_cutoff": EstimatorConfig("bsdf", "solid_angle", "cutoff"),
+    "mis_onesample": EstimatorConfig("bsdf", "solid_angle", "balance", one_sample=True),
+}
+
+
+def estimator_config(spec=None, **overrides) -> EstimatorConfig:
+    """A preset name, a dict of fields (optionally with 'preset'), or a config; plus overrides."""
+    if spec is None:
+        spec = "mis"
+    if isinstance(spec, EstimatorConfig):
+        cfg = spec
+    elif isinstance(spec, str):
+        if spec not in PRESETS:
+            raise ConfigError(f"unknown estimator {spec!r}; choose one of {', '.join(PRESETS)}")
+        cfg = PRESETS[spec]
+    elif isinstance(spec, dict):
+        spec = dict(spec)
+        base = estimator_config(spec.pop("preset", "mis"))
+        unknown = set(spec) - set(EstimatorConfig.__dataclass_fields__)
+        if unknown:
+            raise ConfigError(f"unknown estimator field(s) {sorted(unknown)}; "
+                              f"known: {sorted(EstimatorConfig.__dataclass_fields__)}")
+        cfg = replace(base, **spec)
+    else:
+        raise ConfigError(f"estimator must be a name or a mapping, got {type(spec).__name__}")
+    return replace(cfg, **overrides) if overrides else cfg

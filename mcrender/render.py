@@ -1,0 +1,129 @@
+"""The rendering loop: chunked over pixel samples, deterministic for a seed on a device.
+
+Sample s of the S = H·W·spp samples goes to pixel s mod (H·W) (so every chunk is a partial
+pass over the image). Chunk k draws all its random numbers from Sampler(seed, stream=k), so
+the result does not depend on how many chunks run in one call (resuming is exact) as long as
+`chunk_size` stays the same. Non-finite samples are counted and dropped, never splatted.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import torch
+from torch import Tensor
+
+from .integrators import Integrator, make_integrator
+from .sampler import Sampler
+
+DEFAULT_CHUNK = 1 << 18
+
+
+@dataclass
+class RenderResult:
+    """image: (H, W, 3) mean radiance; second_moment: (H, W, 3) mean of squares (or None);
+    spp, seconds, samples, invalid (dropped non-finite samples)."""
+
+    image: Tensor
+    second_moment: Optional[Tensor]
+    spp: int
+    seconds: float
+    samples: int
+    invalid: int
+    integrator: dict = field(default_factory=dict)
+    seed: int = 0
+
+    def variance_of_mean(self) -> Optional[Tensor]:
+        """Per-pixel variance of the pixel estimate, Var[L]/spp, (H, W, 3)."""
+        if self.second_moment is None:
+            return None
+        var = (self.second_moment - self.image.detach() ** 2).clamp_min(0) * self.spp / max(self.spp - 1, 1)
+        return var / self.spp
+
+
+def _needs_graph(scene) -> bool:
+    from .params import scene_parameters
+    return torch.is_grad_enabled() and any(t.requires_grad for t in scene_parameters(scene).values())
+
+
+def render_chunks(scene, integrator, spp: int, seed: int, chunk_size: int, chunks, with_moments: bool,
+                  sum_=None, sum2=None, progress=None):
+    """Accumulate the given chunk indices into (sum_, sum2); returns (sum_, sum2, invalid)."""
+    cam = scene.camera
+    P = cam.width * cam.height
+    total = P * spp
+    dev = scene.device
+    if sum_ is None:
+        sum_ = torch.zeros(P, 3, device=dev)
+    if with_moments and sum2 is None:
+        sum2 = torch.zeros(P, 3, device=dev)
+    invalid = 0
+    for k in chunks:
+        s0, s1 = k * chunk_size, min((k + 1) * chunk_size, total)
+        if s0 >= s1:
+            continue
+        pix = torch.arange(s0, s1, device=dev) % P
+        sampler = Sampler(seed, k, dev)
+        rays = cam.sample_rays(pix, sampler.next_2d(s1 - s0))
+        L = integrator.Li(scene, rays, sampler)
+        bad = ~torch.isfinite(L).all(-1)
+        if bool(bad.any()):
+            invalid += int(bad.sum())
+            L = torch.where(bad[:, None], torch.zeros_like(L), L)
+        sum_ = sum_.index_add(0, pix, L)
+        if with_moments:
+            Ld = L.detach()
+            sum2 = sum2.index_add(0, pix, Ld * Ld)
+        if progress is not None:
+            progress.update(s1 - s0)
+    return sum_, sum2, invalid
+
+
+def num_chunks(scene, spp: int, chunk_size: int) -> int:
+    return math.ceil(scene.camera.width * scene.camera.height * spp / chunk_size)
+
+
+def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chunk_size: int = DEFAULT_CHUNK,
+           moments: bool = False, progress: Optional[bool] = None) -> RenderResult:
+    """Render the scene's camera view; returns linear RGB (H, W, 3) in a RenderResult.
+
+    integrator: an Integrator, a name ('path', 'direct', 'distribution') or a config mapping;
+    defaults to the scene's. With parameters that require grad (and grad enabled) the image
+    carries an autograd graph over all chunks; see `mcrender.diff.render_grad` for the
+    memory-bounded backward.
+
+    Example:
+        >>> res = render(scene, "path", spp=16, seed=1)
+        >>> res.image.shape
+        torch.Size([256, 256, 3])
+    """
+    if scene.camera is None:
+        raise ValueError(f"{scene.source}: scene has no camera")
+    integ: Integrator = make_integrator(integrator if integrator is not None else scene.integrator)
+    spp = int(spp or scene.spp)
+    if spp < 1:
+        raise ValueError(f"spp must be >= 1, got {spp}")
+    scene.prepare()
+    cam = scene.camera
+    P = cam.width * cam.height
+    n_chunks = num_chunks(scene, spp, chunk_size)
+    bar = None
+    if progress or (progress is None and sys.stderr.isatty()):
+        from tqdm import tqdm
+        bar = tqdm(total=P * spp, unit="spl", unit_scale=True, leave=False)
+    t0 = time.perf_counter()
+    ctx = torch.enable_grad() if _needs_graph(scene) else torch.no_grad()
+    with ctx:
+        sum_, sum2, invalid = render_chunks(scene, integ, spp, seed, chunk_size, range(n_chunks), moments,
+                                            progress=bar)
+    if scene.device.type == "cuda":
+        torch.cuda.synchronize()
+    dt = time.perf_counter() - t0
+    if bar is not None:
+        bar.close()
+    img = (sum_ / spp).view(cam.height, cam.width, 3)
+    m2 = (sum2 / spp).view(cam.height, cam.width, 3) if moments else None
+    return RenderResult(img, m2, spp, dt, P * spp, invalid, integ.describe(), seed)

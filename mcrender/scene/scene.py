@@ -1,0 +1,156 @@
+"""The scene: shapes with materials and emitters, lights, a camera, and scene queries.
+
+A Scene answers what estimators ask: closest hit, occlusion, surface interaction, BSDFs of
+hit points, emitted radiance and light sampling. The pipeline is assembled per scene: the
+intersection backend by triangle count, BSDF dispatch only over materials present, no light
+sampling without lights. Vertex tensors may require grad; the acceleration structure is built
+from their detached values and rebuilt when they change.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
+
+import torch
+from torch import Tensor
+
+from ..bsdf import BSDF, BSDFTable
+from ..camera import PerspectiveCamera
+from ..errors import McRenderError
+from ..geometry.interaction import surface_interaction
+from ..geometry.intersector import make_intersector
+from ..geometry.mesh import Mesh, TriangleSoup
+from ..lights import AreaEmitter, ConstantEnvironment, LightSet, PointLight
+from ..types import Hits, Interaction, Rays
+
+
+@dataclass
+class Shape:
+    name: str
+    mesh: Mesh
+    bsdf: str  # name of a material in Scene.bsdfs
+    emitter: Optional[Tensor] = None  # area-light radiance (3,), or None
+
+
+class Scene:
+    def __init__(self, shapes: List[Shape], bsdfs: Dict[str, BSDF], camera: Optional[PerspectiveCamera] = None,
+                 point_lights: List[PointLight] = (), environment: Optional[ConstantEnvironment] = None,
+                 backend: str = "auto", light_selection: str = "uniform", light_mode: str = "solid_angle",
+                 device="cpu", integrator: Optional[dict] = None, spp: int = 16, source: str = "<python>"):
+        if not shapes:
+            raise McRenderError(f"{source}: scene has no shapes")
+        self.device = torch.device(device)
+        self.shapes = list(shapes)
+        self.bsdf_names = list(bsdfs)
+        for s in self.shapes:
+            if s.bsdf not in bsdfs:
+                raise McRenderError(f"{source}: shape '{s.name}' refers to unknown material '{s.bsdf}' "
+                                    f"(known: {', '.join(bsdfs) or 'none'})")
+        self.bsdfs = {k: b.to(self.device) for k, b in bsdfs.items()}
+        self.bsdf_table = BSDFTable([self.bsdfs[k] for k in self.bsdf_names])
+        self.shape_material = torch.tensor([self.bsdf_names.index(s.bsdf) for s in self.shapes],
+                                           dtype=torch.long, device=self.device)
+        self.camera = camera
+        self.point_lights = list(point_lights)
+        self.environment = environment
+        self.backend = backend
+        self.light_selection, self.light_mode = light_selection, light_mode
+        self.integrator = dict(integrator or {})
+        self.spp = spp
+        self.source = source
+        for s in self.shapes:
+            s.mesh = s.mesh.to(self.device)
+        self._geom_key = None
+        self._soup = None
+        self.intersector = None
+        self.lights: Optional[LightSet] = None
+        self.prepare()
+
+    # -- assembly ----------------------------------------------------------------------
+    def _key(self):
+        return tuple((id(s.mesh.vertices), s.mesh.vertices._version) for s in self.shapes)
+
+    @property
+    def soup(self) -> TriangleSoup:
+        """Triangles of all shapes; rebuilt when vertex tensors need grad so the graph is live."""
+        if self._soup is None or any(s.mesh.vertices.requires_grad for s in self.shapes):
+            self._soup = TriangleSoup.from_meshes([s.mesh for s in self.shapes])
+        return self._soup
+
+    def prepare(self, force: bool = False) -> None:
+        """(Re)build the acceleration structure and light tables if the geometry changed."""
+        key = self._key()
+        if not force and key == self._geom_key and self.intersector is not None:
+            self._refresh_lights()
+            return
+        self._soup = None
+        soup = self.soup
+        self.intersector = make_intersector(soup.v0.detach(), soup.v1.detach(), soup.v2.detach(), self.backend)
+        self._geom_key = key
+        lo = torch.minimum(torch.minimum(soup.v0, soup.v1), soup.v2).detach().amin(0)
+        hi = torch.maximum(torch.maximum(soup.v0, soup.v1), soup.v2).detach().amax(0)
+        self.bbox = (lo, hi)
+        self.scene_radius = float((hi - lo).norm() / 2)
+        area = [AreaEmitter(i, s.emitter, s.name) for i, s in enumerate(self.shapes) if s.emitter is not None]
+        self.lights = LightSet(soup, area, self.point_lights, self.environment, self.light_selection,
+                               self.light_mode, self.scene_radius)
+
+    def _refresh_lights(self):
+        """Keep the light set pointing at the current (possibly grad-carrying) tensors."""
+        if self.lights is not None:
+            self.lights.soup = self.soup
+            k = 0
+            for s in self.shapes:
+                if s.emitter is not None:
+                    self.lights.area[k].radiance = s.emitter
+                    k += 1
+
+    # -- queries used by estimators ----------------------------------------------------------
+    def intersect(self, rays: Rays) -> Hits:
+        return self.intersector.intersect(rays)
+
+    def occluded(self, rays: Rays) -> Tensor:
+        return self.intersector.occluded(rays)
+
+    def interaction(self, rays: Rays, hits: Hits) -> Interaction:
+        return surface_interaction(self.soup, rays, hits)
+
+    def trace(self, rays: Rays) -> Interaction:
+        return self.interaction(rays, self.intersect(rays))
+
+    def material(self, si: Interaction) -> Tensor:
+        """(N,) material index of each interaction (0 for misses)."""
+        return self.shape_material[si.shape.clamp_min(0)]
+
+    @property
+    def params(self):
+        """Differentiable parameters by name (see mcrender.params)."""
+        from ..params import SceneParameters
+        return SceneParameters(self)
+
+    # -- description -------------------------------------------------------------------------------
+    @property
+    def num_triangles(self) -> int:
+        return sum(s.mesh.num_faces for s in self.shapes)
+
+    def summary(self) -> dict:
+        used = sorted({s.bsdf for s in self.shapes})
+        return {
+            "source": self.source,
+            "triangles": self.num_triangles,
+            "shapes": len(self.shapes),
+            "materials": {k: self.bsdfs[k].name for k in used},
+            "area_lights": sum(s.emitter is not None for s in self.shapes),
+            "emissive_triangles": sum(s.mesh.num_faces for s in self.shapes if s.emitter is not None),
+            "point_lights": len(self.point_lights),
+            "environment": self.environment is not None,
+            "intersector": self.intersector.name,
+            "light_sampling": "none (no emitters)" if self.lights.empty else
+                              f"{self.light_mode}, emitter selection {self.light_selection}",
+            "delta_bsdfs": self.bsdf_table.has_delta,
+            "camera": None if self.camera is None else
+                      f"{self.camera.width}x{self.camera.height}, fov_x {self.camera.fov_x:.4g}°",
+            "integrator": self.integrator,
+            "spp": self.spp,
+        }
