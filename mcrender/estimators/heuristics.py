@@ -61,8 +61,10 @@ def maximum(q: Tensor) -> Tensor:
 def cutoff(q: Tensor, alpha: float = 0.1) -> Tensor:
     """Cutoff heuristic (Veach): techniques below α · max are dropped, the rest balanced."""
     qf = torch.where(torch.isinf(q), torch.zeros_like(q), q)
-    keep = qf >= alpha * qf.amax(-1, keepdim=True)
-    qk = torch.where(keep, qf, torch.zeros_like(qf))
+    qmax = qf.amax(-1, keepdim=True)
+    keep = qf >= alpha * qmax
+    qn = qf / torch.where(qmax > 0, qmax, torch.ones_like(qmax))  # in [0, 1]: sums cannot overflow
+    qk = torch.where(keep, qn, torch.zeros_like(qn))
     s = qk.sum(-1, keepdim=True)
     w = torch.where(s > 0, qk / torch.where(s > 0, s, torch.ones_like(s)), torch.zeros_like(qk))
     return _finish(q, w)
