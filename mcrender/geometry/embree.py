@@ -27,16 +27,23 @@ class EmbreeBackend:
         self._scene = rtcs.EmbreeScene()
         self._mesh = TriangleMesh(self._scene, tri)
 
-    def intersect(self, rays: Rays) -> Hits:
-        dev, dt = rays.o.device, rays.o.dtype
+    @staticmethod
+    def _arrays(rays: Rays):
         o = rays.o.detach().cpu().numpy().astype(np.float32)
         d = rays.d.detach().cpu().numpy().astype(np.float32)
         tmin = rays.tmin.detach().cpu().numpy().astype(np.float32)
         tmax = rays.tmax.detach().cpu().numpy().astype(np.float32)
         # embreex has no per-ray tnear: start rays at tmin and shorten tmax accordingly
         shift = np.where(tmin > 0, tmin, 0).astype(np.float32)
-        o2 = o + d * shift[:, None]
+        o2 = np.ascontiguousarray(o + d * shift[:, None])
         far = np.where(np.isfinite(tmax), tmax - shift, np.float32(3e38)).astype(np.float32)
+        return o2, np.ascontiguousarray(d), far, shift
+
+    def intersect(self, rays: Rays) -> Hits:
+        dev, dt = rays.o.device, rays.o.dtype
+        if len(rays) == 0:
+            return Hits.empty(0, dev, dt)
+        o2, d, far, shift = self._arrays(rays)
         res = self._scene.run(o2, d, dists=far, query="INTERSECT", output=1)
         prim = torch.as_tensor(res["primID"].astype(np.int64))
         hit = torch.as_tensor(res["geomID"].astype(np.int64)) >= 0
@@ -48,4 +55,8 @@ class EmbreeBackend:
         return Hits(t.to(dev, dt), prim.to(dev), u.to(dev, dt), v.to(dev, dt))
 
     def occluded(self, rays: Rays) -> Tensor:
-        return self.intersect(rays).valid
+        if len(rays) == 0:
+            return torch.zeros(0, dtype=torch.bool, device=rays.o.device)
+        o2, d, far, _ = self._arrays(rays)
+        res = self._scene.run(o2, d, dists=far, query="OCCLUDED")
+        return torch.as_tensor(np.asarray(res) >= 0).to(rays.o.device)

@@ -8,19 +8,23 @@ from .bvh import TorchBVH
 from . import embree as _embree
 
 BACKENDS = ("auto", "torch", "bruteforce", "embree")
-BRUTE_FORCE_MAX = 64  # triangles: below this a BVH costs more than it saves
+BRUTE_FORCE_MAX = 16  # triangles: below this a BVH costs more than it saves (measured)
 
 
 def make_intersector(v0: Tensor, v1: Tensor, v2: Tensor, backend: str = "auto"):
     """Return an object with `intersect(rays) -> Hits` and `occluded(rays) -> (N,) bool`.
 
-    backend: 'auto' (brute force for <= 64 triangles, else the torch BVH), 'torch',
-    'bruteforce' or 'embree' (CPU, needs the optional `embreex` package).
+    backend: 'auto' (Embree on the CPU when `embreex` is installed; otherwise brute force for
+    <= 16 triangles and the torch BVH above), 'torch', 'bruteforce' or 'embree' (CPU only).
+    All return identical hits (the tests cross-check them).
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown intersection backend {backend!r}; choose one of {BACKENDS}")
     if backend == "auto":
-        backend = "bruteforce" if v0.shape[0] <= BRUTE_FORCE_MAX else "torch"
+        if v0.device.type == "cpu" and _embree.available():
+            backend = "embree"
+        else:
+            backend = "bruteforce" if v0.shape[0] <= BRUTE_FORCE_MAX else "torch"
     if backend == "bruteforce":
         return BruteForce(v0, v1, v2)
     if backend == "torch":

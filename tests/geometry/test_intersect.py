@@ -155,8 +155,11 @@ def test_degenerate_triangles_and_axis_parallel_rays():
         assert not torch.isnan(h.t).any()
 
 
-def test_backend_choice():
+def test_backend_choice(monkeypatch):
     v0, v1, v2 = random_triangles(10)
+    if embree.available():
+        assert make_intersector(v0, v1, v2).name == "embree"
+    monkeypatch.setattr(embree, "available", lambda: False)
     assert make_intersector(v0, v1, v2).name == "bruteforce"
     v0, v1, v2 = random_triangles(1000)
     assert make_intersector(v0, v1, v2).name == "torch"
@@ -176,6 +179,10 @@ def test_embree_agrees_with_torch():
     m = ht.valid & he.valid
     assert torch.allclose(ht.t[m], he.t[m], atol=1e-4)
     assert (ht.prim[m] == he.prim[m]).float().mean() > 0.999
+    eb = make_intersector(soup.v0, soup.v1, soup.v2, "embree")
+    short = Rays(rays.o, rays.d, torch.full((20000,), 0.5), torch.full((20000,), 2.5))
+    assert torch.equal(eb.occluded(short), eb.intersect(short).valid)
+    assert (eb.occluded(short) == make_intersector(soup.v0, soup.v1, soup.v2, "torch").occluded(short)).float().mean() > 0.9999
 
 
 def test_hit_position_gradient_matches_finite_differences():

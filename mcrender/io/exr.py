@@ -1,0 +1,70 @@
+"""OpenEXR read/write of float32 RGB images with metadata in the header."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import McRenderError
+
+META_KEY = "mcrender"  # one JSON string attribute holds the metadata dictionary
+
+
+def _as_rgb(image) -> np.ndarray:
+    a = image.detach().cpu().numpy() if torch.is_tensor(image) else np.asarray(image)
+    if a.ndim != 3 or a.shape[-1] != 3:
+        raise McRenderError(f"EXR output needs an (H, W, 3) RGB image, got shape {tuple(a.shape)}")
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+def write_exr(path, image, metadata: dict | None = None) -> Path:
+    """Write (H, W, 3) linear RGB as float32 EXR (ZIP); metadata is stored as JSON in the header."""
+    import OpenEXR
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    if metadata:
+        header[META_KEY] = json.dumps(metadata, default=str)
+    with OpenEXR.File(header, {"RGB": _as_rgb(image)}) as f:
+        f.write(str(path))
+    return path
+
+
+def read_exr(path, with_metadata: bool = False):
+    """Read an EXR as an (H, W, 3) float32 tensor (RGB, or Y replicated); optional metadata."""
+    import OpenEXR
+
+    path = Path(path)
+    if not path.is_file():
+        raise McRenderError(f"{path}: EXR file not found")
+    try:
+        with OpenEXR.File(str(path)) as f:
+            header = f.header()
+            ch = f.channels()
+            if "RGB" in ch:
+                a = ch["RGB"].pixels
+            elif "RGBA" in ch:
+                a = ch["RGBA"].pixels[..., :3]
+            elif all(c in ch for c in "RGB"):
+                a = np.stack([ch[c].pixels for c in "RGB"], -1)
+            elif "Y" in ch:
+                a = np.repeat(ch["Y"].pixels[..., None], 3, -1)
+            else:
+                raise McRenderError(f"{path}: no RGB or Y channels (found {sorted(ch)})")
+    except McRenderError:
+        raise
+    except Exception as exc:
+        raise McRenderError(f"{path}: cannot read EXR ({exc})") from exc
+    img = torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+    if not with_metadata:
+        return img
+    meta = {}
+    if META_KEY in header:
+        try:
+            meta = json.loads(header[META_KEY])
+        except ValueError:
+            meta = {"raw": header[META_KEY]}
+    return img, meta

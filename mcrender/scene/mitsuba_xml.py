@@ -1,0 +1,369 @@
+"""Import of the Mitsuba 3 XML subset most research scenes use.
+
+Supported: scene, default/$param substitution, ref/id, integrator path|direct, sensor
+perspective (+ film hdrfilm with rfilter box, sampler independent), shapes obj, ply, rectangle,
+cube, disk, sphere (disk and sphere are tessellated: Mitsuba's are analytic), bsdfs diffuse,
+roughconductor (ggx), conductor, dielectric, twosided, emitters area, point, constant; rgb,
+float, integer, boolean, string, point, vector and transform values. Everything else is an
+error naming the element, its line and the supported alternatives; nothing is silently ignored.
+Mitsuba's defaults apply where a value is absent. Area emitters are sampled by area, as
+Mitsuba's mesh emitters are (the expected image does not depend on it).
+"""
+from __future__ import annotations
+
+import re
+import xml.parsers.expat
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import torch
+
+from ..camera import PerspectiveCamera
+from ..errors import ConfigError, McRenderError
+from ..lights import ConstantEnvironment, PointLight
+from . import transform as T
+from .build import check_rgb, make_bsdf, make_shape_mesh
+from .scene import Scene, Shape
+
+
+@dataclass
+class Node:
+    tag: str
+    attrib: Dict[str, str]
+    line: int
+    children: List["Node"] = field(default_factory=list)
+
+
+def parse_xml(text: str, file) -> Node:
+    root: List[Node] = []
+    stack: List[Node] = []
+    p = xml.parsers.expat.ParserCreate()
+
+    def start(tag, attrs):
+        n = Node(tag, dict(attrs), p.CurrentLineNumber)
+        (stack[-1].children if stack else root).append(n)
+        stack.append(n)
+
+    def end(tag):
+        stack.pop()
+
+    p.StartElementHandler, p.EndElementHandler = start, end
+    try:
+        p.Parse(text, True)
+    except xml.parsers.expat.ExpatError as exc:
+        raise ConfigError(f"malformed XML: {xml.parsers.expat.ErrorString(exc.code)}", file, line=exc.lineno) from None
+    if not root:
+        raise ConfigError("empty XML document", file)
+    return root[0]
+
+
+VALUE_TAGS = ("float", "integer", "boolean", "string", "rgb", "point", "vector", "transform")
+PLUGINS = {
+    "integrator": {"path": {"max_depth", "rr_depth"},
+                   "direct": {"emitter_samples", "bsdf_samples", "shading_samples"}},
+    "sensor": {"perspective": {"fov", "fov_axis", "near_clip", "far_clip", "to_world"}},
+    "film": {"hdrfilm": {"width", "height", "pixel_format", "component_format", "file_format"}},
+    "rfilter": {"box": set()},
+    "sampler": {"independent": {"sample_count", "seed"}},
+    "shape": {"obj": {"filename", "face_normals", "flip_normals", "to_world"},
+              "ply": {"filename", "face_normals", "flip_normals", "to_world"},
+              "rectangle": {"flip_normals", "to_world"},
+              "cube": {"flip_normals", "to_world"},
+              "disk": {"flip_normals", "to_world"},
+              "sphere": {"center", "radius", "flip_normals", "to_world"}},
+    "bsdf": {"diffuse": {"reflectance"},
+             "roughconductor": {"alpha", "distribution", "material", "eta", "k", "specular_reflectance", "sample_visible"},
+             "conductor": {"material", "eta", "k", "specular_reflectance"},
+             "dielectric": {"int_ior", "ext_ior", "specular_reflectance", "specular_transmittance"},
+             "twosided": set()},
+    "emitter": {"area": {"radiance"}, "point": {"intensity", "position", "to_world"}, "constant": {"radiance"}},
+}
+
+
+class MitsubaLoader:
+    def __init__(self, path, params: Optional[dict] = None, device="cpu"):
+        self.path = Path(path)
+        self.dir = self.path.parent
+        self.overrides = {k: str(v) for k, v in (params or {}).items()}
+        self.defaults: Dict[str, str] = {}
+        self.ids: Dict[str, object] = {}
+        self.device = device
+
+    def err(self, msg, node: Optional[Node] = None):
+        return ConfigError(msg, self.path, line=node.line if node is not None else None)
+
+    # -- values ------------------------------------------------------------------------------
+    def attr(self, node: Node, key: str, default=None, required=False) -> Optional[str]:
+        if key not in node.attrib:
+            if required:
+                raise self.err(f"<{node.tag}> needs attribute '{key}'", node)
+            return default
+        v = node.attrib[key]
+
+        def sub(m):
+            name = m.group(1)
+            if name in self.overrides:
+                return self.overrides[name]
+            if name in self.defaults:
+                return self.defaults[name]
+            raise self.err(f"undefined parameter ${name} (add <default name=\"{name}\" value=\"...\"/> "
+                           f"or pass it on the command line)", node)
+        return re.sub(r"\$([A-Za-z_][A-Za-z0-9_]*)", sub, v)
+
+    def numbers(self, s: str, node: Node, count=None):
+        try:
+            vals = [float(x) for x in re.split(r"[,\s]+", s.strip()) if x]
+        except ValueError:
+            raise self.err(f"<{node.tag}>: expected numbers, got {s!r}", node) from None
+        if count is not None and len(vals) not in (count if isinstance(count, tuple) else (count,)):
+            raise self.err(f"<{node.tag}>: expected {count} numbers, got {len(vals)}", node)
+        if any(v != v or v in (float("inf"), float("-inf")) for v in vals):
+            raise self.err(f"<{node.tag}>: NaN or Inf in {s!r}", node)
+        return vals
+
+    def xyz(self, node: Node, default=0.0):
+        if "value" in node.attrib:
+            v = self.numbers(self.attr(node, "value"), node, (1, 3))
+            return v * 3 if len(v) == 1 else v
+        return [float(self.attr(node, c, default)) for c in "xyz"]
+
+    def transform(self, node: Node) -> torch.Tensor:
+        m = torch.eye(4, dtype=torch.float64)
+        for op in node.children:
+            if op.tag == "translate":
+                t = T.translate(self.xyz(op, 0.0))
+            elif op.tag == "scale":
+                t = T.scale(self.xyz(op, 1.0))
+            elif op.tag == "rotate":
+                axis = self.xyz(op, 0.0)
+                t = T.rotate(axis, float(self.attr(op, "angle", required=True)))
+            elif op.tag == "matrix":
+                try:
+                    t = T.matrix(self.numbers(self.attr(op, "value", required=True), op, (9, 16)))
+                except McRenderError as exc:
+                    raise self.err(str(exc), op) from None
+            elif op.tag == "lookat":
+                g = lambda k: self.numbers(self.attr(op, k, required=(k != "up")) or "0 1 0", op, 3)  # noqa: E731
+                t = T.look_at(g("origin"), g("target"), g("up"))
+            else:
+                raise self.err(f"unsupported transform operation <{op.tag}>; supported: translate, "
+                               "scale, rotate, matrix, lookat", op)
+            m = t @ m
+        return m
+
+    def value(self, node: Node):
+        tag = node.tag
+        if tag == "transform":
+            return self.transform(node)
+        v = self.attr(node, "value", required=tag not in ("point", "vector"))
+        try:
+            if tag == "float":
+                x = float(v)
+                if x != x:
+                    raise ValueError
+                return x
+            if tag == "integer":
+                return int(v)
+            if tag == "boolean":
+                if v.lower() not in ("true", "false"):
+                    raise ValueError
+                return v.lower() == "true"
+            if tag == "string":
+                return v
+            if tag == "rgb":
+                vals = self.numbers(v, node, (1, 3))
+                return vals * 3 if len(vals) == 1 else vals
+            if tag in ("point", "vector"):
+                return self.xyz(node)
+        except ValueError:
+            raise self.err(f"<{tag} name=\"{node.attrib.get('name')}\">: invalid value {v!r}", node) from None
+        raise self.err(f"unsupported value type <{tag}>", node)
+
+    def properties(self, node: Node, kind: str, ptype: str, allow_children=()):
+        """Named values of a plugin element, plus its nested plugin children."""
+        allowed = PLUGINS[kind][ptype]
+        props, nested = {}, []
+        for c in node.children:
+            if c.tag in VALUE_TAGS:
+                name = self.attr(c, "name", required=True)
+                if name not in allowed:
+                    raise self.err(f"{kind} '{ptype}' has no parameter '{name}'; supported: "
+                                   f"{', '.join(sorted(allowed)) or 'none'}", c)
+                props[name] = self.value(c)
+            elif c.tag == "spectrum" or c.tag == "texture":
+                raise self.err(f"<{c.tag}> is not supported; use <rgb> or <float> values", c)
+            elif c.tag in allow_children or c.tag == "ref":
+                nested.append(c)
+            else:
+                raise self.err(f"unexpected <{c.tag}> inside <{node.tag} type=\"{ptype}\">", c)
+        return props, nested
+
+    def plugin_type(self, node: Node, kind: str) -> str:
+        t = self.attr(node, "type", required=True)
+        if t not in PLUGINS[kind]:
+            raise self.err(f"unsupported {kind} type '{t}'; supported: {', '.join(PLUGINS[kind])}", node)
+        return t
+
+    # -- plugins -------------------------------------------------------------------------------
+    def bsdf(self, node: Node):
+        t = self.plugin_type(node, "bsdf")
+        props, nested = self.properties(node, "bsdf", t, allow_children=("bsdf",))
+        where, key = f"{self.path}:{node.line}", f"bsdf '{t}'"
+        if t == "twosided":
+            if len(nested) != 1:
+                raise self.err("twosided needs exactly one nested <bsdf> or <ref>", node)
+            props["bsdf"] = self.resolve_bsdf(nested[0])
+        elif nested:
+            raise self.err(f"bsdf '{t}' takes no nested bsdf", nested[0])
+        return make_bsdf(t, props, where, key)
+
+    def resolve_bsdf(self, node: Node):
+        if node.tag == "ref":
+            i = self.attr(node, "id", required=True)
+            if i not in self.ids or not hasattr(self.ids[i], "eval"):
+                raise self.err(f"<ref id=\"{i}\"> does not name a bsdf defined before it", node)
+            return self.ids[i]
+        return self.bsdf(node)
+
+    def emitter_spec(self, node: Node):
+        t = self.plugin_type(node, "emitter")
+        props, _ = self.properties(node, "emitter", t)
+        where, key = f"{self.path}:{node.line}", f"emitter '{t}'"
+        if t == "area":
+            return t, check_rgb(props.get("radiance", 1.0), where, key + ".radiance")
+        if t == "constant":
+            return t, check_rgb(props.get("radiance", 1.0), where, key + ".radiance")
+        pos = props.get("position")
+        if pos is None:
+            m = props.get("to_world", torch.eye(4, dtype=torch.float64))
+            pos = m[:3, 3].tolist()
+        return t, (torch.tensor(pos, dtype=torch.float32), check_rgb(props.get("intensity", 1.0), where, key + ".intensity"))
+
+    def load(self) -> Scene:
+        if not self.path.is_file():
+            raise ConfigError("scene file not found", self.path)
+        root = parse_xml(self.path.read_text(), self.path)
+        if root.tag != "scene":
+            raise self.err(f"root element must be <scene>, got <{root.tag}>", root)
+        shapes, bsdfs, points = [], {}, []
+        env = None
+        camera, spp, integrator = None, 4, {"type": "path", "max_depth": -1, "rr_depth": 5}
+        default_bsdf = None
+        for c in root.children:
+            if c.tag == "default":
+                n = self.attr(c, "name", required=True)
+                self.defaults[n] = c.attrib.get("value", "")
+            elif c.tag == "integrator":
+                integrator = self.integrator(c)
+            elif c.tag == "sensor":
+                camera, spp = self.sensor(c)
+            elif c.tag == "bsdf":
+                i = self.attr(c, "id")
+                b = self.bsdf(c)
+                name = i or f"bsdf_{len(bsdfs)}"
+                bsdfs[name] = b
+                if i:
+                    self.ids[i] = b
+            elif c.tag == "shape":
+                shapes.append(self.shape(c, bsdfs))
+            elif c.tag == "emitter":
+                t, spec = self.emitter_spec(c)
+                if t == "area":
+                    raise self.err("an area emitter must be nested inside a <shape>", c)
+                if t == "constant":
+                    if env is not None:
+                        raise self.err("only one constant environment emitter is supported", c)
+                    env = ConstantEnvironment(spec, self.attr(c, "id", "environment"))
+                else:
+                    points.append(PointLight(spec[0], spec[1], self.attr(c, "id", f"point_{len(points)}")))
+            else:
+                raise self.err(f"unsupported element <{c.tag}> in <scene>; supported: default, integrator, "
+                               "sensor, bsdf, shape, emitter", c)
+        if camera is None:
+            raise ConfigError("scene has no <sensor>", self.path)
+        if not shapes:
+            raise ConfigError("scene has no <shape>", self.path)
+        for s in shapes:
+            if s.bsdf == "__default__" and "__default__" not in bsdfs:
+                from ..bsdf import Lambertian
+                bsdfs["__default__"] = Lambertian(0.5)  # Mitsuba's default BSDF
+        return Scene(shapes, bsdfs, camera, points, env, light_mode="area", integrator=integrator, spp=spp,
+                     source=str(self.path), device=self.device)
+
+    def integrator(self, node: Node) -> dict:
+        t = self.plugin_type(node, "integrator")
+        props, _ = self.properties(node, "integrator", t)
+        if t == "path":
+            return {"type": "path", "max_depth": int(props.get("max_depth", -1)), "rr_depth": int(props.get("rr_depth", 5)),
+                    "rr": "throughput", "estimator": {"preset": "mis_power", "light": "area"}}
+        n = int(props.get("shading_samples", 1))
+        return {"type": "direct", "estimator": {"preset": "mis_power", "light": "area",
+                                                "n_light": int(props.get("emitter_samples", n)),
+                                                "n_dir": int(props.get("bsdf_samples", n))}}
+
+    def sensor(self, node: Node):
+        t = self.plugin_type(node, "sensor")
+        props, nested = self.properties(node, "sensor", t, allow_children=("film", "sampler"))
+        width, height, spp, box = 768, 576, 4, False
+        for c in nested:
+            if c.tag == "film":
+                ft = self.plugin_type(c, "film")
+                fp, fn = self.properties(c, "film", ft, allow_children=("rfilter",))
+                width, height = int(fp.get("width", 768)), int(fp.get("height", 576))
+                for r in fn:
+                    self.plugin_type(r, "rfilter")
+                    self.properties(r, "rfilter", "box")
+                    box = True
+            elif c.tag == "sampler":
+                st = self.plugin_type(c, "sampler")
+                sp, _ = self.properties(c, "sampler", st)
+                spp = int(sp.get("sample_count", 4))
+            else:
+                raise self.err(f"unexpected <{c.tag}> in sensor", c)
+        if not box:
+            raise self.err("the film needs <rfilter type=\"box\"/>: Mitsuba's default reconstruction filter "
+                           "(gaussian) is not supported", node)
+        fov = props.get("fov")
+        if fov is None:
+            raise self.err("perspective sensor needs a 'fov' (focal_length is not supported)", node)
+        m = props.get("to_world", torch.eye(4, dtype=torch.float64))
+        try:
+            cam = PerspectiveCamera(m.float(), float(fov), props.get("fov_axis", "x"), width, height,
+                                    float(props.get("near_clip", 1e-2)), float(props.get("far_clip", 1e4)))
+        except McRenderError as exc:
+            raise self.err(str(exc), node) from None
+        return cam, spp
+
+    def shape(self, node: Node, bsdfs: dict) -> Shape:
+        t = self.plugin_type(node, "shape")
+        props, nested = self.properties(node, "shape", t, allow_children=("bsdf", "emitter"))
+        name = self.attr(node, "id") or f"{t}_{node.line}"
+        where = f"{self.path}:{node.line}"
+        mesh = make_shape_mesh(t, props, self.dir, where, f"shape '{name}'")
+        bsdf_name, radiance = "__default__", None
+        for c in nested:
+            if c.tag == "emitter":
+                et, spec = self.emitter_spec(c)
+                if et != "area":
+                    raise self.err(f"emitter '{et}' cannot be attached to a shape; use 'area'", c)
+                radiance = spec
+            else:
+                b = self.resolve_bsdf(c)
+                key = self.attr(c, "id") if c.tag == "ref" else None
+                if key is None:
+                    key = f"{name}.bsdf"
+                    bsdfs[key] = b
+                bsdf_name = key
+        if t == "sphere" or "to_world" in props:
+            m = props.get("to_world", torch.eye(4, dtype=torch.float64))
+            mesh = mesh.transformed(m.to(mesh.vertices.dtype))
+        if props.get("flip_normals", False):
+            mesh = mesh.flipped()
+        mesh.name = name
+        return Shape(name, mesh, bsdf_name, radiance)
+
+
+def load_mitsuba(path, params: Optional[dict] = None, device="cpu") -> Scene:
+    """Load a Mitsuba 3 XML scene (see the module docstring for the subset)."""
+    return MitsubaLoader(path, params, device).load()
