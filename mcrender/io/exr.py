@@ -42,7 +42,7 @@ def read_exr(path, with_metadata: bool = False):
         raise McRenderError(f"{path}: EXR file not found")
     try:
         with OpenEXR.File(str(path)) as f:
-            header = f.header()
+            raw_meta = f.header().get(META_KEY)  # read inside the block: the header is a live view
             ch = f.channels()
             if "RGB" in ch:
                 a = ch["RGB"].pixels
@@ -62,9 +62,9 @@ def read_exr(path, with_metadata: bool = False):
     if not with_metadata:
         return img
     meta = {}
-    if META_KEY in header:
+    if raw_meta is not None:
         try:
-            meta = json.loads(header[META_KEY])
+            meta = json.loads(raw_meta)
         except ValueError:
-            meta = {"raw": header[META_KEY]}
+            meta = {"raw": raw_meta}
     return img, meta

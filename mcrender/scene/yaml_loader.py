@@ -1,0 +1,263 @@
+"""YAML scene descriptions (configs/scenes/*.yaml).
+
+    camera:     {fov, fov_axis, width, height, near_clip, far_clip, to_world: TRANSFORM}
+    integrator: {type: path|direct|distribution, max_depth, rr, rr_depth, estimator, branching}
+    spp:        samples per pixel (default 16)
+    options:    {backend: auto|torch|bruteforce|embree, light_sampling: solid_angle|area,
+                 light_selection: uniform|power}
+    materials:  {NAME: {type: diffuse|phong|roughconductor|conductor|dielectric|twosided, ...}}
+    shapes:     [{name, type: rectangle|cube|disk|sphere|mesh, file, transform: TRANSFORM,
+                  material, emitter: {radiance}, flip_normals, face_normals, center, radius,
+                  subdivisions, segments}]
+    lights:     [{type: point, name, position, intensity} | {type: constant, radiance}]
+
+TRANSFORM is a list of operations applied in order ({translate: [x, y, z]}, {scale: s or
+[x, y, z]}, {rotate: {axis: [x, y, z], angle: degrees}}, {matrix: 16 values or 4x4},
+{look_at: {origin, target, up}}), or one such operation. Paths are relative to the file.
+Every error names the file, the key path and what was expected, before any rendering starts.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Optional
+
+import torch
+
+from ..camera import PerspectiveCamera
+from ..errors import ConfigError, McRenderError
+from ..lights import ConstantEnvironment, PointLight
+from . import transform as T
+from .build import BSDF_PARAMS, check_rgb, make_bsdf, make_shape_mesh
+from .scene import Scene, Shape
+
+TOP = {"camera", "integrator", "spp", "options", "materials", "shapes", "lights", "description"}
+CAMERA = {"fov", "fov_axis", "width", "height", "near_clip", "far_clip", "to_world"}
+OPTIONS = {"backend", "light_sampling", "light_selection"}
+SHAPE = {"name", "type", "file", "transform", "material", "emitter", "flip_normals", "face_normals",
+         "center", "radius", "subdivisions", "segments"}
+LIGHTS = {"point": {"type", "name", "position", "intensity"}, "constant": {"type", "name", "radiance"}}
+
+
+class _Ctx:
+    def __init__(self, file):
+        self.file = file
+
+    def err(self, key, msg):
+        return ConfigError(msg, self.file, key)
+
+    def mapping(self, v, key, allowed=None) -> dict:
+        if not isinstance(v, dict):
+            raise self.err(key, f"expected a mapping, got {type(v).__name__}")
+        if allowed is not None:
+            unknown = set(v) - set(allowed)
+            if unknown:
+                raise self.err(key, f"unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+        return v
+
+    def number(self, v, key, lo=None, integer=False):
+        ok = isinstance(v, int) if integer else isinstance(v, (int, float))
+        if isinstance(v, bool) or not ok:
+            raise self.err(key, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
+        if v != v or v in (float("inf"), float("-inf")):
+            raise self.err(key, f"expected a finite number, got {v!r}")
+        if lo is not None and v < lo:
+            raise self.err(key, f"must be >= {lo}, got {v!r}")
+        return v
+
+    def vec(self, v, key, n=3):
+        if not isinstance(v, (list, tuple)) or len(v) != n:
+            raise self.err(key, f"expected a list of {n} numbers, got {v!r}")
+        return [float(self.number(x, f"{key}[{i}]")) for i, x in enumerate(v)]
+
+    def string(self, v, key, choices=None):
+        if not isinstance(v, str):
+            raise self.err(key, f"expected a string, got {v!r}")
+        if choices is not None and v not in choices:
+            raise self.err(key, f"expected one of {list(choices)}, got {v!r}")
+        return v
+
+    def transform(self, v, key) -> torch.Tensor:
+        if isinstance(v, list) and v and all(isinstance(r, list) for r in v):  # a 4x4 matrix
+            return self._matrix(v, key)
+        ops = v if isinstance(v, list) else [v]
+        m = torch.eye(4, dtype=torch.float64)
+        for i, op in enumerate(ops):
+            k = f"{key}[{i}]" if isinstance(v, list) else key
+            op = self.mapping(op, k)
+            if len(op) != 1:
+                raise self.err(k, f"each transform operation is a mapping with one key, got {sorted(op)}")
+            (name, val), = op.items()
+            if name == "translate":
+                t = T.translate(self.vec(val, f"{k}.translate"))
+            elif name == "scale":
+                t = T.scale(self.vec(val, f"{k}.scale") if isinstance(val, list) else float(self.number(val, f"{k}.scale")))
+            elif name == "rotate":
+                r = self.mapping(val, f"{k}.rotate", {"axis", "angle"})
+                if "axis" not in r or "angle" not in r:
+                    raise self.err(f"{k}.rotate", "needs 'axis' and 'angle' (degrees)")
+                try:
+                    t = T.rotate(self.vec(r["axis"], f"{k}.rotate.axis"), float(self.number(r["angle"], f"{k}.rotate.angle")))
+                except McRenderError as exc:
+                    raise self.err(f"{k}.rotate", str(exc)) from None
+            elif name == "matrix":
+                t = self._matrix(val, f"{k}.matrix")
+            elif name == "look_at":
+                la = self.mapping(val, f"{k}.look_at", {"origin", "target", "up"})
+                try:
+                    t = T.look_at(self.vec(la.get("origin"), f"{k}.look_at.origin"),
+                                  self.vec(la.get("target"), f"{k}.look_at.target"),
+                                  self.vec(la.get("up", [0, 1, 0]), f"{k}.look_at.up"))
+                except McRenderError as exc:
+                    raise self.err(f"{k}.look_at", str(exc)) from None
+            else:
+                raise self.err(k, f"unknown transform operation {name!r}; use translate, scale, rotate, "
+                                  "matrix or look_at")
+            m = t @ m
+        return m
+
+    def _matrix(self, v, key):
+        flat = [x for row in v for x in row] if v and isinstance(v[0], list) else v
+        if not isinstance(flat, list) or len(flat) != 16:
+            raise self.err(key, "a matrix needs 16 numbers (row-major) or 4 rows of 4")
+        vals = [float(self.number(x, f"{key}[{i}]")) for i, x in enumerate(flat)]
+        return T.matrix(vals)
+
+
+def _material(ctx: _Ctx, spec, key):
+    spec = ctx.mapping(spec, key)
+    if "type" not in spec:
+        raise ctx.err(key, f"material needs a 'type' ({', '.join(BSDF_PARAMS)})")
+    kind = ctx.string(spec["type"], f"{key}.type", BSDF_PARAMS)
+    params = {k: v for k, v in spec.items() if k != "type"}
+    if kind == "twosided":
+        params["bsdf"] = _material(ctx, params.get("bsdf"), f"{key}.bsdf")
+    return make_bsdf(kind, params, ctx.file, key)
+
+
+def load_yaml_scene(path, device="cpu", overrides: Optional[dict] = None) -> Scene:
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError("scene file not found", path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        raise ConfigError(f"malformed YAML: {getattr(exc, 'problem', exc)}", path,
+                          line=None if line is None else line + 1) from None
+    ctx = _Ctx(path)
+    doc = ctx.mapping(doc, "<top level>", TOP)
+    base = path.parent
+
+    cam = ctx.mapping(doc.get("camera"), "camera", CAMERA) if "camera" in doc else None
+    camera = None
+    if cam is not None:
+        for req in ("fov", "width", "height", "to_world"):
+            if req not in cam:
+                raise ctx.err(f"camera.{req}", "is required")
+        try:
+            camera = PerspectiveCamera(ctx.transform(cam["to_world"], "camera.to_world").float(),
+                                       float(ctx.number(cam["fov"], "camera.fov")),
+                                       ctx.string(cam.get("fov_axis", "x"), "camera.fov_axis"),
+                                       ctx.number(cam["width"], "camera.width", 1, True),
+                                       ctx.number(cam["height"], "camera.height", 1, True),
+                                       float(ctx.number(cam.get("near_clip", 1e-2), "camera.near_clip", 0)),
+                                       float(ctx.number(cam.get("far_clip", 1e4), "camera.far_clip", 0)))
+        except McRenderError as exc:
+            if isinstance(exc, ConfigError):
+                raise
+            raise ctx.err("camera", str(exc)) from None
+
+    opts = ctx.mapping(doc.get("options", {}), "options", OPTIONS)
+    backend = ctx.string(opts.get("backend", "auto"), "options.backend", ("auto", "torch", "bruteforce", "embree"))
+    light_mode = ctx.string(opts.get("light_sampling", "solid_angle"), "options.light_sampling", ("solid_angle", "area"))
+    selection = ctx.string(opts.get("light_selection", "uniform"), "options.light_selection", ("uniform", "power"))
+
+    mats = ctx.mapping(doc.get("materials", {}), "materials")
+    bsdfs = {str(k): _material(ctx, v, f"materials.{k}") for k, v in mats.items()}
+
+    raw_shapes = doc.get("shapes")
+    if not isinstance(raw_shapes, list) or not raw_shapes:
+        raise ctx.err("shapes", "expected a non-empty list of shapes")
+    shapes, names = [], set()
+    for i, sp in enumerate(raw_shapes):
+        key = f"shapes[{i}]"
+        sp = ctx.mapping(sp, key, SHAPE)
+        kind = ctx.string(sp.get("type"), f"{key}.type") if "type" in sp else None
+        if kind is None:
+            raise ctx.err(f"{key}.type", "is required (rectangle, cube, disk, sphere, mesh)")
+        name = ctx.string(sp.get("name", f"shape{i}"), f"{key}.name")
+        if name in names:
+            raise ctx.err(f"{key}.name", f"duplicate shape name {name!r}")
+        names.add(name)
+        params = {k: sp[k] for k in ("file", "face_normals", "center", "radius", "subdivisions", "segments") if k in sp}
+        if "center" in params:
+            params["center"] = ctx.vec(params["center"], f"{key}.center")
+        if "radius" in params:
+            ctx.number(params["radius"], f"{key}.radius")
+        mesh = make_shape_mesh(kind, params, base, path, key)
+        if "transform" in sp:
+            mesh = mesh.transformed(ctx.transform(sp["transform"], f"{key}.transform").float())
+        if sp.get("flip_normals", False):
+            mesh = mesh.flipped()
+        mesh.name = name
+        mat = sp.get("material")
+        if mat is None:
+            mat = "__default__"
+            bsdfs.setdefault("__default__", make_bsdf("diffuse", {}, path, key))
+        elif mat not in bsdfs:
+            raise ctx.err(f"{key}.material", f"unknown material {mat!r}; defined: {sorted(bsdfs) or 'none'}")
+        radiance = None
+        if "emitter" in sp:
+            em = ctx.mapping(sp["emitter"], f"{key}.emitter", {"radiance"})
+            radiance = check_rgb(em.get("radiance", 1.0), path, f"{key}.emitter.radiance")
+        shapes.append(Shape(name, mesh, mat, radiance))
+
+    points, env = [], None
+    lights = doc.get("lights", [])
+    if not isinstance(lights, list):
+        raise ctx.err("lights", "expected a list")
+    for i, lt in enumerate(lights):
+        key = f"lights[{i}]"
+        lt = ctx.mapping(lt, key)
+        kind = ctx.string(lt.get("type"), f"{key}.type", LIGHTS)
+        ctx.mapping(lt, key, LIGHTS[kind])
+        if kind == "point":
+            points.append(PointLight(torch.tensor(ctx.vec(lt.get("position"), f"{key}.position")),
+                                     check_rgb(lt.get("intensity", 1.0), path, f"{key}.intensity"),
+                                     lt.get("name", f"point{i}")))
+        else:
+            if env is not None:
+                raise ctx.err(key, "only one constant environment is supported")
+            env = ConstantEnvironment(check_rgb(lt.get("radiance", 1.0), path, f"{key}.radiance"),
+                                      lt.get("name", "environment"))
+
+    integrator = doc.get("integrator", {"type": "path"})
+    if isinstance(integrator, str):
+        integrator = {"type": integrator}
+    integrator = dict(ctx.mapping(integrator, "integrator"))
+    from ..integrators import make_integrator
+    try:
+        make_integrator(dict(integrator))  # validate now, before any work
+    except ConfigError as exc:
+        raise ctx.err("integrator", str(exc)) from None
+    spp = ctx.number(doc.get("spp", 16), "spp", 1, True)
+    try:
+        return Scene(shapes, bsdfs, camera, points, env, backend=backend, light_selection=selection,
+                     light_mode=light_mode, device=device, integrator=integrator, spp=spp, source=str(path))
+    except McRenderError as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(str(exc), path) from None
+
+
+def load_scene(path, device="cpu", params: Optional[dict] = None) -> Scene:
+    """Load a scene by extension: .yaml/.yml (mcrender) or .xml (Mitsuba 3)."""
+    p = Path(path)
+    if p.suffix.lower() == ".xml":
+        from .mitsuba_xml import load_mitsuba
+        return load_mitsuba(p, params, device)
+    if p.suffix.lower() in (".yaml", ".yml"):
+        return load_yaml_scene(p, device)
+    raise ConfigError(f"unknown scene format {p.suffix!r}; use .yaml/.yml or Mitsuba .xml", p)

@@ -1,0 +1,173 @@
+"""YAML and Mitsuba XML loaders: shipped scenes, equivalence, and a corpus of broken files."""
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from mcrender.errors import ConfigError, McRenderError
+from mcrender.render import render
+from mcrender.scene import load_mitsuba, load_scene
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENES = sorted((ROOT / "configs" / "scenes").glob("*.yaml"))
+SHARED_XML = ROOT.parent / "shared" / "scenes" / "cornell_box.xml"
+XML_COPY = ROOT / "tests" / "data" / "cornell_box.xml"
+
+
+@pytest.mark.parametrize("path", SCENES, ids=lambda p: p.stem)
+def test_shipped_yaml_scenes_load_and_render(path):
+    scene = load_scene(path)
+    scene.camera.width, scene.camera.height = 8, 6  # a thumbnail is enough here
+    scene.camera.__post_init__()
+    img = render(scene, spp=2, seed=0).image
+    assert img.shape == (6, 8, 3) and torch.isfinite(img).all() and img.sum() > 0
+
+
+def test_cornell_yaml_equals_mitsuba_xml():
+    xml = SHARED_XML if SHARED_XML.is_file() else XML_COPY
+    a = load_scene(ROOT / "configs" / "scenes" / "cornell_box.yaml")
+    b = load_mitsuba(xml)
+    sa, sb = a.soup, b.soup
+    for x, y in ((sa.v0, sb.v0), (sa.v1, sb.v1), (sa.v2, sb.v2)):
+        assert torch.equal(x, y)
+    assert torch.equal(sa.shape_id, sb.shape_id)
+    assert [s.name for s in a.shapes] == [s.name for s in b.shapes]
+    for s1, s2 in zip(a.shapes, b.shapes):
+        assert torch.equal(a.bsdfs[s1.bsdf].reflectance, b.bsdfs[s2.bsdf].reflectance)
+        assert (s1.emitter is None) == (s2.emitter is None)
+        if s1.emitter is not None:
+            assert torch.equal(s1.emitter, s2.emitter)
+    pix = torch.arange(0, 256 * 256, 97)
+    jit = torch.rand(pix.numel(), 2)
+    ra, rb = a.camera.sample_rays(pix, jit), b.camera.sample_rays(pix, jit)
+    assert torch.equal(ra.o, rb.o) and torch.equal(ra.d, rb.d)
+    assert (a.camera.width, a.camera.height, b.spp) == (256, 256, 64)
+    assert b.integrator["max_depth"] == 8
+
+
+def test_mitsuba_conventions():
+    """rectangle [-1,1]² at z = 0 facing +z; cube [-1,1]³; lookat frame; fov axis."""
+    xml = """<scene version="3.0.0">
+      <default name="res" value="32"/>
+      <sensor type="perspective">
+        <float name="fov" value="45"/>
+        <transform name="to_world"><lookat origin="0, 0, 5" target="0, 0, 0" up="0, 1, 0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="16"/><rfilter type="box"/></film>
+      </sensor>
+      <bsdf type="twosided" id="two"><bsdf type="diffuse"><rgb name="reflectance" value="0.2 0.3 0.4"/></bsdf></bsdf>
+      <shape type="rectangle" id="r"><ref id="two"/></shape>
+      <shape type="cube" id="c"><transform name="to_world"><translate x="5"/><scale value="2"/></transform></shape>
+      <shape type="sphere" id="s"><point name="center" x="0" y="-4" z="0"/><float name="radius" value="0.5"/>
+        <emitter type="area"><rgb name="radiance" value="1"/></emitter></shape>
+      <emitter type="point"><point name="position" x="0" y="3" z="0"/><rgb name="intensity" value="2"/></emitter>
+      <emitter type="constant"><rgb name="radiance" value="0.1"/></emitter>
+    </scene>"""
+    p = Path(__import__("tempfile").mkdtemp()) / "s.xml"
+    p.write_text(xml)
+    sc = load_mitsuba(p)
+    r = sc.shapes[0].mesh
+    assert torch.equal(r.vertices[:, 2], torch.zeros(4)) and r.vertices.abs().max() == 1
+    n = torch.cross(r.vertices[1] - r.vertices[0], r.vertices[2] - r.vertices[0], dim=0)
+    assert n[2] > 0
+    c = sc.shapes[1].mesh.vertices
+    # translate then scale (operations apply in order): [-1,1]³ -> [4,6]... scaled by 2 -> [8,12]
+    assert torch.allclose(c.amin(0), torch.tensor([8.0, -2, -2])) and torch.allclose(c.amax(0), torch.tensor([12.0, 2, 2]))
+    assert sc.camera.width == 32 and sc.camera.fov_x == 45
+    assert sc.spp == 4  # Mitsuba's default sample_count
+    assert sc.point_lights and sc.environment is not None
+    s = sc.shapes[2].mesh.vertices
+    assert torch.allclose((s - torch.tensor([0.0, -4, 0])).norm(dim=-1), torch.full((s.shape[0],), 0.5), atol=1e-5)
+
+
+BROKEN_XML = {
+    "malformed": ("<scene><shape type='cube'></scene>", "malformed XML"),
+    "unknown_plugin": ("<scene><shape type='hair'/></scene>", "unsupported shape type 'hair'"),
+    "bad_attribute": ("<scene><bsdf type='diffuse'><rgb name='reflectence' value='1'/></bsdf></scene>",
+                      "no parameter 'reflectence'"),
+    "missing_file": ("<scene><shape type='obj'><string name='filename' value='nope.obj'/></shape></scene>",
+                     "mesh file not found"),
+    "nan_matrix": ("<scene><shape type='cube'><transform name='to_world'><matrix value='1 0 0 0 0 1 0 0 0 0 nan 0 0 0 0 1'/></transform></shape></scene>",
+                   "NaN"),
+    "beckmann": ("<scene><bsdf type='roughconductor'><string name='distribution' value='beckmann'/></bsdf></scene>",
+                 "distribution 'beckmann'"),
+    "negative_alpha": ("<scene><bsdf type='roughconductor'><float name='alpha' value='-0.1'/></bsdf></scene>", "alpha"),
+    "undefined_param": ("<scene><sensor type='perspective'><float name='fov' value='$fov'/></sensor></scene>",
+                        "undefined parameter $fov"),
+    "gaussian_filter": ("<scene><sensor type='perspective'><float name='fov' value='30'/><film type='hdrfilm'/></sensor></scene>",
+                        "rfilter"),
+    "texture": ("<scene><bsdf type='diffuse'><texture type='bitmap' name='reflectance'/></bsdf></scene>", "texture"),
+    "unknown_top": ("<scene><medium type='homogeneous'/></scene>", "unsupported element <medium>"),
+    "bad_ref": ("<scene><shape type='cube'><ref id='ghost'/></shape></scene>", "ghost"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BROKEN_XML))
+def test_broken_xml_errors_name_file_line_and_problem(tmp_path, name):
+    text, expected = BROKEN_XML[name]
+    p = tmp_path / f"{name}.xml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as ei:
+        load_scene(p)
+    msg = str(ei.value)
+    assert str(p) in msg and expected in msg, msg
+    if name not in ("malformed",):
+        assert f"{p}:1" in msg  # the line of the offending element
+
+
+BASE_YAML = """
+camera: {fov: 40, width: 8, height: 8, to_world: {look_at: {origin: [0, 0, 3], target: [0, 0, 0]}}}
+materials: {m: {type: diffuse, reflectance: 0.5}}
+shapes:
+  - {name: a, type: rectangle, material: m}
+"""
+BROKEN_YAML = {
+    "unknown_key": (BASE_YAML + "colour: red\n", "<top level>", "unknown key(s) ['colour']"),
+    "wrong_type": (BASE_YAML.replace("fov: 40", "fov: wide"), "camera.fov", "expected a number"),
+    "unknown_material": (BASE_YAML.replace("material: m}", "material: gold}"), "shapes[0].material", "unknown material 'gold'"),
+    "missing_file": (BASE_YAML + "  - {name: b, type: mesh, file: missing.obj}\n", "shapes[1]", "mesh file not found"),
+    "nan_matrix": (BASE_YAML.replace("material: m}", "material: m, transform: {matrix: [1,0,0,0, 0,1,0,0, 0,0,.nan,0, 0,0,0,1]}}"),
+                   "shapes[0].transform.matrix[10]", "finite"),
+    "negative_roughness": (BASE_YAML.replace("{type: diffuse, reflectance: 0.5}", "{type: roughconductor, alpha: -0.2}"),
+                           "materials.m", "alpha"),
+    "bad_integrator": (BASE_YAML + "integrator: {type: path, max_depht: 3}\n", "integrator", "max_depht"),
+    "malformed": ("camera: [1, 2\n", "", "malformed YAML"),
+    "bad_shape_key": (BASE_YAML.replace("type: rectangle,", "type: rectangle, colour: 1,"), "shapes[0]", "colour"),
+    "bad_estimator": (BASE_YAML + "integrator: {type: path, estimator: magic}\n", "integrator", "unknown estimator"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BROKEN_YAML))
+def test_broken_yaml_errors_name_file_key_and_problem(tmp_path, name):
+    text, key, expected = BROKEN_YAML[name]
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as ei:
+        load_scene(p)
+    msg = str(ei.value)
+    assert str(p) in msg and key in msg and expected in msg, msg
+
+
+def test_mesh_paths_are_relative_to_the_file(tmp_path):
+    import trimesh
+    (tmp_path / "meshes").mkdir()
+    trimesh.creation.icosphere(1).export(tmp_path / "meshes" / "ball.obj")
+    (tmp_path / "s.yaml").write_text(BASE_YAML + "  - {name: ball, type: mesh, file: meshes/ball.obj, transform: {translate: [0, 0, -2]}}\n")
+    sc = load_scene(tmp_path / "s.yaml")
+    assert sc.shapes[1].mesh.num_faces == 80
+
+
+def test_torch_backend_renders_the_same_image_as_embree():
+    from mcrender.geometry import embree
+    if not embree.available():
+        pytest.skip("embreex not installed")
+    a = load_scene(ROOT / "configs" / "scenes" / "cornell_box.yaml")
+    for sc in (a,):
+        sc.camera.width = sc.camera.height = 16
+        sc.camera.__post_init__()
+    img_e = render(a, spp=4, seed=3).image
+    a.backend = "torch"
+    a.prepare(force=True)
+    assert a.intersector.name == "torch"
+    img_t = render(a, spp=4, seed=3).image
+    assert (img_e - img_t).abs().max() < 1e-3
