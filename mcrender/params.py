@@ -60,7 +60,7 @@ class SceneParameters:
             raise KeyError(f"no scene parameter {k!r}; available: {', '.join(sorted(self.keys()))}")
         obj, _, attr = k.rpartition(".")
         value = torch.as_tensor(value, device=sc.device) if not torch.is_tensor(value) else value
-        if obj in sc.bsdfs:
+        if obj in sc.bsdfs and attr in sc.bsdfs[obj].param_names:
             sc.bsdfs[obj].set_param(attr, value)
             return
         if obj == "camera":

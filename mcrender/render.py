@@ -49,6 +49,23 @@ def _needs_graph(scene) -> bool:
     return torch.is_grad_enabled() and any(t.requires_grad for t in scene_parameters(scene).values())
 
 
+def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int):
+    """Radiance of the samples of chunk k: (pixel (n,), L (n, 3), number of dropped samples)."""
+    cam = scene.camera
+    P = cam.width * cam.height
+    s0, s1 = k * chunk_size, min((k + 1) * chunk_size, P * spp)
+    dev = scene.device
+    pix = torch.arange(s0, s1, device=dev) % P
+    sampler = Sampler(seed, k, dev)
+    rays = cam.sample_rays(pix, sampler.next_2d(s1 - s0))
+    L = integrator.Li(scene, rays, sampler)
+    bad = ~torch.isfinite(L).all(-1)
+    invalid = int(bad.sum())
+    if invalid:
+        L = torch.where(bad[:, None], torch.zeros_like(L), L)
+    return pix, L, invalid
+
+
 def render_chunks(scene, integrator, spp: int, seed: int, chunk_size: int, chunks, with_moments: bool,
                   sum_=None, sum2=None, progress=None):
     """Accumulate the given chunk indices into (sum_, sum2); returns (sum_, sum2, invalid)."""
@@ -65,14 +82,8 @@ def render_chunks(scene, integrator, spp: int, seed: int, chunk_size: int, chunk
         s0, s1 = k * chunk_size, min((k + 1) * chunk_size, total)
         if s0 >= s1:
             continue
-        pix = torch.arange(s0, s1, device=dev) % P
-        sampler = Sampler(seed, k, dev)
-        rays = cam.sample_rays(pix, sampler.next_2d(s1 - s0))
-        L = integrator.Li(scene, rays, sampler)
-        bad = ~torch.isfinite(L).all(-1)
-        if bool(bad.any()):
-            invalid += int(bad.sum())
-            L = torch.where(bad[:, None], torch.zeros_like(L), L)
+        pix, L, bad = render_chunk(scene, integrator, spp, seed, chunk_size, k)
+        invalid += bad
         sum_ = sum_.index_add(0, pix, L)
         if with_moments:
             Ld = L.detach()
@@ -106,7 +117,6 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     spp = int(spp or scene.spp)
     if spp < 1:
         raise ValueError(f"spp must be >= 1, got {spp}")
-    scene.prepare()
     cam = scene.camera
     P = cam.width * cam.height
     n_chunks = num_chunks(scene, spp, chunk_size)
@@ -117,6 +127,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     t0 = time.perf_counter()
     ctx = torch.enable_grad() if _needs_graph(scene) else torch.no_grad()
     with ctx:
+        scene.prepare()
         sum_, sum2, invalid = render_chunks(scene, integ, spp, seed, chunk_size, range(n_chunks), moments,
                                             progress=bar)
     if scene.device.type == "cuda":

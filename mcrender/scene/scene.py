@@ -73,15 +73,25 @@ class Scene:
 
     @property
     def soup(self) -> TriangleSoup:
-        """Triangles of all shapes; rebuilt when vertex tensors need grad so the graph is live."""
-        if self._soup is None or any(s.mesh.vertices.requires_grad for s in self.shapes):
+        """Triangles of all shapes (concatenated once per prepare())."""
+        if self._soup is None:
             self._soup = TriangleSoup.from_meshes([s.mesh for s in self.shapes])
         return self._soup
 
+    @property
+    def differentiable_geometry(self) -> bool:
+        return any(s.mesh.vertices.requires_grad for s in self.shapes)
+
     def prepare(self, force: bool = False) -> None:
-        """(Re)build the acceleration structure and light tables if the geometry changed."""
+        """(Re)build the acceleration structure and light tables if the geometry changed.
+
+        With vertex tensors that require grad, the triangle soup is re-concatenated on every
+        call so that each render (or each chunk of a chunked backward) gets a live graph.
+        """
         key = self._key()
         if not force and key == self._geom_key and self.intersector is not None:
+            if self.differentiable_geometry and torch.is_grad_enabled():
+                self._soup = None
             self._refresh_lights()
             return
         self._soup = None
