@@ -1,0 +1,127 @@
+"""Image error metrics against a reference, for HDR renders.
+
+Definitions (x: test image, r: reference, means over pixels and channels):
+    MSE    = mean((x - r)²)                 RMSE = sqrt(MSE)
+    relMSE = mean((x - r)² / (r² + ε)),      ε = 1e-2   (relative error, robust near black)
+    MAPE   = mean(|x - r| / (|r| + ε)),      ε = 1e-2
+    PSNR   = 10 log10(range² / MSE(T(x), T(r)))
+    SSIM   = mean SSIM(T(x), T(r)) with an 11x11 Gaussian window (σ = 1.5) over the valid
+             region (no padding), constants K1 = 0.01, K2 = 0.03, as in Wang et al. 2004
+T is the tone mapping named by `tonemap`: 'srgb' (clip to [0, 1] then the sRGB curve; range 1,
+the default), 'clip' (clip to [0, 1]; range 1) or None (raw values; pass `data_range`).
+PSNR and SSIM use kornia (torch, differentiable); tests cross-check them with scikit-image.
+An input with NaN or Inf raises an error that says how many: it is never averaged away.
+efficiency = 1 / (MSE · seconds).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from .io.png import srgb_encode
+
+EPS = 1e-2
+METRICS = ("mse", "rmse", "relmse", "mape", "psnr", "ssim")
+
+
+def _check(x: Tensor, ref: Tensor):
+    x = torch.as_tensor(x)
+    ref = torch.as_tensor(ref)
+    if x.shape != ref.shape:
+        raise ValueError(f"image shapes differ: {tuple(x.shape)} vs reference {tuple(ref.shape)}")
+    for name, t in (("image", x), ("reference", ref)):
+        bad = ~torch.isfinite(t)
+        if bool(bad.any()):
+            raise ValueError(f"{name} contains {int(bad.sum())} NaN/Inf values")
+    return x.double() if not x.requires_grad else x, ref.double() if not ref.requires_grad else ref
+
+
+def mse(x, ref) -> Tensor:
+    x, ref = _check(x, ref)
+    return ((x - ref) ** 2).mean()
+
+
+def rmse(x, ref) -> Tensor:
+    return mse(x, ref).sqrt()
+
+
+def relmse(x, ref, eps: float = EPS) -> Tensor:
+    x, ref = _check(x, ref)
+    return ((x - ref) ** 2 / (ref ** 2 + eps)).mean()
+
+
+def mape(x, ref, eps: float = EPS) -> Tensor:
+    x, ref = _check(x, ref)
+    return ((x - ref).abs() / (ref.abs() + eps)).mean()
+
+
+def _tonemap(x: Tensor, tonemap):
+    if tonemap is None:
+        return x
+    if tonemap == "clip":
+        return x.clamp(0, 1)
+    if tonemap == "srgb":
+        return srgb_encode(x)
+    raise ValueError(f"unknown tonemap {tonemap!r}; use 'srgb', 'clip' or None")
+
+
+def _range(tonemap, data_range):
+    if data_range is not None:
+        return float(data_range)
+    if tonemap is None:
+        raise ValueError("tonemap=None needs an explicit data_range")
+    return 1.0
+
+
+def psnr(x, ref, tonemap="srgb", data_range=None) -> Tensor:
+    x, ref = _check(x, ref)
+    rng = _range(tonemap, data_range)
+    import kornia
+    a, b = _tonemap(x, tonemap), _tonemap(ref, tonemap)
+    m = ((a - b) ** 2).mean()
+    if float(m) == 0:
+        return torch.tensor(float("inf"), dtype=a.dtype)
+    return kornia.metrics.psnr(a, b, rng)
+
+
+def ssim(x, ref, tonemap="srgb", data_range=None, window: int = 11) -> Tensor:
+    """Mean SSIM over the valid region, (H, W, 3) or (H, W) inputs."""
+    x, ref = _check(x, ref)
+    rng = _range(tonemap, data_range)
+    import kornia
+    a, b = _tonemap(x, tonemap), _tonemap(ref, tonemap)
+    if a.ndim == 2:
+        a, b = a[..., None], b[..., None]
+    a = a.permute(2, 0, 1)[None].float()
+    b = b.permute(2, 0, 1)[None].float()
+    if min(a.shape[-2:]) < window:
+        raise ValueError(f"SSIM needs images of at least {window}x{window} pixels")
+    m = kornia.metrics.ssim(a, b, window, max_val=rng, padding="valid")
+    return m.mean().double()
+
+
+def efficiency(mse_value: float, seconds: float) -> float:
+    """1 / (MSE · time): higher is better; comparable across estimators at any budget."""
+    return 1.0 / max(mse_value * seconds, 1e-300)
+
+
+def compute(x, ref, names=METRICS, tonemap="srgb", data_range=None) -> dict:
+    out = {}
+    for n in names:
+        if n == "mse":
+            out[n] = float(mse(x, ref))
+        elif n == "rmse":
+            out[n] = float(rmse(x, ref))
+        elif n == "relmse":
+            out[n] = float(relmse(x, ref))
+        elif n == "mape":
+            out[n] = float(mape(x, ref))
+        elif n == "psnr":
+            out[n] = float(psnr(x, ref, tonemap, data_range))
+        elif n == "ssim":
+            out[n] = float(ssim(x, ref, tonemap, data_range))
+        else:
+            raise ValueError(f"unknown metric {n!r}; choose from {METRICS}")
+    return out

@@ -1,0 +1,222 @@
+"""Variance studies from configs: estimators x (spp ladder | equal time budgets) x seeds,
+measured against a cached high-sample reference.
+
+Config (YAML):
+    name: cornell_estimators
+    scene: ../scenes/cornell_box.yaml        # relative to the config file
+    resolution: [64, 64]                     # optional override
+    reference: {spp: 4096, integrator: {...}, chunk_size: 65536}
+    seeds: 3                                 # independent seeds per point
+    spp: [1, 4, 16]                          # an spp ladder ...
+    time_budget: [0.5, 2.0]                  # ... or equal-time budgets in seconds
+    metrics: [mse, relmse, psnr, ssim]
+    regions: {name: [y0, y1, x0, x1]}        # optional: MSE per image region
+    settings:
+      - {label: uniform, integrator: {type: path, max_depth: 8, estimator: uniform}}
+    out: outputs/studies/cornell_estimators  # relative to the repository root / cwd
+
+Outputs: results.csv and results.json (one row per setting and point, mean and std over seeds),
+error_vs_time.png (log-log), error_vs_spp.png, efficiency.png, grid.png (renders and per-pixel
+error maps), and a summary table on stdout.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+from typing import List, Optional
+
+import torch
+
+from . import metrics as M
+from .errors import ConfigError
+from .integrators import make_integrator
+from .reference import render_reference
+from .render import render
+from .scene import load_scene
+
+STUDY_KEYS = {"name", "scene", "resolution", "reference", "seeds", "spp", "time_budget", "metrics",
+              "regions", "settings", "out", "description", "chunk_size"}
+
+
+def load_config(path) -> dict:
+    import yaml
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError("study config not found", path)
+    try:
+        cfg = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"malformed YAML: {exc}", path) from None
+    if not isinstance(cfg, dict):
+        raise ConfigError("a study config is a mapping", path)
+    unknown = set(cfg) - STUDY_KEYS
+    if unknown:
+        raise ConfigError(f"unknown key(s) {sorted(unknown)}; allowed: {sorted(STUDY_KEYS)}", path)
+    for req in ("scene", "settings"):
+        if req not in cfg:
+            raise ConfigError(f"'{req}' is required", path, req)
+    if ("spp" in cfg) == ("time_budget" in cfg):
+        raise ConfigError("give exactly one of 'spp' (a ladder) or 'time_budget' (seconds)", path)
+    for i, s in enumerate(cfg["settings"]):
+        if not isinstance(s, dict) or "label" not in s or "integrator" not in s:
+            raise ConfigError("each setting needs 'label' and 'integrator'", path, f"settings[{i}]")
+        try:
+            make_integrator(dict(s["integrator"]))
+        except ConfigError as exc:
+            raise ConfigError(str(exc), path, f"settings[{i}].integrator") from None
+    for m in cfg.get("metrics", ["mse", "relmse", "psnr", "ssim"]):
+        if m not in M.METRICS:
+            raise ConfigError(f"unknown metric {m!r}; choose from {M.METRICS}", path, "metrics")
+    cfg["_path"] = path
+    return cfg
+
+
+def _scene(cfg):
+    scene_path = (cfg["_path"].parent / cfg["scene"]).resolve()
+    scene = load_scene(scene_path)
+    if "resolution" in cfg:
+        scene.camera.width, scene.camera.height = (int(v) for v in cfg["resolution"])
+        scene.camera.__post_init__()
+    return scene, scene_path
+
+
+def _render_timed(scene, integ, spp, seed, chunk):
+    res = render(scene, integ, spp=spp, seed=seed, chunk_size=chunk)
+    rays = integ.stats.get("rays_per_depth")
+    return res, (sum(rays) if rays else None)
+
+
+def run_study(cfg_or_path, out: Optional[Path] = None, log=print) -> List[dict]:
+    cfg = load_config(cfg_or_path) if not isinstance(cfg_or_path, dict) else cfg_or_path
+    scene, scene_path = _scene(cfg)
+    name = cfg.get("name", cfg["_path"].stem)
+    out = Path(out or cfg.get("out", f"outputs/studies/{name}"))
+    out.mkdir(parents=True, exist_ok=True)
+    chunk = int(cfg.get("chunk_size", 1 << 16))
+    rcfg = dict(cfg.get("reference", {}))
+    ref, ref_var, ref_meta = render_reference(scene, scene_path, int(rcfg.get("spp", 1024)),
+                                              rcfg.get("integrator"), int(rcfg.get("seed", 0)),
+                                              int(rcfg.get("chunk_size", chunk)),
+                                              rcfg.get("cache_dir", "outputs/references"), log=log)
+    metric_names = cfg.get("metrics", ["mse", "relmse", "psnr", "ssim"])
+    seeds = int(cfg.get("seeds", 3))
+    regions = cfg.get("regions", {})
+    rows, images = [], {}
+    for s in cfg["settings"]:
+        label = s["label"]
+        integ = make_integrator(dict(s["integrator"]))
+        if "spp" in cfg:
+            points = [("spp", int(v)) for v in cfg["spp"]]
+        else:  # equal time: calibrate seconds per spp with a short run
+            r0, _ = _render_timed(scene, integ, 1, 999, chunk)
+            r1, _ = _render_timed(scene, integ, 2, 998, chunk)
+            per_spp = max(r1.seconds / 2, 1e-6)
+            points = [("time", float(b), max(1, int(round(float(b) / per_spp)))) for b in cfg["time_budget"]]
+        for pt in points:
+            spp = pt[1] if pt[0] == "spp" else pt[2]
+            per_seed = []
+            for seed in range(seeds):
+                res, rays = _render_timed(scene, integ, spp, seed, chunk)
+                m = M.compute(res.image, ref, metric_names)
+                for rn, (y0, y1, x0, x1) in regions.items():
+                    m[f"mse[{rn}]"] = float(M.mse(res.image[y0:y1, x0:x1], ref[y0:y1, x0:x1]))
+                m["seconds"] = res.seconds
+                m["rays_per_sample"] = (rays / res.samples) if rays else float("nan")
+                per_seed.append(m)
+                if seed == 0:
+                    images[(label, spp)] = res.image
+            row = {"label": label, "spp": spp, "budget": pt[1] if pt[0] == "time" else None, "seeds": seeds}
+            for k in per_seed[0]:
+                v = torch.tensor([p[k] for p in per_seed], dtype=torch.float64)
+                row[k] = float(v.mean())
+                row[f"{k}_std"] = float(v.std()) if seeds > 1 else 0.0
+            row["efficiency"] = M.efficiency(row["mse"], row["seconds"]) if "mse" in row else float("nan")
+            rows.append(row)
+            log(f"  {label:24s} spp {spp:6d}  time {row['seconds']:7.3f} s  " +
+                "  ".join(f"{k} {row[k]:.4g}" for k in metric_names))
+    _write(rows, out, name, ref_meta)
+    _plots(rows, images, ref, out, metric_names)
+    summary(rows, metric_names, log)
+    log(f"\nwrote {out}/results.csv, results.json, error_vs_time.png, error_vs_spp.png, efficiency.png, grid.png")
+    return rows
+
+
+def _write(rows, out, name, ref_meta):
+    keys = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    (out / "results.json").write_text(json.dumps({"study": name, "reference": ref_meta, "rows": rows}, indent=2))
+
+
+def summary(rows, metric_names, log=print):
+    cols = ["label", "spp", "seconds"] + [m for m in metric_names] + ["efficiency"]
+    log("\n" + "  ".join(f"{c:>12s}" if c != "label" else f"{c:24s}" for c in cols))
+    for r in rows:
+        cells = []
+        for c in cols:
+            v = r.get(c)
+            if c == "label":
+                cells.append(f"{v:24s}")
+            elif isinstance(v, float):
+                cells.append(f"{v:12.4g}")
+            else:
+                cells.append(f"{v!s:>12s}")
+        log("  ".join(cells))
+
+
+def _plots(rows, images, ref, out, metric_names):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    labels = list(dict.fromkeys(r["label"] for r in rows))
+    for xkey, fname in (("seconds", "error_vs_time.png"), ("spp", "error_vs_spp.png")):
+        fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+        for lab in labels:
+            rs = [r for r in rows if r["label"] == lab]
+            for a, m in zip(ax, ("mse", "relmse")):
+                if m in rs[0]:
+                    a.errorbar([r[xkey] for r in rs], [r[m] for r in rs], yerr=[r[f"{m}_std"] for r in rs],
+                               marker="o", label=lab, capsize=2)
+        for a, m in zip(ax, ("MSE", "relMSE")):
+            a.set(xscale="log", yscale="log", xlabel="time [s]" if xkey == "seconds" else "spp", ylabel=m)
+            a.grid(True, which="both", alpha=0.3)
+        ax[0].legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / fname, dpi=110)
+        plt.close(fig)
+    fig, ax = plt.subplots(figsize=(max(5, len(labels) * 1.1), 3.8))
+    best = {lab: max(r["efficiency"] for r in rows if r["label"] == lab) for lab in labels}
+    ax.bar(range(len(labels)), [best[l] for l in labels])
+    ax.set_xticks(range(len(labels)), labels, rotation=30, ha="right", fontsize=8)
+    ax.set(yscale="log", ylabel="efficiency 1/(MSE·time)")
+    fig.tight_layout()
+    fig.savefig(out / "efficiency.png", dpi=110)
+    plt.close(fig)
+    # grid: reference, then each setting at its largest spp, with |error| maps
+    top = {lab: max((k for k in images if k[0] == lab), key=lambda k: k[1]) for lab in labels}
+    from .io.png import tonemap
+    n = len(labels) + 1
+    fig, ax = plt.subplots(2, n, figsize=(2.2 * n, 4.6))
+    ax = ax.reshape(2, n)
+    ax[0, 0].imshow(tonemap(ref).numpy())
+    ax[0, 0].set_title("reference", fontsize=8)
+    err_max = max(float((images[top[l]] - ref).abs().mean(-1).quantile(0.99)) for l in labels) or 1.0
+    ax[1, 0].imshow(ref.mean(-1).numpy(), cmap="gray")
+    for j, lab in enumerate(labels, 1):
+        img = images[top[lab]]
+        ax[0, j].imshow(tonemap(img).numpy())
+        ax[0, j].set_title(f"{lab}\n{top[lab][1]} spp", fontsize=7)
+        ax[1, j].imshow((img - ref).abs().mean(-1).numpy(), cmap="inferno", vmin=0, vmax=err_max)
+    for a in ax.reshape(-1):
+        a.set_xticks([])
+        a.set_yticks([])
+    fig.tight_layout()
+    fig.savefig(out / "grid.png", dpi=110)
+    plt.close(fig)
