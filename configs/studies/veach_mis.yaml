@@ -8,10 +8,10 @@ spp: [4, 16, 64]
 metrics: [mse, relmse, psnr, ssim]
 # plate rows at 128x80 (y0, y1, x0, x1); plate1 is the smoothest (alpha 0.005), nearest the camera
 regions:
-  plate4: [30, 40, 0, 128]
-  plate3: [42, 51, 0, 128]
-  plate2: [53, 62, 0, 128]
-  plate1: [64, 75, 0, 128]
+  plate4: [21, 30, 0, 128]
+  plate3: [32, 40, 0, 128]
+  plate2: [45, 53, 0, 128]
+  plate1: [58, 67, 0, 128]
 settings:
   - {label: light,       integrator: {type: direct, estimator: light}}
   - {label: bsdf,        integrator: {type: direct, estimator: bsdf}}

@@ -32,13 +32,23 @@ class TorchBVH:
         self.bvh: FlatBVH = build_bvh(v0, v1, v2, leaf_size=leaf_size).to(device)
         b = self.bvh
         L = b.max_leaf
-        # leaf triangle table (M, L) of triangle ids, -1 padded; degenerate boxes never matter
-        slot = b.start[:, None] + torch.arange(L, device=device)[None, :]
-        ok = (torch.arange(L, device=device)[None, :] < b.count[:, None]) & (b.child[:, None] < 0)
-        self.leaf_tris = torch.where(ok, b.order[slot.clamp_max(b.order.numel() - 1)],
-                                     torch.full_like(slot, -1))
-        self.tri = torch.stack([v0, v1, v2], 1).detach()  # (F, 3, 3)
-        self.box = torch.stack([b.lo, b.hi], 1)  # (M, 2, 3)
+        is_leaf = b.child < 0
+        # children's boxes stored with their parent: one gather per interior visit
+        c0 = b.child.clamp_min(0)
+        box = torch.stack([b.lo, b.hi], 1)  # (M, 2, 3)
+        self.root_box = box[0:1]
+        self.cbox = torch.stack([box[c0], box[(c0 + 1).clamp_max(box.shape[0] - 1)]], 1)  # (M, 2, 2, 3)
+        # leaves: compact id and a (leaves, L) table of triangle ids (-1 padded) with vertices
+        self.leaf_id = torch.cumsum(is_leaf.long(), 0) - 1
+        ls, lc = b.start[is_leaf], b.count[is_leaf]
+        slot = ls[:, None] + torch.arange(L, device=device)[None, :]
+        ok = torch.arange(L, device=device)[None, :] < lc[:, None]
+        self.leaf_tris = torch.where(ok, b.order[slot.clamp_max(b.order.numel() - 1)], torch.full_like(slot, -1))
+        tri = torch.stack([v0, v1, v2], 1).detach()  # (F, 3, 3)
+        lv = tri[self.leaf_tris.clamp_min(0)]  # (leaves, L, 3, 3)
+        # padded slots get a degenerate triangle far away: never hit, no masking needed
+        self.leaf_v = torch.where(ok[:, :, None, None], lv, torch.full_like(lv, 3e30))
+        self.child = b.child
 
     # -- public contract -------------------------------------------------------------
     def intersect(self, rays: Rays) -> Hits:
@@ -56,8 +66,7 @@ class TorchBVH:
         t_out, p_out, u_out, v_out = out.t, out.prim, out.u, out.v
         if N == 0:
             return out
-        b = self.bvh
-        S = b.depth + 2
+        S = self.bvh.depth + 3
         o = rays.o.detach()
         d = rays.d.detach()
         perm, Sx, Sy, Sz = ray_shear(d)
@@ -67,22 +76,20 @@ class TorchBVH:
         rid = torch.arange(N, device=dev)
         stack = torch.zeros(N, S, dtype=torch.long, device=dev)
         stack_t = torch.zeros(N, S, dtype=o.dtype, device=dev)
-        sp = torch.ones(N, dtype=torch.long, device=dev)
         prim = torch.full((N,), -1, dtype=torch.long, device=dev)
         bu = torch.zeros(N, dtype=o.dtype, device=dev)
         bv = torch.zeros(N, dtype=o.dtype, device=dev)
-        # root box test
-        t0, t1 = self._slab(o, inv, self.box[0:1], tmin, tbest)
+        t0, t1 = self._slab(o, inv, self.root_box, tmin, tbest)
         sp = (t0 <= t1).long()
         stack_t[:, 0] = t0
-        child, leaf_tris, box, tri = b.child, self.leaf_tris, self.box, self.tri
-        ar = None
+        child, cbox, leaf_id, leaf_tris, leaf_v = self.child, self.cbox, self.leaf_id, self.leaf_tris, self.leaf_v
+        ar = torch.arange(N, device=dev)
         while True:
             alive = sp > 0
             n_alive = int(alive.sum())
             if n_alive == 0:
                 break
-            if n_alive < 0.6 * rid.numel():  # compact: write back finished rays, keep the rest
+            if n_alive < 0.5 * rid.numel():  # compact: write back finished rays, keep the rest
                 done = ~alive
                 di = rid[done]
                 t_out[di] = tbest[done]; p_out[di] = prim[done]; u_out[di] = bu[done]; v_out[di] = bv[done]
@@ -91,66 +98,53 @@ class TorchBVH:
                     x[keep] for x in (rid, o, inv, perm, Sx, Sy, Sz, tmin, tbest, stack, stack_t,
                                       sp, prim, bu, bv))
                 alive = torch.ones_like(sp, dtype=torch.bool)
-            n = sp.numel()
-            if ar is None or ar.numel() != n:
-                ar = torch.arange(n, device=dev)
+                ar = torch.arange(sp.numel(), device=dev)
             top = (sp - 1).clamp_min(0)
             node = stack[ar, top]
             tn = stack_t[ar, top]
             sp = sp - alive.long()
             live = alive & (tn <= tbest)
-            is_leaf = child[node] < 0
+            leaf = live & (child[node] < 0)
+            # ---- interior nodes (all rays at once; dead and leaf rays push nothing)
+            bx = cbox[node]  # (n, 2, 2, 3)
+            oi, ii = o[:, None], inv[:, None]
+            ta = (bx[:, :, 0] - oi) * ii
+            tb_ = (bx[:, :, 1] - oi) * ii
+            tnear = torch.minimum(ta, tb_).amax(-1).maximum(tmin[:, None])
+            tfar = torch.maximum(ta, tb_).amin(-1).minimum(tbest[:, None])
+            h = (tnear <= tfar) & (live & ~leaf)[:, None]  # (n, 2)
+            c0 = child[node]
+            near_first = tnear[:, 0] <= tnear[:, 1]
+            # push the far child first, the near one on top; unconditional writes above the top
+            # of the stack are harmless (sp only advances past a slot that holds a hit child)
+            far = torch.where(near_first, 1, 0)
+            hf = h.gather(1, far[:, None])[:, 0]
+            hn = h.gather(1, (1 - far)[:, None])[:, 0]
+            stack[ar, sp] = c0 + far
+            stack_t[ar, sp] = tnear.gather(1, far[:, None])[:, 0]
+            s2 = sp + hf.long()
+            stack[ar, s2] = c0 + 1 - far
+            stack_t[ar, s2] = tnear.gather(1, (1 - far)[:, None])[:, 0]
+            sp = s2 + hn.long()
             # ---- leaves: watertight test against every slot
-            lm = (live & is_leaf).nonzero()[:, 0]
+            lm = leaf.nonzero()[:, 0]
             if lm.numel():
-                ids = leaf_tris[node[lm]]  # (m, L)
-                valid = ids >= 0
-                tv = tri[ids.clamp_min(0)]  # (m, L, 3, 3)
+                lid = leaf_id[node[lm]]
+                tv = leaf_v[lid]  # (m, L, 3, 3)
                 hit, t, uu, vv = watertight(o[lm, None], perm[lm, None], Sx[lm, None], Sy[lm, None],
                                             Sz[lm, None], tv[..., 0, :], tv[..., 1, :], tv[..., 2, :],
                                             tmin[lm, None], tbest[lm, None])
-                t = torch.where(valid & hit, t, torch.full_like(t, _INF))
                 tb, k = t.min(-1)
-                better = tb < tbest[lm]
-                if any_hit:
-                    better = torch.isfinite(tb)
+                better = torch.isfinite(tb) if any_hit else tb < tbest[lm]
                 sel = lm[better]
                 if sel.numel():
                     kb = k[better]
                     tbest[sel] = tb[better]
-                    prim[sel] = ids[better, kb]
+                    prim[sel] = leaf_tris[lid[better], kb]
                     bu[sel] = uu[better, kb]
                     bv[sel] = vv[better, kb]
                     if any_hit:
                         sp[sel] = 0
-            # ---- interior nodes: test both children, push far first, near on top
-            im = (live & ~is_leaf).nonzero()[:, 0]
-            if im.numel():
-                c0 = child[node[im]]
-                bx = box[torch.stack([c0, c0 + 1], 1)]  # (m, 2, 2, 3)
-                oi, ii = o[im, None], inv[im, None]
-                ta = (bx[:, :, 0] - oi) * ii
-                tb_ = (bx[:, :, 1] - oi) * ii
-                tnear = torch.minimum(ta, tb_).amax(-1).maximum(tmin[im, None])
-                tfar = torch.maximum(ta, tb_).amin(-1).minimum(tbest[im, None])
-                h = tnear <= tfar  # (m, 2)
-                near_first = tnear[:, 0] <= tnear[:, 1]
-                # order (far, near): slot a pushed first
-                ca = torch.where(near_first, c0 + 1, c0)
-                cb = torch.where(near_first, c0, c0 + 1)
-                ha = torch.where(near_first, h[:, 1], h[:, 0])
-                hb = torch.where(near_first, h[:, 0], h[:, 1])
-                ta_ = torch.where(near_first, tnear[:, 1], tnear[:, 0])
-                tb2 = torch.where(near_first, tnear[:, 0], tnear[:, 1])
-                s = sp[im]
-                pa = ha.nonzero()[:, 0]
-                stack[im[pa], s[pa]] = ca[pa]
-                stack_t[im[pa], s[pa]] = ta_[pa]
-                s = s + ha.long()
-                pb = hb.nonzero()[:, 0]
-                stack[im[pb], s[pb]] = cb[pb]
-                stack_t[im[pb], s[pb]] = tb2[pb]
-                sp[im] = s + hb.long()
         t_out[rid] = tbest; p_out[rid] = prim; u_out[rid] = bu; v_out[rid] = bv
         t_out = torch.where(p_out >= 0, t_out, torch.full_like(t_out, _INF))
         return Hits(t_out, p_out, u_out, v_out)

@@ -42,6 +42,22 @@ def _area(lo: Tensor, hi: Tensor) -> Tensor:
     return e[..., 0] * e[..., 1] + e[..., 1] * e[..., 2] + e[..., 2] * e[..., 0]
 
 
+def _prefix_bounds(blo: Tensor, bhi: Tensor):
+    """Bounds of bins [0, i] and [i+1, B-1] for every split i, (A, 3, B-1, 3) each.
+
+    A loop over the B bins beats cummin/cummax, which also compute indices."""
+    B = blo.shape[2]
+    llo, lhi = [blo[:, :, 0]], [bhi[:, :, 0]]
+    for b in range(1, B - 1):
+        llo.append(torch.minimum(llo[-1], blo[:, :, b]))
+        lhi.append(torch.maximum(lhi[-1], bhi[:, :, b]))
+    rlo, rhi = [blo[:, :, B - 1]], [bhi[:, :, B - 1]]
+    for b in range(B - 2, 0, -1):
+        rlo.append(torch.minimum(rlo[-1], blo[:, :, b]))
+        rhi.append(torch.maximum(rhi[-1], bhi[:, :, b]))
+    return (torch.stack(llo, 2), torch.stack(lhi, 2), torch.stack(rlo[::-1], 2), torch.stack(rhi[::-1], 2))
+
+
 def _segment_reduce(x: Tensor, seg: Tensor, n: int, how: str) -> Tensor:
     init = float("inf") if how == "amin" else float("-inf")
     out = torch.full((n, x.shape[-1]), init, dtype=x.dtype)
@@ -91,11 +107,8 @@ def build_bvh(v0: Tensor, v1: Tensor, v2: Tensor, leaf_size: int = 4, bins: int 
         blo = blo.view(A, 3, B, 3)
         bhi = bhi.view(A, 3, B, 3)
         lcnt = cnt.cumsum(-1)[..., :-1]
-        llo = blo.cummin(2).values[:, :, :-1]
-        lhi = bhi.cummax(2).values[:, :, :-1]
-        rcnt = cnt.flip(-1).cumsum(-1).flip(-1)[..., 1:]
-        rlo = blo.flip(2).cummin(2).values.flip(2)[:, :, 1:]
-        rhi = bhi.flip(2).cummax(2).values.flip(2)[:, :, 1:]
+        rcnt = (cnt.sum(-1, keepdim=True) - cnt.cumsum(-1))[..., :-1]
+        llo, lhi, rlo, rhi = _prefix_bounds(blo, bhi)
         la = torch.where(lcnt > 0, _area(llo, lhi), torch.zeros(()))
         ra = torch.where(rcnt > 0, _area(rlo, rhi), torch.zeros(()))
         cost = la * lcnt + ra * rcnt
