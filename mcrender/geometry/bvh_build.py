@@ -80,10 +80,13 @@ def build_bvh(v0: Tensor, v1: Tensor, v2: Tensor, leaf_size: int = 4, bins: int 
     next_id = 1  # ids of the current level begin at base
     base = 0
     depth = 0
-    B = bins
     while lvl_start.numel() > 0:
         depth += 1
         A = lvl_start.numel()
+        # fewer bins where nodes are small: deep levels have many nodes of a few triangles,
+        # and B bins per node would cost more than the triangles themselves
+        mean_count = float(lvl_count.float().mean())
+        B = bins if mean_count > 64 else max(4, bins // 2) if mean_count > 16 else 4
         seg = torch.repeat_interleave(torch.arange(A), lvl_count)
         idx = torch.repeat_interleave(lvl_start, lvl_count) + \
             (torch.arange(seg.numel()) - torch.repeat_interleave(torch.cumsum(lvl_count, 0) - lvl_count, lvl_count))
