@@ -11,6 +11,14 @@ from torch import Tensor
 
 from ..types import Interaction
 from .base import BSDF, BSDFSample
+from .lambertian import Lambertian
+
+
+class _PerPointLambertian(Lambertian):
+    """Several diffuse materials evaluated as one, with a reflectance per point (N, 3)."""
+
+    def __init__(self, reflectance: Tensor):
+        self.reflectance = reflectance
 
 
 class BSDFTable:
@@ -19,9 +27,19 @@ class BSDFTable:
         self.has_delta = any(b.has_delta for b in self.bsdfs)
         self.has_smooth = any(b.has_smooth for b in self.bsdfs)
         self.delta_only = torch.tensor([b.has_delta and not b.has_smooth for b in self.bsdfs] or [False])
+        # diffuse materials are merged: one evaluation with gathered reflectances, no masking
+        self.diffuse = torch.tensor([type(b) is Lambertian for b in self.bsdfs] or [False])
+        self.all_diffuse = bool(self.diffuse.all())
 
     def _groups(self, mat: Tensor):
-        present = torch.unique(mat).tolist()
+        if len(self.bsdfs) == 1:
+            yield self.bsdfs[0], None
+            return
+        if self.all_diffuse:
+            R = torch.stack([b.reflectance for b in self.bsdfs])
+            yield _PerPointLambertian(R[mat]), None
+            return
+        present = (torch.bincount(mat, minlength=len(self.bsdfs)) > 0).nonzero()[:, 0].tolist()
         if len(present) == 1:
             yield self.bsdfs[present[0]], None
             return
@@ -61,9 +79,9 @@ class BSDFTable:
 
     def sample(self, mat, si, wo, u1, u2) -> BSDFSample:
         n = wo.shape[0]
-        if n == 0 or len(self.bsdfs) == 1:
-            return self.bsdfs[0].sample(si, wo, u1, u2) if n else BSDFSample(
-                wo, wo.new_zeros(0, 3), wo.new_zeros(0), torch.zeros(0, dtype=torch.bool, device=wo.device), wo.new_zeros(0))
+        if n == 0:
+            return BSDFSample(wo, wo.new_zeros(0, 3), wo.new_zeros(0), torch.zeros(0, dtype=torch.bool, device=wo.device),
+                              wo.new_zeros(0))
         wi, weight = wo.new_zeros(n, 3), wo.new_zeros(n, 3)
         pdf, eta = wo.new_zeros(n), wo.new_ones(n)
         delta = torch.zeros(n, dtype=torch.bool, device=wo.device)
