@@ -52,6 +52,11 @@ def cmd_render(args):
           f"({res.samples / max(res.seconds, 1e-9) / 1e6:.3f} M samples/s)")
     if res.invalid:
         print(f"warning: {res.invalid} non-finite samples were dropped")
+    if res.interrupted:
+        meta["interrupted"] = True
+        meta["samples"] = res.samples
+        write_exr(out, res.image, meta)
+        print(f"interrupted: wrote the {res.samples} finished samples ({res.samples / (scene.camera.width * scene.camera.height):.2f} spp)")
     print(f"wrote {out}")
     print(f"wrote {png}")
     return 0

@@ -26,7 +26,7 @@ from torch import Tensor
 
 from .integrators import make_integrator
 from .params import scene_parameters
-from .render import DEFAULT_CHUNK, num_chunks, render, render_chunk
+from .render import DEFAULT_CHUNK, effective_chunk, num_chunks, render, render_chunk
 
 
 @dataclass
@@ -51,7 +51,8 @@ def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp
     spp = int(spp or scene.spp)
     t0 = time.perf_counter()
     with torch.no_grad():
-        primal = render(scene, integ, spp, seed, chunk_size).image
+        primal = render(scene, integ, spp, seed, chunk_size).image  # (chunking as below)
+    chunk_size = effective_chunk(integ, chunk_size)  # the chunks render() used
     img = primal.clone().requires_grad_(True)
     loss = loss_fn(img)
     g_img, = torch.autograd.grad(loss, img)

@@ -35,6 +35,7 @@ class RenderResult:
     invalid: int
     integrator: dict = field(default_factory=dict)
     seed: int = 0
+    interrupted: bool = False  # True if Ctrl-C stopped the render: image holds the finished samples
 
     def variance_of_mean(self) -> Optional[Tensor]:
         """Per-pixel variance of the pixel estimate, Var[L]/spp, (H, W, 3)."""
@@ -93,6 +94,11 @@ def render_chunks(scene, integrator, spp: int, seed: int, chunk_size: int, chunk
     return sum_, sum2, invalid
 
 
+def effective_chunk(integrator, chunk_size: int) -> int:
+    """Camera samples per chunk so that rays alive at once stay near chunk_size (branching DRT)."""
+    return max(1, chunk_size // integrator.rays_per_sample_bound())
+
+
 def num_chunks(scene, spp: int, chunk_size: int) -> int:
     return math.ceil(scene.camera.width * scene.camera.height * spp / chunk_size)
 
@@ -117,6 +123,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     spp = int(spp or scene.spp)
     if spp < 1:
         raise ValueError(f"spp must be >= 1, got {spp}")
+    chunk_size = effective_chunk(integ, chunk_size)
     cam = scene.camera
     P = cam.width * cam.height
     n_chunks = num_chunks(scene, spp, chunk_size)
@@ -126,15 +133,29 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
         bar = tqdm(total=P * spp, unit="spl", unit_scale=True, leave=False)
     t0 = time.perf_counter()
     ctx = torch.enable_grad() if _needs_graph(scene) else torch.no_grad()
+    sum_ = torch.zeros(P, 3, device=scene.device)
+    sum2 = torch.zeros(P, 3, device=scene.device) if moments else None
+    invalid, done, interrupted = 0, 0, False
     with ctx:
         scene.prepare()
-        sum_, sum2, invalid = render_chunks(scene, integ, spp, seed, chunk_size, range(n_chunks), moments,
-                                            progress=bar)
+        try:
+            for k in range(n_chunks):
+                sum_, sum2, bad = render_chunks(scene, integ, spp, seed, chunk_size, [k], moments, sum_, sum2, bar)
+                invalid += bad
+                done = k + 1
+        except KeyboardInterrupt:  # keep the finished chunks: a long render never loses its work
+            interrupted = True
     if scene.device.type == "cuda":
         torch.cuda.synchronize()
     dt = time.perf_counter() - t0
     if bar is not None:
         bar.close()
-    img = (sum_ / spp).view(cam.height, cam.width, 3)
-    m2 = (sum2 / spp).view(cam.height, cam.width, 3) if moments else None
-    return RenderResult(img, m2, spp, dt, P * spp, invalid, integ.describe(), seed)
+    samples = min(done * chunk_size, P * spp)
+    # samples per pixel actually taken (chunks sweep the image pass by pass)
+    full, rest = divmod(samples, P)
+    count = torch.full((P,), float(full), device=scene.device)
+    count[:rest] += 1
+    count = count.clamp_min(1)[:, None]
+    img = (sum_ / count).view(cam.height, cam.width, 3)
+    m2 = (sum2 / count).view(cam.height, cam.width, 3) if moments else None
+    return RenderResult(img, m2, spp, dt, samples, invalid, integ.describe(), seed, interrupted)

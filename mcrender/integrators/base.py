@@ -23,5 +23,9 @@ class Integrator:
         limit = MAX_BOUNCES if self.max_depth < 0 else min(self.max_depth, MAX_BOUNCES)
         return depth + 1 < limit
 
+    def rays_per_sample_bound(self) -> int:
+        """Upper bound of the rays alive at once per camera sample (sizes render chunks)."""
+        return 1
+
     def describe(self) -> dict:
         return {"type": self.name, "max_depth": self.max_depth, "estimator": self.estimator.__dict__}

@@ -27,6 +27,9 @@ class DistributionIntegrator(Integrator):
     def describe(self):
         return {**super().describe(), "branching": self.branching}
 
+    def rays_per_sample_bound(self) -> int:
+        return self.branching ** max(self.max_depth - 2, 0)
+
     def Li(self, scene, rays, sampler):
         cfg = self.estimator
         direction = cfg.direction or "bsdf"

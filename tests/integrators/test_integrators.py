@@ -146,3 +146,30 @@ def test_integrator_config_errors():
         make_integrator({"type": "path", "rr": "sometimes"})
     with pytest.raises(ConfigError, match="no option"):
         make_integrator({"type": "direct", "rr_depth": 3})
+
+
+def test_interrupted_render_keeps_finished_chunks():
+    from mcrender.integrators import PathIntegrator
+
+    class Interrupting(PathIntegrator):
+        calls = 0
+
+        def Li(self, scene, rays, sampler):
+            Interrupting.calls += 1
+            if Interrupting.calls == 3:
+                raise KeyboardInterrupt
+            return super().Li(scene, rays, sampler)
+
+    scene = cornell(res=4)
+    full = render(scene, PathIntegrator(max_depth=2), spp=4, seed=1, chunk_size=8)
+    part = render(scene, Interrupting(max_depth=2), spp=4, seed=1, chunk_size=8)
+    assert part.interrupted and part.samples == 16 and not full.interrupted
+    # the finished pass (16 samples = 1 spp over 16 pixels) is the first spp of the full render
+    first = render(scene, PathIntegrator(max_depth=2), spp=1, seed=1, chunk_size=8)
+    assert torch.allclose(part.image, first.image)
+
+
+def test_distribution_chunks_scale_with_branching():
+    from mcrender.render import effective_chunk
+    integ = make_integrator({"type": "distribution", "branching": 4, "max_depth": 5})
+    assert effective_chunk(integ, 1 << 16) == (1 << 16) // 64
