@@ -36,6 +36,11 @@ class RenderResult:
     integrator: dict = field(default_factory=dict)
     seed: int = 0
     interrupted: bool = False  # True if Ctrl-C stopped the render: image holds the finished samples
+    rays_per_depth: list = field(default_factory=list)  # rays traced at each depth, all chunks
+
+    @property
+    def rays_per_sample(self) -> float:
+        return sum(self.rays_per_depth) / max(self.samples, 1)
 
     def variance_of_mean(self) -> Optional[Tensor]:
         """Per-pixel variance of the pixel estimate, Var[L]/spp, (H, W, 3)."""
@@ -136,6 +141,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     sum_ = torch.zeros(P, 3, device=scene.device)
     sum2 = torch.zeros(P, 3, device=scene.device) if moments else None
     invalid, done, interrupted = 0, 0, False
+    rays: list = []
     with ctx:
         scene.prepare()
         try:
@@ -143,6 +149,8 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
                 sum_, sum2, bad = render_chunks(scene, integ, spp, seed, chunk_size, [k], moments, sum_, sum2, bar)
                 invalid += bad
                 done = k + 1
+                per = integ.stats.get("rays_per_depth", [])
+                rays = [a + b for a, b in zip(rays, per)] + (per[len(rays):] if len(per) > len(rays) else rays[len(per):])
         except KeyboardInterrupt:  # keep the finished chunks: a long render never loses its work
             interrupted = True
     if scene.device.type == "cuda":
@@ -158,4 +166,4 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     count = count.clamp_min(1)[:, None]
     img = (sum_ / count).view(cam.height, cam.width, 3)
     m2 = (sum2 / count).view(cam.height, cam.width, 3) if moments else None
-    return RenderResult(img, m2, spp, dt, samples, invalid, integ.describe(), seed, interrupted)
+    return RenderResult(img, m2, spp, dt, samples, invalid, integ.describe(), seed, interrupted, rays)

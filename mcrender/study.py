@@ -85,8 +85,7 @@ def _scene(cfg):
 
 def _render_timed(scene, integ, spp, seed, chunk):
     res = render(scene, integ, spp=spp, seed=seed, chunk_size=chunk)
-    rays = integ.stats.get("rays_per_depth")
-    return res, (sum(rays) if rays else None)
+    return res, (sum(res.rays_per_depth) if res.rays_per_depth else None)
 
 
 def run_study(cfg_or_path, out: Optional[Path] = None, log=print) -> List[dict]:
@@ -110,14 +109,16 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print) -> List[dict]:
         integ = make_integrator(dict(s["integrator"]))
         if "spp" in cfg:
             points = [("spp", int(v)) for v in cfg["spp"]]
-        else:  # equal time: calibrate seconds per spp with a short run
-            r0, _ = _render_timed(scene, integ, 1, 999, chunk)
+        else:  # equal time: fit seconds = a + b spp on two calibration runs, solve for spp
+            _render_timed(scene, integ, 1, 997, chunk)  # warm-up
             r1, _ = _render_timed(scene, integ, 2, 998, chunk)
-            per_spp = max(r1.seconds / 2, 1e-6)
-            points = [("time", float(b), max(1, int(round(float(b) / per_spp)))) for b in cfg["time_budget"]]
+            r2, _ = _render_timed(scene, integ, 8, 999, chunk)
+            b = max((r2.seconds - r1.seconds) / 6, 1e-6)
+            a = max(r1.seconds - 2 * b, 0.0)
+            points = [("time", float(t), max(1, int(round((float(t) - a) / b)))) for t in cfg["time_budget"]]
         for pt in points:
             spp = pt[1] if pt[0] == "spp" else pt[2]
-            per_seed = []
+            per_seed, depth_rays = [], []
             for seed in range(seeds):
                 res, rays = _render_timed(scene, integ, spp, seed, chunk)
                 m = M.compute(res.image, ref, metric_names)
@@ -125,10 +126,13 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print) -> List[dict]:
                     m[f"mse[{rn}]"] = float(M.mse(res.image[y0:y1, x0:x1], ref[y0:y1, x0:x1]))
                 m["seconds"] = res.seconds
                 m["rays_per_sample"] = (rays / res.samples) if rays else float("nan")
+                if seed == 0 and res.rays_per_depth:
+                    depth_rays = [r / res.samples for r in res.rays_per_depth]
                 per_seed.append(m)
                 if seed == 0:
                     images[(label, spp)] = res.image
             row = {"label": label, "spp": spp, "budget": pt[1] if pt[0] == "time" else None, "seeds": seeds}
+            row["rays_per_depth"] = " ".join(f"{r:.3g}" for r in depth_rays)
             for k in per_seed[0]:
                 v = torch.tensor([p[k] for p in per_seed], dtype=torch.float64)
                 row[k] = float(v.mean())
@@ -156,7 +160,7 @@ def _write(rows, out, name, ref_meta):
 
 
 def summary(rows, metric_names, log=print):
-    cols = ["label", "spp", "seconds"] + [m for m in metric_names] + ["efficiency"]
+    cols = ["label", "spp", "seconds"] + [m for m in metric_names] + ["efficiency", "rays_per_sample"]
     log("\n" + "  ".join(f"{c:>12s}" if c != "label" else f"{c:24s}" for c in cols))
     for r in rows:
         cells = []
