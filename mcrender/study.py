@@ -144,6 +144,9 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print) -> List[dict]:
     _write(rows, out, name, ref_meta)
     _plots(rows, images, ref, out, metric_names)
     summary(rows, metric_names, log)
+    if regions:
+        log("\nMSE per region")
+        summary(rows, [f"mse[{r}]" for r in regions], log, extra=())
     log(f"\nwrote {out}/results.csv, results.json, error_vs_time.png, error_vs_spp.png, efficiency.png, grid.png")
     return rows
 
@@ -159,8 +162,8 @@ def _write(rows, out, name, ref_meta):
     (out / "results.json").write_text(json.dumps({"study": name, "reference": ref_meta, "rows": rows}, indent=2))
 
 
-def summary(rows, metric_names, log=print):
-    cols = ["label", "spp", "seconds"] + [m for m in metric_names] + ["efficiency", "rays_per_sample"]
+def summary(rows, metric_names, log=print, extra=("efficiency", "rays_per_sample")):
+    cols = ["label", "spp", "seconds"] + [m for m in metric_names] + list(extra)
     log("\n" + "  ".join(f"{c:>12s}" if c != "label" else f"{c:24s}" for c in cols))
     for r in rows:
         cells = []
