@@ -48,11 +48,13 @@ def main():
     ap.add_argument("--rays", type=int, default=1_000_000)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--skip-1m", action="store_true", help="skip the 1M-triangle build timing")
+    ap.add_argument("--compile", action="store_true", help="also time the torch.compile'd traversal")
     a = ap.parse_args()
     dev = a.device
     print(f"device {dev}, {a.rays} rays, torch {torch.__version__}, threads {torch.get_num_threads()}")
     print(f"{'mesh':>10s} {'tris':>8s} {'build s':>8s} {'torch Mr/s':>11s} {'occl Mr/s':>10s} "
-          f"{'brute Mr/s':>11s} {'embree Mr/s':>12s} {'torch/embree':>13s} {'hit %':>6s}")
+          f"{'brute Mr/s':>11s} {'embree Mr/s':>12s} {'torch/embree':>13s} {'hit %':>6s}"
+          + (f" {'compiled Mr/s':>14s} {'compiled/embree':>16s}" if a.compile else ""))
     for subdiv in (1, 5, 7):
         m = trimesh.creation.icosphere(subdiv)
         tri = torch.tensor(m.vertices[m.faces], dtype=torch.float32, device=dev)
@@ -77,7 +79,14 @@ def main():
             assert (he.valid == h.valid).float().mean() > 0.999
         else:
             row += f" {'-':>12s} {'-':>13s}"
-        print(row + f" {100 * float(h.valid.float().mean()):6.1f}")
+        row += f" {100 * float(h.valid.float().mean()):6.1f}"
+        if a.compile:
+            cb = TorchBVH(v0, v1, v2, compile=True)
+            t_c, hc = timed(lambda: cb.intersect(rays), device=dev)
+            assert torch.equal(hc.valid, h.valid)
+            row += f" {a.rays / t_c / 1e6:14.2f}"
+            row += f" {t_eb / t_c:16.3f}" if embree.available() and dev == "cpu" else f" {'-':>16s}"
+        print(row)
     if not a.skip_1m:
         m = trimesh.creation.icosphere(8)  # 1.31M triangles
         tri = torch.tensor(m.vertices[m.faces], dtype=torch.float32)

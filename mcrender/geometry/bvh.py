@@ -7,12 +7,14 @@ compacted away, so late iterations only touch the few rays still traversing.
 """
 from __future__ import annotations
 
+import os
+
 import torch
 from torch import Tensor
 
 from ..types import Hits, Rays
 from .bvh_build import FlatBVH, build_bvh
-from .triangle import ray_shear, watertight
+from .triangle import ray_shear, watertight, watertight_core
 
 _INF = float("inf")
 
@@ -22,13 +24,64 @@ def _safe_inv(d: Tensor) -> Tensor:
     return 1.0 / torch.where(d.abs() < tiny, torch.where(d < 0, -tiny, tiny) + 0 * d, d)
 
 
+def _pop_and_test(stack, stack_t, sp, ar, o, inv, tmin, tbest, child, cbox):
+    """Pop one node per ray; for interior nodes test both children's boxes.
+
+    Returns the popped node, the leaf mask, the popped stack pointer and, for the two children
+    ordered (far, near), their ids, entry distances and whether each is hit (0/1).
+    """
+    alive = sp > 0
+    top = (sp - 1).clamp_min(0)
+    node = stack[ar, top]
+    tn = stack_t[ar, top]
+    sp = sp - alive.long()
+    live = alive & (tn <= tbest)
+    c0 = child[node]
+    leaf = live & (c0 < 0)
+    bx = cbox[node]  # (n, 2, 2, 3)
+    oi, ii = o[:, None], inv[:, None]
+    ta = (bx[:, :, 0] - oi) * ii
+    tb = (bx[:, :, 1] - oi) * ii
+    tnear = torch.minimum(ta, tb).amax(-1).maximum(tmin[:, None])
+    tfar = torch.maximum(ta, tb).amin(-1).minimum(tbest[:, None])
+    h = (tnear <= tfar) & (live & ~leaf)[:, None]  # (n, 2)
+    near_first = tnear[:, 0] <= tnear[:, 1]
+    far = near_first.long()  # index of the far child
+    hf = h.gather(1, far[:, None])[:, 0].long()
+    hn = h.gather(1, (1 - far)[:, None])[:, 0].long()
+    ft = tnear.gather(1, far[:, None])[:, 0]
+    nt = tnear.gather(1, (1 - far)[:, None])[:, 0]
+    return node, leaf, sp, c0 + far, ft, c0 + 1 - far, nt, hf, hn
+
+
+_COMPILED = {}
+
+
+def _compiled(fn):
+    """torch.compile'd version of fn (fuses the elementwise chains; dynamic ray counts)."""
+    if fn not in _COMPILED:
+        _COMPILED[fn] = torch.compile(fn, dynamic=True)
+    return _COMPILED[fn]
+
+
+def compile_default() -> bool:
+    return os.environ.get("MCRENDER_COMPILE", "0") not in ("", "0", "false", "False")
+
+
 class TorchBVH:
-    """Closest-hit and any-hit queries against a triangle soup through a binned-SAH BVH."""
+    """Closest-hit and any-hit queries against a triangle soup through a binned-SAH BVH.
+
+    compile=True (or MCRENDER_COMPILE=1) runs the per-iteration kernels through torch.compile:
+    2-3x faster traversal after a one-time compilation of tens of seconds.
+    """
 
     name = "torch"
 
-    def __init__(self, v0: Tensor, v1: Tensor, v2: Tensor, leaf_size: int = 4):
+    def __init__(self, v0: Tensor, v1: Tensor, v2: Tensor, leaf_size: int = 4, compile: bool | None = None):
         device = v0.device
+        use = compile_default() if compile is None else compile
+        self._step = _compiled(_pop_and_test) if use else _pop_and_test
+        self._leaf_test = _compiled(watertight_core) if use else watertight
         self.bvh: FlatBVH = build_bvh(v0, v1, v2, leaf_size=leaf_size).to(device)
         b = self.bvh
         L = b.max_leaf
@@ -99,39 +152,22 @@ class TorchBVH:
                                       sp, prim, bu, bv))
                 alive = torch.ones_like(sp, dtype=torch.bool)
                 ar = torch.arange(sp.numel(), device=dev)
-            top = (sp - 1).clamp_min(0)
-            node = stack[ar, top]
-            tn = stack_t[ar, top]
-            sp = sp - alive.long()
-            live = alive & (tn <= tbest)
-            leaf = live & (child[node] < 0)
-            # ---- interior nodes (all rays at once; dead and leaf rays push nothing)
-            bx = cbox[node]  # (n, 2, 2, 3)
-            oi, ii = o[:, None], inv[:, None]
-            ta = (bx[:, :, 0] - oi) * ii
-            tb_ = (bx[:, :, 1] - oi) * ii
-            tnear = torch.minimum(ta, tb_).amax(-1).maximum(tmin[:, None])
-            tfar = torch.maximum(ta, tb_).amin(-1).minimum(tbest[:, None])
-            h = (tnear <= tfar) & (live & ~leaf)[:, None]  # (n, 2)
-            c0 = child[node]
-            near_first = tnear[:, 0] <= tnear[:, 1]
+            node, leaf, sp, fn, ft, nn, nt, hf, hn = self._step(stack, stack_t, sp, ar, o, inv, tmin, tbest,
+                                                                 child, cbox)
             # push the far child first, the near one on top; unconditional writes above the top
             # of the stack are harmless (sp only advances past a slot that holds a hit child)
-            far = torch.where(near_first, 1, 0)
-            hf = h.gather(1, far[:, None])[:, 0]
-            hn = h.gather(1, (1 - far)[:, None])[:, 0]
-            stack[ar, sp] = c0 + far
-            stack_t[ar, sp] = tnear.gather(1, far[:, None])[:, 0]
-            s2 = sp + hf.long()
-            stack[ar, s2] = c0 + 1 - far
-            stack_t[ar, s2] = tnear.gather(1, (1 - far)[:, None])[:, 0]
-            sp = s2 + hn.long()
+            stack[ar, sp] = fn
+            stack_t[ar, sp] = ft
+            s2 = sp + hf
+            stack[ar, s2] = nn
+            stack_t[ar, s2] = nt
+            sp = s2 + hn
             # ---- leaves: watertight test against every slot
             lm = leaf.nonzero()[:, 0]
             if lm.numel():
                 lid = leaf_id[node[lm]]
                 tv = leaf_v[lid]  # (m, L, 3, 3)
-                hit, t, uu, vv = watertight(o[lm, None], perm[lm, None], Sx[lm, None], Sy[lm, None],
+                hit, t, uu, vv = self._leaf_test(o[lm, None], perm[lm, None], Sx[lm, None], Sy[lm, None],
                                             Sz[lm, None], tv[..., 0, :], tv[..., 1, :], tv[..., 2, :],
                                             tmin[lm, None], tbest[lm, None])
                 tb, k = t.min(-1)

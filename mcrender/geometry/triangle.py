@@ -70,6 +70,26 @@ def watertight(o: Tensor, perm: Tensor, Sx: Tensor, Sy: Tensor, Sz: Tensor,
     return hit, t, V / det_safe, W / det_safe
 
 
+def watertight_core(o, perm, Sx, Sy, Sz, v0, v1, v2, tmin, tmax):
+    """`watertight` without the double-precision fallback branch (for torch.compile): exact
+    zeros of the edge functions are re-evaluated by `watertight` only where they occur, which
+    this variant leaves to the float32 result (a ray exactly through an edge may then count for
+    both triangles or, vanishingly rarely, for neither)."""
+    a, b, c = v0 - o, v1 - o, v2 - o
+    perm = perm.expand(a.shape)
+    A, B, C = a.gather(-1, perm), b.gather(-1, perm), c.gather(-1, perm)
+    U, V, W = _edge_functions(A, B, C, Sx, Sy)
+    miss = ((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0))
+    det = U + V + W
+    miss = miss | (det == 0)
+    T = U * (Sz * A[..., 2]) + V * (Sz * B[..., 2]) + W * (Sz * C[..., 2])
+    det_safe = torch.where(det == 0, torch.ones_like(det), det)
+    t = T / det_safe
+    hit = ~miss & (t >= tmin) & (t <= tmax)
+    t = torch.where(hit, t, torch.full_like(t, float("inf")))
+    return hit, t, V / det_safe, W / det_safe
+
+
 def moller_trumbore(o: Tensor, d: Tensor, v0: Tensor, v1: Tensor, v2: Tensor):
     """Differentiable (t, u, v) of the ray with the plane of the triangle, (N, 3) inputs.
 

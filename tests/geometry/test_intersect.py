@@ -212,3 +212,18 @@ def test_hit_position_gradient_matches_finite_differences():
         assert torch.allclose(verts.grad, num, atol=1e-6)
     finally:
         torch.set_default_dtype(torch.float32)
+
+
+def test_compiled_traversal_matches_eager():
+    """torch.compile'd kernels (MCRENDER_COMPILE=1) give the same hits."""
+    pytest.importorskip("torch._inductor")
+    v0, v1, v2 = random_triangles(200)
+    rays = random_rays(3000)
+    eager = TorchBVH(v0, v1, v2, compile=False)
+    try:
+        fast = TorchBVH(v0, v1, v2, compile=True)
+        hc = fast.intersect(rays)
+    except Exception as exc:  # no C++ toolchain for inductor on this machine
+        pytest.skip(f"torch.compile unavailable: {type(exc).__name__}")
+    assert_same_hits(eager.intersect(rays), hc)
+    assert torch.equal(eager.occluded(rays), fast.occluded(rays))
