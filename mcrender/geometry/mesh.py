@@ -84,7 +84,9 @@ def load_mesh(path, dtype=torch.float32, device="cpu", face_normals: bool = Fals
     if not path.is_file():
         raise MeshError(f"{path}: mesh file not found")
     try:
-        tm = trimesh.load(str(path), force="mesh", process=False)
+        tm = trimesh.load(str(path), process=False)
+        if isinstance(tm, trimesh.Scene):  # GLB and friends: bake node transforms, concatenate
+            tm = tm.to_geometry() if hasattr(tm, "to_geometry") else tm.dump(concatenate=True)
     except Exception as exc:  # trimesh raises many types
         raise MeshError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})") from exc
     if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
@@ -92,7 +94,9 @@ def load_mesh(path, dtype=torch.float32, device="cpu", face_normals: bool = Fals
     v = torch.as_tensor(np.asarray(tm.vertices, dtype=np.float64), dtype=dtype, device=device)
     f = torch.as_tensor(np.asarray(tm.faces, dtype=np.int64), device=device)
     normals = uvs = None
-    if not face_normals and "vertex_normals" in tm._cache.cache:
+    # normals given by the file live in trimesh's cache; computed ones would not be the file's
+    cache = getattr(getattr(tm, "_cache", None), "cache", {})
+    if not face_normals and "vertex_normals" in cache:
         normals = torch.as_tensor(np.asarray(tm.vertex_normals), dtype=dtype, device=device)
     vis = getattr(tm, "visual", None)
     uv = getattr(vis, "uv", None)

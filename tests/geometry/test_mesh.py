@@ -51,3 +51,22 @@ def test_soup_shape_ids_and_transform():
     soup = TriangleSoup.from_meshes([a, b, b])
     assert soup.shape_id.tolist() == [0, 1, 2]
     assert torch.allclose(soup.v0[1], torch.tensor([2.0, 2.0, 3.0]))
+
+
+def test_obj_vertex_normals_are_kept_and_face_normals_drop_them(tmp_path):
+    p = tmp_path / "n.obj"
+    p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nvn 0 0 1\nvn 0 0.6 0.8\nf 1//1 2//2 3//3\n")
+    m = load_mesh(p)
+    assert m.normals is not None and torch.allclose(m.normals[2], torch.tensor([0.0, 0.6, 0.8]))
+    assert load_mesh(p, face_normals=True).normals is None
+
+
+def test_glb_scene_transforms_are_applied(tmp_path):
+    import numpy as np
+    box = trimesh.creation.box()
+    scene = trimesh.Scene()
+    scene.add_geometry(box, transform=trimesh.transformations.translation_matrix([5.0, 0, 0]))
+    p = tmp_path / "s.glb"
+    scene.export(p)
+    m = load_mesh(p)
+    assert abs(float(m.vertices[:, 0].mean()) - 5.0) < 1e-5
