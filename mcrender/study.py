@@ -215,7 +215,8 @@ def _plots(rows, images, ref, out, metric_names):
     ax[0, 0].imshow(tonemap(ref).numpy())
     ax[0, 0].set_title("reference", fontsize=8)
     err_max = max(float((images[top[l]] - ref).abs().mean(-1).quantile(0.99)) for l in labels) or 1.0
-    ax[1, 0].imshow(ref.mean(-1).numpy(), cmap="gray")
+    ax[1, 0].text(0.5, 0.5, f"|error|\n0 .. {err_max:.3g}", ha="center", va="center", fontsize=8)
+    ax[1, 0].set_frame_on(False)
     for j, lab in enumerate(labels, 1):
         img = images[top[lab]]
         ax[0, j].imshow(tonemap(img).numpy())

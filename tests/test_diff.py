@@ -151,7 +151,7 @@ def test_no_graph_without_parameters_and_chunked_equals_full_backward():
     res = render_grad(scene, loss_fn, {**PATH, "estimator": "mis"}, spp=4, seed=1, chunk_size=40)
     assert torch.allclose(res.grads["wall.reflectance"], gR, rtol=1e-4, atol=1e-7)
     assert torch.allclose(res.grads["light.radiance"], gL, rtol=1e-4, atol=1e-7)
-    assert abs(res.loss - float(loss_fn(full.image))) < 1e-6
+    assert abs(res.loss - float(loss_fn(full.image.detach()))) < 1e-6
 
 
 def test_parameters_by_name():

@@ -97,11 +97,11 @@ def load_mesh(path, dtype=torch.float32, device="cpu", face_normals: bool = Fals
     # normals given by the file live in trimesh's cache; computed ones would not be the file's
     cache = getattr(getattr(tm, "_cache", None), "cache", {})
     if not face_normals and "vertex_normals" in cache:
-        normals = torch.as_tensor(np.asarray(tm.vertex_normals), dtype=dtype, device=device)
+        normals = torch.as_tensor(np.array(tm.vertex_normals), dtype=dtype, device=device)
     vis = getattr(tm, "visual", None)
     uv = getattr(vis, "uv", None)
     if uv is not None and len(uv) == len(tm.vertices):
-        uvs = torch.as_tensor(np.asarray(uv), dtype=dtype, device=device)
+        uvs = torch.as_tensor(np.array(uv), dtype=dtype, device=device)
     try:
         return Mesh(v, f, normals, uvs, name=str(path))
     except MeshError as exc:
