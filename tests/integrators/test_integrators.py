@@ -173,3 +173,23 @@ def test_distribution_chunks_scale_with_branching():
     from mcrender.render import effective_chunk
     integ = make_integrator({"type": "distribution", "branching": 4, "max_depth": 5})
     assert effective_chunk(integ, 1 << 16) == (1 << 16) // 64
+
+
+@pytest.mark.parametrize("est", ["mis", "bsdf", "light"])
+def test_lossless_delta_objects_vanish_in_the_furnace(est):
+    """A glass sphere (smooth dielectric, radiance scaled by η² inside) and a perfect mirror do
+    not absorb: inside a uniform furnace they are invisible, L = Le / (1 - a) everywhere."""
+    from mcrender.bsdf import SmoothConductor, SmoothDielectric
+    from mcrender.scene.shapes import cube, sphere
+    box = cube("box").flipped()
+    glass = sphere(3, center=(0.3, -0.2, -0.4), radius=0.35)
+    mirror = cube("m").transformed((translate([-0.4, 0.3, -0.5]) @ scale(0.2)).float())
+    cam = PerspectiveCamera(look_at([0.0, 0.0, 0.8], [0.0, 0.0, -1.0], [0, 1, 0]), 70.0, "x", 6, 6)
+    scene = Scene([Shape("box", box, "wall", torch.full((3,), LE)), Shape("glass", glass, "glass"),
+                   Shape("mirror", mirror, "mirror")],
+                  {"wall": Lambertian(A), "glass": SmoothDielectric(1.5, 1.0), "mirror": SmoothConductor()}, cam)
+    res = render(scene, {"type": "path", "estimator": est, "max_depth": -1, "rr": "throughput", "rr_depth": 3},
+                 spp=256, seed=7, moments=True)
+    mean, se = overall(res)
+    assert abs(mean - LE / (1 - A)) < 4.5 * se + 1e-3, (mean, se)
+    assert res.invalid == 0
