@@ -184,3 +184,15 @@ def test_gradcheck_bsdf_evals_and_warp_pdfs():
     wq = w.clone().requires_grad_(True)
     assert torch.autograd.gradcheck(W.pdf_cosine_hemisphere, (wq,))
     assert torch.autograd.gradcheck(lambda v: W.pdf_uniform_cone(v, 0.2), (wq,))
+
+
+def test_camera_pose_gradient_matches_fd():
+    """Translating the camera moves every primary hit point along the floor (no edges in view)."""
+    scene = floor_scene()
+    scene.camera.to_world = scene.camera.to_world.clone()
+    integ = {**DIRECT, "estimator": "light_area"}
+    for idx in (3, 7):  # x and y translation
+        g = autograd(scene, "camera.to_world", integ, 8, 4).view(-1)[idx].item()
+        fd = finite_difference(scene, "camera.to_world", idx, 1e-3, integ, 8, 4)
+        assert abs(g - fd) <= 2e-2 * abs(fd) + 2e-5, (idx, g, fd)
+        assert abs(fd) > 1e-3
