@@ -11,8 +11,6 @@ spread of Mitsuba's seeds, and the relative difference of the image means.
 from __future__ import annotations
 
 import argparse
-import math
-import os
 import time
 from pathlib import Path
 
@@ -55,7 +53,7 @@ def main():
     W, H = scene.camera.width, scene.camera.height
     render(scene, spp=1)  # warm-up
     t = time.perf_counter()
-    ours = render(scene, spp=a.spp, seed=0)
+    render(scene, spp=a.spp, seed=0)
     t_ours = time.perf_counter() - t
     n = W * H * a.spp
     print(f"scene {a.scene}: {W}x{H}, {a.spp} spp, integrator {scene.integrator}")

@@ -15,7 +15,6 @@ contributions w_i f g of each technique.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 

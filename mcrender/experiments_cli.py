@@ -5,7 +5,6 @@ from pathlib import Path
 
 
 def cmd_reference(args):
-    from .integrators import make_integrator
     from .reference import render_reference
     from .cli import _integrator_spec, _scene
 

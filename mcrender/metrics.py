@@ -15,8 +15,6 @@ efficiency = 1 / (MSE · seconds).
 """
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor
 

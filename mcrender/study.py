@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
-import time
 from pathlib import Path
 from typing import List, Optional
 

@@ -1,14 +1,11 @@
 """Small scenes built in Python for integrator and estimator tests."""
-import math
-
 import torch
 
 from mcrender.bsdf import Lambertian
 from mcrender.camera import PerspectiveCamera, look_at
-from mcrender.geometry.mesh import Mesh
 from mcrender.scene import Scene, Shape
-from mcrender.scene.shapes import cube, disk, rectangle
-from mcrender.scene.transform import matrix, scale, translate
+from mcrender.scene.shapes import cube, rectangle
+from mcrender.scene.transform import matrix
 from mcrender.types import Interaction
 
 

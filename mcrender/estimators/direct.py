@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from ..geometry.interaction import spawn_ray, spawn_ray_to
+from ..lights import LightSample
 from ..types import Interaction, Rays
 from .config import EstimatorConfig, estimator_config
 from .heuristics import mis_weights
@@ -71,7 +72,6 @@ def light_contribution(scene, si: Interaction, wo: Tensor, mat: Tensor, sampler,
 
 
 def _index_ls(ls, idx):
-    from ..lights import LightSample
     return LightSample(*(getattr(ls, k)[idx] for k in ("wi", "weight", "pdf", "dist", "is_delta", "p", "n")))
 
 

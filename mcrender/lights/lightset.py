@@ -13,7 +13,7 @@ sampling falls back to area sampling for triangles that subtend less than `MIN_S
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import List, Optional
 
 import torch
@@ -266,13 +266,10 @@ class LightSet:
         else:
             pdf = pdf_area
         ok = front & (A > 0) & torch.isfinite(pdf) & (pdf > 0)
+        # Le / p: for area samples p is a Jacobian of the barycentric parametrization, so the
+        # geometry (dist², cos θy, A) stays differentiable; solid-angle pdfs are built detached
+        weight = torch.where(ok[:, None], radiance / pdf.clamp_min(1e-30)[:, None], 0.0)
         pdf_d = pdf.detach()
-        # Le / p: the geometry (dist², cos θy, A) stays differentiable for area sampling
-        if bool(use_sa.any()):
-            inv_p = torch.where(use_sa, 1.0 / pdf_d.clamp_min(1e-30), 1.0 / pdf.clamp_min(1e-30))
-        else:
-            inv_p = 1.0 / pdf.clamp_min(1e-30)
-        weight = torch.where(ok[:, None], radiance * inv_p[:, None], 0.0)
         pdf = torch.where(ok, pdf_d, torch.zeros_like(pdf_d))
         # wi is detached for solid-angle samples (built from detached inputs) and a
         # differentiable geometry term for area samples

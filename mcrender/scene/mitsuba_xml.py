@@ -249,7 +249,6 @@ class MitsubaLoader:
         shapes, bsdfs, points = [], {}, []
         env = None
         camera, spp, integrator = None, 4, {"type": "path", "max_depth": -1, "rr_depth": 5}
-        default_bsdf = None
         for c in root.children:
             if c.tag == "default":
                 n = self.attr(c, "name", required=True)

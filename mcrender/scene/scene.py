@@ -8,8 +8,7 @@ from their detached values and rebuilt when they change.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Dict, List, Optional
 
 import torch

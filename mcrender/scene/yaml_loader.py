@@ -19,7 +19,7 @@ Every error names the file, the key path and what was expected, before any rende
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Optional
+from typing import Optional
 
 import torch
 

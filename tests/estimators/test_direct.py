@@ -33,7 +33,6 @@ def light_over_plane(kind="rect", h=1.0, Le=2.0, bsdf=None):
 def test_analytic_irradiance(est, kind):
     scene, light = light_over_plane(kind)
     x = [0.1, 0.3, 0.0]
-    verts = light.vertices[light.faces[0]] if False else None
     if kind == "rect":
         poly = (torch.tensor([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * torch.tensor([0.8, 0.5]) + torch.tensor([0.2, -0.1]))
     else:

@@ -62,7 +62,6 @@ def test_obj_vertex_normals_are_kept_and_face_normals_drop_them(tmp_path):
 
 
 def test_glb_scene_transforms_are_applied(tmp_path):
-    import numpy as np
     box = trimesh.creation.box()
     scene = trimesh.Scene()
     scene.add_geometry(box, transform=trimesh.transformations.translation_matrix([5.0, 0, 0]))

@@ -12,7 +12,7 @@ from mcrender.lights import PointLight
 from mcrender.render import render
 from mcrender.scene import Scene, Shape
 from mcrender.scene.shapes import rectangle
-from mcrender.scene.transform import rotate, scale, translate
+from mcrender.scene.transform import scale, translate
 from tests.helpers import cornell, furnace
 
 A, LE = 0.6, 1.0

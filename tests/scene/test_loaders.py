@@ -1,11 +1,10 @@
 """YAML and Mitsuba XML loaders: shipped scenes, equivalence, and a corpus of broken files."""
-import math
 from pathlib import Path
 
 import pytest
 import torch
 
-from mcrender.errors import ConfigError, McRenderError
+from mcrender.errors import ConfigError
 from mcrender.render import render
 from mcrender.scene import load_mitsuba, load_scene
 
