@@ -17,7 +17,6 @@ import torch
 from torch import Tensor
 
 from ..geometry.interaction import spawn_ray, spawn_ray_to
-from ..lights import LightSample
 from ..types import Interaction, Rays
 from .config import EstimatorConfig, estimator_config
 from .heuristics import mis_weights
@@ -58,10 +57,10 @@ def light_contribution(scene, si: Interaction, wo: Tensor, mat: Tensor, sampler,
     ls = scene.lights.sample_li(si, sampler.next_1d(n), sampler.next_2d(n), mode=cfg.light)
     f = scene.bsdf_table.eval(mat, si, wo, ls.wi)
     active = (ls.pdf > 0) & (f.detach().amax(-1) > 0)
-    vis = torch.zeros(n, dtype=torch.bool, device=wo.device)
-    idx = active.nonzero()[:, 0]
-    if idx.numel():
-        vis = vis.index_put((idx,), ~scene.occluded(shadow_rays(si.index(idx), _index_ls(ls, idx))))
+    # one batch of shadow rays for all points; inactive ones get an empty interval (no work)
+    rays = shadow_rays(si, ls)
+    rays = Rays(rays.o, rays.d, rays.tmin, torch.where(active, rays.tmax, torch.full_like(rays.tmax, -1.0)))
+    vis = active & ~scene.occluded(rays)
     w = torch.ones(n, dtype=wo.dtype, device=wo.device)
     if cfg.uses_mis and q_scale_dir > 0:
         p_dir = direction_pdf(scene, si, wo, ls.wi.detach(), mat, cfg.direction)
@@ -69,10 +68,6 @@ def light_contribution(scene, si: Interaction, wo: Tensor, mat: Tensor, sampler,
         w = mis_weights(torch.stack([q_light, q_scale_dir * p_dir], -1), cfg.heuristic, cfg.beta,
                         cfg.cutoff_alpha)[:, 0]
     return torch.where(vis[:, None], f * ls.weight * w.detach()[:, None], 0.0)
-
-
-def _index_ls(ls, idx):
-    return LightSample(*(getattr(ls, k)[idx] for k in ("wi", "weight", "pdf", "dist", "is_delta", "p", "n")))
 
 
 def emission_along(scene, si: Interaction, wo: Tensor, mat: Tensor, bs, cfg: EstimatorConfig,

@@ -33,8 +33,20 @@ def balance(q: Tensor) -> Tensor:
     return power(q, 1.0)
 
 
+def _power2(q: Tensor, beta: float) -> Tensor:
+    """Two techniques (the common case): w_0 = 1 / (1 + (q_1 / q_0)^β), without (N, K, K) ratios."""
+    qf = torch.where(torch.isinf(q), torch.zeros_like(q), q)
+    q0, q1 = qf[:, 0], qf[:, 1]
+    r = q1 / torch.where(q0 > 0, q0, torch.ones_like(q0))
+    w0 = torch.where(q0 > 0, 1.0 / (1.0 + r ** beta), torch.zeros_like(q0))
+    w1 = torch.where(q1 > 0, torch.where(q0 > 0, 1.0 - w0, torch.ones_like(q0)), torch.zeros_like(q0))
+    return _finish(q, torch.stack([w0, w1], -1))
+
+
 def power(q: Tensor, beta: float = 2.0) -> Tensor:
     """Power heuristic: w_i = (n_i p_i)^β / Σ_k (n_k p_k)^β, as 1 / Σ_k (q_k / q_i)^β."""
+    if q.shape[-1] == 2 and q.ndim == 2:
+        return _power2(q, beta)
     qf = torch.where(torch.isinf(q), torch.zeros_like(q), q)
     qi = qf.unsqueeze(-1)  # (N, K, 1)
     ratio = qf.unsqueeze(-2) / torch.where(qi > 0, qi, torch.ones_like(qi))  # (N, K, K): q_k / q_i
