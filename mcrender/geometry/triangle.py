@@ -41,6 +41,26 @@ def _edge_functions(A, B, C, Sx, Sy):
     return U, V, W
 
 
+def _sheared(o, perm, v0, v1, v2):
+    """Triangle vertices relative to the ray origin, axes permuted to (kx, ky, kz)."""
+    a, b, c = v0 - o, v1 - o, v2 - o
+    perm = perm.expand(a.shape)  # gather does not broadcast
+    return a.gather(-1, perm), b.gather(-1, perm), c.gather(-1, perm)
+
+
+def _decide(A, B, C, U, V, W, Sz, tmin, tmax):
+    """Hit decision from the edge functions, then t and barycentrics."""
+    miss = ((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0))
+    det = U + V + W
+    miss = miss | (det == 0)
+    T = U * (Sz * A[..., 2]) + V * (Sz * B[..., 2]) + W * (Sz * C[..., 2])
+    det_safe = torch.where(det == 0, torch.ones_like(det), det)
+    t = T / det_safe
+    hit = ~miss & (t >= tmin) & (t <= tmax)
+    t = torch.where(hit, t, torch.full_like(t, float("inf")))
+    return hit, t, V / det_safe, W / det_safe
+
+
 def watertight(o: Tensor, perm: Tensor, Sx: Tensor, Sy: Tensor, Sz: Tensor,
                v0: Tensor, v1: Tensor, v2: Tensor, tmin: Tensor, tmax: Tensor):
     """Watertight ray-triangle test, broadcast over leading dims.
@@ -48,9 +68,7 @@ def watertight(o: Tensor, perm: Tensor, Sx: Tensor, Sy: Tensor, Sz: Tensor,
     o, perm: (..., 3); Sx, Sy, Sz, tmin, tmax: (...); v0, v1, v2: (..., 3).
     Returns (hit (...) bool, t, u, v) with t = inf where there is no hit.
     """
-    a, b, c = v0 - o, v1 - o, v2 - o
-    perm = perm.expand(a.shape)  # gather does not broadcast
-    A, B, C = a.gather(-1, perm), b.gather(-1, perm), c.gather(-1, perm)
+    A, B, C = _sheared(o, perm, v0, v1, v2)
     U, V, W = _edge_functions(A, B, C, Sx, Sy)
     on_edge = (U == 0) | (V == 0) | (W == 0)
     if bool(on_edge.any()):  # exact fallback in double precision, as in the paper
@@ -59,35 +77,15 @@ def watertight(o: Tensor, perm: Tensor, Sx: Tensor, Sy: Tensor, Sz: Tensor,
         U = torch.where(on_edge, U64.to(U.dtype), U)
         V = torch.where(on_edge, V64.to(V.dtype), V)
         W = torch.where(on_edge, W64.to(W.dtype), W)
-    miss = ((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0))
-    det = U + V + W
-    miss = miss | (det == 0)
-    T = U * (Sz * A[..., 2]) + V * (Sz * B[..., 2]) + W * (Sz * C[..., 2])
-    det_safe = torch.where(det == 0, torch.ones_like(det), det)
-    t = T / det_safe
-    hit = ~miss & (t >= tmin) & (t <= tmax)
-    t = torch.where(hit, t, torch.full_like(t, float("inf")))
-    return hit, t, V / det_safe, W / det_safe
+    return _decide(A, B, C, U, V, W, Sz, tmin, tmax)
 
 
 def watertight_core(o, perm, Sx, Sy, Sz, v0, v1, v2, tmin, tmax):
     """`watertight` without the double-precision fallback branch (for torch.compile): exact
-    zeros of the edge functions are re-evaluated by `watertight` only where they occur, which
-    this variant leaves to the float32 result (a ray exactly through an edge may then count for
-    both triangles or, vanishingly rarely, for neither)."""
-    a, b, c = v0 - o, v1 - o, v2 - o
-    perm = perm.expand(a.shape)
-    A, B, C = a.gather(-1, perm), b.gather(-1, perm), c.gather(-1, perm)
-    U, V, W = _edge_functions(A, B, C, Sx, Sy)
-    miss = ((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0))
-    det = U + V + W
-    miss = miss | (det == 0)
-    T = U * (Sz * A[..., 2]) + V * (Sz * B[..., 2]) + W * (Sz * C[..., 2])
-    det_safe = torch.where(det == 0, torch.ones_like(det), det)
-    t = T / det_safe
-    hit = ~miss & (t >= tmin) & (t <= tmax)
-    t = torch.where(hit, t, torch.full_like(t, float("inf")))
-    return hit, t, V / det_safe, W / det_safe
+    zeros of the float32 edge functions are kept as they are, so a ray exactly through an edge
+    may count for both triangles or, vanishingly rarely, for neither."""
+    A, B, C = _sheared(o, perm, v0, v1, v2)
+    return _decide(A, B, C, *_edge_functions(A, B, C, Sx, Sy), Sz, tmin, tmax)
 
 
 def moller_trumbore(o: Tensor, d: Tensor, v0: Tensor, v1: Tensor, v2: Tensor):
