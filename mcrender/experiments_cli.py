@@ -38,8 +38,11 @@ def cmd_evaluate(args):
     tm = None if args.tonemap == "none" else args.tonemap
     ref = read_image(args.reference)
     test = Path(args.test)
-    files = sorted(test.glob("*.exr")) + sorted(test.glob("*.png")) if test.is_dir() else [test]
-    files = [f for f in files if f.resolve() != Path(args.reference).resolve()]
+    if test.is_dir():  # batch mode: every image in the folder except the reference itself
+        files = sorted(test.glob("*.exr")) + sorted(test.glob("*.png"))
+        files = [f for f in files if f.resolve() != Path(args.reference).resolve()]
+    else:
+        files = [test]
     if not files:
         raise ValueError(f"no EXR/PNG images in {test}")
     rows = []

@@ -135,3 +135,17 @@ def test_evaluate_cli(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "mcrender", "evaluate", str(tmp_path / "runs" / "a.exr"),
                           str(tmp_path / "none.exr")], capture_output=True, text=True)
     assert bad.returncode != 0 and "not found" in bad.stderr
+
+
+def test_reference_cli_renders_then_reuses_its_cache(tmp_path):
+    args = [sys.executable, "-m", "mcrender", "reference", str(PLANE), "--spp", "8", "--resolution", "8", "8",
+            "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path / "ref.exr")]
+    r = subprocess.run(args, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "reference written" in r.stdout and (tmp_path / "ref.exr").is_file()
+    r = subprocess.run(args, capture_output=True, text=True)
+    assert r.returncode == 0 and "reference cached" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "mcrender", "evaluate", str(tmp_path / "ref.exr"), str(tmp_path / "ref.exr"),
+                        "--metrics", "mse,relmse"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and " 0 " in r.stdout.replace("\n", " ")
