@@ -193,3 +193,18 @@ def test_lossless_delta_objects_vanish_in_the_furnace(est):
     mean, se = overall(res)
     assert abs(mean - LE / (1 - A)) < 4.5 * se + 1e-3, (mean, se)
     assert res.invalid == 0
+
+
+@pytest.mark.parametrize("est", ["uniform", "bsdf", "light", "mis_power", "mis_onesample"])
+def test_constant_environment_over_a_plane(est):
+    """An unoccluded diffuse plane under a constant environment L reflects R·L."""
+    from mcrender.lights import ConstantEnvironment
+    plane = rectangle().transformed(scale([50.0, 50.0, 1.0]).float())
+    cam = PerspectiveCamera(look_at([0, 0, 1.0], [0, 0, 0], [0, 1, 0]), 30.0, "x", 4, 4)
+    scene = Scene([Shape("p", plane, "d")], {"d": Lambertian(0.6)}, cam,
+                  environment=ConstantEnvironment(torch.tensor([0.5, 1.0, 2.0])))
+    res = render(scene, {"type": "direct", "estimator": est}, spp=256, seed=3, moments=True)
+    expected = 0.6 * torch.tensor([0.5, 1.0, 2.0])  # every pixel sees the plane
+    m = res.image.mean((0, 1))
+    se = (res.variance_of_mean().mean((0, 1)) / 16).sqrt()
+    assert ((m - expected).abs() < 4.5 * se + 1e-4).all(), (m, expected, se)
