@@ -40,7 +40,7 @@ class PathIntegrator(Integrator):
         beta = torch.ones(n, 3, device=dev, dtype=dt)
         eta = torch.ones(n, device=dev, dtype=dt)
         idx = torch.arange(n, device=dev)  # which pixel sample each live path belongs to
-        prev_si, prev_pdf = None, None
+        prev_p, prev_pdf = None, None  # previous vertex position and direction pdf (for MIS)
         prev_delta = torch.ones(n, dtype=torch.bool, device=dev)
         depth = 0
         traced = []
@@ -52,7 +52,7 @@ class PathIntegrator(Integrator):
             Le = torch.where(si.valid[:, None], scene.lights.emitted(si, -d), scene.lights.environment(d))
             if depth > 0 and nee:
                 if mis:
-                    p_light = scene.lights.pdf_li(prev_si, d, si, mode=cfg.light)
+                    p_light = scene.lights.pdf_li(prev_p, d, si, mode=cfg.light)
                     q_dir = torch.where(prev_delta, torch.full_like(prev_pdf, float("inf")), prev_pdf)
                     w = mis_weights(torch.stack([q_dir, p_light], -1), cfg.heuristic, cfg.beta, cfg.cutoff_alpha)[:, 0]
                 else:  # light sampling alone: emission counts only behind delta lobes
@@ -91,10 +91,10 @@ class PathIntegrator(Integrator):
             survive = survive & (bs.pdf > 0) & (beta.detach().amax(-1) > 0)
             s = survive.nonzero()[:, 0]
             rays = spawn_ray(si, bs.wi)
-            prev_si, prev_pdf, prev_delta = si, bs.pdf, bs.is_delta
+            prev_p, prev_pdf, prev_delta = si.p, bs.pdf, bs.is_delta
             if s.numel() < survive.numel():
                 rays, beta, eta, idx = rays.index(s), beta[s], eta[s], idx[s]
-                prev_si, prev_pdf, prev_delta = si.index(s), prev_pdf[s], prev_delta[s]
+                prev_p, prev_pdf, prev_delta = prev_p[s], prev_pdf[s], prev_delta[s]
             depth += 1
         self.stats = {"rays_per_depth": traced}
         return L

@@ -208,6 +208,9 @@ class LightSet:
             return LightSample(wi, weight, pdf, dist, delta, py, ny)
         e = self.dist.sample(u_sel)
         pmf = self.dist.pmf(e).to(dt)
+        if not self.points and self.env is None:  # only area lights: no per-kind split
+            r = self._sample_triangles(si.p, self.ref[e], pmf, u, mode)
+            return LightSample(r["wi"], r["weight"], r["pdf"], r["dist"], delta, r["p"], r["n"])
         kind = self.kind[e]
         out = dict(wi=wi, weight=weight, pdf=pdf, dist=dist, delta=delta, p=py, n=ny)
 
@@ -286,10 +289,10 @@ class LightSet:
                     delta=torch.ones_like(pmf, dtype=torch.bool), p=pos)
 
     # -- densities of directions found by other techniques ---------------------------------------
-    def pdf_li(self, si: Interaction, wi: Tensor, hit: Interaction, mode: Optional[str] = None) -> Tensor:
-        """Solid-angle density with which sample_li(si) would produce the ray (si, wi) that hit
-        `hit` (a surface interaction; invalid entries = escaped rays, which may hit the
-        environment). Detached, (N,)."""
+    def pdf_li(self, si, wi: Tensor, hit: Interaction, mode: Optional[str] = None) -> Tensor:
+        """Solid-angle density with which sample_li from the points si (an Interaction, or just
+        their positions (N, 3)) would produce the rays along wi that found `hit` (invalid
+        entries = escaped rays, which may hit the environment). Detached, (N,)."""
         mode = mode or self.mode
         with torch.no_grad():
             n = wi.shape[0]
@@ -307,7 +310,7 @@ class LightSet:
                 return out
             t = prim[idx]
             pmf = self.dist.pmf(elem[idx]).to(wi.dtype)
-            x = si.p[idx].detach()
+            x = (si if torch.is_tensor(si) else si.p)[idx].detach()
             v0, v1, v2 = (v.detach() for v in self._tri(t))
             cr = torch.cross(v1 - v0, v2 - v0, dim=-1)
             A = 0.5 * cr.norm(dim=-1)
