@@ -119,7 +119,14 @@ def chi2_sphere_test(sample: Callable[[int], tuple], pdf: Callable[[Tensor], Ten
     zero = nodes == 0
     lo, hi = nodes.min(-1), nodes.max(-1)
     # a zero/non-zero mix, or a jump (e.g. between two triangles of different solid angle)
-    mixed = np.argwhere((zero.any(-1) & ~zero.all(-1)) | (hi > 1.25 * lo) & (lo > 0))
+    flag = (zero.any(-1) & ~zero.all(-1)) | (hi > 1.25 * lo) & (lo > 0)
+    # a thin feature can slip between the nodes of a cell next to a flagged one: dilate by one
+    # cell in θ and (cyclically) in φ
+    grown = flag.copy()
+    grown[1:] |= flag[:-1]
+    grown[:-1] |= flag[1:]
+    grown |= np.roll(grown, 1, axis=1) | np.roll(grown, -1, axis=1)
+    mixed = np.argwhere(grown)
     if refine and len(mixed):
         g = (np.arange(refine) + 0.5) / refine
         for part in np.array_split(mixed, max(1, len(mixed) * refine * refine // (1 << 20) + 1)):

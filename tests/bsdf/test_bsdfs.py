@@ -52,7 +52,7 @@ def test_sample_matches_pdf_chi2(kind, kw, param, deg):
         return s.wi, s.pdf > 0
 
     r = chi2_sphere_test(sample, lambda w: b.pdf_local(wo.expand(w.shape[0], 3), w),
-                         n=400_000, n_tests=N_TESTS, **grid_for(kind, param, wo))
+                         n=1_000_000, n_tests=N_TESTS, **grid_for(kind, param, wo))
     assert r.passed, str(r)
     if not grid_for(kind, param, wo):  # pdf integrates to the fraction of successful samples
         assert abs(r.integral - r.valid_fraction) < 5e-3, str(r)
@@ -67,7 +67,7 @@ def test_twosided_below_surface_chi2(deg):
         s = b.sample_local(wo.expand(n, 3), torch.rand(n), torch.rand(n, 2))
         return s.wi, s.pdf > 0
 
-    r = chi2_sphere_test(sample, lambda w: b.pdf_local(wo.expand(w.shape[0], 3), w), n=400_000,
+    r = chi2_sphere_test(sample, lambda w: b.pdf_local(wo.expand(w.shape[0], 3), w), n=1_000_000,
                          n_tests=N_TESTS)
     assert r.passed, str(r)
     s = b.sample_local(wo.expand(1000, 3), torch.rand(1000), torch.rand(1000, 2))

@@ -62,7 +62,7 @@ def test_light_sampling_chi2(mode, where):
         x = x0.expand(w.shape[0], 3)
         return ls.pdf_li(point_interaction(x), w, hit_of(soup, x, w))
 
-    r = chi2_sphere_test(sample, pdf, n=300_000, axis=axis, theta_max=spread, n_tests=N_TESTS,
+    r = chi2_sphere_test(sample, pdf, n=1_000_000, axis=axis, theta_max=spread, n_tests=N_TESTS,
                          res_theta=64, res_phi=128, quad=12, refine=80)
     assert r.passed, str(r)
     assert abs(r.integral - 1) < 0.01, str(r)

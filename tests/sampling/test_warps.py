@@ -11,7 +11,7 @@ from mcrender.sampling.ggx import (ggx_pdf_normal, ggx_pdf_visible, ggx_sample_n
 from mcrender.testing import chi2_sphere_test
 
 N_TESTS = 20
-N = 500_000
+N = 1_000_000
 
 
 def check(sample, pdf, **kw):
