@@ -25,3 +25,20 @@ class ConfigError(McRenderError):
 
 class ParameterError(McRenderError, ValueError):
     """An invalid material / light parameter (negative roughness, reflectance > 1, ...)."""
+
+
+def read_yaml(path, what: str = "file"):
+    """Parse a YAML file; a missing file or a syntax error is a ConfigError naming file and line."""
+    from pathlib import Path
+
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{what} not found", path)
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        raise ConfigError(f"malformed YAML: {getattr(exc, 'problem', exc)}", path,
+                          line=None if line is None else line + 1) from None

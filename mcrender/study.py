@@ -29,7 +29,7 @@ from typing import List, Optional
 import torch
 
 from . import metrics as M
-from .errors import ConfigError
+from .errors import ConfigError, read_yaml
 from .integrators import make_integrator
 from .reference import render_reference
 from .render import render
@@ -40,14 +40,8 @@ STUDY_KEYS = {"name", "scene", "resolution", "reference", "seeds", "spp", "time_
 
 
 def load_config(path) -> dict:
-    import yaml
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError("study config not found", path)
-    try:
-        cfg = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"malformed YAML: {exc}", path) from None
+    cfg = read_yaml(path, "study config")
     if not isinstance(cfg, dict):
         raise ConfigError("a study config is a mapping", path)
     unknown = set(cfg) - STUDY_KEYS

@@ -24,7 +24,7 @@ from typing import Optional
 import torch
 
 from ..camera import PerspectiveCamera
-from ..errors import ConfigError, McRenderError
+from ..errors import ConfigError, McRenderError, read_yaml
 from ..lights import ConstantEnvironment, PointLight
 from . import transform as T
 from .build import BSDF_PARAMS, check_rgb, make_bsdf, make_shape_mesh
@@ -134,18 +134,9 @@ def _material(ctx: _Ctx, spec, key):
     return make_bsdf(kind, params, ctx.file, key)
 
 
-def load_yaml_scene(path, device="cpu", overrides: Optional[dict] = None) -> Scene:
-    import yaml
-
+def load_yaml_scene(path, device="cpu") -> Scene:
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError("scene file not found", path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        line = getattr(getattr(exc, "problem_mark", None), "line", None)
-        raise ConfigError(f"malformed YAML: {getattr(exc, 'problem', exc)}", path,
-                          line=None if line is None else line + 1) from None
+    doc = read_yaml(path, "scene file")
     ctx = _Ctx(path)
     doc = ctx.mapping(doc, "<top level>", TOP)
     base = path.parent
