@@ -131,3 +131,18 @@ def check_rgb(v, where, key, lo=0.0):
     if lo is not None and bool((t < lo).any()):
         raise ConfigError(f"values must be >= {lo}, got {t.tolist()}", where, key)
     return t
+
+
+ORIENTED_IN_MITSUBA = ("rectangle", "disk", "sphere", "cube")
+
+
+def place_shape(mesh, kind: str, to_world: torch.Tensor):
+    """Apply to_world like Mitsuba 3 (checked against it): mesh files (obj, ply, ...) keep their
+    winding, so a mirroring transform flips their normals; the built-in rectangle, disk, sphere
+    and cube keep their orientation (the normal is transformed as a normal). Our versions of
+    those four re-wind their faces under a mirroring transform to match."""
+    m = mesh.transformed(to_world.to(mesh.vertices.dtype))
+    if kind in ORIENTED_IN_MITSUBA and float(torch.det(to_world[:3, :3].double())) < 0:
+        from ..geometry.mesh import Mesh
+        m = Mesh(m.vertices, m.faces[:, [0, 2, 1]], m.normals, m.uvs, m.name)
+    return m

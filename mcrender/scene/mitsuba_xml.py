@@ -23,7 +23,7 @@ from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError
 from ..lights import ConstantEnvironment, PointLight
 from . import transform as T
-from .build import check_rgb, make_bsdf, make_shape_mesh
+from .build import check_rgb, make_bsdf, make_shape_mesh, place_shape
 from .scene import Scene, Shape
 
 
@@ -356,7 +356,7 @@ class MitsubaLoader:
                 bsdf_name = key
         if t == "sphere" or "to_world" in props:
             m = props.get("to_world", torch.eye(4, dtype=torch.float64))
-            mesh = mesh.transformed(m.to(mesh.vertices.dtype))
+            mesh = place_shape(mesh, t, m)
         if props.get("flip_normals", False):
             mesh = mesh.flipped()
         mesh.name = name

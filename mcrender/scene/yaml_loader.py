@@ -27,7 +27,7 @@ from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError, read_yaml
 from ..lights import ConstantEnvironment, PointLight
 from . import transform as T
-from .build import BSDF_PARAMS, check_rgb, make_bsdf, make_shape_mesh
+from .build import BSDF_PARAMS, check_rgb, make_bsdf, make_shape_mesh, place_shape
 from .scene import Scene, Shape
 
 TOP = {"camera", "integrator", "spp", "options", "materials", "shapes", "lights", "description"}
@@ -189,7 +189,7 @@ def load_yaml_scene(path, device="cpu") -> Scene:
             ctx.number(params["radius"], f"{key}.radius")
         mesh = make_shape_mesh(kind, params, base, path, key)
         if "transform" in sp:
-            mesh = mesh.transformed(ctx.transform(sp["transform"], f"{key}.transform").float())
+            mesh = place_shape(mesh, kind, ctx.transform(sp["transform"], f"{key}.transform"))
         if sp.get("flip_normals", False):
             mesh = mesh.flipped()
         mesh.name = name

@@ -170,3 +170,21 @@ def test_torch_backend_renders_the_same_image_as_embree():
     assert a.intersector.name == "torch"
     img_t = render(a, spp=4, seed=3).image
     assert (img_e - img_t).abs().max() < 1e-3
+
+
+def test_mirroring_transforms_follow_mitsuba(tmp_path):
+    """Checked against Mitsuba 3: under scale(-1, 1, 1) its rectangle and cube keep their
+    orientation (outward), while a mesh file keeps its winding, so its normal flips."""
+    (tmp_path / "quad.obj").write_text("v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nf 1 2 3\nf 1 3 4\n")
+    p = tmp_path / "m.yaml"
+    mirror = "transform: {scale: [-1, 1, 1]}"
+    p.write_text(BASE_YAML.replace("{name: a, type: rectangle, material: m}",
+                                   "{name: a, type: rectangle, material: m, " + mirror + "}")
+                 + "  - {name: c, type: cube, material: m, " + mirror + "}\n"
+                 + "  - {name: q, type: mesh, file: quad.obj, material: m, " + mirror + "}\n")
+    soup = load_scene(p).soup
+    n = torch.cross(soup.v1 - soup.v0, soup.v2 - soup.v0, dim=-1)
+    centre = (soup.v0 + soup.v1 + soup.v2) / 3
+    assert (n[soup.shape_id == 0][:, 2] > 0).all()  # rectangle still faces +z
+    assert ((n * centre).sum(-1)[soup.shape_id == 1] > 0).all()  # cube faces still point outwards
+    assert (n[soup.shape_id == 2][:, 2] < 0).all()  # the mesh's normal flipped
