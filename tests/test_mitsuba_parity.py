@@ -40,3 +40,56 @@ def test_cornell_box_matches_mitsuba_in_expectation(tmp_path):
     assert z.abs().max() < 4.0, z
     rel = (ours.image.double().mean((0, 1)) - m_mean.mean((0, 1))) / m_mean.mean((0, 1))
     assert rel.abs().max() < 0.01, rel
+
+
+# Small scenes that exercise one convention each: fov axes on non-square films, GGX with complex
+# IOR under a point light, a glass sphere (analytic in Mitsuba, tessellated here) under an
+# environment, Mitsuba's `direct` with emitter/bsdf sample counts and a twosided BSDF.
+def scene(fov_axis="x", w=24, h=16, extra="", integ='<integrator type="path"><integer name="max_depth" value="4"/></integrator>'):
+    return f"""<scene version="3.0.0">
+  {integ}
+  <sensor type="perspective"><float name="fov" value="50"/><string name="fov_axis" value="{fov_axis}"/>
+    <transform name="to_world"><lookat origin="0.3, 1.5, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="{w}"/><integer name="height" value="{h}"/><rfilter type="box"/></film>
+  </sensor>
+  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/><scale value="3"/><translate y="-0.5"/></transform>
+    <bsdf type="diffuse"><rgb name="reflectance" value="0.6, 0.5, 0.4"/></bsdf></shape>
+  {extra}
+</scene>"""
+cases = {
+ "fov_y": scene("y", extra='<emitter type="constant"><rgb name="radiance" value="0.5"/></emitter>'),
+ "fov_diag": scene("diagonal", extra='<emitter type="constant"><rgb name="radiance" value="0.5"/></emitter>'),
+ "fov_larger": scene("larger", w=16, h=24, extra='<emitter type="constant"><rgb name="radiance" value="0.5"/></emitter>'),
+ "point_ggx": scene(extra='''<emitter type="point"><point name="position" x="0.5" y="2" z="1"/><rgb name="intensity" value="5"/></emitter>
+  <shape type="cube"><transform name="to_world"><scale value="0.4"/><rotate y="1" angle="30"/></transform>
+    <bsdf type="roughconductor"><string name="distribution" value="ggx"/><float name="alpha" value="0.3"/>
+      <rgb name="eta" value="0.2, 0.9, 1.1"/><rgb name="k" value="3.9, 2.4, 2.2"/></bsdf></shape>'''),
+ "glass_env": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
+  <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
+    <bsdf type="dielectric"><float name="int_ior" value="1.5"/><float name="ext_ior" value="1.0"/></bsdf></shape>''',
+    integ='<integrator type="path"><integer name="max_depth" value="8"/></integrator>'),
+ "area_twosided_direct": scene(extra='''<shape type="rectangle"><transform name="to_world"><rotate x="1" angle="90"/><scale value="0.5"/><translate y="1.5"/></transform>
+    <emitter type="area"><rgb name="radiance" value="6"/></emitter></shape>
+  <shape type="cube"><transform name="to_world"><scale value="0.3"/></transform>
+    <bsdf type="twosided"><bsdf type="diffuse"><rgb name="reflectance" value="0.2, 0.7, 0.3"/></bsdf></bsdf></shape>''',
+    integ='<integrator type="direct"><integer name="emitter_samples" value="2"/><integer name="bsdf_samples" value="1"/></integrator>'),
+}
+
+
+@pytest.mark.parametrize("name", sorted(cases))
+def test_conventions_match_mitsuba(tmp_path, name):
+    mi = _mitsuba()
+    xml = tmp_path / f"{name}.xml"
+    xml.write_text(cases[name])
+    spp = 256
+    ours = render(load_mitsuba(xml), spp=spp, seed=5, moments=True)
+    ms = mi.load_file(str(xml))
+    theirs = np.stack([np.array(mi.render(ms, spp=spp, seed=s))[..., :3] for s in range(4)])
+    m_mean = torch.as_tensor(theirs.mean(0), dtype=torch.float64)
+    m_var = torch.as_tensor(theirs.var(0, ddof=1) / 4, dtype=torch.float64)
+    H, W, _ = m_mean.shape
+    blk = lambda x: x.reshape(H // 4, 4, W // 4, 4, 3).mean((1, 3))  # noqa: E731
+    se = ((blk(ours.variance_of_mean().double()) + blk(m_var)) / 16).clamp_min(1e-20).sqrt()
+    z = (blk(ours.image.double()) - blk(m_mean)) / se
+    # 72 blocks per case, 6 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
+    assert z.abs().max() < 4.5, (name, z.abs().max())
