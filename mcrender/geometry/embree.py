@@ -1,6 +1,8 @@
 """Optional Embree backend through `embreex` (CPU only), with the torch backends' contract."""
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import torch
 from torch import Tensor
@@ -14,6 +16,27 @@ def available() -> bool:
         return True
     except Exception:
         return False
+
+
+_POOL = None
+PARALLEL_MIN_RAYS = 1 << 15
+
+
+def _run(scene, o, d, far, **kw):
+    """embreex queries one thread at a time: split large batches over torch's thread count
+    (Embree scenes take concurrent queries; the extension releases the GIL)."""
+    global _POOL
+    n, k = o.shape[0], max(1, torch.get_num_threads())
+    if k == 1 or n < PARALLEL_MIN_RAYS:
+        return scene.run(o, d, dists=far, **kw)
+    if _POOL is None or _POOL._max_workers != k:
+        _POOL = ThreadPoolExecutor(k)
+    cuts = np.linspace(0, n, k + 1).astype(int)
+    parts = list(_POOL.map(lambda i: scene.run(o[cuts[i]:cuts[i + 1]], d[cuts[i]:cuts[i + 1]],
+                                               dists=far[cuts[i]:cuts[i + 1]], **kw), range(k)))
+    if isinstance(parts[0], dict):
+        return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    return np.concatenate(parts)
 
 
 class EmbreeBackend:
@@ -44,7 +67,7 @@ class EmbreeBackend:
         if len(rays) == 0:
             return Hits.empty(0, dev, dt)
         o2, d, far, shift = self._arrays(rays)
-        res = self._scene.run(o2, d, dists=far, query="INTERSECT", output=1)
+        res = _run(self._scene, o2, d, far, query="INTERSECT", output=1)
         prim = torch.as_tensor(res["primID"].astype(np.int64))
         hit = torch.as_tensor(res["geomID"].astype(np.int64)) >= 0
         t = torch.as_tensor(res["tfar"].astype(np.float32)) + torch.as_tensor(shift)
@@ -58,5 +81,5 @@ class EmbreeBackend:
         if len(rays) == 0:
             return torch.zeros(0, dtype=torch.bool, device=rays.o.device)
         o2, d, far, _ = self._arrays(rays)
-        res = self._scene.run(o2, d, dists=far, query="OCCLUDED")
+        res = _run(self._scene, o2, d, far, query="OCCLUDED")
         return torch.as_tensor(np.asarray(res) >= 0).to(rays.o.device)
