@@ -23,22 +23,29 @@ def _mitsuba():
     pytest.skip("no usable Mitsuba variant")
 
 
+def _compare(mi, xml, spp, seed, block):
+    """Block z-scores of mcrender vs 4 Mitsuba seeds, and the per-channel relative mean difference."""
+    ours = render(load_mitsuba(xml), spp=spp, seed=seed, moments=True)
+    ms = mi.load_file(str(xml))
+    theirs = np.stack([np.array(mi.render(ms, spp=spp, seed=s))[..., :3] for s in range(4)])
+    m_mean = torch.as_tensor(theirs.mean(0), dtype=torch.float64)
+    m_var = torch.as_tensor(theirs.var(0, ddof=1) / 4, dtype=torch.float64)
+    H, W, _ = m_mean.shape
+    blk = lambda x: x.reshape(H // block, block, W // block, block, 3).mean((1, 3))  # noqa: E731
+    se = ((blk(ours.variance_of_mean().double()) + blk(m_var)) / block ** 2).clamp_min(1e-20).sqrt()
+    z = (blk(ours.image.double()) - blk(m_mean)) / se
+    rel = (ours.image.double().mean((0, 1)) - m_mean.mean((0, 1))) / m_mean.mean((0, 1))
+    return z, rel
+
+
 def test_cornell_box_matches_mitsuba_in_expectation(tmp_path):
     mi = _mitsuba()
     text = XML.read_text().replace('name="width" value="256"', 'name="width" value="32"') \
                           .replace('name="height" value="256"', 'name="height" value="32"')
     xml = tmp_path / "cb.xml"
     xml.write_text(text)
-    spp = 512
-    ours = render(load_mitsuba(xml), spp=spp, seed=11, moments=True)
-    ms = mi.load_file(str(xml))
-    theirs = np.stack([np.array(mi.render(ms, spp=spp, seed=s))[..., :3] for s in range(4)])
-    m_mean = torch.as_tensor(theirs.mean(0), dtype=torch.float64)
-    m_var = torch.as_tensor(theirs.var(0, ddof=1) / 4, dtype=torch.float64)
-    blk = lambda x: x.reshape(4, 8, 4, 8, 3).mean((1, 3))  # noqa: E731
-    z = (blk(ours.image.double()) - blk(m_mean)) / ((blk(ours.variance_of_mean().double()) + blk(m_var)) / 64).sqrt()
+    z, rel = _compare(mi, xml, spp=512, seed=11, block=8)
     assert z.abs().max() < 4.0, z
-    rel = (ours.image.double().mean((0, 1)) - m_mean.mean((0, 1))) / m_mean.mean((0, 1))
     assert rel.abs().max() < 0.01, rel
 
 
@@ -81,15 +88,6 @@ def test_conventions_match_mitsuba(tmp_path, name):
     mi = _mitsuba()
     xml = tmp_path / f"{name}.xml"
     xml.write_text(cases[name])
-    spp = 256
-    ours = render(load_mitsuba(xml), spp=spp, seed=5, moments=True)
-    ms = mi.load_file(str(xml))
-    theirs = np.stack([np.array(mi.render(ms, spp=spp, seed=s))[..., :3] for s in range(4)])
-    m_mean = torch.as_tensor(theirs.mean(0), dtype=torch.float64)
-    m_var = torch.as_tensor(theirs.var(0, ddof=1) / 4, dtype=torch.float64)
-    H, W, _ = m_mean.shape
-    blk = lambda x: x.reshape(H // 4, 4, W // 4, 4, 3).mean((1, 3))  # noqa: E731
-    se = ((blk(ours.variance_of_mean().double()) + blk(m_var)) / 16).clamp_min(1e-20).sqrt()
-    z = (blk(ours.image.double()) - blk(m_mean)) / se
+    z, _ = _compare(mi, xml, spp=256, seed=5, block=4)
     # 72 blocks per case, 6 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
     assert z.abs().max() < 4.5, (name, z.abs().max())

@@ -28,8 +28,7 @@ class BSDFTable:
         self.has_smooth = any(b.has_smooth for b in self.bsdfs)
         self.delta_only = torch.tensor([b.has_delta and not b.has_smooth for b in self.bsdfs] or [False])
         # diffuse materials are merged: one evaluation with gathered reflectances, no masking
-        self.diffuse = torch.tensor([type(b) is Lambertian for b in self.bsdfs] or [False])
-        self.all_diffuse = bool(self.diffuse.all())
+        self.all_diffuse = all(type(b) is Lambertian for b in self.bsdfs)
 
     def _groups(self, mat: Tensor):
         if len(self.bsdfs) == 1:

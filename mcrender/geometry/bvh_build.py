@@ -78,7 +78,6 @@ def build_bvh(v0: Tensor, v1: Tensor, v2: Tensor, leaf_size: int = 4, bins: int 
     lvl_start = torch.zeros(1, dtype=torch.long)
     lvl_count = torch.full((1,), F, dtype=torch.long)
     next_id = 1  # ids of the current level begin at base
-    base = 0
     depth = 0
     while lvl_start.numel() > 0:
         depth += 1
@@ -136,18 +135,15 @@ def build_bvh(v0: Tensor, v1: Tensor, v2: Tensor, leaf_size: int = 4, bins: int 
         perm = torch.argsort(seg * 2 + side * split[seg].long(), stable=True)
         order[idx] = tris[perm]
         nleft = torch.bincount(seg, weights=(1 - side).double(), minlength=A).long()
-        ids = base + torch.arange(A)
         nsplit = int(split.sum())
         child = torch.full((A,), -1, dtype=torch.long)
         child[split] = next_id + 2 * torch.arange(nsplit)
         lo_l.append(nlo); hi_l.append(nhi); child_l.append(child)
         start_l.append(lvl_start.clone()); count_l.append(lvl_count.clone())
-        base += A
         next_id += 2 * nsplit
         s, cn, nl = lvl_start[split], lvl_count[split], nleft[split]
         lvl_start = torch.stack([s, s + nl], 1).reshape(-1)
         lvl_count = torch.stack([nl, cn - nl], 1).reshape(-1)
-        assert ids.numel() == A
     lo = torch.cat(lo_l)
     hi = torch.cat(hi_l)
     # pad boxes by a relative epsilon so rounding in the slab test never culls a hit
