@@ -6,7 +6,8 @@ cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA not availa
 
 
 @cuda
-def test_bvh_on_cuda_matches_cpu_bruteforce():
+@pytest.mark.parametrize("traversal", ["stack", "threaded"])
+def test_bvh_on_cuda_matches_cpu_bruteforce(traversal):
     from mcrender.geometry.bruteforce import BruteForce
     from mcrender.geometry.bvh import TorchBVH
     from mcrender.types import Rays
@@ -18,7 +19,7 @@ def test_bvh_on_cuda_matches_cpu_bruteforce():
     rays = Rays.make(o, d / d.norm(dim=-1, keepdim=True))
     h_cpu = BruteForce(v0, v1, v2).intersect(rays)
     cu = lambda t: t.cuda()  # noqa: E731
-    h_gpu = TorchBVH(cu(v0), cu(v1), cu(v2)).intersect(Rays.make(cu(rays.o), cu(rays.d)))
+    h_gpu = TorchBVH(cu(v0), cu(v1), cu(v2), traversal=traversal).intersect(Rays.make(cu(rays.o), cu(rays.d)))
     assert torch.equal(h_gpu.valid.cpu(), h_cpu.valid)
     m = h_cpu.valid
     assert torch.allclose(h_gpu.t.cpu()[m], h_cpu.t[m], atol=1e-4)

@@ -1,6 +1,9 @@
 """Batched BVH traversal in pure torch (any device).
 
-Each ray keeps a small stack of (node, entry distance). One iteration pops one node for every
+Two traversals share one contract. `traversal="threaded"` (the default under torch.compile) is
+the stackless multiple-threaded BVH of `threaded_bvh.py`, whose steps fuse into one kernel.
+`traversal="stack"` (the eager default) runs whole-array tensor ops per step, which suits
+eager execution better: each ray keeps a small stack of (node, entry distance). One iteration pops one node for every
 active ray: an interior node tests both children's boxes and pushes the hit ones far-to-near,
 a leaf runs the watertight test on its (padded) triangle slots. Rays whose stack empties are
 compacted away, so late iterations only touch the few rays still traversing.
@@ -13,6 +16,7 @@ import torch
 from torch import Tensor
 
 from ..types import Hits, Rays
+from . import threaded_bvh
 from .bvh_build import FlatBVH, build_bvh
 from .triangle import ray_shear, watertight, watertight_core
 
@@ -71,15 +75,26 @@ def compile_default() -> bool:
 class TorchBVH:
     """Closest-hit and any-hit queries against a triangle soup through a binned-SAH BVH.
 
-    compile=True (or MCRENDER_COMPILE=1) runs the per-iteration kernels through torch.compile:
-    2-3x faster traversal after a one-time compilation of tens of seconds.
+    compile=True (or MCRENDER_COMPILE=1) runs the traversal through torch.compile: several times
+    faster after a one-time compilation of tens of seconds (cached on disk by inductor).
+    traversal: 'threaded' (stackless; default when compiled) or 'stack' (default in eager mode);
+    both return the same hits.
     """
 
     name = "torch"
 
-    def __init__(self, v0: Tensor, v1: Tensor, v2: Tensor, leaf_size: int = 4, compile: bool | None = None):
+    def __init__(self, v0: Tensor, v1: Tensor, v2: Tensor, leaf_size: int = 4, compile: bool | None = None,
+                 traversal: str | None = None):
         device = v0.device
         use = compile_default() if compile is None else compile
+        traversal = traversal or ("threaded" if use else "stack")
+        if traversal not in ("threaded", "stack"):
+            raise ValueError(f"unknown BVH traversal {traversal!r}; choose 'threaded' or 'stack'")
+        self.traversal = traversal
+        if traversal == "threaded":
+            self.threaded = threaded_bvh.build_threaded(v0, v1, v2).to(device)
+            self._steps = threaded_bvh.compiled_steps() if use else threaded_bvh.traversal_steps
+            return
         self._step = _compiled(_pop_and_test) if use else _pop_and_test
         self._leaf_test = _compiled(watertight_core) if use else watertight
         self.bvh: FlatBVH = build_bvh(v0, v1, v2, leaf_size=leaf_size).to(device)
@@ -113,6 +128,8 @@ class TorchBVH:
 
     # -- traversal ------------------------------------------------------------------------
     def _traverse(self, rays: Rays, any_hit: bool) -> Hits:
+        if self.traversal == "threaded":
+            return threaded_bvh.traverse_threaded(self.threaded, rays, any_hit, self._steps)
         N = len(rays)
         dev = rays.o.device
         out = Hits.empty(N, dev, rays.o.dtype)

@@ -64,9 +64,71 @@ def _segment_reduce(x: Tensor, seg: Tensor, n: int, how: str) -> Tensor:
     return out.scatter_reduce_(0, seg[:, None].expand_as(x), x, how, include_self=True)
 
 
+def _sah_split(c, tris, seg, rank, lvl_count, A, B, nlo, nhi, tlo, thi, leaf_size, max_leaf,
+               traversal_cost):
+    """Binned SAH over B bins on 3 axes for all A nodes of a level: (is_leaf (A,), side (n,))."""
+    clo = _segment_reduce(c, seg, A, "amin")
+    chi = _segment_reduce(c, seg, A, "amax")
+    ext = chi - clo
+    scale = torch.where(ext > 0, B / ext.clamp_min(1e-30), torch.zeros_like(ext))
+    b = ((c - clo[seg]) * scale[seg]).long().clamp_(0, B - 1)  # (n, 3)
+    # per (node, axis, bin): counts and bounds
+    key = seg[:, None] * (3 * B) + torch.arange(3)[None, :] * B + b  # (n, 3)
+    cnt = torch.bincount(key.reshape(-1), minlength=A * 3 * B).view(A, 3, B)
+    blo = torch.full((A * 3 * B, 3), float("inf"))
+    bhi = torch.full((A * 3 * B, 3), float("-inf"))
+    k = key.reshape(-1)
+    blo.scatter_reduce_(0, k[:, None].expand(-1, 3), tlo[tris].repeat_interleave(3, 0), "amin")
+    bhi.scatter_reduce_(0, k[:, None].expand(-1, 3), thi[tris].repeat_interleave(3, 0), "amax")
+    blo = blo.view(A, 3, B, 3)
+    bhi = bhi.view(A, 3, B, 3)
+    lcnt = cnt.cumsum(-1)[..., :-1]
+    rcnt = (cnt.sum(-1, keepdim=True) - cnt.cumsum(-1))[..., :-1]
+    llo, lhi, rlo, rhi = _prefix_bounds(blo, bhi)
+    la = torch.where(lcnt > 0, _area(llo, lhi), torch.zeros(()))
+    ra = torch.where(rcnt > 0, _area(rlo, rhi), torch.zeros(()))
+    cost = la * lcnt + ra * rcnt
+    cost = torch.where((lcnt > 0) & (rcnt > 0), cost, torch.full_like(cost, float("inf")))
+    best = cost.view(A, -1).argmin(-1)
+    best_cost = cost.view(A, -1).gather(-1, best[:, None])[:, 0]
+    best_axis = best // (B - 1)
+    best_bin = best % (B - 1)
+    parea = _area(nlo, nhi).clamp_min(1e-30)
+    sah = traversal_cost + best_cost / parea
+    is_leaf = lvl_count <= leaf_size
+    # split whenever the SAH says so; a node too big for a leaf must split regardless
+    is_leaf = is_leaf | ((sah >= lvl_count.float()) & (lvl_count <= max_leaf))
+    degenerate = ~torch.isfinite(best_cost)
+    # side of each triangle: 0 left, 1 right
+    side = (b.gather(1, best_axis[seg][:, None])[:, 0] > best_bin[seg]).long()
+    median_side = (rank >= (lvl_count[seg] // 2)).long()
+    side = torch.where(degenerate[seg], median_side, side)
+    return is_leaf, side
+
+
+def _median_split(c, tris, seg, rank, lvl_count, A, leaf_size):
+    """Split every node of a level at the median of its longest centroid axis (cheap, for levels
+    of small nodes): triangles are reordered so that the left half comes first in each node."""
+    clo = _segment_reduce(c, seg, A, "amin")
+    chi = _segment_reduce(c, seg, A, "amax")
+    axis = (chi - clo).argmax(-1)
+    key = c.gather(1, axis[seg][:, None])[:, 0]
+    by_key = torch.argsort(key, stable=True)
+    by_node = by_key[torch.argsort(seg[by_key], stable=True)]  # sorted by key within each node
+    side = (rank >= (lvl_count[seg] // 2)).long()
+    return lvl_count <= leaf_size, side, tris[by_node]
+
+
 def build_bvh(v0: Tensor, v1: Tensor, v2: Tensor, leaf_size: int = 4, bins: int = 16,
-              traversal_cost: float = 1.0) -> FlatBVH:
-    """Build a binned-SAH BVH over triangles (F, 3) x3 (built on the CPU, returned on CPU)."""
+              traversal_cost: float = 1.0, max_leaf: int | None = None,
+              median_below: int = 0) -> FlatBVH:
+    """Build a binned-SAH BVH over triangles (F, 3) x3 (built on the CPU, returned on CPU).
+
+    Nodes of <= leaf_size triangles become leaves; up to max_leaf (default 2 * leaf_size) when
+    the SAH prefers a leaf to a split. Levels whose nodes all hold <= median_below triangles are
+    split at the median instead of by SAH (cheaper; the single-triangle-leaf tree uses it).
+    """
+    max_leaf = 2 * leaf_size if max_leaf is None else max(max_leaf, leaf_size)
     v0, v1, v2 = (x.detach().to("cpu", torch.float32) for x in (v0, v1, v2))
     F = v0.shape[0]
     tlo = torch.minimum(torch.minimum(v0, v1), v2)
@@ -93,43 +155,12 @@ def build_bvh(v0: Tensor, v1: Tensor, v2: Tensor, leaf_size: int = 4, bins: int 
         nlo = _segment_reduce(tlo[tris], seg, A, "amin")
         nhi = _segment_reduce(thi[tris], seg, A, "amax")
         c = cen[tris]
-        clo = _segment_reduce(c, seg, A, "amin")
-        chi = _segment_reduce(c, seg, A, "amax")
-        ext = chi - clo
-        scale = torch.where(ext > 0, B / ext.clamp_min(1e-30), torch.zeros_like(ext))
-        b = ((c - clo[seg]) * scale[seg]).long().clamp_(0, B - 1)  # (n, 3)
-        # per (node, axis, bin): counts and bounds
-        key = seg[:, None] * (3 * B) + torch.arange(3)[None, :] * B + b  # (n, 3)
-        cnt = torch.bincount(key.reshape(-1), minlength=A * 3 * B).view(A, 3, B)
-        blo = torch.full((A * 3 * B, 3), float("inf"))
-        bhi = torch.full((A * 3 * B, 3), float("-inf"))
-        k = key.reshape(-1)
-        blo.scatter_reduce_(0, k[:, None].expand(-1, 3), tlo[tris].repeat_interleave(3, 0), "amin")
-        bhi.scatter_reduce_(0, k[:, None].expand(-1, 3), thi[tris].repeat_interleave(3, 0), "amax")
-        blo = blo.view(A, 3, B, 3)
-        bhi = bhi.view(A, 3, B, 3)
-        lcnt = cnt.cumsum(-1)[..., :-1]
-        rcnt = (cnt.sum(-1, keepdim=True) - cnt.cumsum(-1))[..., :-1]
-        llo, lhi, rlo, rhi = _prefix_bounds(blo, bhi)
-        la = torch.where(lcnt > 0, _area(llo, lhi), torch.zeros(()))
-        ra = torch.where(rcnt > 0, _area(rlo, rhi), torch.zeros(()))
-        cost = la * lcnt + ra * rcnt
-        cost = torch.where((lcnt > 0) & (rcnt > 0), cost, torch.full_like(cost, float("inf")))
-        best = cost.view(A, -1).argmin(-1)
-        best_cost = cost.view(A, -1).gather(-1, best[:, None])[:, 0]
-        best_axis = best // (B - 1)
-        best_bin = best % (B - 1)
-        parea = _area(nlo, nhi).clamp_min(1e-30)
-        sah = traversal_cost + best_cost / parea
-        is_leaf = lvl_count <= leaf_size
-        # split whenever the SAH says so; a node too big for a leaf must split regardless
-        is_leaf = is_leaf | ((sah >= lvl_count.float()) & (lvl_count <= 2 * leaf_size))
-        degenerate = ~torch.isfinite(best_cost)
-        # side of each triangle: 0 left, 1 right
-        side = (b.gather(1, best_axis[seg][:, None])[:, 0] > best_bin[seg]).long()
         rank = torch.arange(seg.numel()) - torch.repeat_interleave(torch.cumsum(lvl_count, 0) - lvl_count, lvl_count)
-        median_side = (rank >= (lvl_count[seg] // 2)).long()
-        side = torch.where(degenerate[seg], median_side, side)
+        if int(lvl_count.max()) <= median_below:
+            is_leaf, side, tris = _median_split(c, tris, seg, rank, lvl_count, A, leaf_size)
+        else:
+            is_leaf, side = _sah_split(c, tris, seg, rank, lvl_count, A, B, nlo, nhi, tlo, thi,
+                                       leaf_size, max_leaf, traversal_cost)
         # partition the triangles of splitting nodes with one stable sort
         split = ~is_leaf
         perm = torch.argsort(seg * 2 + side * split[seg].long(), stable=True)

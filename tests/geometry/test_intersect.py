@@ -34,6 +34,14 @@ def random_rays(N, scale=2.0):
     return Rays.make(o, unit(target - o))
 
 
+TRAVERSALS = ("stack", "threaded")
+
+
+def bvhs(v0, v1, v2):
+    """The torch BVH with each of its traversals (run eagerly here; compiled in one test)."""
+    return tuple(TorchBVH(v0, v1, v2, traversal=t) for t in TRAVERSALS)
+
+
 def assert_same_hits(a, b, atol=1e-4):
     assert torch.equal(a.valid, b.valid)
     m = a.valid
@@ -45,11 +53,12 @@ def assert_same_hits(a, b, atol=1e-4):
     assert torch.allclose(a.v[m][same], b.v[m][same], atol=1e-3)
 
 
+@pytest.mark.parametrize("traversal", TRAVERSALS)
 @pytest.mark.parametrize("F", [1, 7, 300, 3000])
-def test_bvh_matches_bruteforce_random(F):
+def test_bvh_matches_bruteforce_random(F, traversal):
     v0, v1, v2 = random_triangles(F)
     rays = random_rays(4000)
-    bf, bvh = BruteForce(v0, v1, v2), TorchBVH(v0, v1, v2)
+    bf, bvh = BruteForce(v0, v1, v2), TorchBVH(v0, v1, v2, traversal=traversal)
     hb, ht = bf.intersect(rays), bvh.intersect(rays)
     assert ht.valid.any()
     assert_same_hits(hb, ht)
@@ -61,21 +70,24 @@ def test_tmax_and_tmin_respected():
     rays = random_rays(3000)
     full = BruteForce(v0, v1, v2).intersect(rays)
     cut = Rays(rays.o, rays.d, torch.zeros(3000), torch.full((3000,), 2.0))
-    for be in (BruteForce(v0, v1, v2), TorchBVH(v0, v1, v2)):
+    for be in (BruteForce(v0, v1, v2), *bvhs(v0, v1, v2)):
         h = be.intersect(cut)
         assert torch.equal(h.valid, full.valid & (full.t <= 2.0))
         occ = be.occluded(cut)
         assert torch.equal(occ, h.valid)
     late = Rays(rays.o, rays.d, torch.full((3000,), 2.0), torch.full((3000,), math.inf))
-    hb, ht = BruteForce(v0, v1, v2).intersect(late), TorchBVH(v0, v1, v2).intersect(late)
-    assert_same_hits(hb, ht)
-    assert (ht.t[ht.valid] >= 2.0).all()
+    hb = BruteForce(v0, v1, v2).intersect(late)
+    for bvh in bvhs(v0, v1, v2):
+        ht = bvh.intersect(late)
+        assert_same_hits(hb, ht)
+        assert (ht.t[ht.valid] >= 2.0).all()
 
 
-def test_rays_starting_on_surfaces_agree():
+@pytest.mark.parametrize("traversal", TRAVERSALS)
+def test_rays_starting_on_surfaces_agree(traversal):
     mesh = trimesh.creation.icosphere(3)
     soup = soup_of(mesh)
-    bf, bvh = BruteForce(soup.v0, soup.v1, soup.v2), TorchBVH(soup.v0, soup.v1, soup.v2)
+    bf, bvh = BruteForce(soup.v0, soup.v1, soup.v2), TorchBVH(soup.v0, soup.v1, soup.v2, traversal=traversal)
     prim = torch.randint(0, len(soup), (2000,))
     u, v = torch.rand(2000), torch.rand(2000)
     flip = u + v > 1
@@ -102,7 +114,7 @@ def test_watertight_edges_and_vertices():
         else:
             t = targets
         rays = Rays.make(o, unit(t - o))
-        for be in (BruteForce(soup.v0, soup.v1, soup.v2), TorchBVH(soup.v0, soup.v1, soup.v2)):
+        for be in (BruteForce(soup.v0, soup.v1, soup.v2), *bvhs(soup.v0, soup.v1, soup.v2)):
             assert be.intersect(rays).valid.all(), be.name
     # axis-aligned rays through a grid of exact edge coordinates of a cube
     cube = trimesh.creation.box()
@@ -111,21 +123,22 @@ def test_watertight_edges_and_vertices():
     xy = torch.cartesian_prod(g, g)
     o = torch.cat([xy, torch.full((9, 1), 3.0)], 1)
     rays = Rays.make(o, torch.tensor([[0.0, 0.0, -1.0]]).expand(9, 3))
-    for be in (BruteForce(soup.v0, soup.v1, soup.v2), TorchBVH(soup.v0, soup.v1, soup.v2)):
+    for be in (BruteForce(soup.v0, soup.v1, soup.v2), *bvhs(soup.v0, soup.v1, soup.v2)):
         h = be.intersect(rays)
         assert h.valid.all()
         assert torch.allclose(h.t, torch.full((9,), 2.5))
 
 
+@pytest.mark.parametrize("traversal", TRAVERSALS)
 @pytest.mark.parametrize("scale", [1e-3, 1.0, 1e2, 1e4])
-def test_spawned_rays_do_not_self_intersect(scale):
+def test_spawned_rays_do_not_self_intersect(scale, traversal):
     mesh = trimesh.creation.icosphere(3)
     soup = soup_of(mesh)
     soup.v0, soup.v1, soup.v2 = soup.v0 * scale, soup.v1 * scale, soup.v2 * scale
     soup.v0 = soup.v0 + 0.37 * scale  # off-origin
     soup.v1 = soup.v1 + 0.37 * scale
     soup.v2 = soup.v2 + 0.37 * scale
-    bvh = TorchBVH(soup.v0, soup.v1, soup.v2)
+    bvh = TorchBVH(soup.v0, soup.v1, soup.v2, traversal=traversal)
     N = 4000
     o = unit(torch.randn(N, 3)) * 3 * scale + 0.37 * scale
     rays = Rays.make(o, unit(0.37 * scale - o + 0.3 * scale * torch.randn(N, 3)))
@@ -148,7 +161,7 @@ def test_degenerate_triangles_and_axis_parallel_rays():
     o = torch.tensor([[0.5, 0.0, 1.0], [0.0, 0.0, 1.0], [10.1, 0.1, 1.0], [15.0, 0.0, 0.0]])
     d = torch.tensor([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
     rays = Rays.make(o, d)
-    for be in (BruteForce(v0, v1, v2), TorchBVH(v0, v1, v2)):
+    for be in (BruteForce(v0, v1, v2), *bvhs(v0, v1, v2)):
         h = be.intersect(rays)
         assert h.prim.tolist()[:3] == [-1, -1, 2]
         assert torch.isfinite(h.u).all() and torch.isfinite(h.v).all()
@@ -214,16 +227,35 @@ def test_hit_position_gradient_matches_finite_differences():
         torch.set_default_dtype(torch.float32)
 
 
-def test_compiled_traversal_matches_eager():
-    """torch.compile'd kernels (MCRENDER_COMPILE=1) give the same hits."""
+def test_compiled_traversal_matches_bruteforce():
+    """The torch.compile'd threaded kernel (compile=True / MCRENDER_COMPILE=1): same hits as brute
+    force, tmax respected, exact edge and vertex targets never missed, degenerate input safe."""
     pytest.importorskip("torch._inductor")
     v0, v1, v2 = random_triangles(200)
     rays = random_rays(3000)
-    eager = TorchBVH(v0, v1, v2, compile=False)
     try:
         fast = TorchBVH(v0, v1, v2, compile=True)
         hc = fast.intersect(rays)
     except Exception as exc:  # no C++ toolchain for inductor on this machine
         pytest.skip(f"torch.compile unavailable: {type(exc).__name__}")
-    assert_same_hits(eager.intersect(rays), hc)
-    assert torch.equal(eager.occluded(rays), fast.occluded(rays))
+    assert fast.traversal == "threaded"
+    bf = BruteForce(v0, v1, v2)
+    assert_same_hits(bf.intersect(rays), hc)
+    assert torch.equal(bf.occluded(rays), fast.occluded(rays))
+    cut = Rays(rays.o, rays.d, torch.full((3000,), 0.5), torch.full((3000,), 2.0))
+    assert_same_hits(bf.intersect(cut), fast.intersect(cut))
+    assert torch.equal(bf.occluded(cut), fast.occluded(cut))
+    mesh = trimesh.creation.icosphere(2)
+    soup = soup_of(mesh)
+    verts = torch.tensor(mesh.vertices, dtype=torch.float32)
+    edges = torch.tensor(mesh.edges_unique, dtype=torch.long)
+    targets = torch.cat([verts, 0.5 * (verts[edges[:, 0]] + verts[edges[:, 1]])])
+    sphere = TorchBVH(soup.v0, soup.v1, soup.v2, compile=True)
+    assert sphere.intersect(Rays.make(torch.zeros_like(targets), unit(targets))).valid.all()
+    v0, v1, v2 = (torch.tensor(x) for x in ([[0.0, 0, 0], [0, 0, 0], [9, -1, 0]],
+                                             [[1.0, 0, 0], [0, 0, 0], [11, -1, 0]],
+                                             [[2.0, 0, 0], [0, 0, 0], [10, 1, 0]]))
+    o = torch.tensor([[0.5, 0.0, 1.0], [0.0, 0.0, 1.0], [10.1, 0.1, 1.0], [15.0, 0.0, 0.0]])
+    d = torch.tensor([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+    h = TorchBVH(v0, v1, v2, compile=True).intersect(Rays.make(o, d))
+    assert h.prim.tolist()[:3] == [-1, -1, 2] and torch.isfinite(h.u).all()
