@@ -18,7 +18,7 @@ from torch import Tensor
 from ..types import Hits, Rays
 from . import threaded_bvh
 from .bvh_build import FlatBVH, build_bvh
-from .triangle import ray_shear, watertight, watertight_core
+from .triangle import ray_shear, watertight
 
 _INF = float("inf")
 
@@ -58,16 +58,6 @@ def _pop_and_test(stack, stack_t, sp, ar, o, inv, tmin, tbest, child, cbox):
     return node, leaf, sp, c0 + far, ft, c0 + 1 - far, nt, hf, hn
 
 
-_COMPILED = {}
-
-
-def _compiled(fn):
-    """torch.compile'd version of fn (fuses the elementwise chains; dynamic ray counts)."""
-    if fn not in _COMPILED:
-        _COMPILED[fn] = torch.compile(fn, dynamic=True)
-    return _COMPILED[fn]
-
-
 def compile_default() -> bool:
     return os.environ.get("MCRENDER_COMPILE", "0") not in ("", "0", "false", "False")
 
@@ -75,10 +65,10 @@ def compile_default() -> bool:
 class TorchBVH:
     """Closest-hit and any-hit queries against a triangle soup through a binned-SAH BVH.
 
-    compile=True (or MCRENDER_COMPILE=1) runs the traversal through torch.compile: several times
-    faster after a one-time compilation of tens of seconds (cached on disk by inductor).
-    traversal: 'threaded' (stackless; default when compiled) or 'stack' (default in eager mode);
-    both return the same hits.
+    compile=True (or MCRENDER_COMPILE=1) runs the threaded traversal through torch.compile: 4-7x
+    faster than eager after a one-time compilation (~25 s, ~7 s with inductor's disk cache warm).
+    traversal: 'threaded' (stackless; default when compiled) or 'stack' (eager only, the eager
+    default); both return the same hits.
     """
 
     name = "torch"
@@ -90,13 +80,13 @@ class TorchBVH:
         traversal = traversal or ("threaded" if use else "stack")
         if traversal not in ("threaded", "stack"):
             raise ValueError(f"unknown BVH traversal {traversal!r}; choose 'threaded' or 'stack'")
+        if traversal == "stack" and use:
+            raise ValueError("the 'stack' traversal runs eagerly; compile=True needs traversal='threaded'")
         self.traversal = traversal
         if traversal == "threaded":
             self.threaded = threaded_bvh.build_threaded(v0, v1, v2).to(device)
             self._steps = threaded_bvh.compiled_steps() if use else threaded_bvh.traversal_steps
             return
-        self._step = _compiled(_pop_and_test) if use else _pop_and_test
-        self._leaf_test = _compiled(watertight_core) if use else watertight
         self.bvh: FlatBVH = build_bvh(v0, v1, v2, leaf_size=leaf_size).to(device)
         b = self.bvh
         L = b.max_leaf
@@ -169,8 +159,8 @@ class TorchBVH:
                                       sp, prim, bu, bv))
                 alive = torch.ones_like(sp, dtype=torch.bool)
                 ar = torch.arange(sp.numel(), device=dev)
-            node, leaf, sp, fn, ft, nn, nt, hf, hn = self._step(stack, stack_t, sp, ar, o, inv, tmin, tbest,
-                                                                 child, cbox)
+            node, leaf, sp, fn, ft, nn, nt, hf, hn = _pop_and_test(stack, stack_t, sp, ar, o, inv, tmin,
+                                                                   tbest, child, cbox)
             # push the far child first, the near one on top; unconditional writes above the top
             # of the stack are harmless (sp only advances past a slot that holds a hit child)
             stack[ar, sp] = fn
@@ -184,7 +174,7 @@ class TorchBVH:
             if lm.numel():
                 lid = leaf_id[node[lm]]
                 tv = leaf_v[lid]  # (m, L, 3, 3)
-                hit, t, uu, vv = self._leaf_test(o[lm, None], perm[lm, None], Sx[lm, None], Sy[lm, None],
+                hit, t, uu, vv = watertight(o[lm, None], perm[lm, None], Sx[lm, None], Sy[lm, None],
                                             Sz[lm, None], tv[..., 0, :], tv[..., 1, :], tv[..., 2, :],
                                             tmin[lm, None], tbest[lm, None])
                 tb, k = t.min(-1)

@@ -80,14 +80,6 @@ def watertight(o: Tensor, perm: Tensor, Sx: Tensor, Sy: Tensor, Sz: Tensor,
     return _decide(A, B, C, U, V, W, Sz, tmin, tmax)
 
 
-def watertight_core(o, perm, Sx, Sy, Sz, v0, v1, v2, tmin, tmax):
-    """`watertight` without the double-precision fallback branch (for torch.compile): exact
-    zeros of the float32 edge functions are kept as they are, so a ray exactly through an edge
-    may count for both triangles or, vanishingly rarely, for neither."""
-    A, B, C = _sheared(o, perm, v0, v1, v2)
-    return _decide(A, B, C, *_edge_functions(A, B, C, Sx, Sy), Sz, tmin, tmax)
-
-
 def moller_trumbore(o: Tensor, d: Tensor, v0: Tensor, v1: Tensor, v2: Tensor):
     """Differentiable (t, u, v) of the ray with the plane of the triangle, (N, 3) inputs.
 

@@ -170,6 +170,10 @@ def test_degenerate_triangles_and_axis_parallel_rays():
 
 def test_backend_choice(monkeypatch):
     v0, v1, v2 = random_triangles(10)
+    with pytest.raises(ValueError, match="traversal"):
+        TorchBVH(v0, v1, v2, traversal="wide")
+    with pytest.raises(ValueError, match="eagerly"):
+        TorchBVH(v0, v1, v2, compile=True, traversal="stack")
     if embree.available():
         assert make_intersector(v0, v1, v2).name == "embree"
     monkeypatch.setattr(embree, "available", lambda: False)
