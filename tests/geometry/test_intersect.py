@@ -42,6 +42,17 @@ def bvhs(v0, v1, v2):
     return tuple(TorchBVH(v0, v1, v2, traversal=t) for t in TRAVERSALS)
 
 
+def compiled_bvh(v0, v1, v2):
+    """TorchBVH(compile=True), or a skip where inductor has no C++ toolchain."""
+    pytest.importorskip("torch._inductor")
+    bvh = TorchBVH(v0, v1, v2, compile=True)
+    try:
+        bvh.intersect(random_rays(8))
+    except Exception as exc:
+        pytest.skip(f"torch.compile unavailable: {type(exc).__name__}")
+    return bvh
+
+
 def assert_same_hits(a, b, atol=1e-4):
     assert torch.equal(a.valid, b.valid)
     m = a.valid
@@ -129,7 +140,7 @@ def test_watertight_edges_and_vertices():
         assert torch.allclose(h.t, torch.full((9,), 2.5))
 
 
-@pytest.mark.parametrize("traversal", TRAVERSALS)
+@pytest.mark.parametrize("traversal", TRAVERSALS + ("compiled",))
 @pytest.mark.parametrize("scale", [1e-3, 1.0, 1e2, 1e4])
 def test_spawned_rays_do_not_self_intersect(scale, traversal):
     mesh = trimesh.creation.icosphere(3)
@@ -138,7 +149,10 @@ def test_spawned_rays_do_not_self_intersect(scale, traversal):
     soup.v0 = soup.v0 + 0.37 * scale  # off-origin
     soup.v1 = soup.v1 + 0.37 * scale
     soup.v2 = soup.v2 + 0.37 * scale
-    bvh = TorchBVH(soup.v0, soup.v1, soup.v2, traversal=traversal)
+    if traversal == "compiled":
+        bvh = compiled_bvh(soup.v0, soup.v1, soup.v2)
+    else:
+        bvh = TorchBVH(soup.v0, soup.v1, soup.v2, traversal=traversal)
     N = 4000
     o = unit(torch.randn(N, 3)) * 3 * scale + 0.37 * scale
     rays = Rays.make(o, unit(0.37 * scale - o + 0.3 * scale * torch.randn(N, 3)))
@@ -234,14 +248,10 @@ def test_hit_position_gradient_matches_finite_differences():
 def test_compiled_traversal_matches_bruteforce():
     """The torch.compile'd threaded kernel (compile=True / MCRENDER_COMPILE=1): same hits as brute
     force, tmax respected, exact edge and vertex targets never missed, degenerate input safe."""
-    pytest.importorskip("torch._inductor")
     v0, v1, v2 = random_triangles(200)
     rays = random_rays(3000)
-    try:
-        fast = TorchBVH(v0, v1, v2, compile=True)
-        hc = fast.intersect(rays)
-    except Exception as exc:  # no C++ toolchain for inductor on this machine
-        pytest.skip(f"torch.compile unavailable: {type(exc).__name__}")
+    fast = compiled_bvh(v0, v1, v2)
+    hc = fast.intersect(rays)
     assert fast.traversal == "threaded"
     bf = BruteForce(v0, v1, v2)
     assert_same_hits(bf.intersect(rays), hc)
@@ -254,12 +264,12 @@ def test_compiled_traversal_matches_bruteforce():
     verts = torch.tensor(mesh.vertices, dtype=torch.float32)
     edges = torch.tensor(mesh.edges_unique, dtype=torch.long)
     targets = torch.cat([verts, 0.5 * (verts[edges[:, 0]] + verts[edges[:, 1]])])
-    sphere = TorchBVH(soup.v0, soup.v1, soup.v2, compile=True)
+    sphere = compiled_bvh(soup.v0, soup.v1, soup.v2)
     assert sphere.intersect(Rays.make(torch.zeros_like(targets), unit(targets))).valid.all()
     v0, v1, v2 = (torch.tensor(x) for x in ([[0.0, 0, 0], [0, 0, 0], [9, -1, 0]],
                                              [[1.0, 0, 0], [0, 0, 0], [11, -1, 0]],
                                              [[2.0, 0, 0], [0, 0, 0], [10, 1, 0]]))
     o = torch.tensor([[0.5, 0.0, 1.0], [0.0, 0.0, 1.0], [10.1, 0.1, 1.0], [15.0, 0.0, 0.0]])
     d = torch.tensor([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
-    h = TorchBVH(v0, v1, v2, compile=True).intersect(Rays.make(o, d))
+    h = compiled_bvh(v0, v1, v2).intersect(Rays.make(o, d))
     assert h.prim.tolist()[:3] == [-1, -1, 2] and torch.isfinite(h.u).all()
