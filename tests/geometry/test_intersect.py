@@ -273,3 +273,19 @@ def test_compiled_traversal_matches_bruteforce():
     d = torch.tensor([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
     h = compiled_bvh(v0, v1, v2).intersect(Rays.make(o, d))
     assert h.prim.tolist()[:3] == [-1, -1, 2] and torch.isfinite(h.u).all()
+
+
+@pytest.mark.parametrize("traversal", TRAVERSALS)
+def test_cpu_batches_give_the_same_hits(traversal, monkeypatch):
+    """Large CPU queries are split into cache-sized batches; the split changes nothing."""
+    from mcrender.geometry import bvh as bvh_module, threaded_bvh
+    v0, v1, v2 = random_triangles(300)
+    rays = random_rays(3000)
+    b = TorchBVH(v0, v1, v2, traversal=traversal)
+    whole, occ = b.intersect(rays), b.occluded(rays)
+    monkeypatch.setattr(bvh_module, "STACK_CHUNK", 700)
+    monkeypatch.setattr(threaded_bvh, "CHUNK", 700)
+    split = b.intersect(rays)
+    for f in ("t", "prim", "u", "v"):
+        assert torch.equal(getattr(whole, f), getattr(split, f))
+    assert torch.equal(occ, b.occluded(rays))
