@@ -5,8 +5,8 @@
 Prints BVH build time, Mrays/s of closest-hit and occlusion queries for every backend measured in
 the same run, and the torch/Embree ratios: the eager torch BVH (stack traversal) and the
 torch.compile'd one (threaded traversal, `TorchBVH(compile=True)`; its one-time compilation is
-timed separately and excluded from the throughput). Rays start on a sphere of radius 3 around the mesh and
-aim at random points inside its bounding box (about half hit).
+timed separately and excluded from the throughput). Rays start on a sphere of radius 3 around
+the mesh and aim at random points inside its bounding box (most hit).
 """
 from __future__ import annotations
 

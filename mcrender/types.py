@@ -59,6 +59,11 @@ class Hits:
         return Hits(self.t[idx], self.prim[idx], self.u[idx], self.v[idx])
 
     @staticmethod
+    def cat(parts: "list[Hits]") -> "Hits":
+        """Hits of consecutive ray batches, in order."""
+        return Hits(*(torch.cat([getattr(h, f) for h in parts]) for f in ("t", "prim", "u", "v")))
+
+    @staticmethod
     def empty(n: int, device, dtype=torch.float32) -> "Hits":
         inf = torch.full((n,), float("inf"), device=device, dtype=dtype)
         z = torch.zeros(n, device=device, dtype=dtype)

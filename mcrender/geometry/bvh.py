@@ -2,11 +2,11 @@
 
 Two traversals share one contract. `traversal="threaded"` (the default under torch.compile) is
 the stackless multiple-threaded BVH of `threaded_bvh.py`, whose steps fuse into one kernel.
-`traversal="stack"` (the eager default) runs whole-array tensor ops per step, which suits
-eager execution better: each ray keeps a small stack of (node, entry distance). One iteration pops one node for every
-active ray: an interior node tests both children's boxes and pushes the hit ones far-to-near,
-a leaf runs the watertight test on its (padded) triangle slots. Rays whose stack empties are
-compacted away, so late iterations only touch the few rays still traversing.
+`traversal="stack"` (the eager default) runs whole-array tensor ops per step, which suits eager
+execution better: each ray keeps a small stack of (node, entry distance). One iteration pops one
+node for every active ray: an interior node tests both children's boxes and pushes the hit ones
+far-to-near, a leaf runs the watertight test on its (padded) triangle slots. Rays whose stack
+empties are compacted away, so late iterations only touch the few rays still traversing.
 """
 from __future__ import annotations
 
@@ -18,15 +18,10 @@ from torch import Tensor
 from ..types import Hits, Rays
 from . import threaded_bvh
 from .bvh_build import FlatBVH, build_bvh
-from .triangle import ray_shear, watertight
+from .triangle import ray_shear, safe_inv, watertight
 
 _INF = float("inf")
 STACK_CHUNK = 1 << 16  # rays per batch of the stack traversal on the CPU
-
-
-def _safe_inv(d: Tensor) -> Tensor:
-    tiny = 1e-20
-    return 1.0 / torch.where(d.abs() < tiny, torch.where(d < 0, -tiny, tiny) + 0 * d, d)
 
 
 def _pop_and_test(stack, stack_t, sp, ar, o, inv, tmin, tbest, child, cbox):
@@ -119,13 +114,14 @@ class TorchBVH:
 
     # -- traversal ------------------------------------------------------------------------
     def _traverse(self, rays: Rays, any_hit: bool) -> Hits:
-        if self.traversal == "threaded":
+        threaded = self.traversal == "threaded"
+        batch = threaded_bvh.CHUNK if threaded else STACK_CHUNK
+        if len(rays) > batch and rays.o.device.type == "cpu":
+            # CPU batches whose traversal state stays in cache (1.25x for the stack traversal)
+            return Hits.cat([self._traverse(rays.index(slice(s, s + batch)), any_hit)
+                             for s in range(0, len(rays), batch)])
+        if threaded:
             return threaded_bvh.traverse_threaded(self.threaded, rays, any_hit, self._steps)
-        if len(rays) > STACK_CHUNK and rays.o.device.type == "cpu":
-            # batches whose stacks stay in cache: 1.25x faster than one pass over 1M rays
-            parts = [self._traverse(rays.index(slice(s, s + STACK_CHUNK)), any_hit)
-                     for s in range(0, len(rays), STACK_CHUNK)]
-            return Hits(*(torch.cat([getattr(h, f) for h in parts]) for f in ("t", "prim", "u", "v")))
         N = len(rays)
         dev = rays.o.device
         out = Hits.empty(N, dev, rays.o.dtype)
@@ -136,7 +132,7 @@ class TorchBVH:
         o = rays.o.detach()
         d = rays.d.detach()
         perm, Sx, Sy, Sz = ray_shear(d)
-        inv = _safe_inv(d)
+        inv = safe_inv(d)
         tmin = rays.tmin.detach()
         tbest = rays.tmax.detach().clone()
         rid = torch.arange(N, device=dev)

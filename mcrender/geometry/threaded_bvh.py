@@ -17,11 +17,11 @@ from torch import Tensor
 
 from ..types import Hits, Rays
 from .bvh_build import build_bvh
-from .triangle import ray_shear
+from .triangle import _decide, _edge_functions, exact_on_edges, ray_shear, safe_inv
 
 _INF = float("inf")
 STEPS_PER_CALL = 4  # fused traversal steps per kernel call (4 measured best, 2: -15%)
-CHUNK = 1 << 17  # rays per batch on the CPU: their state stays in cache between calls
+CHUNK = 1 << 17  # rays per CPU batch (TorchBVH splits): their state stays in cache
 
 
 @dataclass
@@ -55,14 +55,13 @@ def build_threaded(v0: Tensor, v1: Tensor, v2: Tensor) -> ThreadedBVH:
     M = b.lo.shape[0]
     inner = b.child >= 0
     c0 = b.child.clamp_min(0)
-    # depth of every node, then subtree sizes bottom-up, one vectorized pass per level
-    depth = torch.zeros(M, dtype=torch.long)
-    ids = torch.nonzero(inner)[:, 0]  # parents come before their children (level order)
-    for _ in range(b.depth):
-        depth[c0[ids]] = depth[ids] + 1
-        depth[c0[ids] + 1] = depth[ids] + 1
+    # interior nodes level by level from the root, then subtree sizes bottom-up
+    levels, lv = [], torch.zeros(1, dtype=torch.long)
+    while lv.numel():
+        lv = lv[inner[lv]]
+        levels.append(lv)
+        lv = torch.cat([c0[lv], c0[lv] + 1])
     size = torch.ones(M, dtype=torch.long)
-    levels = [ids[depth[ids] == d] for d in range(b.depth)]
     for lv in reversed(levels):
         size[lv] = 1 + size[c0[lv]] + size[c0[lv] + 1]
     centre = 0.5 * (b.lo + b.hi)
@@ -110,26 +109,15 @@ def _pick(x, y, z, k):
 
 
 def _watertight(o0, o1, o2, p0, p1, p2, Sx, Sy, Sz, r, tmin, tmax):
-    """Woop-Benthin-Wald watertight test on (N,) columns, with the double-precision re-evaluation
-    of edge functions that round to exactly zero (branch-free, so it fuses)."""
-    a = (r[0] - o0, r[1] - o1, r[2] - o2)
-    b = (r[3] - o0, r[4] - o1, r[5] - o2)
-    c = (r[6] - o0, r[7] - o1, r[8] - o2)
-    Az, Bz, Cz = _pick(*a, p2), _pick(*b, p2), _pick(*c, p2)
-    ax, ay = _pick(*a, p0) - Sx * Az, _pick(*a, p1) - Sy * Az
-    bx, by = _pick(*b, p0) - Sx * Bz, _pick(*b, p1) - Sy * Bz
-    cx, cy = _pick(*c, p0) - Sx * Cz, _pick(*c, p1) - Sy * Cz
-    U = cx * by - cy * bx
-    V = ax * cy - ay * cx
-    W = bx * ay - by * ax
-    U = torch.where(U == 0, (cx.double() * by.double() - cy.double() * bx.double()).float(), U)
-    V = torch.where(V == 0, (ax.double() * cy.double() - ay.double() * cx.double()).float(), V)
-    W = torch.where(W == 0, (bx.double() * ay.double() - by.double() * ax.double()).float(), W)
-    det = U + V + W
-    miss = (((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0))) | (det == 0)
-    det = torch.where(det == 0, torch.ones_like(det), det)
-    t = (U * (Sz * Az) + V * (Sz * Bz) + W * (Sz * Cz)) / det
-    return ~miss & (t >= tmin) & (t <= tmax), t, V / det, W / det
+    """The watertight test of `triangle.py` on (N,) columns: the axis permutation by selects
+    instead of gathers (which fuse better), then the shared edge functions and decision."""
+    sheared = []
+    for k in (0, 3, 6):
+        rel = (r[k] - o0, r[k + 1] - o1, r[k + 2] - o2)
+        sheared.append((_pick(*rel, p0), _pick(*rel, p1), _pick(*rel, p2)))
+    A, B, C = sheared
+    U, V, W = exact_on_edges(A, B, C, Sx, Sy, *_edge_functions(A, B, C, Sx, Sy))
+    return _decide(A, B, C, U, V, W, Sz, tmin, tmax)
 
 
 def traversal_steps(K: int, any_hit: Tensor, node, tbest, prim, bu, bv, rf, ri, data, leaf_prim,
@@ -186,19 +174,10 @@ def compiled_steps():
     return _COMPILED["fn"]
 
 
-def _safe_inv(d: Tensor) -> Tensor:
-    tiny = 1e-20
-    return 1.0 / torch.where(d.abs() < tiny, torch.where(d < 0, -tiny, tiny) + 0 * d, d)
-
-
 def traverse_threaded(tb: ThreadedBVH, rays: Rays, any_hit: bool, steps=traversal_steps,
                       K: int = STEPS_PER_CALL) -> Hits:
     """Closest hit (or any hit) of every ray; compacts finished rays away between calls."""
     N, dev = len(rays), rays.o.device
-    if N > CHUNK and dev.type == "cpu":
-        parts = [traverse_threaded(tb, rays.index(slice(s, s + CHUNK)), any_hit, steps, K)
-                 for s in range(0, N, CHUNK)]
-        return Hits(*(torch.cat([getattr(h, f) for h in parts]) for f in ("t", "prim", "u", "v")))
     out = Hits.empty(N, dev, rays.o.dtype)
     if N == 0:
         return out
@@ -207,7 +186,7 @@ def traverse_threaded(tb: ThreadedBVH, rays: Rays, any_hit: bool, steps=traversa
     axis = d.abs().argmax(-1)
     negative = d.gather(1, axis[:, None])[:, 0] < 0
     cls = (axis * 2 + negative.long()) * tb.M
-    rf = torch.cat([o.T, _safe_inv(d).T, torch.stack([Sx, Sy, Sz, rays.tmin.detach().float()])]).contiguous()
+    rf = torch.cat([o.T, safe_inv(d).T, torch.stack([Sx, Sy, Sz, rays.tmin.detach().float()])]).contiguous()
     ri = torch.cat([perm.T, cls[None]]).int().contiguous()
     node = torch.full((N,), tb.root, dtype=torch.int32, device=dev)
     tbest = rays.tmax.detach().float().clone()

@@ -29,12 +29,13 @@ def ray_shear(d: Tensor):
 
 
 def _edge_functions(A, B, C, Sx, Sy):
-    Ax = A[..., 0] - Sx * A[..., 2]
-    Ay = A[..., 1] - Sy * A[..., 2]
-    Bx = B[..., 0] - Sx * B[..., 2]
-    By = B[..., 1] - Sy * B[..., 2]
-    Cx = C[..., 0] - Sx * C[..., 2]
-    Cy = C[..., 1] - Sy * C[..., 2]
+    """2D edge functions of the sheared triangle; A, B, C: (x, y, z) triples of tensors."""
+    Ax = A[0] - Sx * A[2]
+    Ay = A[1] - Sy * A[2]
+    Bx = B[0] - Sx * B[2]
+    By = B[1] - Sy * B[2]
+    Cx = C[0] - Sx * C[2]
+    Cy = C[1] - Sy * C[2]
     U = Cx * By - Cy * Bx
     V = Ax * Cy - Ay * Cx
     W = Bx * Ay - By * Ax
@@ -42,10 +43,10 @@ def _edge_functions(A, B, C, Sx, Sy):
 
 
 def _sheared(o, perm, v0, v1, v2):
-    """Triangle vertices relative to the ray origin, axes permuted to (kx, ky, kz)."""
+    """Triangle vertices relative to the ray origin, axes permuted to (kx, ky, kz), as triples."""
     a, b, c = v0 - o, v1 - o, v2 - o
     perm = perm.expand(a.shape)  # gather does not broadcast
-    return a.gather(-1, perm), b.gather(-1, perm), c.gather(-1, perm)
+    return a.gather(-1, perm).unbind(-1), b.gather(-1, perm).unbind(-1), c.gather(-1, perm).unbind(-1)
 
 
 def _decide(A, B, C, U, V, W, Sz, tmin, tmax):
@@ -53,7 +54,7 @@ def _decide(A, B, C, U, V, W, Sz, tmin, tmax):
     miss = ((U < 0) | (V < 0) | (W < 0)) & ((U > 0) | (V > 0) | (W > 0))
     det = U + V + W
     miss = miss | (det == 0)
-    T = U * (Sz * A[..., 2]) + V * (Sz * B[..., 2]) + W * (Sz * C[..., 2])
+    T = U * (Sz * A[2]) + V * (Sz * B[2]) + W * (Sz * C[2])
     det_safe = torch.where(det == 0, torch.ones_like(det), det)
     t = T / det_safe
     hit = ~miss & (t >= tmin) & (t <= tmax)
@@ -70,14 +71,25 @@ def watertight(o: Tensor, perm: Tensor, Sx: Tensor, Sy: Tensor, Sz: Tensor,
     """
     A, B, C = _sheared(o, perm, v0, v1, v2)
     U, V, W = _edge_functions(A, B, C, Sx, Sy)
-    on_edge = (U == 0) | (V == 0) | (W == 0)
-    if bool(on_edge.any()):  # exact fallback in double precision, as in the paper
-        d64 = [x.double() for x in (A, B, C)]
-        U64, V64, W64 = _edge_functions(*d64, Sx.double(), Sy.double())
-        U = torch.where(on_edge, U64.to(U.dtype), U)
-        V = torch.where(on_edge, V64.to(V.dtype), V)
-        W = torch.where(on_edge, W64.to(W.dtype), W)
+    if bool(((U == 0) | (V == 0) | (W == 0)).any()):
+        U, V, W = exact_on_edges(A, B, C, Sx, Sy, U, V, W)
     return _decide(A, B, C, U, V, W, Sz, tmin, tmax)
+
+
+def exact_on_edges(A, B, C, Sx, Sy, U, V, W):
+    """Where an edge function rounds to exactly zero, all three are recomputed in double
+    precision, as in the paper (branch-free, so it also fuses inside compiled kernels)."""
+    on_edge = (U == 0) | (V == 0) | (W == 0)
+    A, B, C = ([x.double() for x in X] for X in (A, B, C))
+    U64, V64, W64 = _edge_functions(A, B, C, Sx.double(), Sy.double())
+    return (torch.where(on_edge, U64.to(U.dtype), U), torch.where(on_edge, V64.to(V.dtype), V),
+            torch.where(on_edge, W64.to(W.dtype), W))
+
+
+def safe_inv(d: Tensor) -> Tensor:
+    """1 / d with components below 1e-20 in magnitude replaced by ±1e-20 (slab tests)."""
+    tiny = 1e-20
+    return 1.0 / torch.where(d.abs() < tiny, torch.where(d < 0, -tiny, tiny) + 0 * d, d)
 
 
 def moller_trumbore(o: Tensor, d: Tensor, v0: Tensor, v1: Tensor, v2: Tensor):
