@@ -18,7 +18,7 @@ across directions as the shading point moves (tests/test_diff.py demonstrates bo
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 import torch
@@ -35,6 +35,8 @@ class GradResult:
     image: Tensor  # (H, W, 3) primal image (no graph)
     seconds: float
     grads: dict  # parameter name -> gradient tensor (also accumulated into .grad)
+    invalid: int = 0  # primal samples dropped as non-finite
+    discarded: dict = field(default_factory=dict)  # cause -> values zeroed by guards (primal)
 
 
 def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp: Optional[int] = None,
@@ -51,7 +53,8 @@ def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp
     spp = int(spp or scene.spp)
     t0 = time.perf_counter()
     with torch.no_grad():
-        primal = render(scene, integ, spp, seed, chunk_size).image  # (chunking as below)
+        res = render(scene, integ, spp, seed, chunk_size)  # (chunking as below)
+    primal = res.image
     chunk_size = effective_chunk(integ, chunk_size)  # the chunks render() used
     img = primal.clone().requires_grad_(True)
     loss = loss_fn(img)
@@ -61,9 +64,10 @@ def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp
     for k in range(num_chunks(scene, spp, chunk_size)):
         with torch.enable_grad():
             scene.prepare()  # fresh soup graph per chunk when vertices are differentiable
-            pix, L, _ = render_chunk(scene, integ, spp, seed, chunk_size, k)
-            contrib = (L * g_flat[pix]).sum()
+            chunk = render_chunk(scene, integ, spp, seed, chunk_size, k)
+            contrib = (chunk.L * g_flat[chunk.pix]).sum()
             if contrib.requires_grad:
                 contrib.backward()
     grads = {k: (v.grad.clone() if v.grad is not None else torch.zeros_like(v)) for k, v in params.items()}
-    return GradResult(float(loss.detach()), primal, time.perf_counter() - t0, grads)
+    return GradResult(float(loss.detach()), primal, time.perf_counter() - t0, grads, res.invalid,
+                      dict(res.discarded))

@@ -12,7 +12,7 @@ from torch import Tensor
 def scene_parameters(scene) -> Dict[str, Tensor]:
     out = {}
     for name, b in scene.bsdfs.items():
-        for k, v in b.params.items():
+        for k, v in b.params().items():
             if torch.is_tensor(v):
                 out[f"{name}.{k}"] = v
     for s in scene.shapes:

@@ -23,7 +23,8 @@ import torch
 from . import __version__
 from .integrators import make_integrator
 from .io import write_exr
-from .render import DEFAULT_CHUNK, num_chunks, render_chunks
+from .film import Accumulator, ChunkResult
+from .render import DEFAULT_CHUNK, num_chunks, render_chunk
 
 REFERENCE_SEED = 1_000_003
 
@@ -71,10 +72,11 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
     state_path = d / "state.pt"
     if state_path.is_file():
         st = torch.load(state_path)
+        acc = Accumulator.from_state(st["acc"])
         log(f"resuming reference {key} at chunk {st['next']}/{total_chunks}")
     else:
-        st = {"sum": torch.zeros(P, 3, dtype=torch.float64), "sum2": torch.zeros(P, 3, dtype=torch.float64),
-              "next": 0, "invalid": 0, "seconds": 0.0}
+        acc = Accumulator(P, "cpu", moments=True)
+        st = {"next": 0, "seconds": 0.0}
     done_now = 0
     bar = None
     if progress:
@@ -86,12 +88,11 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
             if max_chunks is not None and done_now >= max_chunks:
                 return None, None, {"key": key, "next_chunk": st["next"], "chunks": total_chunks}
             t0 = time.perf_counter()
-            s, s2, bad = render_chunks(scene, integ, spp, rseed, chunk_size, [st["next"]], True)
-            st["sum"] += s.double().cpu()
-            st["sum2"] += s2.double().cpu()
-            st["invalid"] += bad
+            chunk = render_chunk(scene, integ, spp, rseed, chunk_size, st["next"])
+            acc.add(ChunkResult(chunk.pix.cpu(), chunk.L.cpu(), chunk.invalid, chunk.stats))
             st["next"] += 1
             st["seconds"] += time.perf_counter() - t0
+            st["acc"] = acc.state_dict()
             tmp = state_path.with_suffix(".tmp")
             torch.save(st, tmp)
             os.replace(tmp, state_path)  # a crash never leaves a half-written checkpoint
@@ -101,12 +102,12 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
     if bar is not None:
         bar.close()
     w, h = res
-    mean = (st["sum"] / spp).view(h, w, 3)
-    m2 = (st["sum2"] / spp).view(h, w, 3)
+    mean = (acc.sum / spp).view(h, w, 3)
+    m2 = (acc.sum2 / spp).view(h, w, 3)
     var = ((m2 - mean ** 2).clamp_min(0) * spp / max(spp - 1, 1) / spp).float()
     meta = {"key": key, "spp": spp, "seed": rseed, "seconds": st["seconds"], "integrator": spec,
             "code_version": __version__, "scene": str(scene_path), "resolution": list(res),
-            "chunk_size": chunk_size, "invalid_samples": st["invalid"],
+            "chunk_size": chunk_size, "invalid_samples": acc.invalid, "discarded": acc.discarded,
             "mean_variance_of_mean": float(var.mean())}
     write_exr(d / "reference.exr", mean.float(), meta)
     write_exr(d / "variance.exr", var, meta)

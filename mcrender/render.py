@@ -16,6 +16,8 @@ from typing import Optional
 import torch
 from torch import Tensor
 
+from .errors import ConfigError, McRenderError
+from .film import Accumulator, ChunkResult
 from .integrators import Integrator, make_integrator
 from .sampler import Sampler
 
@@ -37,6 +39,7 @@ class RenderResult:
     seed: int = 0
     interrupted: bool = False  # True if Ctrl-C stopped the render: image holds the finished samples
     rays_per_depth: list = field(default_factory=list)  # rays traced at each depth, all chunks
+    discarded: dict = field(default_factory=dict)  # cause -> values zeroed or dropped by guards
 
     @property
     def rays_per_sample(self) -> float:
@@ -55,48 +58,40 @@ def _needs_graph(scene) -> bool:
     return torch.is_grad_enabled() and any(t.requires_grad for t in scene_parameters(scene).values())
 
 
-def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int):
-    """Radiance of the samples of chunk k: (pixel (n,), L (n, 3), number of dropped samples)."""
+def chunk_range(scene, spp: int, chunk_size: int, k: int):
+    """Sample indices [s0, s1) of chunk k."""
+    P = scene.camera.width * scene.camera.height
+    return k * chunk_size, min((k + 1) * chunk_size, P * spp)
+
+
+def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int) -> ChunkResult:
+    """Radiance of the samples of chunk k (non-finite samples zeroed and counted)."""
     cam = scene.camera
     P = cam.width * cam.height
-    s0, s1 = k * chunk_size, min((k + 1) * chunk_size, P * spp)
+    s0, s1 = chunk_range(scene, spp, chunk_size, k)
     dev = scene.device
     pix = torch.arange(s0, s1, device=dev) % P
     sampler = Sampler(seed, k, dev)
     rays = cam.sample_rays(pix, sampler.next_2d(s1 - s0))
-    L = integrator.Li(scene, rays, sampler)
+    L, stats = integrator.Li(scene, rays, sampler)
     bad = ~torch.isfinite(L).all(-1)
     invalid = int(bad.sum())
     if invalid:
         L = torch.where(bad[:, None], torch.zeros_like(L), L)
-    return pix, L, invalid
+    return ChunkResult(pix, L, invalid, stats)
 
 
-def render_chunks(scene, integrator, spp: int, seed: int, chunk_size: int, chunks, with_moments: bool,
-                  sum_=None, sum2=None, progress=None):
-    """Accumulate the given chunk indices into (sum_, sum2); returns (sum_, sum2, invalid)."""
-    cam = scene.camera
-    P = cam.width * cam.height
-    total = P * spp
-    dev = scene.device
-    if sum_ is None:
-        sum_ = torch.zeros(P, 3, device=dev)
-    if with_moments and sum2 is None:
-        sum2 = torch.zeros(P, 3, device=dev)
-    invalid = 0
+def render_chunks(scene, integrator, spp: int, seed: int, chunk_size: int, chunks, acc: Accumulator,
+                  progress=None) -> Accumulator:
+    """Accumulate the given chunk indices into `acc` (and return it)."""
     for k in chunks:
-        s0, s1 = k * chunk_size, min((k + 1) * chunk_size, total)
+        s0, s1 = chunk_range(scene, spp, chunk_size, k)
         if s0 >= s1:
             continue
-        pix, L, bad = render_chunk(scene, integrator, spp, seed, chunk_size, k)
-        invalid += bad
-        sum_ = sum_.index_add(0, pix, L)
-        if with_moments:
-            Ld = L.detach()
-            sum2 = sum2.index_add(0, pix, Ld * Ld)
+        acc.add(render_chunk(scene, integrator, spp, seed, chunk_size, k))
         if progress is not None:
             progress.update(s1 - s0)
-    return sum_, sum2, invalid
+    return acc
 
 
 def effective_chunk(integrator, chunk_size: int) -> int:
@@ -123,11 +118,11 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
         torch.Size([256, 256, 3])
     """
     if scene.camera is None:
-        raise ValueError(f"{scene.source}: scene has no camera")
+        raise McRenderError(f"{scene.source}: scene has no camera")
     integ: Integrator = make_integrator(integrator if integrator is not None else scene.integrator)
     spp = int(spp or scene.spp)
     if spp < 1:
-        raise ValueError(f"spp must be >= 1, got {spp}")
+        raise ConfigError(f"spp must be >= 1, got {spp}")
     chunk_size = effective_chunk(integ, chunk_size)
     cam = scene.camera
     P = cam.width * cam.height
@@ -138,19 +133,13 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
         bar = tqdm(total=P * spp, unit="spl", unit_scale=True, leave=False)
     t0 = time.perf_counter()
     ctx = torch.enable_grad() if _needs_graph(scene) else torch.no_grad()
-    sum_ = torch.zeros(P, 3, device=scene.device)
-    sum2 = torch.zeros(P, 3, device=scene.device) if moments else None
-    invalid, done, interrupted = 0, 0, False
-    rays: list = []
+    acc = Accumulator(P, scene.device, moments)
+    interrupted = False
     with ctx:
         scene.prepare()
         try:
             for k in range(n_chunks):
-                sum_, sum2, bad = render_chunks(scene, integ, spp, seed, chunk_size, [k], moments, sum_, sum2, bar)
-                invalid += bad
-                done = k + 1
-                per = integ.stats.get("rays_per_depth", [])
-                rays = [a + b for a, b in zip(rays, per)] + (per[len(rays):] if len(per) > len(rays) else rays[len(per):])
+                render_chunks(scene, integ, spp, seed, chunk_size, [k], acc, bar)
         except KeyboardInterrupt:  # keep the finished chunks: a long render never loses its work
             interrupted = True
     if scene.device.type == "cuda":
@@ -158,12 +147,6 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     dt = time.perf_counter() - t0
     if bar is not None:
         bar.close()
-    samples = min(done * chunk_size, P * spp)
-    # samples per pixel actually taken (chunks sweep the image pass by pass)
-    full, rest = divmod(samples, P)
-    count = torch.full((P,), float(full), device=scene.device)
-    count[:rest] += 1
-    count = count.clamp_min(1)[:, None]
-    img = (sum_ / count).view(cam.height, cam.width, 3)
-    m2 = (sum2 / count).view(cam.height, cam.width, 3) if moments else None
-    return RenderResult(img, m2, spp, dt, samples, invalid, integ.describe(), seed, interrupted, rays)
+    h, w = cam.height, cam.width
+    return RenderResult(acc.mean(h, w), acc.second_moment(h, w), spp, dt, acc.samples, acc.invalid,
+                        integ.describe(), seed, interrupted, acc.rays_per_depth, dict(acc.discarded))

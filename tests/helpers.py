@@ -6,6 +6,7 @@ from mcrender.camera import PerspectiveCamera, look_at
 from mcrender.scene import Scene, Shape
 from mcrender.scene.shapes import cube, rectangle
 from mcrender.scene.transform import matrix
+from mcrender.shading import ShadingPoint
 from mcrender.types import Interaction
 
 
@@ -66,3 +67,8 @@ def polygon_irradiance(x, n, verts, Le=1.0):
         g = g / g.norm()
         E += theta * (n * g).sum()
     return abs(float(E)) * Le / 2
+
+
+def shading_points(scene, si, wo):
+    """ShadingPoints of interactions si with outgoing directions wo (N, 3)."""
+    return ShadingPoint.make(si, wo, scene.material(si))

@@ -1,22 +1,42 @@
 """Conductors: GGX rough conductor (Walter et al. 2007, separable Smith masking, VNDF sampling)
-and the smooth (perfect mirror) conductor. Fresnel: complex IOR, or none (F = 1).
+and the smooth (perfect mirror) conductor, Mitsuba's `roughconductor` and `conductor`.
+Fresnel: complex IOR (eta, k as RGB), or none (Mitsuba's material = "none": F = 1).
 """
 from __future__ import annotations
 
 import torch
 
+from ..errors import ParameterError
+from ..registry import BSDFS, Param
 from ..sampling.ggx import ggx_d, ggx_g1, ggx_pdf_visible, ggx_sample_visible
 from .albedo_table import lookup, tabulate_albedo
-from .base import BSDF, BSDFSample, as_param, reflect_local, smooth_sample_result
+from .base import BSDF, BSDFSample, DeltaBSDF, reflect_local, smooth_sample_result
 from .fresnel import fresnel_conductor
 
+FRESNEL_PARAMS = (
+    Param("material", "str", "none", doc="named metal (only 'none': F = 1; or give eta and k)"),
+    Param("eta", "rgb", None, 0.0, None, doc="real part of the IOR (RGB); absent: no Fresnel", differentiable=True),
+    Param("k", "rgb", None, 0.0, None, doc="imaginary part of the IOR (RGB)", differentiable=True),
+    Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, doc="scale of the reflectance", differentiable=True),
+)
 
-class _ConductorFresnel:
-    def _init_fresnel(self, eta, k, specular_reflectance, device, owner):
-        self.specular_reflectance = as_param(specular_reflectance, "specular_reflectance", 3, 0, 1, device, owner=owner)
+
+class _ConductorFresnel(BSDF):
+    def _init_fresnel(self, eta, k, specular_reflectance, device):
+        if (eta is None) != (k is None):
+            raise ParameterError(f"{self.name}: needs both 'eta' and 'k' (or neither, for F = 1)")
         self.use_fresnel = eta is not None
-        self.eta = as_param(eta if eta is not None else 0.0, "eta", 3, 0, None, device, owner=owner)
-        self.k = as_param(k if k is not None else 1.0, "k", 3, 0, None, device, owner=owner)
+        self._init_params({"eta": 0.0 if eta is None else eta, "k": 1.0 if k is None else k,
+                           "specular_reflectance": specular_reflectance}, device)
+
+    @classmethod
+    def from_params(cls, p):
+        p = dict(p)
+        mat = p.pop("material")
+        if mat != "none" and (p["eta"] is None or p["k"] is None):
+            raise ParameterError(f"conductor material preset {mat!r} is not supported (spectral data); "
+                                 "give 'eta' and 'k' as RGB values, or material 'none' (F = 1)")
+        return cls(**p)
 
     def fresnel(self, cos_i):
         if not self.use_fresnel:  # Mitsuba's material="none": a 100% reflector
@@ -24,27 +44,35 @@ class _ConductorFresnel:
         return fresnel_conductor(cos_i, self.eta, self.k) * self.specular_reflectance
 
 
-class RoughConductor(BSDF, _ConductorFresnel):
+@BSDFS.register
+class RoughConductor(_ConductorFresnel):
     """f = F(wi·h) D(h) G1(wo) G1(wi) / (4 cos θo cos θi); α in [1e-4, 1] (isotropic GGX)."""
 
     name = "roughconductor"
-    param_names = ("alpha", "eta", "k", "specular_reflectance")
+    parameters = (
+        Param("alpha", "float", 0.1, 1e-4, 1.0, doc="GGX roughness", differentiable=True),
+        Param("distribution", "str", "ggx", choices=("ggx",), doc="microfacet distribution"),
+        Param("sample_visible", "bool", True, choices=(True,), doc="visible-normal sampling"),
+    ) + FRESNEL_PARAMS
+    examples = tuple({"alpha": a} for a in (0.01, 0.1, 0.5, 1.0)) + \
+        ({"alpha": 0.3, "eta": [0.2, 0.92, 1.1], "k": [3.9, 2.45, 2.14]},)
 
-    def __init__(self, alpha=0.1, eta=None, k=None, specular_reflectance=1.0, device="cpu"):
-        self.alpha = as_param(alpha, "alpha", 1, 1e-4, 1.0, device, owner="roughconductor")
-        self._init_fresnel(eta, k, specular_reflectance, device, "roughconductor")
+    def __init__(self, alpha=0.1, eta=None, k=None, specular_reflectance=1.0, device="cpu",
+                 distribution="ggx", sample_visible=True):
+        self._init_params({"alpha": alpha}, device)
+        self._init_fresnel(eta, k, specular_reflectance, device)
         self._table = None
 
     def _invalidate(self):
         self._table = None
 
-    def _h(self, wo, wi):
-        h = wo + wi
-        return h / h.norm(dim=-1, keepdim=True).clamp_min(1e-30)
-
-    def eval_local(self, wo, wi):
+    @staticmethod
+    def _half(wo, wi):
         ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
-        h = self._h(wo, wi)
+        h = wo + wi
+        return ok, h / h.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+
+    def _eval(self, ok, h, wo, wi):
         a = self.alpha
         D = ggx_d(h, a)
         G = ggx_g1(wo, h, a) * ggx_g1(wi, h, a)
@@ -52,13 +80,22 @@ class RoughConductor(BSDF, _ConductorFresnel):
         val = F * (D * G / (4 * wo[:, 2].clamp_min(1e-30)))[:, None]
         return torch.where(ok[:, None], val, 0.0)
 
-    def pdf_local(self, wo, wi):
-        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
-        h = self._h(wo, wi)
-        a = self.alpha.detach()
+    def _pdf(self, ok, h, wo):
         # VNDF: p(wi) = p(h | wo) / (4 wo·h) = G1(wo) D(h) / (4 cos θo)
-        p = ggx_pdf_visible(wo, h, a) / (4 * (wo * h).sum(-1).clamp_min(1e-30))
+        p = ggx_pdf_visible(wo, h, self.alpha.detach()) / (4 * (wo * h).sum(-1).clamp_min(1e-30))
         return torch.where(ok, p, 0.0)
+
+    def eval_local(self, wo, wi):
+        ok, h = self._half(wo, wi)
+        return self._eval(ok, h, wo, wi)
+
+    def pdf_local(self, wo, wi):
+        ok, h = self._half(wo, wi)
+        return self._pdf(ok, h, wo)
+
+    def eval_pdf_local(self, wo, wi):
+        ok, h = self._half(wo, wi)  # shared: the half vector
+        return self._eval(ok, h, wo, wi), self._pdf(ok, h, wo)
 
     def sample_local(self, wo, u1, u2):
         a = self.alpha.detach()
@@ -75,22 +112,16 @@ class RoughConductor(BSDF, _ConductorFresnel):
         return lookup(self._table, wo[:, 2])
 
 
-class SmoothConductor(BSDF, _ConductorFresnel):
+@BSDFS.register
+class SmoothConductor(_ConductorFresnel, DeltaBSDF):
     """Perfect mirror (Dirac delta reflection) with conductor Fresnel or none."""
 
     name = "conductor"
-    has_delta = True
-    has_smooth = False
-    param_names = ("eta", "k", "specular_reflectance")
+    parameters = FRESNEL_PARAMS
+    examples = ({}, {"eta": [0.2, 0.9, 1.1], "k": [3.9, 2.4, 2.2]})
 
     def __init__(self, eta=None, k=None, specular_reflectance=1.0, device="cpu"):
-        self._init_fresnel(eta, k, specular_reflectance, device, "conductor")
-
-    def eval_local(self, wo, wi):
-        return torch.zeros(wo.shape[0], 3, dtype=wo.dtype, device=wo.device)
-
-    def pdf_local(self, wo, wi):
-        return torch.zeros(wo.shape[0], dtype=wo.dtype, device=wo.device)
+        self._init_fresnel(eta, k, specular_reflectance, device)
 
     def sample_local(self, wo, u1, u2):
         ok = wo[:, 2] > 0

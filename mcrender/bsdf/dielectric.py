@@ -1,38 +1,58 @@
-"""Smooth dielectric interface: delta reflection with probability F, delta refraction otherwise
-(Snell's law; the notes' "lom svetla"). Radiance crossing the interface is scaled by η_ti²
-(Mitsuba's radiance mode). Weights are F/stopgrad(F) and (1-F)/stopgrad(1-F), so gradients with
-respect to the IOR survive the discrete choice.
+"""Smooth dielectric interface (Mitsuba's `dielectric`): delta reflection with probability F,
+delta refraction otherwise (Snell's law; the notes' "lom svetla"), and `twosided`.
+
+Radiance crossing the interface is scaled by η_ti² (Mitsuba's radiance mode). Weights are
+F/stopgrad(F) and (1-F)/stopgrad(1-F), so gradients with respect to the IOR survive the
+discrete choice.
 """
 from __future__ import annotations
 
 import torch
 
-from .base import BSDF, BSDFSample, as_param, reflect_local
+from ..errors import ParameterError
+from ..registry import BSDFS, Param
+from .base import BSDF, BSDFSample, DeltaBSDF, reflect_local
 from .fresnel import fresnel_dielectric
 
+# Mitsuba's named indices of refraction
+IOR = {"vacuum": 1.0, "helium": 1.00004, "hydrogen": 1.00013, "air": 1.000277, "carbon dioxide": 1.00045,
+       "water": 1.333, "acetone": 1.36, "ethanol": 1.361, "carbon tetrachloride": 1.461, "glycerol": 1.4729,
+       "benzene": 1.501, "silicone oil": 1.52045, "bromine": 1.661, "water ice": 1.31, "fused quartz": 1.458,
+       "pyrex": 1.47, "acrylic glass": 1.49, "polypropylene": 1.49, "bk7": 1.5046, "sodium chloride": 1.544,
+       "amber": 1.55, "pet": 1.575, "diamond": 2.419}
 
-class SmoothDielectric(BSDF):
+
+def ior_value(v):
+    """A number, or one of Mitsuba's named indices of refraction."""
+    if isinstance(v, str):
+        if v.lower() not in IOR:
+            raise ParameterError(f"unknown IOR name {v!r}; known: {', '.join(sorted(IOR))}")
+        return IOR[v.lower()]
+    return v
+
+
+@BSDFS.register
+class SmoothDielectric(DeltaBSDF):
+    """Smooth glass-like interface: Fresnel-weighted delta reflection and refraction."""
+
     name = "dielectric"
-    has_delta = True
-    has_smooth = False
-    param_names = ("int_ior", "ext_ior", "specular_reflectance", "specular_transmittance")
+    parameters = (
+        Param("int_ior", "ior", "bk7", 1e-6, None, doc="interior IOR (number or name)", differentiable=True),
+        Param("ext_ior", "ior", "air", 1e-6, None, doc="exterior IOR (number or name)", differentiable=True),
+        Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, differentiable=True),
+        Param("specular_transmittance", "rgb", 1.0, 0.0, 1.0, differentiable=True),
+    )
+    examples = ({}, {"int_ior": 1.33, "ext_ior": 1.0})
 
     def __init__(self, int_ior=1.5046, ext_ior=1.000277, specular_reflectance=1.0,
                  specular_transmittance=1.0, device="cpu"):
-        self.int_ior = as_param(int_ior, "int_ior", 1, 1e-6, None, device, owner="dielectric")
-        self.ext_ior = as_param(ext_ior, "ext_ior", 1, 1e-6, None, device, owner="dielectric")
-        self.specular_reflectance = as_param(specular_reflectance, "specular_reflectance", 3, 0, 1, device, owner="dielectric")
-        self.specular_transmittance = as_param(specular_transmittance, "specular_transmittance", 3, 0, 1, device, owner="dielectric")
+        self._init_params({"int_ior": ior_value(int_ior), "ext_ior": ior_value(ext_ior),
+                           "specular_reflectance": specular_reflectance,
+                           "specular_transmittance": specular_transmittance}, device)
 
     @property
     def eta(self):
         return self.int_ior / self.ext_ior
-
-    def eval_local(self, wo, wi):
-        return torch.zeros(wo.shape[0], 3, dtype=wo.dtype, device=wo.device)
-
-    def pdf_local(self, wo, wi):
-        return torch.zeros(wo.shape[0], dtype=wo.dtype, device=wo.device)
 
     def sample_local(self, wo, u1, u2):
         F, cos_t, eta_ti = fresnel_dielectric(wo[:, 2], self.eta)
@@ -59,19 +79,30 @@ class SmoothDielectric(BSDF):
         return torch.ones(wo.shape[0], 3, dtype=wo.dtype, device=wo.device)
 
 
+@BSDFS.register
 class TwoSided(BSDF):
     """Makes a one-sided BSDF reflect on both sides (Mitsuba's `twosided`)."""
 
     name = "twosided"
+    parameters = (Param("bsdf", "bsdf", doc="the nested material"),)
+    examples = ({"bsdf": {"type": "diffuse", "reflectance": 0.7}},
+                {"bsdf": {"type": "roughconductor", "alpha": 0.5}})
 
     def __init__(self, inner: BSDF):
         self.inner = inner
         self.has_delta, self.has_smooth = inner.has_delta, inner.has_smooth
-        self.param_names = inner.param_names
+
+    @classmethod
+    def from_params(cls, p):
+        from . import build_bsdf
+        return cls(build_bsdf(p["bsdf"]))
 
     @property
+    def param_names(self):
+        return self.inner.param_names
+
     def params(self):
-        return self.inner.params
+        return self.inner.params()
 
     def set_param(self, key, value):
         self.inner.set_param(key, value)
@@ -91,6 +122,10 @@ class TwoSided(BSDF):
     def pdf_local(self, wo, wi):
         f = wo[:, 2] < 0
         return self.inner.pdf_local(self._flip(wo, f), self._flip(wi, f))
+
+    def eval_pdf_local(self, wo, wi):
+        f = wo[:, 2] < 0
+        return self.inner.eval_pdf_local(self._flip(wo, f), self._flip(wi, f))
 
     def sample_local(self, wo, u1, u2):
         f = wo[:, 2] < 0

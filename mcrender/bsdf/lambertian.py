@@ -1,20 +1,25 @@
-"""Lambertian diffuse reflection, f = R / π (one-sided)."""
+"""Lambertian diffuse reflection, f = R / π (one-sided): Mitsuba's `diffuse`."""
 from __future__ import annotations
 
 import math
 
 import torch
 
+from ..registry import BSDFS, Param
 from ..sampling.warps import sample_cosine_hemisphere
-from .base import BSDF, BSDFSample, as_param
+from .base import BSDF, BSDFSample
 
 
+@BSDFS.register
 class Lambertian(BSDF):
+    """Ideal diffuse reflector f = R / π, sampled by the cosine-weighted hemisphere."""
+
     name = "diffuse"
-    param_names = ("reflectance",)
+    parameters = (Param("reflectance", "rgb", 0.5, 0.0, 1.0, doc="albedo R", differentiable=True),)
+    examples = ({"reflectance": [0.2, 0.5, 0.8]},)
 
     def __init__(self, reflectance=0.5, device="cpu"):
-        self.reflectance = as_param(reflectance, "reflectance", 3, 0.0, 1.0, device, owner="diffuse")
+        self._init_params({"reflectance": reflectance}, device)
 
     def eval_local(self, wo, wi):
         ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)

@@ -10,20 +10,29 @@ import math
 import torch
 
 from ..errors import ParameterError
+from ..registry import BSDFS, Param
 from ..sampling.frame import Frame
 from ..sampling.warps import sample_cosine_hemisphere, sample_power_cosine
 from .albedo_table import lookup, tabulate_albedo
-from .base import BSDF, as_param, reflect_local, smooth_sample_result
+from .base import BSDF, reflect_local, smooth_sample_result
 
 
+@BSDFS.register
 class Phong(BSDF):
+    """Energy-normalized modified Phong: a diffuse and a power-cosine specular lobe."""
+
     name = "phong"
-    param_names = ("diffuse_reflectance", "specular_reflectance", "exponent")
+    parameters = (
+        Param("diffuse_reflectance", "rgb", 0.5, 0.0, 1.0, doc="kd", differentiable=True),
+        Param("specular_reflectance", "rgb", 0.2, 0.0, 1.0, doc="ks (kd + ks <= 1)", differentiable=True),
+        Param("exponent", "float", 30.0, 0.0, None, doc="Phong exponent n", differentiable=True),
+    )
+    examples = tuple({"diffuse_reflectance": 0.3, "specular_reflectance": 0.6, "exponent": n}
+                     for n in (1.0, 10.0, 100.0, 1000.0))
 
     def __init__(self, diffuse_reflectance=0.5, specular_reflectance=0.2, exponent=30.0, device="cpu"):
-        self.diffuse_reflectance = as_param(diffuse_reflectance, "diffuse_reflectance", 3, 0, 1, device, owner="phong")
-        self.specular_reflectance = as_param(specular_reflectance, "specular_reflectance", 3, 0, 1, device, owner="phong")
-        self.exponent = as_param(exponent, "exponent", 1, 0, None, device, owner="phong")
+        self._init_params({"diffuse_reflectance": diffuse_reflectance,
+                           "specular_reflectance": specular_reflectance, "exponent": exponent}, device)
         if bool(((self.diffuse_reflectance + self.specular_reflectance).detach() > 1 + 1e-6).any()):
             raise ParameterError("phong: diffuse_reflectance + specular_reflectance must be <= 1 "
                                  "per channel (energy conservation)")
@@ -38,21 +47,32 @@ class Phong(BSDF):
         tot = kd + ks
         return (ks / tot) if tot > 0 else torch.zeros_like(tot)
 
-    def eval_local(self, wo, wi):
-        n = self.exponent
+    @staticmethod
+    def _cos_alpha(wo, wi):
         ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
-        ca = (wi * reflect_local(wo)).sum(-1).clamp(0, 1)
+        return ok, (wi * reflect_local(wo)).sum(-1).clamp(0, 1)
+
+    def _eval(self, ok, ca, wi):
+        n = self.exponent
         spec = (n + 2) / (2 * math.pi) * ca ** n
         f = self.diffuse_reflectance / math.pi + self.specular_reflectance * spec[:, None]
         return torch.where(ok[:, None], f * wi[:, 2:3], 0.0)
 
-    def pdf_local(self, wo, wi):
+    def _pdf(self, ok, ca, wi):
         n = self.exponent.detach()
         ps = self._spec_prob()
-        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
-        ca = (wi * reflect_local(wo)).sum(-1).clamp(0, 1)
         p = (1 - ps) * wi[:, 2] / math.pi + ps * (n + 1) / (2 * math.pi) * ca ** n
         return torch.where(ok, p, 0.0)
+
+    def eval_local(self, wo, wi):
+        return self._eval(*self._cos_alpha(wo, wi), wi)
+
+    def pdf_local(self, wo, wi):
+        return self._pdf(*self._cos_alpha(wo, wi), wi)
+
+    def eval_pdf_local(self, wo, wi):
+        ok, ca = self._cos_alpha(wo, wi)  # shared: the mirror-direction cosine
+        return self._eval(ok, ca, wi), self._pdf(ok, ca, wi)
 
     def sample_local(self, wo, u1, u2):
         ps = self._spec_prob()

@@ -1,6 +1,8 @@
-"""Dispatch of BSDF queries over a batch that mixes materials.
+"""Dispatch of BSDF queries over a batch of shading points that mixes materials.
 
-Only the materials present in the batch are evaluated; a batch of one material skips masking.
+Only the materials present in the batch are evaluated (`ShadingPoint.groups`, computed once per
+vertex); a batch of one material skips masking; several diffuse materials are merged into one
+evaluation with a gathered reflectance.
 """
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from ..types import Interaction
+from ..shading import ShadingPoint
 from .base import BSDF, BSDFSample
 from .lambertian import Lambertian
 
@@ -21,7 +23,19 @@ class _PerPointLambertian(Lambertian):
         self.reflectance = reflectance
 
 
+def _scatter(parts, n: int):
+    """Assemble per-group results [(idx, value tuple)] into full-length tensors."""
+    out = None
+    for idx, vals in parts:
+        if out is None:
+            out = [v.new_zeros((n,) + v.shape[1:]) for v in vals]
+        out = [o.index_put((idx,), v) for o, v in zip(out, vals)]
+    return out
+
+
 class BSDFTable:
+    """The scene's materials by index; every query takes a ShadingPoint (its `mat` field)."""
+
     def __init__(self, bsdfs: Sequence[BSDF]):
         self.bsdfs = list(bsdfs)
         self.has_delta = any(b.has_delta for b in self.bsdfs)
@@ -30,67 +44,47 @@ class BSDFTable:
         # diffuse materials are merged: one evaluation with gathered reflectances, no masking
         self.all_diffuse = all(type(b) is Lambertian for b in self.bsdfs)
 
-    def _groups(self, mat: Tensor):
-        if len(self.bsdfs) == 1:
-            yield self.bsdfs[0], None
-            return
-        if self.all_diffuse:
+    @property
+    def kinds(self) -> list:
+        """Registry names of the BSDF kinds present (what the pipeline evaluates)."""
+        return sorted({b.name for b in self.bsdfs})
+
+    def _apply(self, sp: ShadingPoint, query, *args):
+        """query(bsdf, sp_subset, *args_subset) -> tuple of tensors, over the groups present."""
+        if self.all_diffuse and len(self.bsdfs) > 1:
             R = torch.stack([b.reflectance for b in self.bsdfs])
-            yield _PerPointLambertian(R[mat]), None
-            return
-        present = (torch.bincount(mat, minlength=len(self.bsdfs)) > 0).nonzero()[:, 0].tolist()
-        if len(present) == 1:
-            yield self.bsdfs[present[0]], None
-            return
-        for k in present:
-            yield self.bsdfs[k], (mat == k).nonzero()[:, 0]
+            return query(_PerPointLambertian(R[sp.mat]), sp, *args)
+        groups = sp.groups(len(self.bsdfs))
+        if groups[0][1] is None:
+            return query(self.bsdfs[groups[0][0]], sp, *args)
+        parts = [(idx, query(self.bsdfs[k], sp.index(idx), *(a[idx] for a in args))) for k, idx in groups]
+        return tuple(_scatter(parts, len(sp)))
 
-    def eval(self, mat: Tensor, si: Interaction, wo: Tensor, wi: Tensor) -> Tensor:
-        if mat.numel() == 0:
-            return wo.new_zeros(0, 3)
-        out = None
-        for b, idx in self._groups(mat):
-            if idx is None:
-                return b.eval(si, wo, wi)
-            v = b.eval(si.index(idx), wo[idx], wi[idx])
-            out = (wo.new_zeros(wo.shape[0], 3) if out is None else out).index_put((idx,), v)
-        return out
+    def eval(self, sp: ShadingPoint, wi: Tensor) -> Tensor:
+        if len(sp) == 0:
+            return wi.new_zeros(0, 3)
+        return self._apply(sp, lambda b, s, w: (b.eval(s, w),), wi)[0]
 
-    def pdf(self, mat, si, wo, wi) -> Tensor:
-        if mat.numel() == 0:
-            return wo.new_zeros(0)
-        out = wo.new_zeros(wo.shape[0])
-        for b, idx in self._groups(mat):
-            if idx is None:
-                return b.pdf(si, wo, wi)
-            out = out.index_put((idx,), b.pdf(si.index(idx), wo[idx], wi[idx]))
-        return out
+    def pdf(self, sp: ShadingPoint, wi: Tensor) -> Tensor:
+        if len(sp) == 0:
+            return wi.new_zeros(0)
+        return self._apply(sp, lambda b, s, w: (b.pdf(s, w),), wi)[0]
 
-    def albedo(self, mat, si, wo) -> Tensor:
-        out = wo.new_zeros(wo.shape[0], 3)
-        if mat.numel() == 0:
-            return out
-        for b, idx in self._groups(mat):
-            if idx is None:
-                return b.albedo(si, wo)
-            out = out.index_put((idx,), b.albedo(si.index(idx), wo[idx]))
-        return out
+    def eval_pdf(self, sp: ShadingPoint, wi: Tensor):
+        if len(sp) == 0:
+            return wi.new_zeros(0, 3), wi.new_zeros(0)
+        return self._apply(sp, lambda b, s, w: b.eval_pdf(s, w), wi)
 
-    def sample(self, mat, si, wo, u1, u2) -> BSDFSample:
-        n = wo.shape[0]
-        if n == 0:
-            return BSDFSample(wo, wo.new_zeros(0, 3), wo.new_zeros(0), torch.zeros(0, dtype=torch.bool, device=wo.device),
-                              wo.new_zeros(0))
-        wi, weight = wo.new_zeros(n, 3), wo.new_zeros(n, 3)
-        pdf, eta = wo.new_zeros(n), wo.new_ones(n)
-        delta = torch.zeros(n, dtype=torch.bool, device=wo.device)
-        for b, idx in self._groups(mat):
-            if idx is None:
-                return b.sample(si, wo, u1, u2)
-            s = b.sample(si.index(idx), wo[idx], u1[idx], u2[idx])
-            wi = wi.index_put((idx,), s.wi)
-            weight = weight.index_put((idx,), s.weight)
-            pdf = pdf.index_put((idx,), s.pdf)
-            eta = eta.index_put((idx,), s.eta)
-            delta = delta.index_put((idx,), s.is_delta)
-        return BSDFSample(wi, weight, pdf, delta, eta)
+    def albedo(self, sp: ShadingPoint) -> Tensor:
+        if len(sp) == 0:
+            return sp.wo.new_zeros(0, 3)
+        return self._apply(sp, lambda b, s: (b.albedo(s),))[0]
+
+    def sample(self, sp: ShadingPoint, u1: Tensor, u2: Tensor) -> BSDFSample:
+        if len(sp) == 0:
+            return BSDFSample.empty(sp.wo)
+
+        def q(b, s, a, c):
+            r = b.sample(s, a, c)
+            return r.wi, r.weight, r.pdf, r.is_delta, r.eta
+        return BSDFSample(*self._apply(sp, q, u1, u2))

@@ -1,11 +1,13 @@
 """Estimator configurations: which directions are sampled, how lights are sampled, how the
-two are combined. Named presets cover the notes' estimators."""
+two are combined. Named presets (the registry `PRESETS`) cover the notes' estimators; research
+code registers its own with `register_preset`."""
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 from ..errors import ConfigError
-from .heuristics import HEURISTICS
+from ..registry import HEURISTICS, PRESETS
+from . import heuristics  # noqa: F401  (registers the built-in heuristics)
 
 DIRECTIONS = ("uniform", "cosine", "bsdf")
 LIGHT_MODES = ("area", "solid_angle")
@@ -14,8 +16,9 @@ LIGHT_MODES = ("area", "solid_angle")
 @dataclass(frozen=True)
 class EstimatorConfig:
     """direction: 'uniform' (eq. 2) | 'cosine' | 'bsdf' (eq. 7) | None;
-    light: 'area' (eq. 5) | 'solid_angle' | None; heuristic: MIS weights (eq. 15-18) or None
-    (then a light-sampled estimator ignores emission found by direction sampling);
+    light: 'area' (eq. 5) | 'solid_angle' | None; heuristic: MIS weights (eq. 15-18), a name in
+    the HEURISTICS registry, or None (then a light-sampled estimator ignores emission found by
+    direction sampling); beta / cutoff_alpha: options of the power and cutoff heuristics;
     n_dir / n_light: samples per shading point for the direct-lighting estimator;
     one_sample: one-sample MIS choosing the light technique with probability `light_prob`."""
 
@@ -34,8 +37,8 @@ class EstimatorConfig:
             raise ConfigError(f"direction must be one of {DIRECTIONS} or null, got {self.direction!r}")
         if self.light not in LIGHT_MODES + (None,):
             raise ConfigError(f"light must be one of {LIGHT_MODES} or null, got {self.light!r}")
-        if self.heuristic not in HEURISTICS + (None,):
-            raise ConfigError(f"heuristic must be one of {HEURISTICS} or null, got {self.heuristic!r}")
+        if self.heuristic is not None and self.heuristic not in HEURISTICS:
+            raise ConfigError(f"heuristic must be one of {HEURISTICS.names()} or null, got {self.heuristic!r}")
         if self.direction is None and self.light is None:
             raise ConfigError("an estimator needs a direction or a light sampling technique")
         if self.n_dir < 0 or self.n_light < 0 or (self.n_dir == 0 and self.n_light == 0):
@@ -55,8 +58,19 @@ class EstimatorConfig:
     def light_samples(self) -> int:
         return 0 if self.light is None else self.n_light
 
+    @property
+    def mis_options(self) -> dict:
+        """Keyword options handed to the heuristic (each takes those it declares)."""
+        return {"beta": self.beta, "cutoff_alpha": self.cutoff_alpha}
 
-PRESETS = {
+
+def register_preset(name: str, cfg: EstimatorConfig, replace_existing: bool = False) -> EstimatorConfig:
+    """Make `name` a valid estimator preset everywhere (YAML, studies, --estimator)."""
+    PRESETS.register(cfg, name=name, replace=replace_existing)
+    return cfg
+
+
+for _name, _cfg in {
     "uniform": EstimatorConfig("uniform", None, None),
     "cosine": EstimatorConfig("cosine", None, None),
     "bsdf": EstimatorConfig("bsdf", None, None),
@@ -70,7 +84,10 @@ PRESETS = {
     "mis_maximum": EstimatorConfig("bsdf", "solid_angle", "maximum"),
     "mis_cutoff": EstimatorConfig("bsdf", "solid_angle", "cutoff"),
     "mis_onesample": EstimatorConfig("bsdf", "solid_angle", "balance", one_sample=True),
-}
+}.items():
+    register_preset(_name, _cfg)
+
+FIELDS = tuple(f.name for f in fields(EstimatorConfig))
 
 
 def estimator_config(spec=None, **overrides) -> EstimatorConfig:
@@ -80,16 +97,13 @@ def estimator_config(spec=None, **overrides) -> EstimatorConfig:
     if isinstance(spec, EstimatorConfig):
         cfg = spec
     elif isinstance(spec, str):
-        if spec not in PRESETS:
-            raise ConfigError(f"unknown estimator {spec!r}; choose one of {', '.join(PRESETS)}")
-        cfg = PRESETS[spec]
+        cfg = PRESETS.get(spec)
     elif isinstance(spec, dict):
         spec = dict(spec)
         base = estimator_config(spec.pop("preset", "mis"))
-        unknown = set(spec) - set(EstimatorConfig.__dataclass_fields__)
+        unknown = set(spec) - set(FIELDS)
         if unknown:
-            raise ConfigError(f"unknown estimator field(s) {sorted(unknown)}; "
-                              f"known: {sorted(EstimatorConfig.__dataclass_fields__)}")
+            raise ConfigError(f"unknown estimator field(s) {sorted(unknown)}; known: {sorted(FIELDS)}")
         cfg = replace(base, **spec)
     else:
         raise ConfigError(f"estimator must be a name or a mapping, got {type(spec).__name__}")

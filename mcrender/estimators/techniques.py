@@ -1,10 +1,14 @@
-"""Sampling techniques shared by estimators and integrators.
+"""Direction sampling techniques shared by estimators and integrators.
 
 `sample_direction` draws wi by uniform hemisphere (eq. 2), cosine hemisphere, or the BSDF
 (eq. 7); materials that are pure Dirac deltas are always sampled by their BSDF (no density can
 find them). `direction_pdf` is the density the chosen technique assigns to a given direction,
 as MIS needs. Sampled directions are detached; f·cos is re-evaluated with autograd and divided
 by the detached pdf (unbiased gradients even when the pdf depends on a parameter).
+
+Uniform and cosine sampling use the hemisphere on the side of wo (the shading frame's z flipped
+where wo lies below it): both densities are rotationally symmetric, so the frame's tangents do
+not matter.
 """
 from __future__ import annotations
 
@@ -14,34 +18,36 @@ import torch
 from torch import Tensor
 
 from ..bsdf.base import BSDFSample
-from ..sampling.frame import Frame
 from ..sampling.warps import INV_2PI, sample_cosine_hemisphere, sample_uniform_hemisphere
-from ..types import Interaction
+from ..shading import ShadingPoint
 
 
-def side_normal(si: Interaction, wo: Tensor) -> Tensor:
-    """Shading normal flipped to the side of wo (the hemisphere that uniform/cosine sample)."""
-    ns = si.ns.detach()
-    return torch.where(((ns * wo).sum(-1, keepdim=True) >= 0), ns, -ns)
+def _side(sp: ShadingPoint) -> Tensor:
+    """+1 where wo is above the shading frame, -1 below, (N,)."""
+    return torch.where(sp.wo_local[:, 2].detach() >= 0, 1.0, -1.0).to(sp.wo.dtype)
 
 
-def sample_direction(scene, si: Interaction, wo: Tensor, mat: Tensor, kind: str, sampler) -> BSDFSample:
-    n = len(si)
+def sample_direction(scene, sp: ShadingPoint, kind: str, sampler) -> BSDFSample:
+    """Sample wi at each shading point by `kind` ('uniform', 'cosine' or 'bsdf')."""
+    n = len(sp)
     u1, u2 = sampler.next_1d(n), sampler.next_2d(n)
+    table = scene.bsdf_table
     if kind == "bsdf":
-        return scene.bsdf_table.sample(mat, si, wo, u1, u2)
+        return table.sample(sp, u1, u2)
     local = sample_uniform_hemisphere(u2) if kind == "uniform" else sample_cosine_hemisphere(u2)
-    wi = Frame.from_normal(side_normal(si, wo)).to_world(local).detach()
-    pdf = (torch.full_like(wi[:, 0], INV_2PI) if kind == "uniform" else local[:, 2].clamp_min(0) / math.pi)
-    f = scene.bsdf_table.eval(mat, si, wo, wi)
+    local = local * torch.stack([torch.ones_like(local[:, 0]), torch.ones_like(local[:, 0]), _side(sp)], -1)
+    wi = sp.frame_detached.to_world(local).detach()
+    cos = local[:, 2].abs()
+    pdf = torch.full_like(cos, INV_2PI) if kind == "uniform" else cos / math.pi
+    f = table.eval(sp, wi)
     ok = pdf > 0
     weight = torch.where(ok[:, None], f / torch.where(ok, pdf, torch.ones_like(pdf))[:, None], 0.0)
     no = torch.zeros(n, dtype=torch.bool, device=wi.device)
-    if not scene.bsdf_table.has_delta:
+    if not table.has_delta:
         return BSDFSample(wi, weight, torch.where(ok, pdf, torch.zeros_like(pdf)), no, torch.ones_like(pdf))
     # delta-only materials keep their own (BSDF) sample
-    delta_only = scene.bsdf_table.delta_only.to(mat.device)[mat]
-    bs = scene.bsdf_table.sample(mat, si, wo, u1, u2)
+    delta_only = table.delta_only.to(sp.mat.device)[sp.mat]
+    bs = table.sample(sp, u1, u2)
     return BSDFSample(torch.where(delta_only[:, None], bs.wi, wi),
                       torch.where(delta_only[:, None], bs.weight, weight),
                       torch.where(delta_only, bs.pdf, pdf),
@@ -49,13 +55,23 @@ def sample_direction(scene, si: Interaction, wo: Tensor, mat: Tensor, kind: str,
                       torch.where(delta_only, bs.eta, torch.ones_like(bs.eta)))
 
 
-def direction_pdf(scene, si: Interaction, wo: Tensor, wi: Tensor, mat: Tensor, kind: str) -> Tensor:
+def direction_pdf(scene, sp: ShadingPoint, wi: Tensor, kind: str) -> Tensor:
     """Density of `sample_direction(kind)` at wi (detached), (N,)."""
     with torch.no_grad():
         if kind == "bsdf":
-            return scene.bsdf_table.pdf(mat, si, wo, wi)
-        c = (side_normal(si, wo) * wi).sum(-1)
+            return scene.bsdf_table.pdf(sp, wi)
+        c = _side(sp) * sp.to_local(wi)[:, 2]
         p = torch.full_like(c, INV_2PI) if kind == "uniform" else c.clamp_min(0) / math.pi
         p = torch.where(c > 0, p, torch.zeros_like(p))
-        delta_only = scene.bsdf_table.delta_only.to(mat.device)[mat]
+        if not scene.bsdf_table.has_delta:
+            return p
+        delta_only = scene.bsdf_table.delta_only.to(sp.mat.device)[sp.mat]
         return torch.where(delta_only, torch.zeros_like(p), p)
+
+
+def eval_with_direction_pdf(scene, sp: ShadingPoint, wi: Tensor, kind: str):
+    """(f cos (N, 3), density of `kind` at wi (N,)): one material dispatch for BSDF sampling."""
+    if kind == "bsdf":
+        f, p = scene.bsdf_table.eval_pdf(sp, wi)
+        return f, p.detach()
+    return scene.bsdf_table.eval(sp, wi), direction_pdf(scene, sp, wi, kind)

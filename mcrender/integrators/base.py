@@ -1,14 +1,32 @@
-"""Integrator interface: Li(scene, rays, sampler) -> (N, 3) radiance along camera rays."""
+"""Integrator interface and registry.
+
+    L, stats = integrator.Li(scene, rays, sampler)   # (N, 3) radiance, LiStats
+
+`scene` satisfies `contract.SceneLike`, `sampler` `contract.SamplerLike`. Integrators are
+registered plugins (`mcrender.registry.INTEGRATORS`) with a parameter table, so YAML, the CLI and
+studies read their names and options from one place.
+"""
 from __future__ import annotations
 
 from ..errors import ConfigError
 from ..estimators.config import EstimatorConfig, estimator_config
+from ..registry import INTEGRATORS, Param, Plugin
 
 RR_RULES = ("throughput", "albedo", "none")
 MAX_BOUNCES = 256  # hard cap for max_depth = -1, so pathological scenes still terminate
 
 
-class Integrator:
+
+def estimator_param(default: str) -> Param:
+    return Param("estimator", "any", default, doc="estimator preset name or a mapping of EstimatorConfig fields")
+
+
+def depth_param(default: int) -> Param:
+    return Param("max_depth", "int", default, -1, None,
+                 doc="Mitsuba's count: 1 = emitters only, 2 = direct lighting, -1 = unlimited")
+
+
+class Integrator(Plugin):
     name = "integrator"
 
     def __init__(self, estimator=None, max_depth: int = -1):
@@ -16,7 +34,10 @@ class Integrator:
         if not isinstance(max_depth, int) or max_depth == 0 or max_depth < -1:
             raise ConfigError(f"max_depth must be -1 (unlimited) or >= 1, got {max_depth!r}")
         self.max_depth = max_depth
-        self.stats = {}
+
+    def Li(self, scene, rays, sampler):
+        """Radiance along `rays` (N, 3) and the LiStats of this call."""
+        raise NotImplementedError
 
     def continues(self, depth: int) -> bool:
         """Mitsuba's rule: a vertex at `depth` may spawn another when depth + 1 < max_depth."""
@@ -29,3 +50,18 @@ class Integrator:
 
     def describe(self) -> dict:
         return {"type": self.name, "max_depth": self.max_depth, "estimator": self.estimator.__dict__}
+
+
+def make_integrator(spec=None, **overrides) -> Integrator:
+    """From a name or a mapping {'type': 'path', 'max_depth': 8, 'estimator': 'mis', ...}."""
+    if isinstance(spec, Integrator):
+        return spec
+    if spec is None:
+        spec = "path"
+    if isinstance(spec, str):
+        spec = {"type": spec}
+    if not isinstance(spec, dict):
+        raise ConfigError(f"integrator must be a name or a mapping, got {type(spec).__name__}")
+    spec = {**spec, **{k: v for k, v in overrides.items() if v is not None}}
+    kind = spec.pop("type", "path")
+    return INTEGRATORS.build(kind, spec)

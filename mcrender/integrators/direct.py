@@ -6,11 +6,18 @@ from __future__ import annotations
 import torch
 
 from ..estimators.direct import estimate_direct
-from .base import Integrator
+from ..registry import INTEGRATORS
+from ..shading import ShadingPoint
+from .base import Integrator, depth_param, estimator_param
+from .contract import LiStats
 
 
+@INTEGRATORS.register
 class DirectIntegrator(Integrator):
+    """Emission seen directly plus direct lighting at the first hit (any estimator)."""
+
     name = "direct"
+    parameters = (estimator_param("mis"), depth_param(2))
 
     def __init__(self, estimator=None, max_depth: int = 2):
         super().__init__(estimator, max_depth)
@@ -18,10 +25,15 @@ class DirectIntegrator(Integrator):
     def Li(self, scene, rays, sampler):
         si = scene.trace(rays)
         wo = -rays.d
+        # ---------------------- emission seen directly ----------------------
         L = torch.where(si.valid[:, None], scene.lights.emitted(si, wo), scene.lights.environment(rays.d))
+        stats = LiStats([len(rays)])
         if not self.continues(0):
-            return L
+            return L, stats
+        # ---------------------- direct lighting at the first hit ----------------------
         idx = si.valid.nonzero()[:, 0]
         if idx.numel():
-            L = L.index_add(0, idx, estimate_direct(scene, si.index(idx), wo[idx], sampler, self.estimator))
-        return L
+            s = si.index(idx)
+            sp = ShadingPoint.make(s, wo[idx], scene.material(s))
+            L = L.index_add(0, idx, estimate_direct(scene, sp, sampler, self.estimator))
+        return L, stats

@@ -10,11 +10,19 @@ import torch
 from ..errors import ConfigError
 from ..estimators.direct import emission_along, estimate_direct
 from ..estimators.techniques import sample_direction
-from .base import Integrator
+from ..registry import INTEGRATORS, Param
+from ..shading import ShadingPoint
+from .base import Integrator, depth_param, estimator_param
+from .contract import LiStats
 
 
+@INTEGRATORS.register
 class DistributionIntegrator(Integrator):
+    """Distribution ray tracing (Algorithm 1): direct lighting plus N branches per vertex."""
+
     name = "distribution"
+    parameters = (estimator_param("light"), depth_param(3),
+                  Param("branching", "int", 4, 1, None, doc="directions sampled per vertex"))
 
     def __init__(self, estimator="light", max_depth: int = 3, branching: int = 4):
         super().__init__(estimator, max_depth)
@@ -32,37 +40,36 @@ class DistributionIntegrator(Integrator):
 
     def Li(self, scene, rays, sampler):
         cfg = self.estimator
-        direction = cfg.direction or "bsdf"
-        N = self.branching
+        direction = cfg.direction or "bsdf"   # technique of the branches
+        N = self.branching                    # branches per vertex
         n = len(rays)
         si = scene.trace(rays)
         wo = -rays.d
         L = torch.where(si.valid[:, None], scene.lights.emitted(si, wo), scene.lights.environment(rays.d))
-        beta = torch.ones(n, 3, device=L.device, dtype=L.dtype)
-        owner = torch.arange(n, device=L.device)
+        β = torch.ones(n, 3, device=L.device, dtype=L.dtype)   # throughput of each branch
+        owner = torch.arange(n, device=L.device)                 # camera sample of each branch
         depth = 0
-        traced = [n]
+        stats = LiStats([n])
         # emission behind delta lobes is invisible to light sampling: the branches collect it
         collect_delta = cfg.dir_samples == 0
         while self.continues(depth):
             k = si.valid.nonzero()[:, 0]
             if k.numel() == 0:
                 break
-            si, wo, beta, owner = si.index(k), wo[k], beta[k], owner[k]
-            L = L.index_add(0, owner, beta * estimate_direct(scene, si, wo, sampler, cfg))
+            si, wo, β, owner = si.index(k), wo[k], β[k], owner[k]
+            # ---------------------- direct lighting at every vertex ----------------------
+            sp = ShadingPoint.make(si, wo, scene.material(si))
+            L = L.index_add(0, owner, β * estimate_direct(scene, sp, sampler, cfg))
             if not self.continues(depth + 1):
                 break
-            # branch: N children per vertex, each carrying β f cos / (N p)
-            rep = torch.arange(len(si), device=L.device).repeat_interleave(N)
-            si, wo, beta, owner = si.index(rep), wo[rep], beta[rep], owner[rep]
-            mat = scene.material(si)
-            bs = sample_direction(scene, si, wo, mat, direction, sampler)
-            c, hit = emission_along(scene, si, wo, mat, bs, cfg, 1.0, 0.0)
+            # ---------------------- branch: N children per vertex, each β f cos / (N p) ----------
+            sp, β, owner = sp.repeat(N), β.repeat_interleave(N, 0), owner.repeat_interleave(N)
+            bs = sample_direction(scene, sp, direction, sampler)
+            c, hit = emission_along(scene, sp, bs, cfg, n_dir=1.0, n_light=0.0)
             if collect_delta and bool(bs.is_delta.any()):
-                L = L.index_add(0, owner, beta * torch.where(bs.is_delta[:, None], c, 0.0) / N)
-            beta = beta * bs.weight / N
-            traced.append(len(si))
+                L = L.index_add(0, owner, β * torch.where(bs.is_delta[:, None], c, 0.0) / N)
+            β = β * bs.weight / N
+            stats.rays_per_depth.append(len(sp))
             si, wo = hit, -bs.wi
             depth += 1
-        self.stats = {"rays_per_depth": traced}
-        return L
+        return L, stats

@@ -9,81 +9,18 @@ from pathlib import Path
 
 import torch
 
-from ..bsdf import Lambertian, Phong, RoughConductor, SmoothConductor, SmoothDielectric, TwoSided
+from ..bsdf import BSDFS
 from ..errors import ConfigError, McRenderError
 from ..geometry.mesh import load_mesh
 from . import shapes as builtin
 
-# Mitsuba's named indices of refraction
-IOR = {"vacuum": 1.0, "helium": 1.00004, "hydrogen": 1.00013, "air": 1.000277, "carbon dioxide": 1.00045,
-       "water": 1.333, "acetone": 1.36, "ethanol": 1.361, "carbon tetrachloride": 1.461, "glycerol": 1.4729,
-       "benzene": 1.501, "silicone oil": 1.52045, "bromine": 1.661, "water ice": 1.31, "fused quartz": 1.458,
-       "pyrex": 1.47, "acrylic glass": 1.49, "polypropylene": 1.49, "bk7": 1.5046, "sodium chloride": 1.544,
-       "amber": 1.55, "pet": 1.575, "diamond": 2.419}
-
-BSDF_PARAMS = {
-    "diffuse": {"reflectance"},
-    "phong": {"diffuse_reflectance", "specular_reflectance", "exponent"},
-    "roughconductor": {"alpha", "distribution", "material", "eta", "k", "specular_reflectance", "sample_visible"},
-    "conductor": {"material", "eta", "k", "specular_reflectance"},
-    "dielectric": {"int_ior", "ext_ior", "specular_reflectance", "specular_transmittance"},
-    "twosided": {"bsdf"},
-}
 SHAPES = ("rectangle", "cube", "disk", "sphere", "mesh", "obj", "ply", "stl", "glb")
 
 
-def ior_value(v, where, key):
-    if isinstance(v, str):
-        if v.lower() not in IOR:
-            raise ConfigError(f"unknown IOR name {v!r}; known: {', '.join(sorted(IOR))}", where, key)
-        return IOR[v.lower()]
-    return float(v)
-
-
 def make_bsdf(kind: str, p: dict, where, key=""):
-    """kind + params -> BSDF. Unknown kinds/params are errors; ranges are checked by the BSDF."""
-    if kind not in BSDF_PARAMS:
-        raise ConfigError(f"unknown material type {kind!r}; supported: {', '.join(BSDF_PARAMS)}", where, key)
-    unknown = set(p) - BSDF_PARAMS[kind]
-    if unknown:
-        raise ConfigError(f"material '{kind}' has no parameter(s) {sorted(unknown)}; "
-                          f"it takes {sorted(BSDF_PARAMS[kind])}", where, key)
-    try:
-        if kind == "diffuse":
-            return Lambertian(p.get("reflectance", 0.5))
-        if kind == "phong":
-            return Phong(p.get("diffuse_reflectance", 0.5), p.get("specular_reflectance", 0.2), p.get("exponent", 30.0))
-        if kind in ("roughconductor", "conductor"):
-            mat = p.get("material", "none")
-            if mat != "none" and not ("eta" in p and "k" in p):
-                raise ConfigError(f"conductor material preset {mat!r} is not supported (spectral data); "
-                                  "give 'eta' and 'k' as RGB values, or material 'none' (F = 1)", where, key)
-            eta, k = (p.get("eta"), p.get("k")) if ("eta" in p or "k" in p) else (None, None)
-            if (eta is None) != (k is None):
-                raise ConfigError("conductor needs both 'eta' and 'k' (or neither, for F = 1)", where, key)
-            if kind == "conductor":
-                return SmoothConductor(eta, k, p.get("specular_reflectance", 1.0))
-            dist = p.get("distribution", "ggx")
-            if dist != "ggx":
-                raise ConfigError(f"roughconductor distribution {dist!r} is not supported; use 'ggx'", where, key)
-            if p.get("sample_visible", True) is not True:
-                raise ConfigError("roughconductor: only sample_visible = true is supported", where, key)
-            return RoughConductor(p.get("alpha", 0.1), eta, k, p.get("specular_reflectance", 1.0))
-        if kind == "dielectric":
-            return SmoothDielectric(ior_value(p.get("int_ior", "bk7"), where, key),
-                                    ior_value(p.get("ext_ior", "air"), where, key),
-                                    p.get("specular_reflectance", 1.0), p.get("specular_transmittance", 1.0))
-        if kind == "twosided":
-            inner = p.get("bsdf")
-            if inner is None:
-                raise ConfigError("twosided needs a nested bsdf", where, key)
-            return TwoSided(inner)
-    except (ConfigError, McRenderError) as exc:
-        if isinstance(exc, ConfigError):
-            raise
-        raise ConfigError(str(exc), where, key) from None
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(str(exc), where, key) from None
+    """kind + params -> BSDF through the registry (unknown kinds / params and bad ranges are
+    errors naming `where` and `key`)."""
+    return BSDFS.build(kind, p, where, key)
 
 
 def make_shape_mesh(kind: str, p: dict, base_dir: Path, where, key=""):

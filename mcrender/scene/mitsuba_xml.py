@@ -23,6 +23,7 @@ from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError
 from ..lights import ConstantEnvironment, PointLight
 from . import transform as T
+from ..registry import BSDFS
 from .build import check_rgb, make_bsdf, make_shape_mesh, place_shape
 from .scene import Scene, Shape
 
@@ -72,11 +73,6 @@ PLUGINS = {
               "cube": {"flip_normals", "to_world"},
               "disk": {"flip_normals", "to_world"},
               "sphere": {"center", "radius", "flip_normals", "to_world"}},
-    "bsdf": {"diffuse": {"reflectance"},
-             "roughconductor": {"alpha", "distribution", "material", "eta", "k", "specular_reflectance", "sample_visible"},
-             "conductor": {"material", "eta", "k", "specular_reflectance"},
-             "dielectric": {"int_ior", "ext_ior", "specular_reflectance", "specular_transmittance"},
-             "twosided": set()},
     "emitter": {"area": {"radiance"}, "point": {"intensity", "position", "to_world"}, "constant": {"radiance"}},
 }
 
@@ -182,7 +178,7 @@ class MitsubaLoader:
 
     def properties(self, node: Node, kind: str, ptype: str, allow_children=()):
         """Named values of a plugin element, plus its nested plugin children."""
-        allowed = PLUGINS[kind][ptype]
+        allowed = self.plugins(kind)[ptype]
         props, nested = {}, []
         for c in node.children:
             if c.tag in VALUE_TAGS:
@@ -199,10 +195,17 @@ class MitsubaLoader:
                 raise self.err(f"unexpected <{c.tag}> inside <{node.tag} type=\"{ptype}\">", c)
         return props, nested
 
+    @staticmethod
+    def plugins(kind: str) -> dict:
+        """type -> allowed value names; BSDFs come from the registry (nested bsdfs are children)."""
+        if kind == "bsdf":
+            return {n: {p.name for p in c.parameters if p.type != "bsdf"} for n, c in BSDFS.items()}
+        return PLUGINS[kind]
+
     def plugin_type(self, node: Node, kind: str) -> str:
         t = self.attr(node, "type", required=True)
-        if t not in PLUGINS[kind]:
-            raise self.err(f"unsupported {kind} type '{t}'; supported: {', '.join(PLUGINS[kind])}", node)
+        if t not in self.plugins(kind):
+            raise self.err(f"unsupported {kind} type '{t}'; supported: {', '.join(self.plugins(kind))}", node)
         return t
 
     # -- plugins -------------------------------------------------------------------------------
@@ -210,12 +213,13 @@ class MitsubaLoader:
         t = self.plugin_type(node, "bsdf")
         props, nested = self.properties(node, "bsdf", t, allow_children=("bsdf",))
         where, key = f"{self.path}:{node.line}", f"bsdf '{t}'"
-        if t == "twosided":
-            if len(nested) != 1:
-                raise self.err("twosided needs exactly one nested <bsdf> or <ref>", node)
-            props["bsdf"] = self.resolve_bsdf(nested[0])
-        elif nested:
+        slots = [p.name for p in BSDFS[t].parameters if p.type == "bsdf"]
+        if slots and len(nested) != len(slots):
+            raise self.err(f"{t} needs exactly {len(slots)} nested <bsdf> or <ref>", node)
+        if not slots and nested:
             raise self.err(f"bsdf '{t}' takes no nested bsdf", nested[0])
+        for name, c in zip(slots, nested):
+            props[name] = self.resolve_bsdf(c)
         return make_bsdf(t, props, where, key)
 
     def resolve_bsdf(self, node: Node):

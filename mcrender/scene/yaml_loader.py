@@ -27,7 +27,8 @@ from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError, read_yaml
 from ..lights import ConstantEnvironment, PointLight
 from . import transform as T
-from .build import BSDF_PARAMS, check_rgb, make_bsdf, make_shape_mesh, place_shape
+from ..registry import BSDFS
+from .build import check_rgb, make_bsdf, make_shape_mesh, place_shape
 from .scene import Scene, Shape
 
 TOP = {"camera", "integrator", "spp", "options", "materials", "shapes", "lights", "description"}
@@ -126,11 +127,12 @@ class _Ctx:
 def _material(ctx: _Ctx, spec, key):
     spec = ctx.mapping(spec, key)
     if "type" not in spec:
-        raise ctx.err(key, f"material needs a 'type' ({', '.join(BSDF_PARAMS)})")
-    kind = ctx.string(spec["type"], f"{key}.type", BSDF_PARAMS)
+        raise ctx.err(key, f"material needs a 'type' ({', '.join(BSDFS)})")
+    kind = ctx.string(spec["type"], f"{key}.type", BSDFS.names())
     params = {k: v for k, v in spec.items() if k != "type"}
-    if kind == "twosided":
-        params["bsdf"] = _material(ctx, params.get("bsdf"), f"{key}.bsdf")
+    for p in BSDFS[kind].parameters:  # nested materials are checked with their own key path
+        if p.type == "bsdf" and p.name in params:
+            params[p.name] = _material(ctx, params[p.name], f"{key}.{p.name}")
     return make_bsdf(kind, params, ctx.file, key)
 
 

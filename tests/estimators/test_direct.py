@@ -11,7 +11,7 @@ from mcrender.sampler import Sampler
 from mcrender.scene import Scene, Shape
 from mcrender.scene.shapes import disk, rectangle
 from mcrender.scene.transform import scale, translate
-from tests.helpers import points_on_plane, polygon_irradiance
+from tests.helpers import points_on_plane, polygon_irradiance, shading_points
 
 R = 0.6
 ESTIMATORS = ["uniform", "cosine", "bsdf", "light_area", "light_solid_angle", "mis_balance", "mis_power",
@@ -44,7 +44,7 @@ def test_analytic_irradiance(est, kind):
     n = 200_000
     si = points_on_plane(x, count=n)
     wo = torch.tensor([[0.3, 0.0, 1.0]]) / math.sqrt(1.09)
-    L = estimate_direct(scene, si, wo.expand(n, 3), Sampler(11), est)[:, 0].double()
+    L = estimate_direct(scene, shading_points(scene, si, wo.expand(n, 3)), Sampler(11), est)[:, 0].double()
     mean, se = float(L.mean()), float(L.std()) / math.sqrt(n)
     assert abs(mean - expected) < 4.5 * se + 1e-4 * expected, (est, mean, expected, se)
 
@@ -60,7 +60,7 @@ def test_rectangle_formula_matches_lambert():
 
 def _variance(scene, x, wo, est, n=100_000, seed=3):
     si = points_on_plane(x, count=n)
-    L = estimate_direct(scene, si, wo.expand(n, 3), Sampler(seed), est)[:, 0].double()
+    L = estimate_direct(scene, shading_points(scene, si, wo.expand(n, 3)), Sampler(seed), est)[:, 0].double()
     return float(L.mean()), float(L.var())
 
 
@@ -108,7 +108,7 @@ def test_multi_sample_counts_and_delta_lights():
     wo = torch.tensor([[0.0, 0.0, 1.0]])
     for nl, nd in ((1, 1), (4, 1), (4, 3), (1, 0)):
         cfg = estimator_config("mis_power", n_light=nl, n_dir=nd)
-        L = estimate_direct(scene, points_on_plane(x, count=64), wo.expand(64, 3), Sampler(0), cfg)
+        L = estimate_direct(scene, shading_points(scene, points_on_plane(x, count=64), wo.expand(64, 3)), Sampler(0), cfg)
         assert torch.allclose(L, torch.full_like(L, expected), rtol=1e-4), (nl, nd)
 
 

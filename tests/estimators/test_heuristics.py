@@ -1,6 +1,8 @@
 import pytest
 import torch
 
+from mcrender.errors import ConfigError
+
 from mcrender.estimators.heuristics import HEURISTICS, mis_weights
 
 
@@ -41,7 +43,7 @@ def test_known_values():
                           torch.tensor([[0.25, 0.75, 0.0]]))
     # huge densities: squares would overflow float32, ratios do not
     assert torch.allclose(mis_weights(torch.tensor([[1e30, 3e30]]), "power"), torch.tensor([[0.1, 0.9]]))
-    with pytest.raises(ValueError):
+    with pytest.raises(ConfigError):
         mis_weights(q, "median")
 
 

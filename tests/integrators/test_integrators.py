@@ -66,7 +66,7 @@ def test_white_furnace_direct_and_distribution():
         mean, se = overall(res)
         assert abs(mean - LE * sum(A ** k for k in range(depth))) < 4.5 * se + 1e-4
         # cost grows as N^m: every ray of a closed furnace hits
-        rays = integ.stats["rays_per_depth"]
+        rays = res.rays_per_depth  # one chunk: the integrator's own LiStats
         n0 = rays[0]
         assert rays == [n0 * N ** k for k in range(len(rays))]
         assert len(rays) == depth - 1
@@ -122,13 +122,13 @@ def test_render_loop_determinism_moments_and_nan_guard():
     small = render(scene, "path", spp=8, seed=9, chunk_size=37)  # many chunks, bounded memory
     assert small.image.shape == (4, 4, 3)
 
-    from mcrender.integrators import Integrator
+    from mcrender.integrators import Integrator, LiStats
 
     class Broken(Integrator):
         def Li(self, scene, rays, sampler):
             L = torch.ones(len(rays), 3)
             L[::3] = float("nan")
-            return L
+            return L, LiStats()
 
         def describe(self):
             return {"type": "broken"}
@@ -144,7 +144,7 @@ def test_integrator_config_errors():
         make_integrator({"type": "path", "max_depth": 0})
     with pytest.raises(ConfigError, match="rr"):
         make_integrator({"type": "path", "rr": "sometimes"})
-    with pytest.raises(ConfigError, match="no option"):
+    with pytest.raises(ConfigError, match="no parameter"):
         make_integrator({"type": "direct", "rr_depth": 3})
 
 

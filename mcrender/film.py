@@ -1,0 +1,92 @@
+"""The accumulator shared by `render`, the reference renderer and the gradient renderer.
+
+Per pixel it keeps Σ L and (optionally) Σ L² in float64, so that long references do not drift,
+and the number of samples taken; per render the samples dropped by cause and the rays traced at
+each depth. Its state is plain tensors and numbers, so a checkpoint is `state_dict()`.
+
+The per-pixel count includes dropped (non-finite) samples: a dropped sample contributes 0 to
+the pixel mean, exactly as the render loop has always defined it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Dict, List, Optional
+
+import torch
+from torch import Tensor
+
+from .integrators.contract import LiStats
+
+
+@dataclass
+class ChunkResult:
+    """pix: (n,) pixel of each sample; L: (n, 3) radiance (dropped samples are 0);
+    invalid: number of dropped samples; stats: the integrator's LiStats."""
+
+    pix: Tensor
+    L: Tensor
+    invalid: int
+    stats: LiStats
+
+
+class Accumulator:
+    """Running sums over the pixels of one image.
+
+    Example:
+        >>> acc = Accumulator(64 * 64, "cpu", moments=True)
+        >>> acc.add(chunk)            # a ChunkResult
+        >>> img = acc.mean(64, 64)    # (64, 64, 3) float32
+    """
+
+    def __init__(self, n_pixels: int, device="cpu", moments: bool = False):
+        self.n_pixels = n_pixels
+        self.sum = torch.zeros(n_pixels, 3, dtype=torch.float64, device=device)
+        self.sum2 = torch.zeros(n_pixels, 3, dtype=torch.float64, device=device) if moments else None
+        self.count = torch.zeros(n_pixels, dtype=torch.float64, device=device)
+        self.samples = 0
+        self.invalid = 0
+        self.discarded: Dict[str, int] = {}
+        self.rays_per_depth: List[int] = []
+
+    def add(self, chunk: ChunkResult) -> None:
+        L = chunk.L.to(torch.float64)
+        self.sum = self.sum.index_add(0, chunk.pix, L)
+        if self.sum2 is not None:
+            Ld = L.detach()
+            self.sum2.index_add_(0, chunk.pix, Ld * Ld)
+        self.count.index_add_(0, chunk.pix, torch.ones_like(self.count[:1]).expand(chunk.pix.shape[0]))
+        self.samples += int(chunk.pix.shape[0])
+        self.invalid += int(chunk.invalid)
+        st = chunk.stats
+        for cause, k in st.discarded.items():
+            self.discarded[cause] = self.discarded.get(cause, 0) + k
+        per = st.rays_per_depth
+        r = self.rays_per_depth
+        self.rays_per_depth = [a + b for a, b in zip(r, per)] + (per[len(r):] if len(per) > len(r) else r[len(per):])
+
+    def _per_pixel(self, s: Tensor, h: int, w: int) -> Tensor:
+        return (s / self.count.clamp_min(1)[:, None]).to(torch.float32).view(h, w, 3)
+
+    def mean(self, h: int, w: int) -> Tensor:
+        """(h, w, 3) mean radiance per pixel (float32; carries the graph if L did)."""
+        return self._per_pixel(self.sum, h, w)
+
+    def second_moment(self, h: int, w: int) -> Optional[Tensor]:
+        """(h, w, 3) mean of squares per pixel, or None without moments."""
+        return None if self.sum2 is None else self._per_pixel(self.sum2, h, w)
+
+    # -- checkpoints -----------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"sum": self.sum.detach().cpu(), "sum2": None if self.sum2 is None else self.sum2.cpu(),
+                "count": self.count.cpu(), "samples": self.samples, "invalid": self.invalid,
+                "discarded": dict(self.discarded), "rays_per_depth": list(self.rays_per_depth)}
+
+    @staticmethod
+    def from_state(st: dict, device="cpu") -> "Accumulator":
+        acc = Accumulator(st["sum"].shape[0], device, st["sum2"] is not None)
+        acc.sum = st["sum"].to(device)
+        acc.sum2 = None if st["sum2"] is None else st["sum2"].to(device)
+        acc.count = st["count"].to(device)
+        acc.samples, acc.invalid = st["samples"], st["invalid"]
+        acc.discarded, acc.rays_per_depth = dict(st["discarded"]), list(st["rays_per_depth"])
+        return acc

@@ -1,0 +1,86 @@
+"""The shading point: everything a BSDF, a light sampler or an estimator asks about a vertex,
+built once per vertex.
+
+    sp = ShadingPoint.make(si, wo, mat)     # si: Interaction (N), wo: (N, 3), mat: (N,)
+    f, p = scene.bsdf_table.eval_pdf(sp, wi)
+
+It holds the surface interaction, the outgoing direction wo (towards the previous vertex), the
+material index, the shading frame (z = shading normal, differentiable) and wo in that frame.
+Every BSDF query at the vertex reuses the frame instead of rebuilding it; sampling decisions use
+its detached copy. Which materials are present (the dispatch groups) is computed at most once.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import torch
+from torch import Tensor
+
+from .sampling.frame import Frame
+from .types import Interaction
+
+
+@dataclass(frozen=True)
+class ShadingPoint:
+    """si: the interaction (N); wo: (N, 3) unit direction to the viewer (world);
+    mat: (N,) material index; frame: shading frame of si.ns; wo_local: (N, 3) wo in it."""
+
+    si: Interaction
+    wo: Tensor
+    mat: Tensor
+    frame: Frame
+    wo_local: Tensor
+
+    @staticmethod
+    def make(si: Interaction, wo: Tensor, mat: Tensor) -> "ShadingPoint":
+        fr = Frame.from_normal(si.ns)
+        return ShadingPoint(si, wo, mat, fr, fr.to_local(wo))
+
+    def __len__(self) -> int:
+        return self.wo.shape[0]
+
+    # -- views ---------------------------------------------------------------------------------
+    @property
+    def p(self) -> Tensor:
+        return self.si.p
+
+    @property
+    def ns(self) -> Tensor:
+        return self.si.ns
+
+    @cached_property
+    def frame_detached(self) -> Frame:
+        """The frame without its autograd graph: sampled directions are decisions."""
+        f = self.frame
+        return Frame(f.s.detach(), f.t.detach(), f.n.detach())
+
+    def to_local(self, w: Tensor) -> Tensor:
+        return self.frame.to_local(w)
+
+    def index(self, idx) -> "ShadingPoint":
+        f = self.frame
+        return ShadingPoint(self.si.index(idx), self.wo[idx], self.mat[idx],
+                            Frame(f.s[idx], f.t[idx], f.n[idx]), self.wo_local[idx])
+
+    def repeat(self, k: int) -> "ShadingPoint":
+        """Each point k times in a row (for k samples per point): (N) -> (N k)."""
+        if k == 1:
+            return self
+        return self.index(torch.arange(len(self), device=self.wo.device).repeat_interleave(k))
+
+    # -- material dispatch -------------------------------------------------------------------
+    def groups(self, n_materials: int):
+        """[(material index, point indices or None for all)] of the materials present.
+
+        Computed once per shading point (one host sync) and shared by eval, pdf and sample."""
+        cache = self.__dict__.setdefault("_groups", {})
+        if n_materials not in cache:
+            if n_materials == 1:
+                g = [(0, None)]
+            else:
+                present = (torch.bincount(self.mat, minlength=n_materials) > 0).nonzero()[:, 0].tolist()
+                g = [(present[0], None)] if len(present) == 1 else \
+                    [(k, (self.mat == k).nonzero()[:, 0]) for k in present]
+            cache[n_materials] = g
+        return cache[n_materials]
