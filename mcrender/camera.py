@@ -69,6 +69,17 @@ class PerspectiveCamera:
             raise ParameterError(f"image size must be positive, got {self.width}x{self.height}")
         self.fov_x = x_fov(self.fov, self.fov_axis, self.width, self.height)
 
+    def params(self) -> dict:
+        """Differentiable parameters: the camera-to-world matrix (pose)."""
+        return {"to_world": self.to_world}
+
+    def set_param(self, key: str, value: Tensor) -> None:
+        if key != "to_world":
+            raise ParameterError(f"camera has no parameter {key!r}; it has ['to_world']")
+        if tuple(value.shape) != (4, 4):
+            raise ParameterError(f"camera.to_world must be a 4x4 matrix, got shape {tuple(value.shape)}")
+        self.to_world = value
+
     def sample_rays(self, pixel: Tensor, jitter: Tensor, dtype=torch.float32) -> Rays:
         """Rays through pixels.
 

@@ -42,3 +42,10 @@ def read_yaml(path, what: str = "file"):
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         raise ConfigError(f"malformed YAML: {getattr(exc, 'problem', exc)}", path,
                           line=None if line is None else line + 1) from None
+
+
+class UnknownParameterError(McRenderError, KeyError):
+    """A scene parameter name that no object of the scene owns."""
+
+    def __str__(self):  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""

@@ -1,32 +1,35 @@
-"""Differentiable scene parameters by name: "<material>.<param>", "<shape>.vertices",
-"<shape>.radiance" (area emitters), "<light>.intensity" / ".position" (point lights),
-"environment.radiance", "camera.to_world"."""
+"""Differentiable scene parameters by name, "<object>.<parameter>", gathered from the objects
+that own them: "<material>.<param>" (each BSDF's differentiable parameters), "<shape>.vertices"
+and "<shape>.radiance" (area emitters), "<light>.intensity" / ".position" (point lights),
+"<environment>.radiance", "camera.to_world". Each object exposes `params()` and `set_param`;
+this module only names them and rebuilds what depends on a changed value."""
 from __future__ import annotations
 
-from typing import Dict
+from typing import Dict, Iterator, Tuple
 
 import torch
 from torch import Tensor
 
+from .errors import UnknownParameterError
+
+
+def _owners(scene) -> Iterator[Tuple[str, object, str]]:
+    """(prefix, object, what to rebuild after a change: '', 'lights' or 'geometry')."""
+    for name, b in scene.bsdfs.items():
+        yield name, b, ""
+    for s in scene.shapes:
+        yield s.name, s, "shape"
+    for p in scene.point_lights:
+        yield p.id, p, "lights"
+    if scene.environment is not None:
+        yield scene.environment.id, scene.environment, "lights"
+    if scene.camera is not None:
+        yield "camera", scene.camera, ""
+
 
 def scene_parameters(scene) -> Dict[str, Tensor]:
-    out = {}
-    for name, b in scene.bsdfs.items():
-        for k, v in b.params().items():
-            if torch.is_tensor(v):
-                out[f"{name}.{k}"] = v
-    for s in scene.shapes:
-        out[f"{s.name}.vertices"] = s.mesh.vertices
-        if s.emitter is not None:
-            out[f"{s.name}.radiance"] = s.emitter
-    for p in scene.point_lights:
-        out[f"{p.name}.intensity"] = p.intensity
-        out[f"{p.name}.position"] = p.position
-    if scene.environment is not None:
-        out["environment.radiance"] = scene.environment.radiance
-    if scene.camera is not None:
-        out["camera.to_world"] = scene.camera.to_world
-    return out
+    return {f"{prefix}.{k}": v for prefix, obj, _ in _owners(scene) for k, v in obj.params().items()
+            if torch.is_tensor(v)}
 
 
 class SceneParameters:
@@ -48,7 +51,7 @@ class SceneParameters:
     def __getitem__(self, k) -> Tensor:
         ps = scene_parameters(self.scene)
         if k not in ps:
-            raise KeyError(f"no scene parameter {k!r}; available: {', '.join(sorted(ps))}")
+            raise UnknownParameterError(f"no scene parameter {k!r}; available: {', '.join(sorted(ps))}")
         return ps[k]
 
     def items(self):
@@ -57,30 +60,14 @@ class SceneParameters:
     def __setitem__(self, k: str, value: Tensor):
         sc = self.scene
         if k not in self:
-            raise KeyError(f"no scene parameter {k!r}; available: {', '.join(sorted(self.keys()))}")
-        obj, _, attr = k.rpartition(".")
+            raise UnknownParameterError(f"no scene parameter {k!r}; available: {', '.join(sorted(self.keys()))}")
+        prefix, _, attr = k.rpartition(".")
         value = torch.as_tensor(value, device=sc.device) if not torch.is_tensor(value) else value
-        if obj in sc.bsdfs and attr in sc.bsdfs[obj].param_names:
-            sc.bsdfs[obj].set_param(attr, value)
-            return
-        if obj == "camera":
-            sc.camera.to_world = value
-            return
-        if obj == "environment":
-            sc.environment.radiance = value
-            sc.prepare(force=True)
-            return
-        for p in sc.point_lights:
-            if p.name == obj:
-                setattr(p, attr, value)
-                sc.prepare(force=True)
-                return
-        for s in sc.shapes:
-            if s.name == obj:
-                if attr == "vertices":
-                    s.mesh.vertices = value
+        for name, obj, rebuild in _owners(sc):
+            if name == prefix and attr in obj.params():
+                obj.set_param(attr, value)
+                if rebuild == "lights" or (rebuild == "shape" and attr == "vertices"):
                     sc.prepare(force=True)
-                else:
-                    s.emitter = value
+                elif rebuild == "shape":
                     sc.prepare()
                 return

@@ -32,7 +32,10 @@ def _compare(mi, xml, spp, seed, block):
     m_var = torch.as_tensor(theirs.var(0, ddof=1) / 4, dtype=torch.float64)
     H, W, _ = m_mean.shape
     blk = lambda x: x.reshape(H // block, block, W // block, block, 3).mean((1, 3))  # noqa: E731
-    se = ((blk(ours.variance_of_mean().double()) + blk(m_var)) / block ** 2).clamp_min(1e-20).sqrt()
+    # a floor of 1e-5 of the value: noise-free blocks (the constant environment seen directly,
+    # exactly 0.8 here) differ from Mitsuba's 0.8000019 by its own float32 colour round-off
+    floor = (1e-5 * blk(m_mean).abs()) ** 2
+    se = ((blk(ours.variance_of_mean().double()) + blk(m_var)) / block ** 2 + floor).clamp_min(1e-20).sqrt()
     z = (blk(ours.image.double()) - blk(m_mean)) / se
     rel = (ours.image.double().mean((0, 1)) - m_mean.mean((0, 1))) / m_mean.mean((0, 1))
     return z, rel

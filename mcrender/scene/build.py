@@ -9,12 +9,10 @@ from pathlib import Path
 
 import torch
 
-from ..bsdf import BSDFS
-from ..errors import ConfigError, McRenderError
-from ..geometry.mesh import load_mesh
-from . import shapes as builtin
-
-SHAPES = ("rectangle", "cube", "disk", "sphere", "mesh", "obj", "ply", "stl", "glb")
+from .. import bsdf, lights  # noqa: F401  (register the built-in materials and emitters)
+from ..errors import ConfigError
+from ..registry import BSDFS, SHAPES
+from . import shapes  # noqa: F401  (registers the built-in shapes)
 
 
 def make_bsdf(kind: str, p: dict, where, key=""):
@@ -24,34 +22,8 @@ def make_bsdf(kind: str, p: dict, where, key=""):
 
 
 def make_shape_mesh(kind: str, p: dict, base_dir: Path, where, key=""):
-    """The mesh of a shape description (before to_world)."""
-    if kind == "rectangle":
-        m = builtin.rectangle()
-    elif kind == "cube":
-        m = builtin.cube()
-    elif kind == "disk":
-        m = builtin.disk(int(p.get("segments", 64)))
-    elif kind == "sphere":
-        r = float(p.get("radius", 1.0))
-        if r <= 0:
-            raise ConfigError(f"sphere radius must be > 0, got {r}", where, key)
-        m = builtin.sphere(int(p.get("subdivisions", 4)), p.get("center", (0.0, 0.0, 0.0)), r)
-    elif kind in ("mesh", "obj", "ply", "stl", "glb"):
-        fn = p.get("filename") or p.get("file")
-        if fn is None:
-            raise ConfigError(f"shape '{kind}' needs a file name", where, key)
-        path = (base_dir / fn) if not Path(fn).is_absolute() else Path(fn)
-        if not path.is_file():
-            raise ConfigError(f"mesh file not found: {path}", where, key)
-        try:
-            m = load_mesh(path, face_normals=bool(p.get("face_normals", False)))
-        except McRenderError as exc:
-            raise ConfigError(str(exc), where, key) from None
-    else:
-        raise ConfigError(f"unknown shape type {kind!r}; supported: {', '.join(SHAPES)}", where, key)
-    if p.get("face_normals") and m.normals is not None:
-        m.normals = None
-    return m
+    """The mesh of a shape description (before to_world), through the shape registry."""
+    return SHAPES.build(kind, p, where, key, base_dir=base_dir)
 
 
 def check_rgb(v, where, key, lo=0.0):

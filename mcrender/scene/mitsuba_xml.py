@@ -21,10 +21,9 @@ import torch
 
 from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError
-from ..lights import ConstantEnvironment, PointLight
 from . import transform as T
-from ..registry import BSDFS
-from .build import check_rgb, make_bsdf, make_shape_mesh, place_shape
+from ..registry import BSDFS, EMITTERS, SHAPES
+from .build import make_bsdf, make_shape_mesh, place_shape
 from .scene import Scene, Shape
 
 
@@ -67,14 +66,12 @@ PLUGINS = {
     "film": {"hdrfilm": {"width", "height", "pixel_format", "component_format", "file_format"}},
     "rfilter": {"box": set()},
     "sampler": {"independent": {"sample_count", "seed"}},
-    "shape": {"obj": {"filename", "face_normals", "flip_normals", "to_world"},
-              "ply": {"filename", "face_normals", "flip_normals", "to_world"},
-              "rectangle": {"flip_normals", "to_world"},
-              "cube": {"flip_normals", "to_world"},
-              "disk": {"flip_normals", "to_world"},
-              "sphere": {"center", "radius", "flip_normals", "to_world"}},
-    "emitter": {"area": {"radiance"}, "point": {"intensity", "position", "to_world"}, "constant": {"radiance"}},
 }
+
+
+# kinds read from the registries, with the XML-only values every plugin of the kind takes
+REGISTERED = {"bsdf": (BSDFS, set()), "shape": (SHAPES, {"flip_normals", "to_world"}),
+              "emitter": (EMITTERS, {"to_world"})}
 
 
 class MitsubaLoader:
@@ -198,8 +195,10 @@ class MitsubaLoader:
     @staticmethod
     def plugins(kind: str) -> dict:
         """type -> allowed value names; BSDFs come from the registry (nested bsdfs are children)."""
-        if kind == "bsdf":
-            return {n: {p.name for p in c.parameters if p.type != "bsdf"} for n, c in BSDFS.items()}
+        if kind in REGISTERED:
+            extra = REGISTERED[kind][1]
+            return {n: {p.name for p in c.parameters if p.type != "bsdf"} | extra
+                    for n, c in REGISTERED[kind][0].items()}
         return PLUGINS[kind]
 
     def plugin_type(self, node: Node, kind: str) -> str:
@@ -230,19 +229,15 @@ class MitsubaLoader:
             return self.ids[i]
         return self.bsdf(node)
 
-    def emitter_spec(self, node: Node):
+    def emitter(self, node: Node, **context):
+        """An emitter through the registry; a point light may be placed by to_world."""
         t = self.plugin_type(node, "emitter")
         props, _ = self.properties(node, "emitter", t)
+        m = props.pop("to_world", None)
+        if m is not None and "position" in {p.name for p in EMITTERS[t].parameters} and "position" not in props:
+            props["position"] = m[:3, 3].tolist()
         where, key = f"{self.path}:{node.line}", f"emitter '{t}'"
-        if t == "area":
-            return t, check_rgb(props.get("radiance", 1.0), where, key + ".radiance")
-        if t == "constant":
-            return t, check_rgb(props.get("radiance", 1.0), where, key + ".radiance")
-        pos = props.get("position")
-        if pos is None:
-            m = props.get("to_world", torch.eye(4, dtype=torch.float64))
-            pos = m[:3, 3].tolist()
-        return t, (torch.tensor(pos, dtype=torch.float32), check_rgb(props.get("intensity", 1.0), where, key + ".intensity"))
+        return t, EMITTERS.build(t, props, where, key, **context)
 
     def load(self) -> Scene:
         if not self.path.is_file():
@@ -271,15 +266,19 @@ class MitsubaLoader:
             elif c.tag == "shape":
                 shapes.append(self.shape(c, bsdfs))
             elif c.tag == "emitter":
-                t, spec = self.emitter_spec(c)
-                if t == "area":
+                if self.attr(c, "type", required=True) == "area":
                     raise self.err("an area emitter must be nested inside a <shape>", c)
+                t = self.plugin_type(c, "emitter")
+                default_id = "environment" if t == "constant" else f"{t}_{len(points)}"
+                t, light = self.emitter(c, id=self.attr(c, "id", default_id))
                 if t == "constant":
                     if env is not None:
                         raise self.err("only one constant environment emitter is supported", c)
-                    env = ConstantEnvironment(spec, self.attr(c, "id", "environment"))
+                    env = light
+                elif t == "point":
+                    points.append(light)
                 else:
-                    points.append(PointLight(spec[0], spec[1], self.attr(c, "id", f"point_{len(points)}")))
+                    raise self.err(f"emitter '{t}' cannot stand alone in <scene>", c)
             else:
                 raise self.err(f"unsupported element <{c.tag}> in <scene>; supported: default, integrator, "
                                "sensor, bsdf, shape, emitter", c)
@@ -343,14 +342,15 @@ class MitsubaLoader:
         props, nested = self.properties(node, "shape", t, allow_children=("bsdf", "emitter"))
         name = self.attr(node, "id") or f"{t}_{node.line}"
         where = f"{self.path}:{node.line}"
-        mesh = make_shape_mesh(t, props, self.dir, where, f"shape '{name}'")
+        own = {k: v for k, v in props.items() if k not in REGISTERED["shape"][1]}
+        mesh = make_shape_mesh(t, own, self.dir, where, f"shape '{name}'")
         bsdf_name, radiance = "__default__", None
         for c in nested:
             if c.tag == "emitter":
-                et, spec = self.emitter_spec(c)
-                if et != "area":
-                    raise self.err(f"emitter '{et}' cannot be attached to a shape; use 'area'", c)
-                radiance = spec
+                if self.attr(c, "type", required=True) != "area":
+                    raise self.err(f"emitter '{self.attr(c, 'type')}' cannot be attached to a shape; use 'area'", c)
+                _, em = self.emitter(c, id=name)
+                radiance = em.radiance
             else:
                 b = self.resolve_bsdf(c)
                 key = self.attr(c, "id") if c.tag == "ref" else None

@@ -16,7 +16,7 @@ from torch import Tensor
 
 from ..bsdf import BSDF, BSDFTable
 from ..camera import PerspectiveCamera
-from ..errors import McRenderError
+from ..errors import McRenderError, ParameterError
 from ..geometry.interaction import surface_interaction
 from ..geometry.intersector import make_intersector
 from ..geometry.mesh import Mesh, TriangleSoup
@@ -30,6 +30,23 @@ class Shape:
     mesh: Mesh
     bsdf: str  # name of a material in Scene.bsdfs
     emitter: Optional[Tensor] = None  # area-light radiance (3,), or None
+
+    def params(self) -> dict:
+        """Differentiable parameters: vertex positions and, for emitters, the radiance."""
+        out = {"vertices": self.mesh.vertices}
+        if self.emitter is not None:
+            out["radiance"] = self.emitter
+        return out
+
+    def set_param(self, key: str, value: Tensor) -> None:
+        if key not in self.params():
+            raise ParameterError(f"shape '{self.name}' has no parameter {key!r}; it has {sorted(self.params())}")
+        if key == "vertices":
+            if value.shape != self.mesh.vertices.shape:
+                raise ParameterError(f"shape '{self.name}': vertices must keep shape {tuple(self.mesh.vertices.shape)}")
+            self.mesh.vertices = value
+        else:
+            self.emitter = value
 
 
 class Scene:

@@ -11,7 +11,11 @@ import math
 import numpy as np
 import torch
 
-from ..geometry.mesh import Mesh
+from pathlib import Path
+
+from ..errors import McRenderError
+from ..geometry.mesh import Mesh, load_mesh
+from ..registry import SHAPES, Param, Plugin
 
 
 def _mesh(v, f, n=None, uv=None, name="shape", dtype=torch.float32):
@@ -61,3 +65,77 @@ def sphere(subdivisions: int = 4, center=(0.0, 0.0, 0.0), radius: float = 1.0, n
 
 
 BUILTIN = {"rectangle": rectangle, "cube": cube, "disk": disk, "sphere": sphere}
+
+
+# -- the shape plugins: parameters specific to each kind (placement, material and emitter are
+# common to every shape and handled by the loaders) ----------------------------------------------
+@SHAPES.register
+class Rectangle(Plugin):
+    """[-1, 1]² in z = 0 with normal +z."""
+
+    name = "rectangle"
+
+    @classmethod
+    def from_params(cls, p, base_dir=None) -> Mesh:
+        return rectangle()
+
+
+@SHAPES.register
+class Cube(Plugin):
+    """[-1, 1]³ with flat faces and outward normals."""
+
+    name = "cube"
+
+    @classmethod
+    def from_params(cls, p, base_dir=None) -> Mesh:
+        return cube()
+
+
+@SHAPES.register
+class Disk(Plugin):
+    """The unit disk in z = 0 with normal +z (a polygon: Mitsuba's disk is analytic)."""
+
+    name = "disk"
+    parameters = (Param("segments", "int", 64, 3, None, doc="polygon sides"),)
+
+    @classmethod
+    def from_params(cls, p, base_dir=None) -> Mesh:
+        return disk(p["segments"])
+
+
+@SHAPES.register
+class Sphere(Plugin):
+    """A sphere (an icosphere with smooth normals: Mitsuba's sphere is analytic)."""
+
+    name = "sphere"
+    parameters = (Param("center", "point", (0.0, 0.0, 0.0)),
+                  Param("radius", "float", 1.0, 1e-30, None),
+                  Param("subdivisions", "int", 4, 0, 8, doc="icosphere subdivisions"))
+
+    @classmethod
+    def from_params(cls, p, base_dir=None) -> Mesh:
+        c = Param("center", "point").tensor(p["center"], "sphere").tolist()
+        return sphere(p["subdivisions"], c, float(p["radius"]))
+
+
+class MeshFile(Plugin):
+    """A triangle mesh file (OBJ, PLY, STL, GLB via trimesh); vertex normals are kept."""
+
+    name = "mesh"
+    parameters = (Param("filename", "str", doc="path, relative to the scene file"),
+                  Param("face_normals", "bool", False, doc="ignore the file's vertex normals"))
+
+    @classmethod
+    def from_params(cls, p, base_dir=None) -> Mesh:
+        fn = Path(p["filename"])
+        path = fn if fn.is_absolute() or base_dir is None else Path(base_dir) / fn
+        if not path.is_file():
+            raise McRenderError(f"mesh file not found: {path}")
+        m = load_mesh(path, face_normals=p["face_normals"])
+        if p["face_normals"]:
+            m.normals = None
+        return m
+
+
+for _kind in ("mesh", "obj", "ply", "stl", "glb"):
+    SHAPES.register(MeshFile, name=_kind)

@@ -25,18 +25,17 @@ import torch
 
 from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError, read_yaml
-from ..lights import ConstantEnvironment, PointLight
+from ..lights import ConstantEnvironment
 from . import transform as T
-from ..registry import BSDFS
-from .build import check_rgb, make_bsdf, make_shape_mesh, place_shape
+from ..registry import BSDFS, EMITTERS, SHAPES
+from .build import make_bsdf, make_shape_mesh, place_shape
 from .scene import Scene, Shape
 
 TOP = {"camera", "integrator", "spp", "options", "materials", "shapes", "lights", "description"}
 CAMERA = {"fov", "fov_axis", "width", "height", "near_clip", "far_clip", "to_world"}
 OPTIONS = {"backend", "light_sampling", "light_selection"}
-SHAPE = {"name", "type", "file", "transform", "material", "emitter", "flip_normals", "face_normals",
-         "center", "radius", "subdivisions", "segments"}
-LIGHTS = {"point": {"type", "name", "position", "intensity"}, "constant": {"type", "name", "radiance"}}
+SHAPE = {"name", "type", "transform", "material", "emitter", "flip_normals"}  # + the kind's parameters
+LIGHT = {"type", "name"}  # + the emitter kind's parameters
 
 
 class _Ctx:
@@ -176,19 +175,17 @@ def load_yaml_scene(path, device="cpu") -> Scene:
     shapes, names = [], set()
     for i, sp in enumerate(raw_shapes):
         key = f"shapes[{i}]"
-        sp = ctx.mapping(sp, key, SHAPE)
-        kind = ctx.string(sp.get("type"), f"{key}.type") if "type" in sp else None
+        sp = ctx.mapping(sp, key)
+        kind = ctx.string(sp.get("type"), f"{key}.type", SHAPES.names()) if "type" in sp else None
         if kind is None:
-            raise ctx.err(f"{key}.type", "is required (rectangle, cube, disk, sphere, mesh)")
+            raise ctx.err(f"{key}.type", f"is required ({', '.join(SHAPES)})")
         name = ctx.string(sp.get("name", f"shape{i}"), f"{key}.name")
         if name in names:
             raise ctx.err(f"{key}.name", f"duplicate shape name {name!r}")
         names.add(name)
-        params = {k: sp[k] for k in ("file", "face_normals", "center", "radius", "subdivisions", "segments") if k in sp}
-        if "center" in params:
-            params["center"] = ctx.vec(params["center"], f"{key}.center")
-        if "radius" in params:
-            ctx.number(params["radius"], f"{key}.radius")
+        params = {k: v for k, v in sp.items() if k not in SHAPE}
+        if "file" in params:  # YAML's short alias of Mitsuba's `filename`
+            params["filename"] = params.pop("file")
         mesh = make_shape_mesh(kind, params, base, path, key)
         if "transform" in sp:
             mesh = place_shape(mesh, kind, ctx.transform(sp["transform"], f"{key}.transform"))
@@ -203,8 +200,8 @@ def load_yaml_scene(path, device="cpu") -> Scene:
             raise ctx.err(f"{key}.material", f"unknown material {mat!r}; defined: {sorted(bsdfs) or 'none'}")
         radiance = None
         if "emitter" in sp:
-            em = ctx.mapping(sp["emitter"], f"{key}.emitter", {"radiance"})
-            radiance = check_rgb(em.get("radiance", 1.0), path, f"{key}.emitter.radiance")
+            em = ctx.mapping(sp["emitter"], f"{key}.emitter")
+            radiance = EMITTERS.build("area", em, path, f"{key}.emitter", shape=i, id=name).radiance
         shapes.append(Shape(name, mesh, mat, radiance))
 
     points, env = [], None
@@ -214,17 +211,16 @@ def load_yaml_scene(path, device="cpu") -> Scene:
     for i, lt in enumerate(lights):
         key = f"lights[{i}]"
         lt = ctx.mapping(lt, key)
-        kind = ctx.string(lt.get("type"), f"{key}.type", LIGHTS)
-        ctx.mapping(lt, key, LIGHTS[kind])
-        if kind == "point":
-            points.append(PointLight(torch.tensor(ctx.vec(lt.get("position"), f"{key}.position")),
-                                     check_rgb(lt.get("intensity", 1.0), path, f"{key}.intensity"),
-                                     lt.get("name", f"point{i}")))
-        else:
+        kinds = ("point", "constant")  # area emitters are attached to shapes
+        kind = ctx.string(lt.get("type"), f"{key}.type", kinds)
+        name = ctx.string(lt.get("name", "environment" if kind == "constant" else f"{kind}{i}"), f"{key}.name")
+        light = EMITTERS.build(kind, {k: v for k, v in lt.items() if k not in LIGHT}, path, key, id=name)
+        if isinstance(light, ConstantEnvironment):
             if env is not None:
                 raise ctx.err(key, "only one constant environment is supported")
-            env = ConstantEnvironment(check_rgb(lt.get("radiance", 1.0), path, f"{key}.radiance"),
-                                      lt.get("name", "environment"))
+            env = light
+        else:
+            points.append(light)
 
     integrator = doc.get("integrator", {"type": "path"})
     if isinstance(integrator, str):

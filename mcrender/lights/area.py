@@ -1,0 +1,99 @@
+"""Area emitters on triangle meshes (Mitsuba's `area`): one-sided, emitting on the side of the
+geometric normal. A point on a triangle is sampled uniformly by area (eq. 5, converted to solid
+angle with the Jacobian |x - y|² / cos θy) or uniformly in the triangle's solid angle (Arvo
+1995); solid-angle sampling falls back to area sampling for triangles that subtend less than
+`MIN_SOLID_ANGLE` (where the spherical formulas lose precision), and `pdf_triangles` applies the
+same rule.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from ..registry import EMITTERS, Param
+from ..sampling.spherical_triangle import sample_spherical_triangle, solid_angle
+from ..sampling.warps import sample_uniform_triangle
+from .base import Emitter
+
+MIN_SOLID_ANGLE = 1e-6
+SAMPLING_MODES = ("area", "solid_angle")
+
+
+@EMITTERS.register
+class AreaEmitter(Emitter):
+    """Constant radiance on the front side of a shape's triangles."""
+
+    name = "area"
+    parameters = (Param("radiance", "rgb", 1.0, 0.0, None, doc="emitted radiance", differentiable=True),)
+
+    def __init__(self, shape: int, radiance, name: str = "area"):
+        self.shape = shape  # shape id in the triangle soup
+        self.id = name
+        self.radiance = self.param("radiance").tensor(radiance, f"emitter '{name}'")
+
+    @classmethod
+    def from_params(cls, p, shape: int = -1, id: str = "area"):
+        return cls(shape, p["radiance"], id)
+
+    def power_of(self, area: float) -> float:
+        return area * math.pi * float(self.radiance.detach().mean())
+
+
+def triangle_frame(v0: Tensor, v1: Tensor, v2: Tensor):
+    """Area (N,) and unit normal (N, 3) of triangles (winding order)."""
+    cr = torch.cross(v1 - v0, v2 - v0, dim=-1)
+    A = 0.5 * cr.norm(dim=-1)
+    return A, cr / (2 * A).clamp_min(1e-30)[:, None]
+
+
+def sample_triangles(x: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, radiance: Tensor, pmf: Tensor,
+                     u: Tensor, mode: str) -> dict:
+    """A point on each chosen triangle seen from x (N, 3), by area or by solid angle.
+
+    radiance: (N, 3) of the triangle's emitter; pmf: (N,) probability of having chosen it.
+    Returns the fields of a LightSample (without is_delta)."""
+    A, ny = triangle_frame(v0, v1, v2)
+    use_sa = torch.zeros_like(pmf, dtype=torch.bool)
+    if mode == "solid_angle":
+        omega = solid_angle(x.detach(), v0.detach(), v1.detach(), v2.detach())
+        use_sa = omega > MIN_SOLID_ANGLE
+    # area sampling (eq. 5): y uniform on the triangle, differentiable in the vertices
+    b = sample_uniform_triangle(u)
+    y = (1 - b[:, 0] - b[:, 1])[:, None] * v0 + b[:, 0:1] * v1 + b[:, 1:2] * v2
+    any_sa = bool(use_sa.any())
+    if any_sa:
+        w_sa, omega_sa = sample_spherical_triangle(x.detach(), v0.detach(), v1.detach(), v2.detach(), u)
+        # the point where the sampled direction meets the triangle's plane
+        denom = (ny.detach() * w_sa).sum(-1)
+        tt = (ny.detach() * (v0.detach() - x.detach())).sum(-1) / torch.where(
+            denom.abs() < 1e-30, torch.full_like(denom, 1e-30), denom)
+        y = torch.where(use_sa[:, None], x.detach() + tt[:, None] * w_sa, y)
+    d = y - x
+    dist = d.norm(dim=-1).clamp_min(1e-30)
+    wi = d / dist[:, None]
+    cos_y = -(ny * wi).sum(-1)
+    # area-measure pdf converted to solid angle: p_ω = p_A |x - y|² / cos θy
+    pdf = pmf / A.clamp_min(1e-30) * dist * dist / cos_y.clamp_min(1e-30)
+    if any_sa:
+        pdf = torch.where(use_sa, pmf / omega_sa.clamp_min(1e-30), pdf)
+    ok = (cos_y > 0) & (A > 0) & torch.isfinite(pdf) & (pdf > 0)
+    # Le / p: for area samples p is a Jacobian of the barycentric parametrization, so the
+    # geometry (dist², cos θy, A) stays differentiable; solid-angle pdfs are built detached
+    weight = torch.where(ok[:, None], radiance / pdf.clamp_min(1e-30)[:, None], 0.0)
+    pdf = torch.where(ok, pdf.detach(), torch.zeros_like(pdf.detach()))
+    return dict(wi=wi, weight=weight, pdf=pdf, dist=dist, p=y, n=ny)
+
+
+def pdf_triangles(x: Tensor, wi: Tensor, y: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, pmf: Tensor,
+                  mode: str) -> Tensor:
+    """Solid-angle density of `sample_triangles` producing the point y (seen from x along wi)."""
+    A, ny = triangle_frame(v0, v1, v2)
+    cos_y = -(ny * wi).sum(-1)
+    d2 = (y - x).pow(2).sum(-1)
+    p = pmf / A.clamp_min(1e-30) * d2 / cos_y.clamp_min(1e-30)
+    if mode == "solid_angle":
+        omega = solid_angle(x, v0, v1, v2)
+        p = torch.where(omega > MIN_SOLID_ANGLE, pmf / omega.clamp_min(1e-30), p)
+    return torch.where((cos_y > 0) & (A > 0), p, torch.zeros_like(p))

@@ -1,0 +1,42 @@
+"""Point lights (Mitsuba's `point`): a Dirac delta in position, radiant intensity I [W/sr]."""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from ..registry import EMITTERS, Param
+from .base import Emitter
+
+
+@EMITTERS.register
+class PointLight(Emitter):
+    """An isotropic point light."""
+
+    name = "point"
+    parameters = (Param("position", "point", (0.0, 0.0, 0.0), doc="world position", differentiable=True),
+                  Param("intensity", "rgb", 1.0, 0.0, None, doc="radiant intensity [W/sr]",
+                        differentiable=True))
+
+    def __init__(self, position, intensity, name: str = "point"):
+        self.id = name
+        self.position = self.param("position").tensor(position, f"point light '{name}'")
+        self.intensity = self.param("intensity").tensor(intensity, f"point light '{name}'")
+
+    @classmethod
+    def from_params(cls, p, id: str = "point"):
+        return cls(p["position"], p["intensity"], id)
+
+    def power(self) -> float:
+        return 4 * math.pi * float(self.intensity.detach().mean())
+
+
+def sample_points(x: Tensor, positions: Tensor, intensities: Tensor, pmf: Tensor) -> dict:
+    """Direction to the chosen point lights from x (N, 3); weight I / (d² pmf)."""
+    d = positions - x
+    dist = d.norm(dim=-1).clamp_min(1e-30)
+    wi = d / dist[:, None]
+    weight = intensities / (dist * dist)[:, None] / pmf[:, None]
+    return dict(wi=wi, weight=weight, pdf=pmf, dist=dist, delta=torch.ones_like(pmf, dtype=torch.bool),
+                p=positions)
