@@ -16,7 +16,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
 import json, resource, sys, time, torch
-sys.path.insert(0, {root!r})
 from mcrender.scene import load_scene
 from mcrender.diff import render_grad
 from mcrender.render import render

@@ -6,8 +6,7 @@ reference image, starting from grey, with Adam (configs/inverse/cornell.yaml).
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from inverse_rendering import main  # noqa: E402
+from inverse_rendering import main
 
 if __name__ == "__main__":
     args = sys.argv[1:]

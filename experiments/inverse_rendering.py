@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import sys
 import time
 from pathlib import Path
 
@@ -21,12 +20,11 @@ import torch
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from mcrender.diff import render_grad  # noqa: E402
-from mcrender.io import write_exr, write_png  # noqa: E402
-from mcrender.render import render  # noqa: E402
-from mcrender.scene import load_scene  # noqa: E402
+from mcrender.diff import render_grad
+from mcrender.io import write_exr, write_png
+from mcrender.render import render
+from mcrender.scene import load_scene
 
 
 def run(cfg: dict, cfg_path: Path):

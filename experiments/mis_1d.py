@@ -15,15 +15,13 @@ contributions w_i f g of each technique.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-from mcrender.estimators.heuristics import mis_weights  # noqa: E402
+from mcrender.estimators.heuristics import mis_weights
 
 CELLS = 4096
 GL_X, GL_W = np.polynomial.legendre.leggauss(8)

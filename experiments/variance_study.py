@@ -3,11 +3,8 @@
     python experiments/variance_study.py configs/studies/cornell_estimators.yaml
 """
 import argparse
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from mcrender.study import run_study  # noqa: E402
+from mcrender.study import run_study
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

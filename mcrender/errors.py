@@ -49,3 +49,11 @@ class UnknownParameterError(McRenderError, KeyError):
 
     def __str__(self):  # KeyError would quote the message
         return str(self.args[0]) if self.args else ""
+
+
+class InputError(McRenderError, ValueError):
+    """A bad argument to a library function (image shapes, metric names, backend names, ...)."""
+
+
+class PluginError(McRenderError, ValueError):
+    """A plugin definition that cannot be registered (no name, a name taken, a bad table)."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from .errors import InputError
 from .io.png import srgb_encode
 
 EPS = 1e-2
@@ -28,11 +29,11 @@ def _check(x: Tensor, ref: Tensor):
     x = torch.as_tensor(x)
     ref = torch.as_tensor(ref)
     if x.shape != ref.shape:
-        raise ValueError(f"image shapes differ: {tuple(x.shape)} vs reference {tuple(ref.shape)}")
+        raise InputError(f"image shapes differ: {tuple(x.shape)} vs reference {tuple(ref.shape)}")
     for name, t in (("image", x), ("reference", ref)):
         bad = ~torch.isfinite(t)
         if bool(bad.any()):
-            raise ValueError(f"{name} contains {int(bad.sum())} NaN/Inf values")
+            raise InputError(f"{name} contains {int(bad.sum())} NaN/Inf values")
     return x.double() if not x.requires_grad else x, ref.double() if not ref.requires_grad else ref
 
 
@@ -62,14 +63,14 @@ def _tonemap(x: Tensor, tonemap):
         return x.clamp(0, 1)
     if tonemap == "srgb":
         return srgb_encode(x)
-    raise ValueError(f"unknown tonemap {tonemap!r}; use 'srgb', 'clip' or None")
+    raise InputError(f"unknown tonemap {tonemap!r}; use 'srgb', 'clip' or None")
 
 
 def _range(tonemap, data_range):
     if data_range is not None:
         return float(data_range)
     if tonemap is None:
-        raise ValueError("tonemap=None needs an explicit data_range")
+        raise InputError("tonemap=None needs an explicit data_range")
     return 1.0
 
 
@@ -95,7 +96,7 @@ def ssim(x, ref, tonemap="srgb", data_range=None, window: int = 11) -> Tensor:
     a = a.permute(2, 0, 1)[None].float()
     b = b.permute(2, 0, 1)[None].float()
     if min(a.shape[-2:]) < window:
-        raise ValueError(f"SSIM needs images of at least {window}x{window} pixels")
+        raise InputError(f"SSIM needs images of at least {window}x{window} pixels")
     m = kornia.metrics.ssim(a, b, window, max_val=rng, padding="valid")
     return m.mean().double()
 
@@ -121,5 +122,5 @@ def compute(x, ref, names=METRICS, tonemap="srgb", data_range=None) -> dict:
         elif n == "ssim":
             out[n] = float(ssim(x, ref, tonemap, data_range))
         else:
-            raise ValueError(f"unknown metric {n!r}; choose from {METRICS}")
+            raise InputError(f"unknown metric {n!r}; choose from {METRICS}")
     return out

@@ -21,9 +21,9 @@ from typing import Optional
 import torch
 
 from . import __version__
+from .film import Accumulator, ChunkResult
 from .integrators import make_integrator
 from .io import write_exr
-from .film import Accumulator, ChunkResult
 from .render import DEFAULT_CHUNK, num_chunks, render_chunk
 
 REFERENCE_SEED = 1_000_003

@@ -26,7 +26,13 @@ from typing import Any, Callable, Dict, Iterator, Optional
 
 import torch
 
-from .errors import ConfigError, McRenderError, ParameterError
+from .errors import (
+    ConfigError,
+    McRenderError,
+    ParameterError,
+    PluginError,
+    UnknownParameterError,
+)
 
 REQUIRED = object()  # default of a parameter that must be given
 PARAM_TYPES = ("rgb", "float", "int", "bool", "str", "point", "ior", "bsdf", "any")
@@ -53,7 +59,7 @@ class Param:
 
     def __post_init__(self):
         if self.type not in PARAM_TYPES:
-            raise ValueError(f"parameter {self.name!r}: unknown type {self.type!r}")
+            raise PluginError(f"parameter {self.name!r}: unknown type {self.type!r}")
 
     @property
     def required(self) -> bool:
@@ -130,7 +136,7 @@ class Plugin:
         for p in cls.parameters:
             if p.name == name:
                 return p
-        raise KeyError(name)
+        raise UnknownParameterError(f"{cls.name} has no parameter {name!r}")
 
     @classmethod
     def from_params(cls, params: Dict[str, Any]):
@@ -149,9 +155,9 @@ class Registry:
         def deco(o):
             key = name or getattr(o, "name", None) or getattr(o, "__name__", None)
             if not key or key in ("plugin",):
-                raise ValueError(f"a {self.kind} plugin needs a name")
+                raise PluginError(f"a {self.kind} plugin needs a name")
             if key in self._items and not replace and self._items[key] is not o:
-                raise ValueError(f"{self.kind} {key!r} is already registered (pass replace=True)")
+                raise PluginError(f"{self.kind} {key!r} is already registered (pass replace=True)")
             self._items[key] = o
             return o
         return deco(obj) if obj is not None else deco
@@ -220,11 +226,16 @@ class Registry:
     def table(self) -> str:
         """A printable parameter table of every plugin of this kind."""
         lines = []
-        for n, cls in self._items.items():
-            doc = (getattr(cls, "description", "") or (inspect.getdoc(cls) or "").split("\n")[0])
+        for n, obj in self._items.items():
+            if inspect.isclass(obj) or inspect.isfunction(obj):
+                doc = getattr(obj, "description", "") or (inspect.getdoc(obj) or "").split("\n")[0]
+            else:  # a value (an estimator preset): its fields
+                doc = ", ".join(f"{k}={v!r}" for k, v in vars(obj).items())
             lines.append(f"{n}: {doc}")
-            for p in getattr(cls, "parameters", ()):
+            for p in getattr(obj, "parameters", ()):
                 lines.append(f"    {p.describe()}")
+            if inspect.isfunction(obj) and keyword_options(obj):
+                lines.append(f"    options: {', '.join(keyword_options(obj))}")
         return "\n".join(lines)
 
 

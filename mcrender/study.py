@@ -11,6 +11,7 @@ Config (YAML):
     time_budget: [0.5, 2.0]                  # ... or equal-time budgets in seconds
     metrics: [mse, relmse, psnr, ssim]
     regions: {name: [y0, y1, x0, x1]}        # optional: MSE per image region
+    plugins: [my_plugins.py]                 # optional: files registering plugins (relative)
     settings:
       - {label: uniform, integrator: {type: path, max_depth: 8, estimator: uniform}}
     out: outputs/studies/cornell_estimators  # relative to the repository root / cwd
@@ -32,11 +33,12 @@ from . import metrics as M
 from .errors import ConfigError, read_yaml
 from .integrators import make_integrator
 from .reference import render_reference
+from .registry import load_plugins
 from .render import render
 from .scene import load_scene
 
 STUDY_KEYS = {"name", "scene", "resolution", "reference", "seeds", "spp", "time_budget", "metrics",
-              "regions", "settings", "out", "description", "chunk_size"}
+              "regions", "settings", "out", "description", "chunk_size", "plugins"}
 
 
 def load_config(path) -> dict:
@@ -47,6 +49,10 @@ def load_config(path) -> dict:
     unknown = set(cfg) - STUDY_KEYS
     if unknown:
         raise ConfigError(f"unknown key(s) {sorted(unknown)}; allowed: {sorted(STUDY_KEYS)}", path)
+    plugins = cfg.get("plugins", [])
+    if not isinstance(plugins, list) or not all(isinstance(x, str) for x in plugins):
+        raise ConfigError(f"expected a list of file names, got {plugins!r}", path, "plugins")
+    load_plugins(plugins, path.parent, path)  # before anything names a plugin
     for req in ("scene", "settings"):
         if req not in cfg:
             raise ConfigError(f"'{req}' is required", path, req)

@@ -25,6 +25,7 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
+from ..errors import InputError
 from ..registry import HEURISTICS, keyword_options
 
 
@@ -126,7 +127,7 @@ def mis_weight(*, pdf: Tensor, count: float = 1.0, other_pdfs: Sequence[Tensor] 
     Dirac delta (no other technique can produce them: weight 1).
     """
     if len(other_pdfs) != len(other_counts):
-        raise ValueError("mis_weight: other_pdfs and other_counts differ in length")
+        raise InputError("mis_weight: other_pdfs and other_counts differ in length")
     q = count * pdf.detach()
     if is_delta is not None:
         q = torch.where(is_delta, torch.full_like(q, float("inf")), q)

@@ -18,7 +18,11 @@ import torch
 from torch import Tensor
 
 from ..bsdf.base import BSDFSample
-from ..sampling.warps import INV_2PI, sample_cosine_hemisphere, sample_uniform_hemisphere
+from ..sampling.warps import (
+    INV_2PI,
+    sample_cosine_hemisphere,
+    sample_uniform_hemisphere,
+)
 from ..shading import ShadingPoint
 
 

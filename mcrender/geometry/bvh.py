@@ -15,6 +15,7 @@ import os
 import torch
 from torch import Tensor
 
+from ..errors import InputError
 from ..types import Hits, Rays
 from . import threaded_bvh
 from .bvh_build import FlatBVH, build_bvh
@@ -75,9 +76,9 @@ class TorchBVH:
         use = compile_default() if compile is None else compile
         traversal = traversal or ("threaded" if use else "stack")
         if traversal not in ("threaded", "stack"):
-            raise ValueError(f"unknown BVH traversal {traversal!r}; choose 'threaded' or 'stack'")
+            raise InputError(f"unknown BVH traversal {traversal!r}; choose 'threaded' or 'stack'")
         if traversal == "stack" and use:
-            raise ValueError("the 'stack' traversal runs eagerly; compile=True needs traversal='threaded'")
+            raise InputError("the 'stack' traversal runs eagerly; compile=True needs traversal='threaded'")
         self.traversal = traversal
         if traversal == "threaded":
             self.threaded = threaded_bvh.build_threaded(v0, v1, v2).to(device)

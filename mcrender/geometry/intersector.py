@@ -3,9 +3,10 @@ from __future__ import annotations
 
 from torch import Tensor
 
+from ..errors import InputError
+from . import embree as _embree
 from .bruteforce import BruteForce
 from .bvh import TorchBVH
-from . import embree as _embree
 
 BACKENDS = ("auto", "torch", "bruteforce", "embree")
 BRUTE_FORCE_MAX = 16  # triangles: below this a BVH costs more than it saves (measured)
@@ -19,7 +20,7 @@ def make_intersector(v0: Tensor, v1: Tensor, v2: Tensor, backend: str = "auto"):
     All return identical hits (the tests cross-check them).
     """
     if backend not in BACKENDS:
-        raise ValueError(f"unknown intersection backend {backend!r}; choose one of {BACKENDS}")
+        raise InputError(f"unknown intersection backend {backend!r}; choose one of {BACKENDS}")
     if backend == "auto":
         if v0.device.type == "cpu" and _embree.available():
             backend = "embree"

@@ -1,4 +1,4 @@
 """Sampling warps: each `sample_*(u) -> x` has a matching `pdf_*(x)`."""
-from .warps import *  # noqa: F401,F403
 from .discrete import DiscreteDistribution  # noqa: F401
 from .frame import Frame, coordinate_system  # noqa: F401
+from .warps import *  # noqa: F401,F403

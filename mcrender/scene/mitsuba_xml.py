@@ -21,8 +21,8 @@ import torch
 
 from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError
-from . import transform as T
 from ..registry import BSDFS, EMITTERS, SHAPES
+from . import transform as T
 from .build import make_bsdf, make_shape_mesh, place_shape
 from .scene import Scene, Shape
 

@@ -167,6 +167,8 @@ class Scene:
             "triangles": self.num_triangles,
             "shapes": len(self.shapes),
             "materials": {k: self.bsdfs[k].name for k in used},
+            "bsdf_kinds_evaluated": self.bsdf_table.kinds,
+            "emitter_kinds": self.lights.kinds,
             "area_lights": sum(s.emitter is not None for s in self.shapes),
             "emissive_triangles": sum(s.mesh.num_faces for s in self.shapes if s.emitter is not None),
             "point_lights": len(self.point_lights),

@@ -7,11 +7,10 @@ polygon with `segments` sides, the sphere an icosphere with smooth vertex normal
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import torch
-
-from pathlib import Path
 
 from ..errors import McRenderError
 from ..geometry.mesh import Mesh, load_mesh

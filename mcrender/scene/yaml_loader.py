@@ -10,6 +10,7 @@
                   material, emitter: {radiance}, flip_normals, face_normals, center, radius,
                   subdivisions, segments}]
     lights:     [{type: point, name, position, intensity} | {type: constant, radiance}]
+    plugins:    [user_plugins.py]  (Python files that register plugins, imported first)
 
 TRANSFORM is a list of operations applied in order ({translate: [x, y, z]}, {scale: s or
 [x, y, z]}, {rotate: {axis: [x, y, z], angle: degrees}}, {matrix: 16 values or 4x4},
@@ -26,12 +27,12 @@ import torch
 from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError, read_yaml
 from ..lights import ConstantEnvironment
+from ..registry import BSDFS, EMITTERS, SHAPES, load_plugins
 from . import transform as T
-from ..registry import BSDFS, EMITTERS, SHAPES
 from .build import make_bsdf, make_shape_mesh, place_shape
 from .scene import Scene, Shape
 
-TOP = {"camera", "integrator", "spp", "options", "materials", "shapes", "lights", "description"}
+TOP = {"camera", "integrator", "spp", "options", "materials", "shapes", "lights", "description", "plugins"}
 CAMERA = {"fov", "fov_axis", "width", "height", "near_clip", "far_clip", "to_world"}
 OPTIONS = {"backend", "light_sampling", "light_selection"}
 SHAPE = {"name", "type", "transform", "material", "emitter", "flip_normals"}  # + the kind's parameters
@@ -135,12 +136,19 @@ def _material(ctx: _Ctx, spec, key):
     return make_bsdf(kind, params, ctx.file, key)
 
 
+def _string_list(ctx: _Ctx, v, key) -> list:
+    if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+        raise ctx.err(key, f"expected a list of file names, got {v!r}")
+    return v
+
+
 def load_yaml_scene(path, device="cpu") -> Scene:
     path = Path(path)
     doc = read_yaml(path, "scene file")
     ctx = _Ctx(path)
     doc = ctx.mapping(doc, "<top level>", TOP)
     base = path.parent
+    load_plugins(_string_list(ctx, doc.get("plugins", []), "plugins"), base, path)
 
     cam = ctx.mapping(doc.get("camera"), "camera", CAMERA) if "camera" in doc else None
     camera = None

@@ -3,21 +3,29 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..errors import McRenderError
+from .common import (
+    add_integrator_args,
+    add_plugin_arg,
+    add_scene_args,
+    integrator_spec,
+    scene_from_args,
+)
+
 
 def cmd_reference(args):
-    from .reference import render_reference
-    from .cli import _integrator_spec, _scene
+    from ..reference import render_reference
 
-    scene = _scene(args)
+    scene = scene_from_args(args)
     if args.resolution:
         scene.camera.width, scene.camera.height = args.resolution
         scene.camera.__post_init__()
-    spec = _integrator_spec(scene, args)
+    spec = integrator_spec(scene, args)
     img, var, meta = render_reference(scene, Path(args.scene), args.spp, spec, args.seed, args.chunk_size,
                                       args.cache_dir, progress=True)
     d = Path(args.cache_dir) / meta["key"]
     if args.out:
-        from .io import write_exr
+        from ..io import write_exr
         write_exr(args.out, img, meta)
         print(f"wrote {args.out}")
     print(f"reference {meta['key']}: {meta['spp']} spp, {meta['seconds']:.1f} s, in {d}")
@@ -25,14 +33,14 @@ def cmd_reference(args):
 
 
 def cmd_study(args):
-    from .study import run_study
+    from ..study import run_study
     run_study(args.config, args.out)
     return 0
 
 
 def cmd_evaluate(args):
-    from . import metrics as M
-    from .io import read_image
+    from .. import metrics as M
+    from ..io import read_image
 
     names = [m.strip() for m in args.metrics.split(",") if m.strip()]
     tm = None if args.tonemap == "none" else args.tonemap
@@ -44,7 +52,7 @@ def cmd_evaluate(args):
     else:
         files = [test]
     if not files:
-        raise ValueError(f"no EXR/PNG images in {test}")
+        raise McRenderError(f"no EXR/PNG images in {test}")
     rows = []
     for f in files:
         m = M.compute(read_image(f), ref, names, tm, args.data_range)
@@ -64,22 +72,19 @@ def cmd_evaluate(args):
 
 
 def add_commands(sub):
+    from ..metrics import METRICS
     r = sub.add_parser("reference", help="render a cached, checkpointed high-sample reference",
                        description="Render a reference (EXR + JSON metadata + per-pixel variance), cached "
                                    "by a hash of scene and settings; an interrupted run resumes.")
-    r.add_argument("scene")
+    add_scene_args(r)
+    add_integrator_args(r, full=False)
     r.add_argument("--spp", type=int, required=True)
-    r.add_argument("--integrator", choices=["path", "direct", "distribution"])
-    r.add_argument("--estimator")
-    r.add_argument("--max-depth", type=int, dest="max_depth")
     r.add_argument("--seed", type=int, default=0, help="offset of the reference seed (default 0)")
     r.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"))
     r.add_argument("--chunk-size", type=int, default=1 << 16, dest="chunk_size",
                    help="samples per checkpointed chunk (default 65536)")
     r.add_argument("--cache-dir", default="outputs/references", dest="cache_dir")
     r.add_argument("--out", help="also copy the reference to this EXR path")
-    r.add_argument("--device", default="cpu")
-    r.add_argument("--param", action="append", metavar="NAME=VALUE")
     r.set_defaults(func=cmd_reference)
 
     s = sub.add_parser("study", help="run a variance study config (configs/studies/*.yaml)",
@@ -87,15 +92,15 @@ def add_commands(sub):
                                    "compare with a cached reference, write tables and plots.")
     s.add_argument("config")
     s.add_argument("--out", help="output folder (default: the config's `out`)")
+    add_plugin_arg(s)
     s.set_defaults(func=cmd_study)
 
     e = sub.add_parser("evaluate", help="error metrics of an image (or a folder of images) against a reference",
-                       description="Print MSE/relMSE/PSNR/SSIM (and more) of TEST against REF. TEST may be a "
-                                   "folder: every EXR/PNG in it is evaluated.")
+                       description="Print error metrics of TEST against REF. TEST may be a folder: every "
+                                   "EXR/PNG in it is evaluated.")
     e.add_argument("test", help="image file or folder")
     e.add_argument("reference")
-    e.add_argument("--metrics", default="mse,relmse,psnr,ssim",
-                   help="comma-separated: mse, rmse, relmse, mape, psnr, ssim")
+    e.add_argument("--metrics", default="mse,relmse,psnr,ssim", help=f"comma-separated: {', '.join(METRICS)}")
     e.add_argument("--tonemap", default="srgb", choices=["srgb", "clip", "none"],
                    help="tone mapping before PSNR/SSIM (default srgb; none needs --data-range)")
     e.add_argument("--data-range", type=float, dest="data_range")
