@@ -70,7 +70,7 @@ def test_study_config_errors(tmp_path):
         load_config(p)
 
 
-@pytest.mark.parametrize("name", ["cornell_estimators", "veach_mis", "drt_vs_pt", "rr_rules"])
+@pytest.mark.parametrize("name", ["cornell_estimators", "veach_mis", "drt_vs_pt", "rr_rules", "user_plugins"])
 def test_shipped_study_configs_are_valid(name):
     cfg = load_config(ROOT / "configs" / "studies" / f"{name}.yaml")
     assert (cfg["_path"].parent / cfg["scene"]).is_file()

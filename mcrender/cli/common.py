@@ -34,6 +34,20 @@ def add_integrator_args(sp: argparse.ArgumentParser, full: bool = True) -> None:
         sp.add_argument("--branching", type=int, help="directions per vertex (distribution)")
 
 
+def scene_command(sub, name: str, help: str, description: str, full: bool = True) -> argparse.ArgumentParser:
+    """A subcommand that renders a scene: scene, device, plugins and integrator options."""
+    sp = sub.add_parser(name, help=help, description=description)
+    add_scene_args(sp)
+    add_integrator_args(sp, full)
+    return sp
+
+
+def add_sampling_args(sp: argparse.ArgumentParser, chunk_default: int, seed_help: str) -> None:
+    sp.add_argument("--seed", type=int, default=0, help=seed_help)
+    sp.add_argument("--chunk-size", type=int, default=chunk_default, dest="chunk_size",
+                    help=f"pixel samples per chunk: bounds memory, fixes the random streams (default {chunk_default})")
+
+
 def load_cli_plugins(args) -> None:
     load_plugins(getattr(args, "plugin", None) or ())
 

@@ -5,10 +5,10 @@ from pathlib import Path
 
 from ..errors import McRenderError
 from .common import (
-    add_integrator_args,
     add_plugin_arg,
-    add_scene_args,
+    add_sampling_args,
     integrator_spec,
+    scene_command,
     scene_from_args,
 )
 
@@ -73,16 +73,12 @@ def cmd_evaluate(args):
 
 def add_commands(sub):
     from ..metrics import METRICS
-    r = sub.add_parser("reference", help="render a cached, checkpointed high-sample reference",
-                       description="Render a reference (EXR + JSON metadata + per-pixel variance), cached "
-                                   "by a hash of scene and settings; an interrupted run resumes.")
-    add_scene_args(r)
-    add_integrator_args(r, full=False)
+    r = scene_command(sub, "reference", "render a cached, checkpointed high-sample reference",
+                      "Render a reference (EXR + JSON metadata + per-pixel variance), cached by a hash of "
+                      "scene and settings; an interrupted run resumes.", full=False)
     r.add_argument("--spp", type=int, required=True)
-    r.add_argument("--seed", type=int, default=0, help="offset of the reference seed (default 0)")
+    add_sampling_args(r, 1 << 16, "offset of the reference seed (default 0)")
     r.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"))
-    r.add_argument("--chunk-size", type=int, default=1 << 16, dest="chunk_size",
-                   help="samples per checkpointed chunk (default 65536)")
     r.add_argument("--cache-dir", default="outputs/references", dest="cache_dir")
     r.add_argument("--out", help="also copy the reference to this EXR path")
     r.set_defaults(func=cmd_reference)

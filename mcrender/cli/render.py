@@ -5,10 +5,11 @@ from pathlib import Path
 
 from ..registry import ALL
 from .common import (
-    add_integrator_args,
     add_plugin_arg,
+    add_sampling_args,
     add_scene_args,
     integrator_spec,
+    scene_command,
     scene_from_args,
 )
 
@@ -64,15 +65,11 @@ def cmd_plugins(args):
 
 
 def add_commands(sub):
-    r = sub.add_parser("render", help="render a scene to EXR + PNG",
-                       description="Render SCENE and write an EXR (linear RGB, metadata in the header) "
-                                   "and a PNG preview next to it.")
-    add_scene_args(r)
-    add_integrator_args(r)
+    r = scene_command(sub, "render", "render a scene to EXR + PNG",
+                      "Render SCENE and write an EXR (linear RGB, metadata in the header) and a PNG "
+                      "preview next to it.")
     r.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
-    r.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    r.add_argument("--chunk-size", type=int, default=1 << 18, dest="chunk_size",
-                   help="pixel samples per chunk: bounds memory (default 262144)")
+    add_sampling_args(r, 1 << 18, "random seed (default 0)")
     r.add_argument("--exposure", type=float, default=0.0, help="PNG exposure in stops (default 0)")
     r.add_argument("--out", help="output EXR path (default outputs/<scene>.exr)")
     r.set_defaults(func=cmd_render)

@@ -68,26 +68,28 @@ BUILTIN = {"rectangle": rectangle, "cube": cube, "disk": disk, "sphere": sphere}
 
 # -- the shape plugins: parameters specific to each kind (placement, material and emitter are
 # common to every shape and handled by the loaders) ----------------------------------------------
+class _Fixed(Plugin):
+    """A built-in shape without parameters of its own."""
+
+    mesh = None  # the function building it
+
+    @classmethod
+    def from_params(cls, p, base_dir=None) -> Mesh:
+        return cls.mesh()
+
+
 @SHAPES.register
-class Rectangle(Plugin):
+class Rectangle(_Fixed):
     """[-1, 1]² in z = 0 with normal +z."""
 
-    name = "rectangle"
-
-    @classmethod
-    def from_params(cls, p, base_dir=None) -> Mesh:
-        return rectangle()
+    name, mesh = "rectangle", staticmethod(rectangle)
 
 
 @SHAPES.register
-class Cube(Plugin):
+class Cube(_Fixed):
     """[-1, 1]³ with flat faces and outward normals."""
 
-    name = "cube"
-
-    @classmethod
-    def from_params(cls, p, base_dir=None) -> Mesh:
-        return cube()
+    name, mesh = "cube", staticmethod(cube)
 
 
 @SHAPES.register

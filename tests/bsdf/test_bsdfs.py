@@ -1,4 +1,5 @@
-"""BSDFs: χ² of sample() against pdf(), weights, reciprocity, energy, edge cases, gradients."""
+"""BSDF specifics beyond the registry contract (test_contract.py): two-sidedness, closed forms,
+mirror and dielectric, edge cases, validation, gradients."""
 import math
 
 import pytest
@@ -10,52 +11,12 @@ from mcrender.bsdf.fresnel import fresnel_conductor, fresnel_dielectric
 from mcrender.errors import ParameterError
 from mcrender.testing import chi2_sphere_test
 
-ANGLES = [0.0, 30.0, 60.0, 85.0, 89.0]
-CASES = ([("diffuse", {}, None)] +
-         [("phong", dict(exponent=n), n) for n in (1.0, 10.0, 100.0, 1000.0)] +
-         [("ggx", dict(alpha=a), a) for a in (0.01, 0.1, 0.5, 1.0)] +
-         [("ggx_fresnel", dict(alpha=0.3, eta=[0.2, 0.92, 1.1], k=[3.9, 2.45, 2.14]), 0.3)])
-N_TESTS = len(ANGLES) * len(CASES) + 2
-
-
-def make(kind, kw):
-    if kind == "diffuse":
-        return Lambertian([0.2, 0.5, 0.8])
-    if kind == "phong":
-        return Phong(0.3, 0.6, **kw)
-    return RoughConductor(**kw)
+N_TESTS = 3
 
 
 def wo_at(deg, n=1):
     t = math.radians(deg)
     return torch.tensor([[math.sin(t), 0.0, math.cos(t)]]).expand(n, 3)
-
-
-def grid_for(kind, param, wo):
-    """Resolve sharp lobes with a cap around the mirror direction."""
-    r = [-float(wo[0, 0]), 0.0, float(wo[0, 2])]
-    if kind == "phong" and param >= 100:
-        return dict(axis=r, theta_max=min(math.pi, 6 / math.sqrt(param + 1)))
-    if kind.startswith("ggx") and param <= 0.1:
-        return dict(axis=r, theta_max=min(math.pi, 20 * param + 0.02))
-    return dict()  # whole sphere, horizon on a cell boundary
-
-
-@pytest.mark.parametrize("deg", ANGLES)
-@pytest.mark.parametrize("kind,kw,param", CASES, ids=[f"{c[0]}-{c[2]}" for c in CASES])
-def test_sample_matches_pdf_chi2(kind, kw, param, deg):
-    b = make(kind, kw)
-    wo = wo_at(deg)
-
-    def sample(n):
-        s = b.sample_local(wo.expand(n, 3), torch.rand(n), torch.rand(n, 2))
-        return s.wi, s.pdf > 0
-
-    r = chi2_sphere_test(sample, lambda w: b.pdf_local(wo.expand(w.shape[0], 3), w),
-                         n=1_000_000, n_tests=N_TESTS, **grid_for(kind, param, wo))
-    assert r.passed, str(r)
-    if not grid_for(kind, param, wo):  # pdf integrates to the fraction of successful samples
-        assert abs(r.integral - r.valid_fraction) < 5e-3, str(r)
 
 
 @pytest.mark.parametrize("deg", [0.0, 60.0, 89.0])
@@ -83,40 +44,10 @@ def random_dirs(n, upper=True):
     return torch.where((w[:, 2:] < 0) & upper, -w, w) if upper else w
 
 
-@pytest.mark.parametrize("b", ALL, ids=lambda b: b.name)
-def test_weight_is_eval_over_pdf(b):
-    n = 20000
-    wo = random_dirs(n)
-    s = b.sample_local(wo, torch.rand(n), torch.rand(n, 2))
-    ok = s.pdf > 0
-    ref = b.eval_local(wo, s.wi)[ok] / b.pdf_local(wo, s.wi)[ok, None]
-    assert torch.allclose(s.weight[ok], ref, rtol=2e-3, atol=1e-5)
-    assert torch.isfinite(s.weight).all() and (s.weight[~ok] == 0).all()
-
-
-@pytest.mark.parametrize("b", ALL, ids=lambda b: b.name)
-def test_reciprocity(b):
-    wo, wi = random_dirs(5000), random_dirs(5000)
-    f1 = b.eval_local(wo, wi) / wi[:, 2:3]
-    f2 = b.eval_local(wi, wo) / wo[:, 2:3]
-    assert torch.allclose(f1, f2, rtol=1e-3, atol=1e-5)
-
-
-@pytest.mark.parametrize("b", ALL + [TwoSided(Lambertian(1.0))], ids=lambda b: b.name)
-@pytest.mark.parametrize("deg", [0.0, 45.0, 80.0])
-def test_white_furnace_energy(b, deg):
-    """∫ f cos dwi <= 1, and equals albedo(wo): estimated independently by uniform sampling."""
-    n = 400_000
-    wo = wo_at(deg, n)
-    u = torch.rand(n, 2)
-    z = u[:, 0]
-    r = (1 - z * z).clamp_min(0).sqrt()
-    wi = torch.stack([r * torch.cos(2 * math.pi * u[:, 1]), r * torch.sin(2 * math.pi * u[:, 1]), z], -1)
-    est = b.eval_local(wo, wi) * 2 * math.pi
-    mean, se = est.mean(0), est.std(0) / math.sqrt(n)
-    assert (mean <= 1 + 4 * se + 1e-4).all()
-    alb = b.albedo_local(wo[:1])[0]
-    assert (alb - mean).abs().max() < 4 * se.max() + 5e-3, (alb, mean, se)
+def random_dirs(n, upper=True):
+    w = torch.randn(n, 3)
+    w = w / w.norm(dim=-1, keepdim=True)
+    return torch.where((w[:, 2:] < 0) & upper, -w, w) if upper else w
 
 
 def test_albedo_closed_forms():
