@@ -31,8 +31,8 @@ def make_intersector(v0: Tensor, v1: Tensor, v2: Tensor, backend: str = "auto"):
     if backend == "torch":
         return TorchBVH(v0, v1, v2)
     if not _embree.available():
-        raise RuntimeError("backend 'embree' needs the optional package embreex "
+        raise InputError("backend 'embree' needs the optional package embreex "
                            "(pip install 'mcrender[embree]')")
     if v0.device.type != "cpu":
-        raise RuntimeError("backend 'embree' runs on the CPU only")
+        raise InputError("backend 'embree' runs on the CPU only")
     return _embree.EmbreeBackend(v0, v1, v2)
