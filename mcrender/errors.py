@@ -57,3 +57,7 @@ class InputError(McRenderError, ValueError):
 
 class PluginError(McRenderError, ValueError):
     """A plugin definition that cannot be registered (no name, a name taken, a bad table)."""
+
+
+class NumericalError(McRenderError, FloatingPointError):
+    """Strict mode: a non-finite value appeared (names the pixel, depth, technique, material)."""

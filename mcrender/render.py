@@ -3,7 +3,8 @@
 Sample s of the S = H·W·spp samples goes to pixel s mod (H·W) (so every chunk is a partial
 pass over the image). Chunk k draws all its random numbers from Sampler(seed, stream=k), so
 the result does not depend on how many chunks run in one call (resuming is exact) as long as
-`chunk_size` stays the same. Non-finite samples are counted and dropped, never splatted.
+`chunk_size` stays the same. Non-finite samples are counted (by cause, see LiStats) and dropped,
+never splatted; they still count in the pixel's sample number, so a dropped sample weighs as 0.
 """
 from __future__ import annotations
 
@@ -16,9 +17,9 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from .errors import ConfigError, McRenderError
+from .errors import ConfigError, McRenderError, NumericalError
 from .film import Accumulator, ChunkResult
-from .integrators import Integrator, make_integrator
+from .integrators import Integrator, LiStats, make_integrator
 from .sampler import Sampler
 
 DEFAULT_CHUNK = 1 << 18
@@ -64,8 +65,11 @@ def chunk_range(scene, spp: int, chunk_size: int, k: int):
     return k * chunk_size, min((k + 1) * chunk_size, P * spp)
 
 
-def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int) -> ChunkResult:
-    """Radiance of the samples of chunk k (non-finite samples zeroed and counted)."""
+def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int,
+                 strict: bool = False) -> ChunkResult:
+    """Radiance of the samples of chunk k. Non-finite samples are zeroed and counted (`invalid`);
+    those whose non-finite value no integrator guard identified are counted as 'radiance@final'.
+    strict: raise NumericalError at the first non-finite value instead."""
     cam = scene.camera
     P = cam.width * cam.height
     s0, s1 = chunk_range(scene, spp, chunk_size, k)
@@ -73,22 +77,30 @@ def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int
     pix = torch.arange(s0, s1, device=dev) % P
     sampler = Sampler(seed, k, dev)
     rays = cam.sample_rays(pix, sampler.next_2d(s1 - s0))
-    L, stats = integrator.Li(scene, rays, sampler)
+    stats = LiStats(strict=strict, pixel=pix, material_names=list(getattr(scene, "bsdf_names", ())))
+    L, stats = integrator.Li(scene, rays, sampler, stats=stats)
     bad = ~torch.isfinite(L).all(-1)
     invalid = int(bad.sum())
     if invalid:
+        unexplained = bad if stats.flagged is None else bad & (stats.flagged == 0)
+        n_unexplained = int(unexplained.sum())
+        if n_unexplained:
+            if strict:
+                i = int(unexplained.nonzero()[0, 0])
+                raise NumericalError(f"non-finite radiance from integrator '{integrator.name}': pixel {int(pix[i])}")
+            stats.discarded["radiance@final"] = stats.discarded.get("radiance@final", 0) + n_unexplained
         L = torch.where(bad[:, None], torch.zeros_like(L), L)
     return ChunkResult(pix, L, invalid, stats)
 
 
 def render_chunks(scene, integrator, spp: int, seed: int, chunk_size: int, chunks, acc: Accumulator,
-                  progress=None) -> Accumulator:
+                  progress=None, strict: bool = False) -> Accumulator:
     """Accumulate the given chunk indices into `acc` (and return it)."""
     for k in chunks:
         s0, s1 = chunk_range(scene, spp, chunk_size, k)
         if s0 >= s1:
             continue
-        acc.add(render_chunk(scene, integrator, spp, seed, chunk_size, k))
+        acc.add(render_chunk(scene, integrator, spp, seed, chunk_size, k, strict))
         if progress is not None:
             progress.update(s1 - s0)
     return acc
@@ -104,13 +116,14 @@ def num_chunks(scene, spp: int, chunk_size: int) -> int:
 
 
 def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chunk_size: int = DEFAULT_CHUNK,
-           moments: bool = False, progress: Optional[bool] = None) -> RenderResult:
+           moments: bool = False, progress: Optional[bool] = None, strict: bool = False) -> RenderResult:
     """Render the scene's camera view; returns linear RGB (H, W, 3) in a RenderResult.
 
     integrator: an Integrator, a name ('path', 'direct', 'distribution') or a config mapping;
     defaults to the scene's. With parameters that require grad (and grad enabled) the image
     carries an autograd graph over all chunks; see `mcrender.diff.render_grad` for the
-    memory-bounded backward.
+    memory-bounded backward. strict: raise NumericalError (naming pixel, depth, technique and
+    material) at the first non-finite value instead of dropping and counting it.
 
     Example:
         >>> res = render(scene, "path", spp=16, seed=1)
@@ -139,7 +152,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
         scene.prepare()
         try:
             for k in range(n_chunks):
-                render_chunks(scene, integ, spp, seed, chunk_size, [k], acc, bar)
+                render_chunks(scene, integ, spp, seed, chunk_size, [k], acc, bar, strict)
         except KeyboardInterrupt:  # keep the finished chunks: a long render never loses its work
             interrupted = True
     if scene.device.type == "cuda":

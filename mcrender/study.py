@@ -116,13 +116,16 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print) -> List[dict]:
             points = [("time", float(t), max(1, int(round((float(t) - a) / b)))) for t in cfg["time_budget"]]
         for pt in points:
             spp = pt[1] if pt[0] == "spp" else pt[2]
-            per_seed, depth_rays = [], []
+            per_seed, depth_rays, discarded = [], [], {}
             for seed in range(seeds):
                 res, rays = _render_timed(scene, integ, spp, seed, chunk)
                 m = M.compute(res.image, ref, metric_names)
                 for rn, (y0, y1, x0, x1) in regions.items():
                     m[f"mse[{rn}]"] = float(M.mse(res.image[y0:y1, x0:x1], ref[y0:y1, x0:x1]))
                 m["seconds"] = res.seconds
+                m["invalid"] = float(res.invalid)  # dropped pixel samples (mean over seeds below)
+                for cause, k in res.discarded.items():
+                    discarded[cause] = discarded.get(cause, 0) + k
                 m["rays_per_sample"] = (rays / res.samples) if rays else float("nan")
                 if seed == 0 and res.rays_per_depth:
                     depth_rays = [r / res.samples for r in res.rays_per_depth]
@@ -131,6 +134,8 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print) -> List[dict]:
                     images[(label, spp)] = res.image
             row = {"label": label, "spp": spp, "budget": pt[1] if pt[0] == "time" else None, "seeds": seeds}
             row["rays_per_depth"] = " ".join(f"{r:.3g}" for r in depth_rays)
+            # values discarded by cause@depth, summed over seeds ("" when none)
+            row["discarded"] = " ".join(f"{k}={v}" for k, v in sorted(discarded.items()))
             for k in per_seed[0]:
                 v = torch.tensor([p[k] for p in per_seed], dtype=torch.float64)
                 row[k] = float(v.mean())

@@ -14,12 +14,11 @@ def M(s):
     return matrix([float(x) for x in s.split()]).float()
 
 
-def furnace(albedo=0.5, Le=1.0, res=4, light_mode="solid_angle"):
+def furnace(albedo=0.5, Le=1.0, res=4):
     """Inside a closed cube that emits Le everywhere and reflects with albedo a: L = Le / (1 - a)."""
     box = cube("box").flipped()  # normals point inwards: the inside emits and reflects
     cam = PerspectiveCamera(look_at([0.1, 0.2, 0.3], [0.5, -0.3, -1.0], [0, 1, 0]), 80.0, "x", res, res)
-    return Scene([Shape("box", box, "wall", torch.full((3,), float(Le)))], {"wall": Lambertian(albedo)}, cam,
-                 light_mode=light_mode)
+    return Scene([Shape("box", box, "wall", torch.full((3,), float(Le)))], {"wall": Lambertian(albedo)}, cam)
 
 
 def cornell(res=16):

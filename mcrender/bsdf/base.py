@@ -166,7 +166,7 @@ def smooth_sample_result(bsdf: BSDF, wo: Tensor, wi: Tensor, valid: Tensor) -> B
     """Weight = eval / detached pdf for a smooth lobe; invalid samples get pdf = weight = 0."""
     f, pdf = bsdf.eval_pdf_local(wo, wi)
     pdf = pdf.detach()
-    valid = valid & (pdf > 0)
+    valid = valid & ~(pdf <= 0)  # a NaN pdf gives a NaN weight, which the integrator counts
     pdf = torch.where(valid, pdf, torch.zeros_like(pdf))
     weight = torch.where(valid[:, None], f / torch.where(valid, pdf, torch.ones_like(pdf))[:, None],
                          torch.zeros_like(f))

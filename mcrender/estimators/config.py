@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 
 from ..errors import ConfigError
-from ..registry import HEURISTICS, PRESETS
+from ..registry import HEURISTICS, PRESETS, keyword_options
 from . import heuristics  # noqa: F401  (registers the built-in heuristics)
 
 DIRECTIONS = ("uniform", "cosine", "bsdf")
@@ -45,6 +45,34 @@ class EstimatorConfig:
             raise ConfigError("n_dir and n_light must be >= 0 and not both 0")
         if not 0 < self.light_prob < 1 and self.one_sample:
             raise ConfigError("light_prob must be in (0, 1)")
+        self._refuse_ignored()
+
+    def _refuse_ignored(self):
+        """No field may be set where nothing reads it: each such combination is an error that
+        names the field and what to do instead."""
+        d = {f.name: f.default for f in fields(EstimatorConfig)}
+        if self.heuristic is not None and (self.direction is None or self.light is None):
+            raise ConfigError(f"heuristic {self.heuristic!r} combines a direction and a light technique, but "
+                              f"direction={self.direction!r}, light={self.light!r}; set heuristic: null")
+        if self.one_sample and self.heuristic is None:
+            raise ConfigError("one_sample MIS needs a heuristic (e.g. 'balance') and both techniques")
+        if self.one_sample and (self.n_dir != 1 or self.n_light != 1):
+            raise ConfigError("one_sample MIS draws one sample per point: n_dir and n_light must be 1 "
+                              "(use one_sample: false for multi-sample MIS with several samples)")
+        if not self.one_sample and self.light_prob != d["light_prob"]:
+            raise ConfigError("light_prob is the technique probability of one-sample MIS; it needs one_sample: true")
+        if self.light is None and self.n_light != d["n_light"]:
+            raise ConfigError("n_light is set but no light technique is used (light: null)")
+        if self.direction is None and self.n_dir != d["n_dir"]:
+            raise ConfigError("n_dir is set but no direction technique is used (direction: null)")
+        if self.heuristic is not None:
+            accepted = keyword_options(HEURISTICS.get(self.heuristic))
+            for opt in ("beta", "cutoff_alpha"):
+                if getattr(self, opt) != d[opt] and opt not in accepted:
+                    raise ConfigError(f"{opt} is set but heuristic {self.heuristic!r} does not take it "
+                                      f"(it takes {list(accepted) or 'no options'})")
+        elif self.beta != d["beta"] or self.cutoff_alpha != d["cutoff_alpha"]:
+            raise ConfigError("beta / cutoff_alpha are options of a heuristic, but heuristic is null")
 
     @property
     def uses_mis(self) -> bool:

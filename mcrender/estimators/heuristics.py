@@ -131,5 +131,8 @@ def mis_weight(*, pdf: Tensor, count: float = 1.0, other_pdfs: Sequence[Tensor] 
     q = count * pdf.detach()
     if is_delta is not None:
         q = torch.where(is_delta, torch.full_like(q, float("inf")), q)
-    cols = [q] + [c * p.detach() for p, c in zip(other_pdfs, other_counts)]
-    return mis_weights(torch.stack(cols, -1), heuristic, **options)[:, 0]
+    qs = torch.stack([q] + [c * p.detach() for p, c in zip(other_pdfs, other_counts)], -1)
+    w = mis_weights(qs, heuristic, **options)[:, 0]
+    # a NaN density must not vanish as a zero weight: it propagates to the contribution, where
+    # the integrator counts it (LiStats.check)
+    return torch.where(torch.isnan(qs).any(-1), torch.full_like(w, float("nan")), w)

@@ -13,7 +13,9 @@ from ..estimators.config import EstimatorConfig, estimator_config
 from ..registry import INTEGRATORS, Param, Plugin
 
 RR_RULES = ("throughput", "albedo", "none")
-MAX_BOUNCES = 256  # hard cap for max_depth = -1, so pathological scenes still terminate
+# max_depth = -1 is unlimited: paths end by roulette or by escaping. This cap only guards against
+# a scene that never lets them end; a path that reaches it is dropped and counted ('depth_cap').
+MAX_BOUNCES = 1 << 16
 
 
 
@@ -31,18 +33,18 @@ class Integrator(Plugin):
 
     def __init__(self, estimator=None, max_depth: int = -1):
         self.estimator: EstimatorConfig = estimator_config(estimator)
-        if not isinstance(max_depth, int) or max_depth == 0 or max_depth < -1:
-            raise ConfigError(f"max_depth must be -1 (unlimited) or >= 1, got {max_depth!r}")
+        if not isinstance(max_depth, int) or max_depth == 0 or max_depth < -1 or max_depth > MAX_BOUNCES:
+            raise ConfigError(f"max_depth must be -1 (unlimited) or in [1, {MAX_BOUNCES}], got {max_depth!r}")
         self.max_depth = max_depth
 
-    def Li(self, scene, rays, sampler):
-        """Radiance along `rays` (N, 3) and the LiStats of this call."""
+    def Li(self, scene, rays, sampler, stats=None):
+        """Radiance along `rays` (N, 3) and the LiStats of this call (`stats`, if given, is
+        filled: it carries strict mode and the pixel of each ray for messages)."""
         raise NotImplementedError
 
     def continues(self, depth: int) -> bool:
         """Mitsuba's rule: a vertex at `depth` may spawn another when depth + 1 < max_depth."""
-        limit = MAX_BOUNCES if self.max_depth < 0 else min(self.max_depth, MAX_BOUNCES)
-        return depth + 1 < limit
+        return depth + 1 < (MAX_BOUNCES if self.max_depth < 0 else self.max_depth)
 
     def rays_per_sample_bound(self) -> int:
         """Upper bound of the rays alive at once per camera sample (sizes render chunks)."""

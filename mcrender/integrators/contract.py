@@ -8,10 +8,12 @@ several renders, threads or ranks.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, List, Protocol, runtime_checkable
+from typing import Dict, List, Optional, Protocol, Sequence, runtime_checkable
 
+import torch
 from torch import Tensor
 
+from ..errors import NumericalError
 from ..types import Interaction, Rays
 
 
@@ -43,14 +45,64 @@ class SceneLike(Protocol):
     def material(self, si: Interaction) -> Tensor: ...
 
 
+def cause_key(cause: str, depth: int) -> str:
+    """How a discarded-value counter is named: '<cause>@<depth>' (depth of the vertex)."""
+    return f"{cause}@{depth}"
+
+
 @dataclass
 class LiStats:
-    """Statistics of one Li call: rays traced at each depth (camera rays at depth 0);
-    discarded: cause -> number of values a guard zeroed or dropped."""
+    """Statistics of one Li call.
+
+    rays_per_depth: rays traced at each depth (camera rays at depth 0);
+    discarded: '<cause>@<depth>' -> number of non-finite values found and dropped there
+    (`finish()` turns the on-device counts into ints: one host sync per call);
+    flagged: (N,) how many non-finite values each camera sample met (its radiance is NaN then,
+    and the render loop drops it); strict: raise NumericalError at the first non-finite value;
+    pixel / material_names: what strict messages name.
+    """
 
     rays_per_depth: List[int] = field(default_factory=list)
     discarded: Dict[str, int] = field(default_factory=dict)
+    strict: bool = False
+    pixel: Optional[Tensor] = None
+    material_names: Sequence[str] = ()
+    flagged: Optional[Tensor] = None
+    _pending: list = field(default_factory=list)
 
-    def count(self, cause: str, n: int) -> None:
-        if n:
-            self.discarded[cause] = self.discarded.get(cause, 0) + int(n)
+    def begin(self, n: int, device) -> "LiStats":
+        if self.flagged is None or self.flagged.shape[0] != n:
+            self.flagged = torch.zeros(n, dtype=torch.int32, device=device)
+        return self
+
+    def count(self, cause: str, depth: int, n) -> None:
+        """Add n (an int or a 0-d tensor, counted without a sync) values dropped for `cause`."""
+        self._pending.append((cause_key(cause, depth), n))
+
+    def check(self, cause: str, depth: int, x: Tensor, owner: Tensor, mat: Optional[Tensor] = None) -> Tensor:
+        """Count the rows of x (M, ...) that are not finite, flag their camera samples `owner`
+        (M,), and return the mask (M,). In strict mode the first one raises."""
+        bad = ~torch.isfinite(x).flatten(1).all(-1) if x.ndim > 1 else ~torch.isfinite(x)
+        self.count(cause, depth, bad.sum())
+        if self.flagged is not None and owner.numel():
+            self.flagged.index_add_(0, owner, bad.to(torch.int32))
+        if self.strict and bool(bad.any()):
+            i = int(bad.nonzero()[0, 0])
+            s = int(owner[i])
+            where = f"camera sample {s}"
+            if self.pixel is not None:
+                where = f"pixel {int(self.pixel[s])}"
+            m = ""
+            if mat is not None:
+                k = int(mat[i])
+                m = f", material '{self.material_names[k]}'" if k < len(self.material_names) else f", material {k}"
+            raise NumericalError(f"non-finite {cause} at depth {depth}: {where}{m} (value {x[i].tolist()})")
+        return bad
+
+    def finish(self) -> "LiStats":
+        for key, n in self._pending:
+            n = int(n)
+            if n:
+                self.discarded[key] = self.discarded.get(key, 0) + n
+        self._pending.clear()
+        return self

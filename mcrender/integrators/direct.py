@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import torch
 
+from ..errors import ConfigError
 from ..estimators.direct import estimate_direct
 from ..registry import INTEGRATORS
 from ..shading import ShadingPoint
@@ -21,19 +22,25 @@ class DirectIntegrator(Integrator):
 
     def __init__(self, estimator=None, max_depth: int = 2):
         super().__init__(estimator, max_depth)
+        if max_depth not in (1, 2):
+            raise ConfigError(f"the direct integrator stops after one bounce: max_depth must be 1 (emitters "
+                              f"only) or 2, got {max_depth}; use 'path' for longer paths")
 
-    def Li(self, scene, rays, sampler):
+    def Li(self, scene, rays, sampler, stats=None):
+        stats = (stats or LiStats()).begin(len(rays), rays.o.device)
+        stats.rays_per_depth.append(len(rays))
         si = scene.trace(rays)
         wo = -rays.d
         # ---------------------- emission seen directly ----------------------
         L = torch.where(si.valid[:, None], scene.lights.emitted(si, wo), scene.lights.environment(rays.d))
-        stats = LiStats([len(rays)])
         if not self.continues(0):
-            return L, stats
+            return L, stats.finish()
         # ---------------------- direct lighting at the first hit ----------------------
         idx = si.valid.nonzero()[:, 0]
         if idx.numel():
             s = si.index(idx)
             sp = ShadingPoint.make(s, wo[idx], scene.material(s))
-            L = L.index_add(0, idx, estimate_direct(scene, sp, sampler, self.estimator))
-        return L, stats
+            c = estimate_direct(scene, sp, sampler, self.estimator)
+            stats.check("direct", 1, c, idx, sp.mat)
+            L = L.index_add(0, idx, c)
+        return L, stats.finish()

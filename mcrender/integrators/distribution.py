@@ -38,7 +38,7 @@ class DistributionIntegrator(Integrator):
     def rays_per_sample_bound(self) -> int:
         return self.branching ** max(self.max_depth - 2, 0)
 
-    def Li(self, scene, rays, sampler):
+    def Li(self, scene, rays, sampler, stats=None):
         cfg = self.estimator
         direction = cfg.direction or "bsdf"   # technique of the branches
         N = self.branching                    # branches per vertex
@@ -49,7 +49,8 @@ class DistributionIntegrator(Integrator):
         β = torch.ones(n, 3, device=L.device, dtype=L.dtype)   # throughput of each branch
         owner = torch.arange(n, device=L.device)                 # camera sample of each branch
         depth = 0
-        stats = LiStats([n])
+        stats = (stats or LiStats()).begin(n, L.device)
+        stats.rays_per_depth.append(n)
         # emission behind delta lobes is invisible to light sampling: the branches collect it
         collect_delta = cfg.dir_samples == 0
         while self.continues(depth):
@@ -59,7 +60,9 @@ class DistributionIntegrator(Integrator):
             si, wo, β, owner = si.index(k), wo[k], β[k], owner[k]
             # ---------------------- direct lighting at every vertex ----------------------
             sp = ShadingPoint.make(si, wo, scene.material(si))
-            L = L.index_add(0, owner, β * estimate_direct(scene, sp, sampler, cfg))
+            c = β * estimate_direct(scene, sp, sampler, cfg)
+            stats.check("direct", depth + 1, c, owner, sp.mat)
+            L = L.index_add(0, owner, c)
             if not self.continues(depth + 1):
                 break
             # ---------------------- branch: N children per vertex, each β f cos / (N p) ----------
@@ -69,7 +72,11 @@ class DistributionIntegrator(Integrator):
             if collect_delta and bool(bs.is_delta.any()):
                 L = L.index_add(0, owner, β * torch.where(bs.is_delta[:, None], c, 0.0) / N)
             β = β * bs.weight / N
+            # a non-finite branch weight voids its camera sample (NaN), counted by depth
+            bad = stats.check("bsdf_weight", depth + 1, β, owner, sp.mat)
+            L = L.index_add(0, owner, torch.where(bad[:, None], β, 0.0))
+            β = torch.where(bad[:, None], 0.0, β)
             stats.rays_per_depth.append(len(sp))
             si, wo = hit, -bs.wi
             depth += 1
-        return L, stats
+        return L, stats.finish()

@@ -78,7 +78,8 @@ def sample_triangles(x: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, radiance: Te
     pdf = pmf / A.clamp_min(1e-30) * dist * dist / cos_y.clamp_min(1e-30)
     if any_sa:
         pdf = torch.where(use_sa, pmf / omega_sa.clamp_min(1e-30), pdf)
-    ok = (cos_y > 0) & (A > 0) & torch.isfinite(pdf) & (pdf > 0)
+    # NaN passes these tests on purpose: it reaches the contribution and is counted there
+    ok = ~(cos_y <= 0) & (A > 0) & ~(pdf <= 0)
     # Le / p: for area samples p is a Jacobian of the barycentric parametrization, so the
     # geometry (dist², cos θy, A) stays differentiable; solid-angle pdfs are built detached
     weight = torch.where(ok[:, None], radiance / pdf.clamp_min(1e-30)[:, None], 0.0)

@@ -290,7 +290,7 @@ class MitsubaLoader:
             if s.bsdf == "__default__" and "__default__" not in bsdfs:
                 from ..bsdf import Lambertian
                 bsdfs["__default__"] = Lambertian(0.5)  # Mitsuba's default BSDF
-        return Scene(shapes, bsdfs, camera, points, env, light_mode="area", integrator=integrator, spp=spp,
+        return Scene(shapes, bsdfs, camera, points, env, integrator=integrator, spp=spp,
                      source=str(self.path), device=self.device)
 
     def integrator(self, node: Node) -> dict:

@@ -52,7 +52,7 @@ class Shape:
 class Scene:
     def __init__(self, shapes: List[Shape], bsdfs: Dict[str, BSDF], camera: Optional[PerspectiveCamera] = None,
                  point_lights: List[PointLight] = (), environment: Optional[ConstantEnvironment] = None,
-                 backend: str = "auto", light_selection: str = "uniform", light_mode: str = "solid_angle",
+                 backend: str = "auto", light_selection: str = "uniform",
                  device="cpu", integrator: Optional[dict] = None, spp: int = 16, source: str = "<python>"):
         if not shapes:
             raise McRenderError(f"{source}: scene has no shapes")
@@ -71,7 +71,7 @@ class Scene:
         self.point_lights = list(point_lights)
         self.environment = environment
         self.backend = backend
-        self.light_selection, self.light_mode = light_selection, light_mode
+        self.light_selection = light_selection
         self.integrator = dict(integrator or {})
         self.spp = spp
         self.source = source
@@ -119,8 +119,10 @@ class Scene:
         self.bbox = (lo, hi)
         self.scene_radius = float((hi - lo).norm() / 2)
         area = [AreaEmitter(i, s.emitter, s.name) for i, s in enumerate(self.shapes) if s.emitter is not None]
+        # how points on lights are sampled (area / solid angle) is the estimator's choice, passed
+        # with every query: the scene only decides which light (selection)
         self.lights = LightSet(soup, area, self.point_lights, self.environment, self.light_selection,
-                               self.light_mode, self.scene_radius)
+                               scene_radius=self.scene_radius)
 
     def _refresh_lights(self):
         """Keep the light set pointing at the current (possibly grad-carrying) tensors."""
@@ -155,6 +157,14 @@ class Scene:
         from ..params import SceneParameters
         return SceneParameters(self)
 
+    def _light_technique(self) -> str:
+        from ..integrators import make_integrator
+        try:
+            cfg = make_integrator(dict(self.integrator) if self.integrator else None).estimator
+        except McRenderError:
+            return "set by the estimator"
+        return f"{cfg.light or 'none'} (the integrator's estimator)"
+
     # -- description -------------------------------------------------------------------------------
     @property
     def num_triangles(self) -> int:
@@ -174,8 +184,8 @@ class Scene:
             "point_lights": len(self.point_lights),
             "environment": self.environment is not None,
             "intersector": self.intersector.name,
-            "light_sampling": "none (no emitters)" if self.lights.empty else
-                              f"{self.light_mode}, emitter selection {self.light_selection}",
+            "light_selection": "none (no emitters)" if self.lights.empty else self.light_selection,
+            "light_sampling": "none (no emitters)" if self.lights.empty else self._light_technique(),
             "delta_bsdfs": self.bsdf_table.has_delta,
             "camera": None if self.camera is None else
                       f"{self.camera.width}x{self.camera.height}, fov_x {self.camera.fov_x:.4g}°",

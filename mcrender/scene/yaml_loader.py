@@ -3,8 +3,8 @@
     camera:     {fov, fov_axis, width, height, near_clip, far_clip, to_world: TRANSFORM}
     integrator: {type: path|direct|distribution, max_depth, rr, rr_depth, estimator, branching}
     spp:        samples per pixel (default 16)
-    options:    {backend: auto|torch|bruteforce|embree, light_sampling: solid_angle|area,
-                 light_selection: uniform|power}
+    options:    {backend: auto|torch|bruteforce|embree, light_selection: uniform|power}
+                (how lights are sampled, area or solid angle, is the estimator's `light` field)
     materials:  {NAME: {type: diffuse|phong|roughconductor|conductor|dielectric|twosided, ...}}
     shapes:     [{name, type: rectangle|cube|disk|sphere|mesh, file, transform: TRANSFORM,
                   material, emitter: {radiance}, flip_normals, face_normals, center, radius,
@@ -171,7 +171,9 @@ def load_yaml_scene(path, device="cpu") -> Scene:
 
     opts = ctx.mapping(doc.get("options", {}), "options", OPTIONS)
     backend = ctx.string(opts.get("backend", "auto"), "options.backend", ("auto", "torch", "bruteforce", "embree"))
-    light_mode = ctx.string(opts.get("light_sampling", "solid_angle"), "options.light_sampling", ("solid_angle", "area"))
+    if "light_sampling" in opts:
+        raise ctx.err("options.light_sampling", "light sampling is chosen by the estimator, not the scene: "
+                      "write integrator: {estimator: {preset: ..., light: area|solid_angle}}")
     selection = ctx.string(opts.get("light_selection", "uniform"), "options.light_selection", ("uniform", "power"))
 
     mats = ctx.mapping(doc.get("materials", {}), "materials")
@@ -242,7 +244,7 @@ def load_yaml_scene(path, device="cpu") -> Scene:
     spp = ctx.number(doc.get("spp", 16), "spp", 1, True)
     try:
         return Scene(shapes, bsdfs, camera, points, env, backend=backend, light_selection=selection,
-                     light_mode=light_mode, device=device, integrator=integrator, spp=spp, source=str(path))
+                     device=device, integrator=integrator, spp=spp, source=str(path))
     except McRenderError as exc:
         if isinstance(exc, ConfigError):
             raise

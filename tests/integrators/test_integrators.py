@@ -125,7 +125,7 @@ def test_render_loop_determinism_moments_and_nan_guard():
     from mcrender.integrators import Integrator, LiStats
 
     class Broken(Integrator):
-        def Li(self, scene, rays, sampler):
+        def Li(self, scene, rays, sampler, stats=None):
             L = torch.ones(len(rays), 3)
             L[::3] = float("nan")
             return L, LiStats()
@@ -154,11 +154,11 @@ def test_interrupted_render_keeps_finished_chunks():
     class Interrupting(PathIntegrator):
         calls = 0
 
-        def Li(self, scene, rays, sampler):
+        def Li(self, scene, rays, sampler, stats=None):
             Interrupting.calls += 1
             if Interrupting.calls == 3:
                 raise KeyboardInterrupt
-            return super().Li(scene, rays, sampler)
+            return super().Li(scene, rays, sampler, stats)
 
     scene = cornell(res=4)
     full = render(scene, PathIntegrator(max_depth=2), spp=4, seed=1, chunk_size=8)
