@@ -60,8 +60,8 @@ def test_user_bsdf_passes_the_registry_contract(user_plugins):
 
 
 def test_user_heuristic_weights_sum_to_one(user_plugins):
-    from tests.estimators.test_heuristics import random_q
     from mcrender.estimators import mis_weights
+    from tests.estimators.test_heuristics import random_q
     registry.load_plugins([PLUGIN])
     q = random_q(k=3)
     w = mis_weights(q, "sqrt")

@@ -21,6 +21,7 @@ from ..registry import INTEGRATORS, Param
 from ..shading import ShadingPoint
 from .base import RR_RULES, Integrator, depth_param, estimator_param
 from .contract import LiStats
+from .roulette import roulette
 
 
 @INTEGRATORS.register
@@ -145,8 +146,7 @@ class PathIntegrator(Integrator):
                 q = (β.detach().amax(-1) * η * η).clamp(max=0.95)
             if q is not None:
                 bad = bad | stats.check("roulette", depth, q[:, None], idx, sp.mat)
-                survive = sampler.next_1d(m) < q
-                β = β / torch.where(survive, q, torch.ones_like(q))[:, None]
+                β, survive = roulette(β, q, sampler.next_1d(m))
             else:
                 survive = torch.ones(m, dtype=torch.bool, device=dev)
             # a non-finite throughput or roulette probability ends the path and voids its sample

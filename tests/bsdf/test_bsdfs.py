@@ -5,8 +5,14 @@ import math
 import pytest
 import torch
 
-from mcrender.bsdf import (Lambertian, Phong, RoughConductor, SmoothConductor, SmoothDielectric,
-                           TwoSided)
+from mcrender.bsdf import (
+    Lambertian,
+    Phong,
+    RoughConductor,
+    SmoothConductor,
+    SmoothDielectric,
+    TwoSided,
+)
 from mcrender.bsdf.fresnel import fresnel_conductor, fresnel_dielectric
 from mcrender.errors import ParameterError
 from mcrender.testing import chi2_sphere_test
@@ -36,12 +42,6 @@ def test_twosided_below_surface_chi2(deg):
 
 
 ALL = [Lambertian(0.7), Phong(0.2, 0.7, 20.0), RoughConductor(0.2), RoughConductor(0.6, eta=[1.5, 1.0, 0.5], k=[2.0, 3.0, 4.0])]
-
-
-def random_dirs(n, upper=True):
-    w = torch.randn(n, 3)
-    w = w / w.norm(dim=-1, keepdim=True)
-    return torch.where((w[:, 2:] < 0) & upper, -w, w) if upper else w
 
 
 def random_dirs(n, upper=True):

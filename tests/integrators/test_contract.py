@@ -4,7 +4,13 @@ furnace's directly visible part exactly; the scene and sampler satisfy the writt
 import pytest
 import torch
 
-from mcrender.integrators import INTEGRATORS, LiStats, SamplerLike, SceneLike, make_integrator
+from mcrender.integrators import (
+    INTEGRATORS,
+    LiStats,
+    SamplerLike,
+    SceneLike,
+    make_integrator,
+)
 from mcrender.sampler import Sampler
 from tests.helpers import furnace
 

@@ -1,0 +1,175 @@
+"""Mutation check: each deliberate semantic bug below is monkeypatched in, and the few checks
+that target it must fail — proof that the suite catches a 1% error in what it tests.
+
+Each check is a plain function of the test modules that raises AssertionError on failure; the
+checks are statistical at fixed seeds (see their modules for false-failure probabilities), so a
+caught mutant is caught deterministically.
+"""
+import pytest
+import torch
+
+import mcrender.estimators.direct as direct_mod
+import mcrender.integrators.path as path_mod
+import mcrender.lights.lightset as lightset_mod
+from mcrender.bsdf import Lambertian, Phong, RoughConductor
+from mcrender.lights import LightSet
+from mcrender.sampling.discrete import DiscreteDistribution
+from tests.bsdf import test_contract as contract
+from tests.bsdf.test_reference_values import check_values
+from tests.estimators.test_precision import (
+    check_furnace,
+    check_furnace_roulette,
+    check_irradiance,
+)
+
+
+def _scale_output(fn, index=None, factor=1.01):
+    """fn with its result (or its result[index]) multiplied by factor."""
+    def wrapped(*a, **k):
+        out = fn(*a, **k)
+        if index is None:
+            return out * factor
+        out = list(out)
+        out[index] = out[index] * factor
+        return tuple(out)
+    return wrapped
+
+
+def chi2(spec, deg=30.0):
+    return lambda: contract.test_sample_matches_pdf_chi2(spec, deg)
+
+
+# -- the mutants ---------------------------------------------------------------------------------
+def m_eval(cls, attr):
+    def apply(mp):
+        mp.setattr(cls, attr, _scale_output(getattr(cls, attr)))
+    return apply
+
+
+def m_missing_cosine(mp):
+    def eval_no_cos(self, wo, wi):
+        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+        return torch.where(ok[:, None], self.reflectance / torch.pi, 0.0)
+    mp.setattr(Lambertian, "eval_local", eval_no_cos)
+
+
+def m_phong_pdf_n_plus_2(mp):
+    orig = Phong._pdf
+
+    def pdf(self, ok, ca, wi):
+        n = self.exponent.detach()
+        p = orig(self, ok, ca, wi)
+        if float(n) < 100:
+            return p
+        ps = self._spec_prob()
+        lobe = ps * ca ** n / (2 * torch.pi)
+        return torch.where(ok, p + lobe, p)  # (n + 2) instead of (n + 1) in the lobe's density
+    mp.setattr(Phong, "_pdf", pdf)
+
+
+def m_light_pdf(factor):
+    """A consistently wrong light density: pdf × f and weight / f (Le / pdf) for area lights."""
+    def apply(mp):
+        orig = lightset_mod.sample_triangles
+
+        def sample(*a, **k):
+            r = orig(*a, **k)
+            return {**r, "pdf": r["pdf"] * factor, "weight": r["weight"] / factor}
+        mp.setattr(lightset_mod, "sample_triangles", sample)
+    return apply
+
+
+def m_inverted_jacobian(mp):
+    """Area sampling converted to solid angle with cos θy / d² instead of d² / cos θy."""
+    orig = lightset_mod.sample_triangles
+
+    def sample(x, v0, v1, v2, radiance, pmf, u, mode):
+        r = orig(x, v0, v1, v2, radiance, pmf, u, mode)
+        if mode != "area":
+            return r
+        cos_y = (-(r["n"] * r["wi"]).sum(-1)).clamp_min(1e-12)
+        j = (cos_y / r["dist"] ** 2) ** 2  # (cos/d²) / (d²/cos)
+        return {**r, "pdf": r["pdf"] * j, "weight": r["weight"] / j[:, None]}
+    mp.setattr(lightset_mod, "sample_triangles", sample)
+
+
+def m_receiver_cosine(mp):
+    """The area→solid-angle Jacobian with the receiver's cosine in place of the light's."""
+    orig = LightSet.sample_li
+
+    def sample_li(self, si, u_sel, u, mode=None):
+        s = orig(self, si, u_sel, u, mode)
+        if (mode or self.mode) != "area":
+            return s
+        cos_y = (-(s.n * s.wi).sum(-1)).clamp_min(1e-12)
+        cos_x = (si.ns * s.wi).sum(-1).abs().clamp_min(1e-12)
+        j = cos_y / cos_x
+        return type(s)(s.wi, s.weight / j[:, None], s.pdf * j, s.dist, s.is_delta, s.p, s.n)
+    mp.setattr(LightSet, "sample_li", sample_li)
+
+
+def m_mis_counts_off_by_one(mp):
+    def wrap(fn):
+        def w(*, count=1.0, **k):
+            return fn(count=count + 1, **k)
+        return w
+    mp.setattr(direct_mod, "mis_weight", wrap(direct_mod.mis_weight))
+    mp.setattr(path_mod, "mis_weight", wrap(path_mod.mis_weight))
+
+
+def m_roulette_without_division(mp):
+    def roulette(β, q, u):
+        return β, u < q
+    mp.setattr(path_mod, "roulette", roulette)
+
+
+def m_selection_pmf(mp):
+    mp.setattr(DiscreteDistribution, "pmf", _scale_output(DiscreteDistribution.pmf, factor=1.02))
+
+
+DIFFUSE = {"type": "diffuse", "reflectance": [0.2, 0.5, 0.8]}
+PHONG = {"type": "phong", "diffuse_reflectance": 0.3, "specular_reflectance": 0.6, "exponent": 100.0}
+GGX = {"type": "roughconductor", "alpha": 0.3}
+
+MUTANTS = {
+    "diffuse eval x1.01": (m_eval(Lambertian, "eval_local"), [lambda: check_values("diffuse")]),
+    "diffuse pdf x1.01": (m_eval(Lambertian, "pdf_local"), [lambda: check_values("diffuse"), chi2(DIFFUSE)]),
+    "phong eval x1.01": (m_eval(Phong, "_eval"), [lambda: check_values("phong-10")]),
+    "phong pdf x1.01": (m_eval(Phong, "_pdf"), [lambda: check_values("phong-10"), chi2(PHONG)]),
+    "phong pdf (n+2) for n >= 100": (m_phong_pdf_n_plus_2, [lambda: check_values("phong-300"), chi2(PHONG)]),
+    "ggx eval x1.01": (m_eval(RoughConductor, "_eval"), [lambda: check_values("ggx-0.3")]),
+    "ggx pdf x1.01": (m_eval(RoughConductor, "_pdf"), [lambda: check_values("ggx-0.3"), chi2(GGX)]),
+    "diffuse eval without cosine": (m_missing_cosine, [lambda: check_values("diffuse"),
+                                                      lambda: check_irradiance("light_solid_angle")]),
+    "light pdf x1.01": (m_light_pdf(1.01), [lambda: check_irradiance("light_solid_angle"),
+                                            lambda: check_irradiance("light_area"), lambda: check_furnace("light")]),
+    "light pdf x1.05": (m_light_pdf(1.05), [lambda: check_furnace("light")]),
+    "area Jacobian inverted": (m_inverted_jacobian, [lambda: check_irradiance("light_area")]),
+    "area Jacobian with the receiver's cosine": (m_receiver_cosine, [lambda: check_irradiance("light_area")]),
+    "MIS counts off by one": (m_mis_counts_off_by_one, [lambda: check_irradiance("mis_balance"),
+                                                        lambda: check_furnace("mis")]),
+    "roulette without division by q": (m_roulette_without_division, [lambda: check_furnace_roulette("albedo")]),
+    "light selection pmf x1.02": (m_selection_pmf, [lambda: check_irradiance("light_solid_angle"),
+                                                    lambda: check_furnace("light")]),
+}
+
+
+@pytest.mark.parametrize("name", list(MUTANTS))
+def test_every_mutant_is_caught(name, monkeypatch):
+    apply, checks = MUTANTS[name]
+    with monkeypatch.context() as mp:
+        apply(mp)
+        failures = []
+        for check in checks:
+            try:
+                check()
+            except AssertionError as exc:
+                failures.append(str(exc)[:200])
+    assert failures, f"mutant '{name}' survived its checks"
+
+
+@pytest.mark.parametrize("name", list(MUTANTS))
+def test_checks_pass_without_the_mutant(name):
+    """The same checks pass on the real code (so a caught mutant is caught for its bug)."""
+    for check in MUTANTS[name][1]:
+        check()
