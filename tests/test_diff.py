@@ -196,3 +196,96 @@ def test_camera_pose_gradient_matches_fd():
         fd = finite_difference(scene, "camera.to_world", idx, 1e-3, integ, 8, 4)
         assert abs(g - fd) <= 2e-2 * abs(fd) + 2e-5, (idx, g, fd)
         assert abs(fd) > 1e-3
+
+
+def test_receiver_gradient_under_solid_angle_light_sampling_is_unbiased():
+    """A solid-angle light sample is re-expressed as a point on the triangle at fixed
+    barycentrics, so moving the receiver carries dΩ/dx (with detached directions it did not)."""
+    scene = floor_scene()
+    for idx in (2, 5):  # z of vertex 0, z of vertex 1 (tilting the floor)
+        z, g, f = _unbiased_z(scene, "floor.vertices", idx, 1e-3, "light_solid_angle", "light_area", 64, range(6))
+        assert abs(z) < 4.0, (idx, z, g, f)
+        assert abs(float(f.mean())) > 5 * float(f.std()) / math.sqrt(len(f))
+
+
+def _point_lit_floor(extra_shapes, mats, cam):
+    """A big diffuse floor (z = 0) lit by a point light, plus `extra_shapes`."""
+    from mcrender.lights import PointLight
+    floor = Mesh(torch.tensor([[-30.0, -30.0, 0.0], [30.0, -30.0, 0.0], [0.0, 30.0, 0.0]]), torch.tensor([[0, 1, 2]]))
+    return Scene([Shape("floor", floor, "floor")] + extra_shapes, {"floor": Lambertian(0.6), **mats}, cam,
+                 point_lights=[PointLight(torch.tensor([0.4, 1.5, 0.6]), torch.full((3,), 2.0), "lamp")])
+
+
+def mirror_scene():
+    """The camera sees only a big mirror triangle tilted 45° that reflects the point-lit floor."""
+    from mcrender.bsdf import SmoothConductor
+    # the plane y + z = 5, normal towards the camera: rays along +y reflect straight down
+    mirror = Mesh(torch.tensor([[-20.0, 21.0, -16.0], [0.0, -17.0, 22.0], [20.0, 21.0, -16.0]]), torch.tensor([[0, 2, 1]]))
+    cam = PerspectiveCamera(look_at([0.0, -2.0, 2.0], [0.0, 1.0, 2.0], [0, 0, 1]), 20.0, "x", 6, 6)
+    return _point_lit_floor([Shape("mirror", mirror, "mirror")], {"mirror": SmoothConductor()}, cam)
+
+
+def test_tilted_mirror_gradient_matches_fd():
+    """The mirror direction is re-derived from the attached normal: autograd = FD (same samples;
+    camera → mirror → floor → point light is a smooth, deterministic function of the tilt)."""
+    scene = mirror_scene()
+    integ = {"type": "path", "max_depth": 3, "rr": "none", "estimator": "light"}
+    for idx in (2, 8):  # z of vertex 0, z of vertex 2
+        g = autograd(scene, "mirror.vertices", integ, 4, 3).view(-1)[idx].item()
+        fd = finite_difference(scene, "mirror.vertices", idx, 1e-3, integ, 4, 3)
+        assert abs(fd) > 1e-4 and abs(g - fd) <= 2e-2 * abs(fd), (idx, g, fd)
+
+
+def test_refracted_and_reflected_directions_carry_their_derivatives():
+    """BSDF.sample re-derives delta directions with autograd: d wi / dη of the refracted ray and
+    d wi / d n of the mirror ray equal central differences of the sampled directions."""
+    from mcrender.bsdf import SmoothConductor, SmoothDielectric
+    from mcrender.shading import ShadingPoint
+    from tests.helpers import points_on_plane
+    wo = torch.tensor([[0.5, -0.2, 0.84]])
+    wo = wo / wo.norm()
+
+    def wi_of(eta, n, u1):
+        si = points_on_plane([0.0, 0.0, 0.0], n.reshape(1, 3), 1)
+        sp = ShadingPoint.make(si, wo, torch.zeros(1, dtype=torch.long))
+        return SmoothDielectric(eta, 1.0).sample(sp, u1, torch.full((1, 2), 0.5)).wi[0], sp
+
+    for u1, what in ((torch.tensor([0.999]), "refraction"), (torch.tensor([0.0]), "reflection")):
+        eta = torch.tensor(1.5, requires_grad=True)
+        n = torch.tensor([0.1, 0.05, 1.0])
+        n = (n / n.norm()).requires_grad_(True)
+        with torch.enable_grad():
+            wi, _ = wi_of(eta, n, u1)
+            J_eta = torch.stack([torch.autograd.grad(wi[i], eta, retain_graph=True)[0] for i in range(3)])
+            J_n = torch.stack([torch.autograd.grad(wi[i], n, retain_graph=True)[0] for i in range(3)])
+        h = 1e-3
+        with torch.no_grad():
+            fd_eta = (wi_of(torch.tensor(1.5 + h), n, u1)[0] - wi_of(torch.tensor(1.5 - h), n, u1)[0]) / (2 * h)
+            e = torch.tensor([0.0, 0.0, h])
+            fd_n = (wi_of(eta, n + e, u1)[0] - wi_of(eta, n - e, u1)[0]) / (2 * h)
+        assert torch.allclose(J_eta, fd_eta, atol=2e-3), (what, J_eta, fd_eta)
+        assert torch.allclose(J_n[:, 2], fd_n, atol=2e-3), (what, J_n[:, 2], fd_n)
+        if what == "refraction":
+            assert J_eta.abs().max() > 0.05
+
+
+def test_glass_slab_ior_gradient_is_unbiased():
+    """Seen through a glass slab, the floor shifts with the IOR: the refracted direction carries
+    that derivative (the lobe choice stays a detached decision, its probability's derivative is in
+    the F / stopgrad(F) weights). Autograd and FD agree over seeds."""
+    from mcrender.bsdf import SmoothDielectric
+    from mcrender.scene.shapes import cube
+    slab = cube().transformed((translate([0.0, 1.0, 1.2]) @ scale([3.0, 3.0, 0.3])).float())
+    cam = PerspectiveCamera(look_at([0.0, -1.5, 3.5], [0.0, 1.2, 0.0], [0, 0, 1]), 18.0, "x", 4, 4)
+    scene = _point_lit_floor([Shape("slab", slab, "glass")], {"glass": SmoothDielectric(1.5, 1.0)}, cam)
+    integ = {"type": "path", "max_depth": 5, "rr": "none", "estimator": "light"}
+    seeds = range(8)
+    # h = 0.05: the FD's noise comes from lobe choices that flip between η ± h (∝ 1 / √(N h))
+    g = torch.tensor([autograd(scene, "glass.int_ior", integ, 4096, s).item() for s in seeds], dtype=torch.float64)
+    f = torch.tensor([finite_difference(scene, "glass.int_ior", 0, 5e-2, integ, 4096, s) for s in seeds],
+                     dtype=torch.float64)
+    d = g - f  # paired: same samples
+    z = float(d.mean() / (d.std() / math.sqrt(len(d))).clamp_min(1e-12))
+    assert abs(z) < 4.0, (z, g, f)
+    # with the refracted direction detached, g would be ~25% smaller: that is > 8 standard errors
+    assert float(d.std()) / math.sqrt(len(d)) < 0.03 * abs(float(f.mean())), (g, f)

@@ -107,11 +107,25 @@ class BSDF(Plugin):
         s = self.sample_local(sp.wo_local.detach(), u1, u2)
         wi = sp.frame_detached.to_world(s.wi).detach()
         weight = s.weight
-        if self.has_smooth and torch.is_grad_enabled() and self._needs_grad(sp):
+        grad = torch.is_grad_enabled() and self._needs_grad(sp)
+        if self.has_smooth and grad:
             smooth = ~s.is_delta & (s.pdf > 0)
             w = self.eval(sp, wi) / torch.where(smooth, s.pdf, torch.ones_like(s.pdf))[:, None]
             weight = torch.where(smooth[:, None], w, weight)
+        if self.has_delta and grad:
+            # a delta lobe's direction and weight are functions of wo, the normal and the IOR, not
+            # sampling decisions: re-derive both with autograd from the attached wo (the same
+            # random numbers choose the same lobes: choices depend on values only)
+            wl = self.delta_direction_local(sp.wo_local, s)
+            if wl is not None:
+                wi = torch.where(s.is_delta[:, None], sp.frame.to_world(wl), wi)
+                weight = torch.where(s.is_delta[:, None], self.sample_local(sp.wo_local, u1, u2).weight, weight)
         return BSDFSample(wi, weight, s.pdf, s.is_delta, s.eta)
+
+    def delta_direction_local(self, wo: Tensor, s: BSDFSample):
+        """The directions of the delta lobes chosen in `s`, differentiable in wo and the
+        parameters, (N, 3) local; None if the BSDF has no delta lobe."""
+        return None
 
     def _needs_grad(self, sp: ShadingPoint) -> bool:
         return sp.ns.requires_grad or sp.wo.requires_grad or any(

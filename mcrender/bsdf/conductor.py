@@ -123,6 +123,9 @@ class SmoothConductor(_ConductorFresnel, DeltaBSDF):
     def __init__(self, eta=None, k=None, specular_reflectance=1.0, device="cpu"):
         self._init_fresnel(eta, k, specular_reflectance, device)
 
+    def delta_direction_local(self, wo, s):
+        return reflect_local(wo)
+
     def sample_local(self, wo, u1, u2):
         ok = wo[:, 2] > 0
         w = torch.where(ok[:, None], self.fresnel(wo[:, 2]), 0.0)

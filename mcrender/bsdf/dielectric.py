@@ -54,14 +54,21 @@ class SmoothDielectric(DeltaBSDF):
     def eta(self):
         return self.int_ior / self.ext_ior
 
+    @staticmethod
+    def _refract(wo, cos_t, eta_ti):
+        wt = torch.stack([-eta_ti * wo[:, 0], -eta_ti * wo[:, 1], cos_t], -1)
+        return wt / wt.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+
+    def delta_direction_local(self, wo, s):
+        _, cos_t, eta_ti = fresnel_dielectric(wo[:, 2], self.eta)
+        reflected = (s.wi[:, 2] * wo[:, 2].detach()) > 0
+        return torch.where(reflected[:, None], reflect_local(wo), self._refract(wo, cos_t, eta_ti))
+
     def sample_local(self, wo, u1, u2):
         F, cos_t, eta_ti = fresnel_dielectric(wo[:, 2], self.eta)
         Fd = F.detach()
         refl = u1 < Fd
-        wr = reflect_local(wo)
-        wt = torch.stack([-eta_ti.detach() * wo[:, 0], -eta_ti.detach() * wo[:, 1], cos_t.detach()], -1)
-        wt = wt / wt.norm(dim=-1, keepdim=True).clamp_min(1e-30)
-        wi = torch.where(refl[:, None], wr, wt)
+        wi = torch.where(refl[:, None], reflect_local(wo), self._refract(wo, cos_t.detach(), eta_ti.detach()))
         one = torch.ones_like(F)
         w_r = F / torch.where(Fd > 0, Fd, one)
         w_t = (1 - F) / torch.where(Fd < 1, 1 - Fd, one) * eta_ti * eta_ti
@@ -131,6 +138,12 @@ class TwoSided(BSDF):
         f = wo[:, 2] < 0
         s = self.inner.sample_local(self._flip(wo, f), u1, u2)
         return BSDFSample(self._flip(s.wi, f), s.weight, s.pdf, s.is_delta, s.eta)
+
+    def delta_direction_local(self, wo, s):
+        f = wo[:, 2].detach() < 0
+        inner = BSDFSample(self._flip(s.wi, f), s.weight, s.pdf, s.is_delta, s.eta)
+        w = self.inner.delta_direction_local(self._flip(wo, f), inner)
+        return None if w is None else self._flip(w, f)
 
     def albedo_local(self, wo):
         f = wo[:, 2] < 0

@@ -59,32 +59,50 @@ def sample_triangles(x: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, radiance: Te
     if mode == "solid_angle":
         omega = solid_angle(x.detach(), v0.detach(), v1.detach(), v2.detach())
         use_sa = omega > MIN_SOLID_ANGLE
-    # area sampling (eq. 5): y uniform on the triangle, differentiable in the vertices
+    # area sampling (eq. 5): barycentrics uniform on the triangle
     b = sample_uniform_triangle(u)
-    y = (1 - b[:, 0] - b[:, 1])[:, None] * v0 + b[:, 0:1] * v1 + b[:, 1:2] * v2
     any_sa = bool(use_sa.any())
     if any_sa:
         w_sa, omega_sa = sample_spherical_triangle(x.detach(), v0.detach(), v1.detach(), v2.detach(), u)
-        # the point where the sampled direction meets the triangle's plane
-        denom = (ny.detach() * w_sa).sum(-1)
-        tt = (ny.detach() * (v0.detach() - x.detach())).sum(-1) / torch.where(
-            denom.abs() < 1e-30, torch.full_like(denom, 1e-30), denom)
-        y = torch.where(use_sa[:, None], x.detach() + tt[:, None] * w_sa, y)
+        # the sampled direction meets the triangle at barycentrics b_sa (a detached decision)
+        b = torch.where(use_sa[:, None], barycentrics_along(x.detach(), w_sa, v0.detach(), v1.detach(),
+                                                            v2.detach()), b)
+    # the light point is re-expressed on the (differentiable) triangle at fixed barycentrics, so
+    # both techniques are differentiable in area measure: the geometry moves with x and the vertices
+    y = (1 - b[:, 0] - b[:, 1])[:, None] * v0 + b[:, 0:1] * v1 + b[:, 1:2] * v2
     d = y - x
     dist = d.norm(dim=-1).clamp_min(1e-30)
     wi = d / dist[:, None]
     cos_y = -(ny * wi).sum(-1)
-    # area-measure pdf converted to solid angle: p_ω = p_A |x - y|² / cos θy
-    pdf = pmf / A.clamp_min(1e-30) * dist * dist / cos_y.clamp_min(1e-30)
+    # the area → solid angle Jacobian |x - y|² / cos θy (differentiable)
+    jac = dist * dist / cos_y.clamp_min(1e-30)
+    # area sampling: p_ω = p_A |x - y|² / cos θy, with p_A = pmf / A (differentiable: a Jacobian)
+    pdf = pmf / A.clamp_min(1e-30) * jac
     if any_sa:
-        pdf = torch.where(use_sa, pmf / omega_sa.clamp_min(1e-30), pdf)
+        # solid angle: p_ω = pmf / Ω, detached; its area-measure density p_ω cos θy / d² is held
+        # fixed, so Le / p_ω carries the derivative of the Jacobian like area sampling does
+        pdf = torch.where(use_sa, pmf / omega_sa.clamp_min(1e-30) * (jac / jac.detach()), pdf)
     # NaN passes these tests on purpose: it reaches the contribution and is counted there
     ok = ~(cos_y <= 0) & (A > 0) & ~(pdf <= 0)
-    # Le / p: for area samples p is a Jacobian of the barycentric parametrization, so the
-    # geometry (dist², cos θy, A) stays differentiable; solid-angle pdfs are built detached
     weight = torch.where(ok[:, None], radiance / pdf.clamp_min(1e-30)[:, None], 0.0)
     pdf = torch.where(ok, pdf.detach(), torch.zeros_like(pdf.detach()))
     return dict(wi=wi, weight=weight, pdf=pdf, dist=dist, p=y, n=ny)
+
+
+def barycentrics_along(x: Tensor, w: Tensor, v0: Tensor, v1: Tensor, v2: Tensor) -> Tensor:
+    """(b1, b2) (N, 2) of the point where the rays x + t w meet the triangles' planes."""
+    e1, e2 = v1 - v0, v2 - v0
+    p = torch.cross(w, e2, dim=-1)
+    det = (e1 * p).sum(-1)
+    det = torch.where(det.abs() < 1e-30, torch.full_like(det, 1e-30), det)
+    s = x - v0
+    b1 = (s * p).sum(-1) / det
+    q = torch.cross(s, e1, dim=-1)
+    b2 = (w * q).sum(-1) / det
+    # a direction sampled inside the spherical triangle lands inside: clamp the round-off
+    b1, b2 = b1.clamp(0, 1), b2.clamp(0, 1)
+    over = (b1 + b2 - 1).clamp_min(0)
+    return torch.stack([b1 - over / 2, b2 - over / 2], -1)
 
 
 def pdf_triangles(x: Tensor, wi: Tensor, y: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, pmf: Tensor,
