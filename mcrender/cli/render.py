@@ -22,7 +22,8 @@ def cmd_render(args):
     scene = scene_from_args(args)
     integ = make_integrator(integrator_spec(scene, args))
     spp = args.spp or scene.spp
-    res = render(scene, integ, spp=spp, seed=args.seed, chunk_size=args.chunk_size, progress=None)
+    res = render(scene, integ, spp=spp, seed=args.seed, chunk_size=args.chunk_size, progress=None,
+                 strict=args.strict)
     out = Path(args.out or f"outputs/{Path(args.scene).stem}.exr")
     meta = {"scene": str(args.scene), "spp": spp, "seed": args.seed, "seconds": res.seconds,
             "integrator": res.integrator, "device": str(scene.device), "invalid_samples": res.invalid,
@@ -72,6 +73,8 @@ def add_commands(sub):
     add_sampling_args(r, 1 << 18, "random seed (default 0)")
     r.add_argument("--exposure", type=float, default=0.0, help="PNG exposure in stops (default 0)")
     r.add_argument("--out", help="output EXR path (default outputs/<scene>.exr)")
+    r.add_argument("--strict", action="store_true",
+                   help="stop at the first non-finite value (names pixel, depth, technique, material)")
     r.set_defaults(func=cmd_render)
 
     i = sub.add_parser("info", help="describe a scene and the pipeline it will use",
