@@ -69,6 +69,11 @@ class PerspectiveCamera:
             raise ParameterError(f"image size must be positive, got {self.width}x{self.height}")
         self.fov_x = x_fov(self.fov, self.fov_axis, self.width, self.height)
 
+    def set_resolution(self, width: int, height: int) -> None:
+        """Change the film size (the field of view keeps its axis, as in Mitsuba)."""
+        self.width, self.height = int(width), int(height)
+        self.__post_init__()
+
     def params(self) -> dict:
         """Differentiable parameters: the camera-to-world matrix (pose)."""
         return {"to_world": self.to_world}

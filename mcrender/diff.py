@@ -36,7 +36,8 @@ class GradResult:
     seconds: float
     grads: dict  # parameter name -> gradient tensor (also accumulated into .grad)
     invalid: int = 0  # primal samples dropped as non-finite
-    discarded: dict = field(default_factory=dict)  # cause -> values zeroed by guards (primal)
+    discarded: dict = field(default_factory=dict)  # cause@depth -> values dropped by guards (primal)
+    nonfinite_grads: list = field(default_factory=list)  # parameters whose gradient is not finite
 
 
 def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp: Optional[int] = None,
@@ -69,5 +70,8 @@ def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp
             if contrib.requires_grad:
                 contrib.backward()
     grads = {k: (v.grad.clone() if v.grad is not None else torch.zeros_like(v)) for k, v in params.items()}
+    # a dropped sample's zero still back-propagates through its graph: a NaN there can reach the
+    # parameters (0 · NaN); say which, instead of handing back a NaN silently
+    bad = [k for k, g in grads.items() if not bool(torch.isfinite(g).all())]
     return GradResult(float(loss.detach()), primal, time.perf_counter() - t0, grads, res.invalid,
-                      dict(res.discarded))
+                      dict(res.discarded), bad)

@@ -107,20 +107,10 @@ def efficiency(mse_value: float, seconds: float) -> float:
 
 
 def compute(x, ref, names=METRICS, tonemap="srgb", data_range=None) -> dict:
-    out = {}
-    for n in names:
-        if n == "mse":
-            out[n] = float(mse(x, ref))
-        elif n == "rmse":
-            out[n] = float(rmse(x, ref))
-        elif n == "relmse":
-            out[n] = float(relmse(x, ref))
-        elif n == "mape":
-            out[n] = float(mape(x, ref))
-        elif n == "psnr":
-            out[n] = float(psnr(x, ref, tonemap, data_range))
-        elif n == "ssim":
-            out[n] = float(ssim(x, ref, tonemap, data_range))
-        else:
-            raise InputError(f"unknown metric {n!r}; choose from {METRICS}")
-    return out
+    """{name: value} of the named metrics; psnr and ssim use `tonemap` and `data_range`."""
+    table = {"mse": mse, "rmse": rmse, "relmse": relmse, "mape": mape,
+             "psnr": lambda a, b: psnr(a, b, tonemap, data_range), "ssim": lambda a, b: ssim(a, b, tonemap, data_range)}
+    unknown = [n for n in names if n not in table]
+    if unknown:
+        raise InputError(f"unknown metric(s) {unknown}; choose from {METRICS}")
+    return {n: float(table[n](x, ref)) for n in names}

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Optional
@@ -21,12 +22,22 @@ from typing import Optional
 import torch
 
 from . import __version__
+from .errors import ConfigError
 from .film import Accumulator, ChunkResult
 from .integrators import make_integrator
 from .io import write_exr
 from .render import DEFAULT_CHUNK, num_chunks, render_chunk
 
 REFERENCE_SEED = 1_000_003
+PROGRESS_EVERY_S = 10.0  # a one-line progress report this often when stderr is not a terminal
+
+
+class ReferenceInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a reference: `done` of `total` chunks are checkpointed in `folder`."""
+
+    def __init__(self, done: int, total: int, folder: Path):
+        super().__init__(f"{done} of {total} chunks checkpointed in {folder}")
+        self.done, self.total, self.folder = done, total, folder
 
 
 def scene_hash(scene_path: Path) -> str:
@@ -48,12 +59,16 @@ def reference_key(scene_path, integrator: dict, spp: int, seed: int, chunk_size:
 
 def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0,
                      chunk_size: int = DEFAULT_CHUNK, cache_dir="outputs/references",
-                     max_chunks: Optional[int] = None, progress: bool = False, log=print):
+                     max_chunks: Optional[int] = None, progress: Optional[bool] = False, log=print):
     """Render (or load) a reference; returns (image (H, W, 3), variance (H, W, 3), metadata).
 
     max_chunks: stop after that many new chunks (simulates an interruption; call again to resume).
-    Returns None for the image while the reference is incomplete.
+    Returns None for the image while the reference is incomplete. progress: a bar (True), none
+    (False), or None: a bar on a terminal, else a one-line report every PROGRESS_EVERY_S seconds.
+    Ctrl-C raises ReferenceInterrupted after the last finished chunk is checkpointed.
     """
+    if int(spp) < 1:
+        raise ConfigError(f"a reference needs spp >= 1, got {spp}")
     integ = make_integrator(integrator if integrator is not None else scene.integrator)
     spec = integ.describe()
     rseed = REFERENCE_SEED + int(seed)
@@ -79,26 +94,35 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
         st = {"next": 0, "seconds": 0.0}
     done_now = 0
     bar = None
-    if progress:
+    if progress or (progress is None and sys.stderr.isatty()):
         from tqdm import tqdm
         bar = tqdm(total=total_chunks, initial=st["next"], unit="chunk", leave=False)
+    last_report = time.perf_counter()
     scene.prepare()
-    with torch.no_grad():
-        while st["next"] < total_chunks:
-            if max_chunks is not None and done_now >= max_chunks:
-                return None, None, {"key": key, "next_chunk": st["next"], "chunks": total_chunks}
-            t0 = time.perf_counter()
-            chunk = render_chunk(scene, integ, spp, rseed, chunk_size, st["next"])
-            acc.add(ChunkResult(chunk.pix.cpu(), chunk.L.cpu(), chunk.invalid, chunk.stats))
-            st["next"] += 1
-            st["seconds"] += time.perf_counter() - t0
-            st["acc"] = acc.state_dict()
-            tmp = state_path.with_suffix(".tmp")
-            torch.save(st, tmp)
-            os.replace(tmp, state_path)  # a crash never leaves a half-written checkpoint
-            done_now += 1
-            if bar is not None:
-                bar.update(1)
+    try:
+        with torch.no_grad():
+            while st["next"] < total_chunks:
+                if max_chunks is not None and done_now >= max_chunks:
+                    return None, None, {"key": key, "next_chunk": st["next"], "chunks": total_chunks}
+                t0 = time.perf_counter()
+                chunk = render_chunk(scene, integ, spp, rseed, chunk_size, st["next"])
+                acc.add(ChunkResult(chunk.pix.cpu(), chunk.L.cpu(), chunk.invalid, chunk.stats))
+                st["next"] += 1
+                st["seconds"] += time.perf_counter() - t0
+                st["acc"] = acc.state_dict()
+                tmp = state_path.with_suffix(".tmp")
+                torch.save(st, tmp)
+                os.replace(tmp, state_path)  # a crash never leaves a half-written checkpoint
+                done_now += 1
+                if bar is not None:
+                    bar.update(1)
+                elif progress is None and time.perf_counter() - last_report > PROGRESS_EVERY_S:
+                    last_report = time.perf_counter()
+                    log(f"reference {key}: chunk {st['next']}/{total_chunks}, {st['seconds']:.0f} s")
+    except KeyboardInterrupt:  # the finished chunks are checkpointed: a re-run resumes
+        if bar is not None:
+            bar.close()
+        raise ReferenceInterrupted(st["next"], total_chunks, d) from None
     if bar is not None:
         bar.close()
     w, h = res

@@ -130,6 +130,7 @@ class Plugin:
     name: str = "plugin"
     parameters: tuple = ()
     description: str = ""
+    keeps_orientation: bool = False  # shapes: see mcrender.scene.build.place_shape
 
     @classmethod
     def param(cls, name: str) -> Param:
@@ -270,6 +271,7 @@ def load_plugins(paths, base: Optional[Path] = None, where=None) -> None:
         try:
             spec.loader.exec_module(module)
         except McRenderError:
+            del sys.modules[mod_name]
             raise
         except Exception as exc:  # a broken user file: name it, one line
             del sys.modules[mod_name]

@@ -42,10 +42,6 @@ class ShadingPoint:
 
     # -- views ---------------------------------------------------------------------------------
     @property
-    def p(self) -> Tensor:
-        return self.si.p
-
-    @property
     def ns(self) -> Tensor:
         return self.si.ns
 

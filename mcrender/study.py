@@ -58,11 +58,16 @@ def load_config(path) -> dict:
             raise ConfigError(f"'{req}' is required", path, req)
     if ("spp" in cfg) == ("time_budget" in cfg):
         raise ConfigError("give exactly one of 'spp' (a ladder) or 'time_budget' (seconds)", path)
+    _check_values(cfg, path)
+    if not isinstance(cfg["settings"], list) or not cfg["settings"]:
+        raise ConfigError("expected a non-empty list of settings", path, "settings")
     for i, s in enumerate(cfg["settings"]):
         if not isinstance(s, dict) or "label" not in s or "integrator" not in s:
             raise ConfigError("each setting needs 'label' and 'integrator'", path, f"settings[{i}]")
+        if not isinstance(s["integrator"], (dict, str)):
+            raise ConfigError("an integrator is a name or a mapping", path, f"settings[{i}].integrator")
         try:
-            make_integrator(dict(s["integrator"]))
+            make_integrator(s["integrator"] if isinstance(s["integrator"], str) else dict(s["integrator"]))
         except ConfigError as exc:
             raise ConfigError(str(exc), path, f"settings[{i}].integrator") from None
     for m in cfg.get("metrics", ["mse", "relmse", "psnr", "ssim"]):
@@ -72,12 +77,72 @@ def load_config(path) -> dict:
     return cfg
 
 
+def _check_values(cfg, path):
+    def ints(key, v, n=None):
+        ok = isinstance(v, list) and v and all(isinstance(x, int) and not isinstance(x, bool) and x >= 1 for x in v)
+        if not ok or (n is not None and len(v) != n):
+            raise ConfigError(f"expected a list of {n or 'one or more'} whole numbers >= 1, got {v!r}", path, key)
+    if "spp" in cfg:
+        ints("spp", cfg["spp"])
+    if "time_budget" in cfg:
+        tb = cfg["time_budget"]
+        if not isinstance(tb, list) or not tb or not all(isinstance(x, (int, float)) and x > 0 for x in tb):
+            raise ConfigError(f"expected a list of positive seconds, got {tb!r}", path, "time_budget")
+    if "seeds" in cfg:
+        ints("seeds", [cfg["seeds"]] if isinstance(cfg["seeds"], int) else cfg["seeds"], 1)
+    if "resolution" in cfg:
+        ints("resolution", cfg["resolution"], 2)
+    if "chunk_size" in cfg:
+        ints("chunk_size", [cfg["chunk_size"]], 1)
+    ref = cfg.get("reference", {})
+    if not isinstance(ref, dict):
+        raise ConfigError(f"expected a mapping, got {ref!r}", path, "reference")
+    unknown = set(ref) - {"spp", "integrator", "seed", "chunk_size", "cache_dir"}
+    if unknown:
+        raise ConfigError(f"unknown key(s) {sorted(unknown)}", path, "reference")
+    for k in ("spp", "chunk_size"):
+        if k in ref:
+            ints(f"reference.{k}", [ref[k]], 1)
+    if "seed" in ref and (isinstance(ref["seed"], bool) or not isinstance(ref["seed"], int)):
+        raise ConfigError(f"expected a whole number, got {ref['seed']!r}", path, "reference.seed")
+
+
+def resolve_path(cfg, key: str) -> Path:
+    """A path of the config: relative to the config file, else (a copied config) to the
+    current folder; an error names both places tried."""
+    raw = Path(cfg[key])
+    if raw.is_absolute():
+        candidates = [raw]
+    else:
+        candidates = [cfg["_path"].parent / raw, Path.cwd() / raw]
+    for c in candidates:
+        if c.is_file():
+            return c.resolve()
+    raise ConfigError(f"file not found; tried {', '.join(str(c) for c in candidates)}", cfg["_path"], key)
+
+
+def apply_overrides(cfg: dict, overrides: dict) -> dict:
+    """Command-line overrides: spp (list), time_budget (list), seeds, resolution, reference_spp."""
+    cfg = dict(cfg)
+    if "spp" in overrides:
+        cfg.pop("time_budget", None)
+        cfg["spp"] = list(overrides["spp"])
+    if "time_budget" in overrides:
+        cfg.pop("spp", None)
+        cfg["time_budget"] = list(overrides["time_budget"])
+    for k in ("seeds", "resolution"):
+        if k in overrides:
+            cfg[k] = overrides[k]
+    if "reference_spp" in overrides:
+        cfg["reference"] = {**dict(cfg.get("reference", {})), "spp": overrides["reference_spp"]}
+    return cfg
+
+
 def _scene(cfg):
-    scene_path = (cfg["_path"].parent / cfg["scene"]).resolve()
+    scene_path = resolve_path(cfg, "scene")
     scene = load_scene(scene_path)
     if "resolution" in cfg:
-        scene.camera.width, scene.camera.height = (int(v) for v in cfg["resolution"])
-        scene.camera.__post_init__()
+        scene.camera.set_resolution(*(int(v) for v in cfg["resolution"]))
     return scene, scene_path
 
 
@@ -86,8 +151,13 @@ def _render_timed(scene, integ, spp, seed, chunk):
     return res, (sum(res.rays_per_depth) if res.rays_per_depth else None)
 
 
-def run_study(cfg_or_path, out: Optional[Path] = None, log=print) -> List[dict]:
+TONEMAP_NOTE = ("psnr and ssim are computed on sRGB-encoded images clipped to [0, 1] (display values); "
+                "mse and relmse on linear radiance")
+
+
+def run_study(cfg_or_path, out: Optional[Path] = None, log=print, overrides: Optional[dict] = None) -> List[dict]:
     cfg = load_config(cfg_or_path) if not isinstance(cfg_or_path, dict) else cfg_or_path
+    cfg = apply_overrides(cfg, overrides or {})
     scene, scene_path = _scene(cfg)
     name = cfg.get("name", cfg["_path"].stem)
     out = Path(out or cfg.get("out", f"outputs/studies/{name}"))
@@ -97,14 +167,15 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print) -> List[dict]:
     ref, ref_var, ref_meta = render_reference(scene, scene_path, int(rcfg.get("spp", 1024)),
                                               rcfg.get("integrator"), int(rcfg.get("seed", 0)),
                                               int(rcfg.get("chunk_size", chunk)),
-                                              rcfg.get("cache_dir", "outputs/references"), log=log)
+                                              rcfg.get("cache_dir", "outputs/references"), progress=None,
+                                              log=log)
     metric_names = cfg.get("metrics", ["mse", "relmse", "psnr", "ssim"])
     seeds = int(cfg.get("seeds", 3))
     regions = cfg.get("regions", {})
     rows, images = [], {}
     for s in cfg["settings"]:
         label = s["label"]
-        integ = make_integrator(dict(s["integrator"]))
+        integ = make_integrator(s["integrator"] if isinstance(s["integrator"], str) else dict(s["integrator"]))
         if "spp" in cfg:
             points = [("spp", int(v)) for v in cfg["spp"]]
         else:  # equal time: fit seconds = a + b spp on two calibration runs, solve for spp
@@ -147,6 +218,8 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print) -> List[dict]:
     _write(rows, out, name, ref_meta)
     _plots(rows, images, ref, out, metric_names)
     summary(rows, metric_names, log)
+    if any(m in metric_names for m in ("psnr", "ssim")):
+        log(f"({TONEMAP_NOTE})")
     if regions:
         log("\nMSE per region")
         summary(rows, [f"mse[{r}]" for r in regions], log, extra=())
@@ -162,7 +235,8 @@ def _write(rows, out, name, ref_meta):
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
-    (out / "results.json").write_text(json.dumps({"study": name, "reference": ref_meta, "rows": rows}, indent=2))
+    (out / "results.json").write_text(json.dumps({"study": name, "reference": ref_meta, "metrics_note": TONEMAP_NOTE,
+                                                  "rows": rows}, indent=2))
 
 
 def summary(rows, metric_names, log=print, extra=("efficiency", "rays_per_sample")):

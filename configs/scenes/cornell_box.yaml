@@ -8,7 +8,8 @@ camera:
   width: 256
   height: 256
   to_world: {matrix: [-1, 0, 0, 0,  0, 0.9999999, 0, 0,  0, 0, -0.9999999, 3.9,  0, 0, 0, 1]}
-integrator: {type: path, max_depth: 8, estimator: mis_power}
+# the light is sampled by area, as in the XML version (and Mitsuba): the two files are one scene
+integrator: {type: path, max_depth: 8, estimator: {preset: mis_power, light: area}}
 spp: 64
 materials:
   white: {type: diffuse, reflectance: [0.885809, 0.698859, 0.666422]}

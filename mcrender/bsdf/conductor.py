@@ -33,7 +33,9 @@ class _ConductorFresnel(BSDF):
     def from_params(cls, p):
         p = dict(p)
         mat = p.pop("material")
-        if mat != "none" and (p["eta"] is None or p["k"] is None):
+        if mat != "none" and (p["eta"] is not None or p["k"] is not None):
+            raise ParameterError(f"conductor: give either material ({mat!r}) or eta and k, not both")
+        if mat != "none":
             raise ParameterError(f"conductor material preset {mat!r} is not supported (spectral data); "
                                  "give 'eta' and 'k' as RGB values, or material 'none' (F = 1)")
         return cls(**p)

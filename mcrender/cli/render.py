@@ -1,17 +1,35 @@
 """`mcrender render`, `mcrender info` and `mcrender plugins`."""
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
+from ..errors import ConfigError
 from ..registry import ALL
 from .common import (
+    EXIT_INTERRUPTED,
     add_plugin_arg,
     add_sampling_args,
     add_scene_args,
+    check_writable,
     integrator_spec,
+    positive_int,
     scene_command,
     scene_from_args,
 )
+
+OUTPUT_KINDS = (".exr", ".png")
+
+
+def render_metadata(args, scene, res, requested_spp) -> dict:
+    """What the EXR header and the summary say: the samples actually taken, not the request."""
+    from .. import __version__
+    P = scene.camera.width * scene.camera.height
+    return {"scene": str(args.scene), "spp": res.samples / P, "spp_requested": requested_spp,
+            "samples": res.samples, "seed": args.seed, "seconds": res.seconds, "integrator": res.integrator,
+            "device": str(scene.device), "mcrender_version": __version__, "invalid_samples": res.invalid,
+            "discarded": res.discarded, "interrupted": res.interrupted,
+            "resolution": [scene.camera.width, scene.camera.height]}
 
 
 def cmd_render(args):
@@ -19,31 +37,37 @@ def cmd_render(args):
     from ..io import write_exr, write_png
     from ..render import render
 
+    out = check_writable(args.out or f"outputs/{Path(args.scene).stem}.exr", "--out")
+    if out.suffix.lower() not in OUTPUT_KINDS:
+        raise ConfigError(f"--out {out}: unsupported extension {out.suffix!r}; use .exr (linear data, "
+                          "plus a .png preview next to it) or .png (a tone-mapped preview only)")
+    preview = out.with_suffix(".png")
+    if out.suffix.lower() == ".exr":
+        check_writable(preview, "--out (its .png preview)")
     scene = scene_from_args(args)
     integ = make_integrator(integrator_spec(scene, args))
     spp = args.spp or scene.spp
     res = render(scene, integ, spp=spp, seed=args.seed, chunk_size=args.chunk_size, progress=None,
                  strict=args.strict)
-    out = Path(args.out or f"outputs/{Path(args.scene).stem}.exr")
-    meta = {"scene": str(args.scene), "spp": spp, "seed": args.seed, "seconds": res.seconds,
-            "integrator": res.integrator, "device": str(scene.device), "invalid_samples": res.invalid,
-            "discarded": res.discarded}
-    write_exr(out, res.image, meta)
-    png = write_png(out.with_suffix(".png"), res.image, args.exposure)
-    print(f"rendered {scene.camera.width}x{scene.camera.height} at {spp} spp in {res.seconds:.2f} s "
-          f"({res.samples / max(res.seconds, 1e-9) / 1e6:.3f} M samples/s)")
+    meta = render_metadata(args, scene, res, spp)
+    if out.suffix.lower() == ".exr":
+        write_exr(out, res.image, meta)
+        written = [out, write_png(preview, res.image, args.exposure)]
+    else:
+        written = [write_png(out, res.image, args.exposure)]
+    done = meta["spp"]
+    print(f"rendered {scene.camera.width}x{scene.camera.height} at {done:g} spp (seed {args.seed}, "
+          f"{scene.device}) in {res.seconds:.2f} s ({res.samples / max(res.seconds, 1e-9) / 1e6:.3f} M samples/s)")
     if res.invalid:
         print(f"warning: {res.invalid} non-finite samples were dropped")
     for cause, k in res.discarded.items():
         print(f"warning: {k} values discarded ({cause})")
+    for w in written:
+        print(f"wrote {w}")
     if res.interrupted:
-        meta["interrupted"] = True
-        meta["samples"] = res.samples
-        write_exr(out, res.image, meta)
-        print(f"interrupted: wrote the {res.samples} finished samples "
-              f"({res.samples / (scene.camera.width * scene.camera.height):.2f} spp)")
-    print(f"wrote {out}")
-    print(f"wrote {png}")
+        print(f"interrupted after {res.samples} of {scene.camera.width * scene.camera.height * spp} samples: "
+              f"the image holds the finished ones ({done:g} spp); run again to render anew", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 
@@ -69,10 +93,11 @@ def add_commands(sub):
     r = scene_command(sub, "render", "render a scene to EXR + PNG",
                       "Render SCENE and write an EXR (linear RGB, metadata in the header) and a PNG "
                       "preview next to it.")
-    r.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
+    r.add_argument("--spp", type=positive_int, help="samples per pixel (default: the scene's)")
     add_sampling_args(r, 1 << 18, "random seed (default 0)")
     r.add_argument("--exposure", type=float, default=0.0, help="PNG exposure in stops (default 0)")
-    r.add_argument("--out", help="output EXR path (default outputs/<scene>.exr)")
+    r.add_argument("--out", help="output file: .exr (linear RGB with metadata, and a .png preview next to it) "
+                                 "or .png (preview only); default outputs/<scene>.exr")
     r.add_argument("--strict", action="store_true",
                    help="stop at the first non-finite value (names pixel, depth, technique, material)")
     r.set_defaults(func=cmd_render)

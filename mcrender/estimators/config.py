@@ -6,11 +6,12 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 
 from ..errors import ConfigError
+from ..lights.area import SAMPLING_MODES
 from ..registry import HEURISTICS, PRESETS, keyword_options
 from . import heuristics  # noqa: F401  (registers the built-in heuristics)
 
 DIRECTIONS = ("uniform", "cosine", "bsdf")
-LIGHT_MODES = ("area", "solid_angle")
+LIGHT_MODES = SAMPLING_MODES  # how a point on a light is sampled (mcrender.lights.area)
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,16 @@ class EstimatorConfig:
     light_prob: float = 0.5
 
     def __post_init__(self):
+        for name in ("n_dir", "n_light"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ConfigError(f"{name} must be a whole number, got {v!r}")
+        for name in ("beta", "cutoff_alpha", "light_prob"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
+                raise ConfigError(f"{name} must be a number, got {v!r}")
+        if not isinstance(self.one_sample, bool):
+            raise ConfigError(f"one_sample must be true or false, got {self.one_sample!r}")
         if self.direction not in DIRECTIONS + (None,):
             raise ConfigError(f"direction must be one of {DIRECTIONS} or null, got {self.direction!r}")
         if self.light not in LIGHT_MODES + (None,):
@@ -61,6 +72,10 @@ class EstimatorConfig:
                               "(use one_sample: false for multi-sample MIS with several samples)")
         if not self.one_sample and self.light_prob != d["light_prob"]:
             raise ConfigError("light_prob is the technique probability of one-sample MIS; it needs one_sample: true")
+        if self.light is not None and self.n_light == 0:
+            raise ConfigError(f"n_light = 0 with light technique {self.light!r}: write light: null instead")
+        if self.direction is not None and self.n_dir == 0:
+            raise ConfigError(f"n_dir = 0 with direction technique {self.direction!r}: write direction: null instead")
         if self.light is None and self.n_light != d["n_light"]:
             raise ConfigError("n_light is set but no light technique is used (light: null)")
         if self.direction is None and self.n_dir != d["n_dir"]:
@@ -85,6 +100,14 @@ class EstimatorConfig:
     @property
     def light_samples(self) -> int:
         return 0 if self.light is None else self.n_light
+
+    def describe(self) -> str:
+        """The techniques in a few words, for messages: e.g. 'bsdf + light (solid_angle), power MIS'."""
+        parts = ([f"{self.n_dir}x {self.direction}" if self.n_dir != 1 else self.direction] if self.direction else []) + \
+            ([f"{self.n_light}x light ({self.light})" if self.n_light != 1 else f"light ({self.light})"]
+             if self.light else [])
+        mis = f", {'one-sample ' if self.one_sample else ''}{self.heuristic} MIS" if self.heuristic else ""
+        return " + ".join(parts) + mis
 
     @property
     def mis_options(self) -> dict:

@@ -25,8 +25,14 @@ from .heuristics import mis_weight
 from .techniques import eval_with_direction_pdf, sample_direction
 
 
-def _mean_over(x: Tensor, k: int) -> Tensor:
+def mean_over(x: Tensor, k: int) -> Tensor:
+    """Mean of k consecutive rows (the k samples of each point), (N k, C) -> (N, C)."""
     return x if k == 1 else x.view(-1, k, x.shape[-1]).mean(1)
+
+
+def nonfinite(x: Tensor) -> Tensor:
+    """(N,) rows of x (N, C) holding a NaN or an infinity."""
+    return ~torch.isfinite(x).all(-1)
 
 
 def shadow_rays(sp: ShadingPoint, ls) -> Rays:
@@ -52,8 +58,8 @@ def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *
     n = len(sp)
     ls = scene.lights.sample_li(sp.si, sampler.next_1d(n), sampler.next_2d(n), mode=cfg.light)
     mis = cfg.uses_mis and n_dir > 0
-    if mis:
-        f, p_dir = eval_with_direction_pdf(scene, sp, ls.wi.detach(), cfg.direction)
+    if mis:  # f at the (differentiable) light direction; the competing density is detached
+        f, p_dir = eval_with_direction_pdf(scene, sp, ls.wi, cfg.direction)
     else:
         f = scene.bsdf_table.eval(sp, ls.wi)
     active = (ls.pdf > 0) & (f.detach().amax(-1) > 0)
@@ -66,7 +72,8 @@ def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *
         w = mis_weight(pdf=ls.pdf, count=n_light, is_delta=ls.is_delta, other_pdfs=[p_dir],
                        other_counts=[n_dir], heuristic=cfg.heuristic, **cfg.mis_options)
         c = c * w[:, None]
-    return torch.where(vis[:, None], c, 0.0)
+    # a non-finite value is never zeroed here: it reaches the integrator, which counts it
+    return torch.where((vis | nonfinite(c))[:, None], c, 0.0)
 
 
 def emission_along(scene, sp: ShadingPoint, bs: BSDFSample, cfg: EstimatorConfig, *,
@@ -86,7 +93,7 @@ def emission_along(scene, sp: ShadingPoint, bs: BSDFSample, cfg: EstimatorConfig
         w = mis_weight(pdf=bs.pdf, count=n_dir, is_delta=bs.is_delta, other_pdfs=[p_light],
                        other_counts=[n_light], heuristic=cfg.heuristic, **cfg.mis_options)
         c = c * w[:, None]
-    return torch.where((bs.pdf > 0)[:, None], c, 0.0), hit
+    return torch.where(((bs.pdf > 0) | nonfinite(c) | torch.isnan(bs.pdf))[:, None], c, 0.0), hit
 
 
 def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
@@ -110,7 +117,7 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
     mis = cfg.uses_mis and nd > 0 and nl > 0
     if nl > 0:
         c = light_contribution(scene, sp.repeat(nl), sampler, cfg, n_light=nl, n_dir=nd if mis else 0.0)
-        out = out + _mean_over(c, nl)
+        out = out + mean_over(c, nl)
     if nd > 0:
         s2 = sp.repeat(nd)
         bs = sample_direction(scene, s2, cfg.direction, sampler)
@@ -119,7 +126,7 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
             # light sampling already covers emitters with a density; direction samples only
             # add what it cannot find: emitters seen through delta lobes
             c = torch.where(bs.is_delta[:, None], c, 0.0)
-        out = out + _mean_over(c, nd)
+        out = out + mean_over(c, nd)
     return out
 
 

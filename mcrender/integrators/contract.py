@@ -79,9 +79,11 @@ class LiStats:
         """Add n (an int or a 0-d tensor, counted without a sync) values dropped for `cause`."""
         self._pending.append((cause_key(cause, depth), n))
 
-    def check(self, cause: str, depth: int, x: Tensor, owner: Tensor, mat: Optional[Tensor] = None) -> Tensor:
+    def check(self, cause: str, depth: int, x: Tensor, owner: Tensor, mat: Optional[Tensor] = None,
+              technique: str = "") -> Tensor:
         """Count the rows of x (M, ...) that are not finite, flag their camera samples `owner`
-        (M,), and return the mask (M,). In strict mode the first one raises."""
+        (M,), and return the mask (M,). In strict mode the first one raises, naming the pixel,
+        the depth, the technique and the material."""
         bad = ~torch.isfinite(x).flatten(1).all(-1) if x.ndim > 1 else ~torch.isfinite(x)
         self.count(cause, depth, bad.sum())
         if self.flagged is not None and owner.numel():
@@ -96,7 +98,8 @@ class LiStats:
             if mat is not None:
                 k = int(mat[i])
                 m = f", material '{self.material_names[k]}'" if k < len(self.material_names) else f", material {k}"
-            raise NumericalError(f"non-finite {cause} at depth {depth}: {where}{m} (value {x[i].tolist()})")
+            t = f", technique {technique}" if technique else ""
+            raise NumericalError(f"non-finite {cause} at depth {depth}: {where}{t}{m} (value {x[i].tolist()})")
         return bad
 
     def finish(self) -> "LiStats":

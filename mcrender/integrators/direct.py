@@ -41,6 +41,6 @@ class DirectIntegrator(Integrator):
             s = si.index(idx)
             sp = ShadingPoint.make(s, wo[idx], scene.material(s))
             c = estimate_direct(scene, sp, sampler, self.estimator)
-            stats.check("direct", 1, c, idx, sp.mat)
+            stats.check("direct", 1, c, idx, sp.mat, self.estimator.describe())
             L = L.index_add(0, idx, c)
         return L, stats.finish()

@@ -61,7 +61,7 @@ class DistributionIntegrator(Integrator):
             # ---------------------- direct lighting at every vertex ----------------------
             sp = ShadingPoint.make(si, wo, scene.material(si))
             c = β * estimate_direct(scene, sp, sampler, cfg)
-            stats.check("direct", depth + 1, c, owner, sp.mat)
+            stats.check("direct", depth + 1, c, owner, sp.mat, cfg.describe())
             L = L.index_add(0, owner, c)
             if not self.continues(depth + 1):
                 break
@@ -73,7 +73,7 @@ class DistributionIntegrator(Integrator):
                 L = L.index_add(0, owner, β * torch.where(bs.is_delta[:, None], c, 0.0) / N)
             β = β * bs.weight / N
             # a non-finite branch weight voids its camera sample (NaN), counted by depth
-            bad = stats.check("bsdf_weight", depth + 1, β, owner, sp.mat)
+            bad = stats.check("bsdf_weight", depth + 1, β, owner, sp.mat, direction)
             L = L.index_add(0, owner, torch.where(bad[:, None], β, 0.0))
             β = torch.where(bad[:, None], 0.0, β)
             stats.rays_per_depth.append(len(sp))

@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 
 from ..errors import ConfigError
-from ..estimators.direct import light_contribution
+from ..estimators.direct import light_contribution, mean_over
 from ..estimators.heuristics import mis_weight
 from ..estimators.techniques import sample_direction
 from ..geometry.interaction import spawn_ray
@@ -47,9 +47,6 @@ class PathIntegrator(Integrator):
             raise ConfigError(f"estimator n_dir = {cfg.n_dir}: the path tracer continues each vertex with one "
                               "direction sample; several direction samples per vertex branch the path: use "
                               "the 'distribution' integrator")
-        if cfg.direction is not None and cfg.n_dir == 0:
-            raise ConfigError("estimator n_dir = 0: the path tracer's continuation is its direction sample; "
-                              "use direction: null for light sampling alone")
         self.rr, self.rr_depth = rr, rr_depth
 
     def describe(self):
@@ -101,7 +98,7 @@ class PathIntegrator(Integrator):
                     w = prev_delta.to(dt)
                 Le = Le * w[:, None]
             contrib = β * Le
-            stats.check("emission", depth, contrib, idx)
+            stats.check("emission", depth, contrib, idx, technique=direction)
             L = L.index_add(0, idx, contrib)
             # ---------------------- continue? ----------------------
             if not self.continues(depth):
@@ -125,13 +122,13 @@ class PathIntegrator(Integrator):
                 sub = (~pick_dir).nonzero()[:, 0]
                 c = light_contribution(scene, sp.index(sub), sampler, cfg, n_light=c_l, n_dir=c_d) / c_l
                 c = β[sub] * c
-                stats.check("light_sample", depth, c, idx[sub], sp.mat[sub])
+                stats.check("light_sample", depth, c, idx[sub], sp.mat[sub], f"light ({cfg.light})")
                 L = L.index_add(0, idx[sub], c)
             elif nee:
                 nl = cfg.n_light
                 c = light_contribution(scene, sp.repeat(nl), sampler, cfg, n_light=nl, n_dir=1.0 if mis else 0.0)
-                c = β * (c if nl == 1 else c.view(m, nl, 3).mean(1))
-                stats.check("light_sample", depth, c, idx, sp.mat)
+                c = β * mean_over(c, nl)
+                stats.check("light_sample", depth, c, idx, sp.mat, f"light ({cfg.light})")
                 L = L.index_add(0, idx, c)
             # ---------------------- Russian roulette by albedo: decided before sampling ----------
             q = None                                   # survival probability (None: no roulette)
@@ -141,11 +138,12 @@ class PathIntegrator(Integrator):
             bs = sample_direction(scene, sp, direction, sampler)
             β = β * bs.weight
             η = η * bs.eta
-            bad = stats.check("bsdf_weight", depth, β, idx, sp.mat)
+            bad = stats.check("bsdf_weight", depth, β, idx, sp.mat, direction)
+            bad = bad | stats.check("bsdf_pdf", depth, torch.where(bad, 0.0, bs.pdf), idx, sp.mat, direction)
             if self.rr == "throughput" and depth >= self.rr_depth:
                 q = (β.detach().amax(-1) * η * η).clamp(max=0.95)
-            if q is not None:
-                bad = bad | stats.check("roulette", depth, q[:, None], idx, sp.mat)
+            if q is not None:  # (a throughput already counted as non-finite is not counted again)
+                bad = bad | stats.check("roulette", depth, torch.where(bad, 0.0, q), idx, sp.mat, self.rr)
                 β, survive = roulette(β, q, sampler.next_1d(m))
             else:
                 survive = torch.ones(m, dtype=torch.bool, device=dev)

@@ -33,8 +33,9 @@ def write_exr(path, image, metadata: dict | None = None) -> Path:
     return path
 
 
-def read_exr(path, with_metadata: bool = False):
-    """Read an EXR as an (H, W, 3) float32 tensor (RGB, or Y replicated); optional metadata."""
+def read_exr(path, with_metadata: bool = False, notes: list | None = None):
+    """Read an EXR as an (H, W, 3) float32 tensor (RGB, or Y replicated); optional metadata.
+    notes: a list that receives what was done to the data (a Y channel replicated, ...)."""
     import OpenEXR
 
     path = Path(path)
@@ -52,6 +53,8 @@ def read_exr(path, with_metadata: bool = False):
                 a = np.stack([ch[c].pixels for c in "RGB"], -1)
             elif "Y" in ch:
                 a = np.repeat(ch["Y"].pixels[..., None], 3, -1)
+                if notes is not None:
+                    notes.append("a 1-channel (Y) EXR: its values are replicated to R, G and B (grey)")
             else:
                 raise McRenderError(f"{path}: no RGB or Y channels (found {sorted(ch)})")
     except McRenderError:

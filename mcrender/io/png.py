@@ -38,12 +38,15 @@ def write_png(path, image: Tensor, exposure: float = 0.0) -> Path:
     return path
 
 
-def read_image(path) -> Tensor:
-    """Linear RGB (H, W, 3) float32 from an EXR (as stored) or a PNG/JPEG (sRGB-decoded)."""
+def read_image(path, with_notes: bool = False):
+    """Linear RGB (H, W, 3) float32 from an EXR (as stored) or a PNG/JPEG (sRGB-decoded).
+    with_notes: also return a list of what was done to the data (for warnings)."""
     path = Path(path)
+    notes: list = []
     if path.suffix.lower() == ".exr":
         from .exr import read_exr
-        return read_exr(path)
+        img = read_exr(path, notes=notes)
+        return (img, notes) if with_notes else img
     if not path.is_file():
         raise McRenderError(f"{path}: image file not found")
     from PIL import Image
@@ -51,4 +54,6 @@ def read_image(path) -> Tensor:
         a = np.asarray(Image.open(path).convert("RGB"), dtype=np.float32) / 255.0
     except Exception as exc:
         raise McRenderError(f"{path}: cannot read image ({exc})") from exc
-    return srgb_decode(torch.from_numpy(a))
+    notes.append("an 8-bit image: decoded from sRGB to linear, values clipped to [0, 1] when it was written")
+    img = srgb_decode(torch.from_numpy(a))
+    return (img, notes) if with_notes else img

@@ -38,14 +38,6 @@ class LightSet:
         return self.selector.n_elements == 0
 
     @property
-    def has_delta(self) -> bool:
-        return len(self.points) > 0
-
-    @property
-    def has_area(self) -> bool:
-        return len(self.area) > 0
-
-    @property
     def emitter_pmf(self) -> Tensor:
         """(emitters,) float64 probability of choosing each emitter (area, point, environment)."""
         return self.selector.emitter_pmf
@@ -56,10 +48,8 @@ class LightSet:
         return [k for k, present in (("area", self.area), ("point", self.points), ("constant", self.env))
                 if present]
 
-    def rebuild(self, soup: Optional[TriangleSoup] = None):
+    def rebuild(self):
         """Recompute the selection tables (call after emitter geometry or radiance changed)."""
-        if soup is not None:
-            self.soup = soup
         self.selector = LightSelector(self.soup, self.area, self.points, self.env, self.selection,
                                       self.scene_radius)
 

@@ -36,6 +36,7 @@ class LightSelector:
         self.tri_to_elem = torch.full((F,), -1, dtype=torch.long, device=dev)
         self.tri_emitter = torch.full((F,), -1, dtype=torch.long, device=dev)
         self.n_elements, self.env_pmf = 0, 0.0
+        self.emitter_pmf = torch.zeros(0, dtype=torch.float64)  # (emitters,): none yet
         areas = 0.5 * torch.cross(soup.v1 - soup.v0, soup.v2 - soup.v0, dim=-1).norm(dim=-1).detach()
         tri_ids, weights, power = [], [], []
         for e in area:

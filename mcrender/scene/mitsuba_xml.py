@@ -23,7 +23,7 @@ from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError
 from ..registry import BSDFS, EMITTERS, SHAPES
 from . import transform as T
-from .build import make_bsdf, make_shape_mesh, place_shape
+from .build import make_shape_mesh, place_shape
 from .scene import Scene, Shape
 
 
@@ -119,7 +119,16 @@ class MitsubaLoader:
         if "value" in node.attrib:
             v = self.numbers(self.attr(node, "value"), node, (1, 3))
             return v * 3 if len(v) == 1 else v
-        return [float(self.attr(node, c, default)) for c in "xyz"]
+        return [self.number(self.attr(node, c, default), node, c) for c in "xyz"]
+
+    def number(self, v, node: Node, what: str) -> float:
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise self.err(f"<{node.tag}>: '{what}' must be a number, got {v!r}", node) from None
+        if x != x or x in (float("inf"), float("-inf")):
+            raise self.err(f"<{node.tag}>: '{what}' must be finite, got {v!r}", node)
+        return x
 
     def transform(self, node: Node) -> torch.Tensor:
         m = torch.eye(4, dtype=torch.float64)
@@ -130,7 +139,10 @@ class MitsubaLoader:
                 t = T.scale(self.xyz(op, 1.0))
             elif op.tag == "rotate":
                 axis = self.xyz(op, 0.0)
-                t = T.rotate(axis, float(self.attr(op, "angle", required=True)))
+                try:
+                    t = T.rotate(axis, self.number(self.attr(op, "angle", required=True), op, "angle"))
+                except McRenderError as exc:
+                    raise self.err(str(exc), op) from None
             elif op.tag == "matrix":
                 try:
                     t = T.matrix(self.numbers(self.attr(op, "value", required=True), op, (9, 16)))
@@ -219,7 +231,7 @@ class MitsubaLoader:
             raise self.err(f"bsdf '{t}' takes no nested bsdf", nested[0])
         for name, c in zip(slots, nested):
             props[name] = self.resolve_bsdf(c)
-        return make_bsdf(t, props, where, key)
+        return BSDFS.build(t, props, where, key)
 
     def resolve_bsdf(self, node: Node):
         if node.tag == "ref":
@@ -247,7 +259,7 @@ class MitsubaLoader:
             raise self.err(f"root element must be <scene>, got <{root.tag}>", root)
         shapes, bsdfs, points = [], {}, []
         env = None
-        camera, spp, integrator = None, 4, {"type": "path", "max_depth": -1, "rr_depth": 5}
+        camera, spp, integrator = None, 4, self.path_integrator({})  # Mitsuba's default: path
         for c in root.children:
             if c.tag == "default":
                 n = self.attr(c, "name", required=True)
@@ -293,12 +305,17 @@ class MitsubaLoader:
         return Scene(shapes, bsdfs, camera, points, env, integrator=integrator, spp=spp,
                      source=str(self.path), device=self.device)
 
+    @staticmethod
+    def path_integrator(props: dict) -> dict:
+        """Mitsuba's `path`: MIS with the power heuristic, emitters sampled by area."""
+        return {"type": "path", "max_depth": int(props.get("max_depth", -1)), "rr_depth": int(props.get("rr_depth", 5)),
+                "rr": "throughput", "estimator": {"preset": "mis_power", "light": "area"}}
+
     def integrator(self, node: Node) -> dict:
         t = self.plugin_type(node, "integrator")
         props, _ = self.properties(node, "integrator", t)
         if t == "path":
-            return {"type": "path", "max_depth": int(props.get("max_depth", -1)), "rr_depth": int(props.get("rr_depth", 5)),
-                    "rr": "throughput", "estimator": {"preset": "mis_power", "light": "area"}}
+            return self.path_integrator(props)
         n = int(props.get("shading_samples", 1))
         return {"type": "direct", "estimator": {"preset": "mis_power", "light": "area",
                                                 "n_light": int(props.get("emitter_samples", n)),
@@ -358,7 +375,7 @@ class MitsubaLoader:
                     key = f"{name}.bsdf"
                     bsdfs[key] = b
                 bsdf_name = key
-        if t == "sphere" or "to_world" in props:
+        if "to_world" in props:
             m = props.get("to_world", torch.eye(4, dtype=torch.float64))
             mesh = place_shape(mesh, t, m)
         if props.get("flip_normals", False):

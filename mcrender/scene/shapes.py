@@ -63,13 +63,14 @@ def sphere(subdivisions: int = 4, center=(0.0, 0.0, 0.0), radius: float = 1.0, n
     return _mesh(v * radius + np.asarray(center), np.asarray(m.faces), v, None, name)
 
 
-BUILTIN = {"rectangle": rectangle, "cube": cube, "disk": disk, "sphere": sphere}
 
 
 # -- the shape plugins: parameters specific to each kind (placement, material and emitter are
 # common to every shape and handled by the loaders) ----------------------------------------------
 class _Fixed(Plugin):
     """A built-in shape without parameters of its own."""
+
+    keeps_orientation = True  # Mitsuba transforms its normal as a normal (see place_shape)
 
     mesh = None  # the function building it
 
@@ -97,6 +98,7 @@ class Disk(Plugin):
     """The unit disk in z = 0 with normal +z (a polygon: Mitsuba's disk is analytic)."""
 
     name = "disk"
+    keeps_orientation = True
     parameters = (Param("segments", "int", 64, 3, None, doc="polygon sides"),)
 
     @classmethod
@@ -109,6 +111,7 @@ class Sphere(Plugin):
     """A sphere (an icosphere with smooth normals: Mitsuba's sphere is analytic)."""
 
     name = "sphere"
+    keeps_orientation = True
     parameters = (Param("center", "point", (0.0, 0.0, 0.0)),
                   Param("radius", "float", 1.0, 1e-30, None),
                   Param("subdivisions", "int", 4, 0, 8, doc="icosphere subdivisions"))
@@ -123,6 +126,7 @@ class MeshFile(Plugin):
     """A triangle mesh file (OBJ, PLY, STL, GLB via trimesh); vertex normals are kept."""
 
     name = "mesh"
+    keeps_orientation = False  # a mesh file keeps its winding: a mirroring transform flips it
     parameters = (Param("filename", "str", doc="path, relative to the scene file"),
                   Param("face_normals", "bool", False, doc="ignore the file's vertex normals"))
 

@@ -26,10 +26,10 @@ import torch
 
 from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError, read_yaml
-from ..lights import ConstantEnvironment
+from ..lights import SELECTION, ConstantEnvironment
 from ..registry import BSDFS, EMITTERS, SHAPES, load_plugins
 from . import transform as T
-from .build import make_bsdf, make_shape_mesh, place_shape
+from .build import make_shape_mesh, place_shape
 from .scene import Scene, Shape
 
 TOP = {"camera", "integrator", "spp", "options", "materials", "shapes", "lights", "description", "plugins"}
@@ -133,7 +133,7 @@ def _material(ctx: _Ctx, spec, key):
     for p in BSDFS[kind].parameters:  # nested materials are checked with their own key path
         if p.type == "bsdf" and p.name in params:
             params[p.name] = _material(ctx, params[p.name], f"{key}.{p.name}")
-    return make_bsdf(kind, params, ctx.file, key)
+    return BSDFS.build(kind, params, ctx.file, key)
 
 
 def _string_list(ctx: _Ctx, v, key) -> list:
@@ -174,7 +174,7 @@ def load_yaml_scene(path, device="cpu") -> Scene:
     if "light_sampling" in opts:
         raise ctx.err("options.light_sampling", "light sampling is chosen by the estimator, not the scene: "
                       "write integrator: {estimator: {preset: ..., light: area|solid_angle}}")
-    selection = ctx.string(opts.get("light_selection", "uniform"), "options.light_selection", ("uniform", "power"))
+    selection = ctx.string(opts.get("light_selection", "uniform"), "options.light_selection", SELECTION)
 
     mats = ctx.mapping(doc.get("materials", {}), "materials")
     bsdfs = {str(k): _material(ctx, v, f"materials.{k}") for k, v in mats.items()}
@@ -205,7 +205,7 @@ def load_yaml_scene(path, device="cpu") -> Scene:
         mat = sp.get("material")
         if mat is None:
             mat = "__default__"
-            bsdfs.setdefault("__default__", make_bsdf("diffuse", {}, path, key))
+            bsdfs.setdefault("__default__", BSDFS.build("diffuse", {}, path, key))
         elif mat not in bsdfs:
             raise ctx.err(f"{key}.material", f"unknown material {mat!r}; defined: {sorted(bsdfs) or 'none'}")
         radiance = None

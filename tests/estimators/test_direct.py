@@ -107,7 +107,7 @@ def test_multi_sample_counts_and_delta_lights():
     expected = R / math.pi * I * (h / math.sqrt(d2)) / d2
     wo = torch.tensor([[0.0, 0.0, 1.0]])
     for nl, nd in ((1, 1), (4, 1), (4, 3), (1, 0)):
-        cfg = estimator_config("mis_power", n_light=nl, n_dir=nd)
+        cfg = estimator_config("mis_power", n_light=nl, n_dir=nd) if nd else estimator_config("light", n_light=nl)
         L = estimate_direct(scene, shading_points(scene, points_on_plane(x, count=64), wo.expand(64, 3)), Sampler(0), cfg)
         assert torch.allclose(L, torch.full_like(L, expected), rtol=1e-4), (nl, nd)
 

@@ -67,6 +67,10 @@ def test_integrators_refuse_what_they_cannot_do():
         make_integrator({"type": "path", "estimator": {"preset": "mis", "n_dir": 2}})
     with pytest.raises(ConfigError, match="n_dir = 0"):
         make_integrator({"type": "path", "estimator": {"preset": "mis", "n_dir": 0}})
+    with pytest.raises(ConfigError, match="n_light = 0"):
+        estimator_config({"preset": "mis", "n_light": 0})
+    with pytest.raises(ConfigError, match="whole number"):
+        estimator_config({"preset": "mis", "n_light": 2.5})
     with pytest.raises(ConfigError, match="never ends"):
         make_integrator({"type": "path", "rr": "none", "max_depth": -1})
     with pytest.raises(ConfigError, match="one bounce"):

@@ -43,6 +43,14 @@ def test_cornell_yaml_equals_mitsuba_xml():
     assert torch.equal(ra.o, rb.o) and torch.equal(ra.d, rb.d)
     assert (a.camera.width, a.camera.height, b.spp) == (256, 256, 64)
     assert b.integrator["max_depth"] == 8
+    # one scene: the same integrator and light sampling, hence the same image for a seed
+    from mcrender.integrators import make_integrator
+    ia, ib = make_integrator(a.integrator), make_integrator(b.integrator)
+    assert ia.describe() == ib.describe() and ia.estimator.light == "area"
+    for s in (a, b):
+        s.camera.set_resolution(16, 16)
+    from mcrender.render import render
+    assert torch.equal(render(a, spp=4, seed=3).image, render(b, spp=4, seed=3).image)
 
 
 def test_mitsuba_conventions():
