@@ -30,8 +30,7 @@ from mcrender.scene import load_scene
 def run(cfg: dict, cfg_path: Path):
     scene = load_scene((cfg_path.parent / cfg["scene"]).resolve())
     if "resolution" in cfg:
-        scene.camera.width, scene.camera.height = cfg["resolution"]
-        scene.camera.__post_init__()
+        scene.camera.set_resolution(*cfg["resolution"])
     integ = cfg.get("integrator", scene.integrator)
     out = ROOT / cfg.get("out", f"outputs/inverse_{cfg_path.stem}")
     out.mkdir(parents=True, exist_ok=True)
@@ -119,11 +118,15 @@ def _plot(rows, names, out):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("config", type=Path)
-    ap.add_argument("--iterations", type=int)
+    ap.add_argument("--iterations", type=int, help="override the number of Adam steps")
+    ap.add_argument("--spp", type=int, help="override the spp of each gradient render")
+    ap.add_argument("--reference-spp", type=int, dest="reference_spp", help="override the reference's spp")
+    ap.add_argument("--resolution", type=int, nargs=2, metavar=("W", "H"), help="override the film size")
     args = ap.parse_args(argv)
     cfg = yaml.safe_load(args.config.read_text())
-    if args.iterations:
-        cfg["iterations"] = args.iterations
+    for k in ("iterations", "spp", "reference_spp", "resolution"):
+        if getattr(args, k):
+            cfg[k] = getattr(args, k)
     run(cfg, args.config.resolve())
 
 

@@ -110,8 +110,9 @@ class Param:
                 t = torch.as_tensor(value, dtype=dtype, device=device)
             except (TypeError, ValueError):
                 raise ParameterError(f"{owner}: '{self.name}' must be numeric, got {value!r}") from None
+        # a tensor of the right shape is kept as it is: a leaf that requires grad stays a leaf
         if self.type in ("rgb", "point"):
-            if self.type == "rgb" and t.numel() == 1:
+            if self.type == "rgb" and t.numel() == 1 and t.shape != (3,):
                 t = t.reshape(1).expand(3).clone()
             if t.shape != (3,):
                 what = "a scalar or an RGB triple" if self.type == "rgb" else "3 numbers"
@@ -119,7 +120,8 @@ class Param:
         else:
             if t.numel() != 1:
                 raise ParameterError(f"{owner}: '{self.name}' must be a scalar, got shape {tuple(t.shape)}")
-            t = t.reshape(())
+            if t.shape != ():
+                t = t.reshape(())
         self._range(t.detach(), f"{owner}: '{self.name}'")
         return t
 
