@@ -1,6 +1,5 @@
 """The user's journey on the command line: every mistake is one line with exit code 2 before
 any work, Ctrl-C keeps the finished work (exit 130), outputs say what was actually done."""
-import os
 import signal
 import subprocess
 import sys
@@ -131,8 +130,8 @@ def test_ctrl_c_during_render_writes_the_finished_samples(tmp_path):
 
 
 def test_evaluate_warns_about_mixed_kinds_grey_exrs_and_names_nan_files(tmp_path):
-    import OpenEXR
     import numpy as np
+    import OpenEXR
     ref = tmp_path / "ref.exr"
     write_exr(ref, torch.rand(16, 16, 3))
     from mcrender.io import write_png

@@ -28,6 +28,7 @@ def test_bvh_on_cuda_matches_cpu_bruteforce(traversal):
 @cuda
 def test_cornell_box_renders_on_cuda_like_on_cpu():
     from pathlib import Path
+
     from mcrender.render import render
     from mcrender.scene import load_scene
     path = Path(__file__).resolve().parents[1] / "configs" / "scenes" / "cornell_box.yaml"

@@ -239,7 +239,7 @@ def test_tilted_mirror_gradient_matches_fd():
 def test_refracted_and_reflected_directions_carry_their_derivatives():
     """BSDF.sample re-derives delta directions with autograd: d wi / dη of the refracted ray and
     d wi / d n of the mirror ray equal central differences of the sampled directions."""
-    from mcrender.bsdf import SmoothConductor, SmoothDielectric
+    from mcrender.bsdf import SmoothDielectric
     from mcrender.shading import ShadingPoint
     from tests.helpers import points_on_plane
     wo = torch.tensor([[0.5, -0.2, 0.84]])

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+from mcrender.errors import ConfigError
 from mcrender.reference import render_reference
 from mcrender.scene import load_scene
 from mcrender.study import load_config, run_study
-from mcrender.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANE = ROOT / "configs" / "scenes" / "plane_rect_light.yaml"

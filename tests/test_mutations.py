@@ -15,8 +15,9 @@ from mcrender.bsdf import Lambertian, Phong, RoughConductor
 from mcrender.lights import LightSet
 from mcrender.sampling.discrete import DiscreteDistribution
 from tests.bsdf import test_contract as contract
-from tests.bsdf.test_reference_values import check_values
+from tests.bsdf.test_reference_values import check_dielectric, check_values
 from tests.estimators.test_precision import (
+    check_environment,
     check_furnace,
     check_furnace_roulette,
     check_irradiance,
@@ -127,6 +128,44 @@ def m_selection_pmf(mp):
     mp.setattr(DiscreteDistribution, "pmf", _scale_output(DiscreteDistribution.pmf, factor=1.02))
 
 
+def m_conductor_fresnel(mp):
+    import mcrender.bsdf.conductor as cond
+    mp.setattr(cond, "fresnel_conductor", _scale_output(cond.fresnel_conductor))
+
+
+def m_dielectric_fresnel(mp):
+    import mcrender.bsdf.dielectric as diel
+    orig = diel.fresnel_dielectric
+
+    def fresnel(cos_i, eta):
+        F, cos_t, eta_ti = orig(cos_i, eta)
+        return (F * 1.01).clamp(0, 1), cos_t, eta_ti
+    mp.setattr(diel, "fresnel_dielectric", fresnel)
+
+
+def m_point_falloff(mp):
+    """Point lights with intensity × 1.01 (equivalently, a 1% error in the 1/d² falloff)."""
+    import mcrender.lights.lightset as ls
+    orig = ls.sample_points
+    mp.setattr(ls, "sample_points", lambda x, pos, inten, pmf: orig(x, pos, inten * 1.01, pmf))
+
+
+def m_environment_pdf(mp):
+    """The environment's density × 1.01 (and its weight / 1.01, consistently)."""
+    from mcrender.lights import ConstantEnvironment
+    orig = ConstantEnvironment.sample
+
+    def sample(self, u, pmf):
+        r = orig(self, u, pmf)
+        return {**r, "pdf": r["pdf"] * 1.01, "weight": r["weight"] / 1.01}
+    mp.setattr(ConstantEnvironment, "sample", sample)
+
+
+def _point_light_check():
+    from tests.estimators.test_direct import test_multi_sample_counts_and_delta_lights
+    test_multi_sample_counts_and_delta_lights()
+
+
 DIFFUSE = {"type": "diffuse", "reflectance": [0.2, 0.5, 0.8]}
 PHONG = {"type": "phong", "diffuse_reflectance": 0.3, "specular_reflectance": 0.6, "exponent": 100.0}
 GGX = {"type": "roughconductor", "alpha": 0.3}
@@ -151,6 +190,11 @@ MUTANTS = {
     "roulette without division by q": (m_roulette_without_division, [lambda: check_furnace_roulette("albedo")]),
     "light selection pmf x1.02": (m_selection_pmf, [lambda: check_irradiance("light_solid_angle"),
                                                     lambda: check_furnace("light")]),
+    "conductor Fresnel x1.01": (m_conductor_fresnel, [lambda: check_values("ggx-0.8-fresnel")]),
+    "dielectric Fresnel x1.01": (m_dielectric_fresnel, [check_dielectric]),
+    "point light intensity x1.01": (m_point_falloff, [_point_light_check]),
+    "environment pdf x1.01": (m_environment_pdf, [lambda: check_environment("light"),
+                                                  lambda: check_environment("mis_power")]),
 }
 
 

@@ -149,3 +149,40 @@ def test_albedo_table_matches_quadrature(name, mu):
     q = gauss_albedo(b, mu)
     a = b.albedo_local(torch.tensor([[math.sqrt(1 - mu * mu), 0.0, mu]]))[0].double()
     assert torch.allclose(a, q, rtol=1e-2, atol=2e-3), (name, mu, a, q)
+
+
+def ref_fresnel_dielectric(cos_i, eta):
+    """Unpolarized Fresnel reflectance for a ray arriving from outside (cos_i > 0) or inside."""
+    if cos_i < 0:
+        eta, cos_i = 1 / eta, -cos_i
+    sin_t2 = (1 - cos_i * cos_i) / (eta * eta)
+    if sin_t2 >= 1:
+        return 1.0
+    cos_t = math.sqrt(1 - sin_t2)
+    rs = (cos_i - eta * cos_t) / (cos_i + eta * cos_t)
+    rp = (eta * cos_i - cos_t) / (eta * cos_i + cos_t)
+    return 0.5 * (rs * rs + rp * rp)
+
+
+def check_dielectric(eta=1.5):
+    """SmoothDielectric chooses reflection with probability F (the reference Fresnel) and weighs
+    refraction by η_ti² — checked with lobe choices just below and above F."""
+    from mcrender.bsdf import SmoothDielectric
+    b = SmoothDielectric(eta, 1.0)
+    for deg in (0.0, 30.0, 60.0, 80.0, -20.0, -35.0):
+        ct = math.cos(math.radians(abs(deg))) * (1 if deg >= 0 else -1)
+        wo = torch.tensor([[math.sin(math.radians(abs(deg))), 0.0, ct]])
+        F = ref_fresnel_dielectric(ct, eta)
+        u_lo = torch.tensor([F * (1 - 3e-3)])
+        u_hi = torch.tensor([min(F * (1 + 3e-3), 1 - 1e-7)])
+        s_lo = b.sample_local(wo, u_lo, torch.zeros(1, 2))
+        s_hi = b.sample_local(wo, u_hi, torch.zeros(1, 2))
+        assert s_lo.wi[0, 2] * ct > 0, (deg, "a choice below F must reflect", F)
+        if F < 1:
+            assert s_hi.wi[0, 2] * ct < 0, (deg, "a choice above F must refract", F)
+            eta_ti = 1 / eta if ct > 0 else eta
+            assert torch.allclose(s_hi.weight, torch.full((1, 3), eta_ti ** 2), rtol=1e-5), (deg, s_hi.weight)
+
+
+def test_dielectric_matches_the_reference_fresnel():
+    check_dielectric()

@@ -2,7 +2,6 @@ import pytest
 import torch
 
 from mcrender.errors import ConfigError
-
 from mcrender.estimators.heuristics import HEURISTICS, mis_weights
 
 

@@ -90,7 +90,7 @@ def check_furnace_roulette(rr):
     """Unlimited depth with Russian roulette from depth 0: L = Le / (1 - a)."""
     scene = furnace(ALB, 1.0, res=4)
     res = render(scene, {"type": "path", "estimator": "mis", "max_depth": -1, "rr": rr, "rr_depth": 0},
-                 spp=4096, seed=41, moments=True)
+                 spp=10240, seed=41, moments=True)
     mean = float(res.image.double().mean())
     se = math.sqrt(max(float(res.second_moment.double().mean()) - mean ** 2, 0.0) / res.samples)
     z = (mean - 1.0 / (1 - ALB)) / se
@@ -99,5 +99,31 @@ def check_furnace_roulette(rr):
 
 
 @pytest.mark.parametrize("rr", ["albedo", "throughput"])
-def test_furnace_with_roulette_is_exact_to_half_a_percent(rr):
-    assert check_furnace_roulette(rr) < 0.005
+def test_furnace_with_roulette_is_exact_to_a_quarter_percent(rr):
+    assert check_furnace_roulette(rr) < 0.0025  # 1% is >= 4σ
+
+
+def check_environment(est, n=None, seed=51):
+    """A diffuse plane under a constant sky: L = R · L_env exactly (upper hemisphere, no occluder).
+    Uniform sphere sampling of the sky is noisy: 1.6M samples keep its se near 0.1%."""
+    n = n or (1_600_000 if est == "light" else 400_000)
+    from mcrender.lights import ConstantEnvironment
+    plane = rectangle().transformed(scale([20.0, 20.0, 1.0]).float())
+    scene = Scene([Shape("plane", plane, "plane")], {"plane": Lambertian(R)},
+                  environment=ConstantEnvironment(torch.full((3,), 2.0)))
+    wo = torch.tensor([[0.3, 0.1, 0.95]])
+    wo = wo / wo.norm()
+    sp = shading_points(scene, points_on_plane([0.1, 0.0, 0.0], count=n), wo.expand(n, 3))
+    L = estimate_direct(scene, sp, Sampler(seed), est)[:, 0].double()
+    mean, se = float(L.mean()), float(L.std()) / math.sqrt(n)
+    expected = R * 2.0
+    # BSDF sampling of a diffuse plane under a constant sky is exact: every sample is R · L_env
+    # (float32), so the standard error is floored at float32 round-off
+    z = (mean - expected) / max(se, 1e-6 * expected)
+    assert abs(z) < Z_MAX, (est, z, mean, expected)
+    return se / expected
+
+
+@pytest.mark.parametrize("est", ["light", "mis_power", "bsdf"])
+def test_environment_is_exact_to_a_quarter_percent(est):
+    assert check_environment(est) < 0.0025

@@ -7,8 +7,8 @@ import trimesh
 from mcrender.geometry import embree
 from mcrender.geometry.bruteforce import BruteForce
 from mcrender.geometry.bvh import TorchBVH
-from mcrender.geometry.intersector import make_intersector
 from mcrender.geometry.interaction import spawn_ray, surface_interaction
+from mcrender.geometry.intersector import make_intersector
 from mcrender.geometry.mesh import Mesh, TriangleSoup
 from mcrender.types import Rays
 
@@ -278,7 +278,8 @@ def test_compiled_traversal_matches_bruteforce():
 @pytest.mark.parametrize("traversal", TRAVERSALS)
 def test_cpu_batches_give_the_same_hits(traversal, monkeypatch):
     """Large CPU queries are split into cache-sized batches; the split changes nothing."""
-    from mcrender.geometry import bvh as bvh_module, threaded_bvh
+    from mcrender.geometry import bvh as bvh_module
+    from mcrender.geometry import threaded_bvh
     v0, v1, v2 = random_triangles(300)
     rays = random_rays(3000)
     b = TorchBVH(v0, v1, v2, traversal=traversal)

@@ -133,3 +133,71 @@ def test_dropped_samples_count_in_the_pixel_as_zero():
     r = render(scene, HalfNaN(), spp=8, seed=0)
     assert r.invalid == 16 and r.discarded == {"radiance@final": 16}
     assert torch.allclose(r.image, torch.full_like(r.image, 1.0))  # (4 × 2 + 4 × 0) / 8
+
+
+def test_depth_cap_of_unlimited_paths_is_counted_not_truncated(monkeypatch):
+    """A path that reaches the safety cap is dropped and counted, never silently truncated."""
+    import mcrender.integrators.base as base
+    monkeypatch.setattr(base, "MAX_BOUNCES", 6)
+    scene = furnace(1.0, 1.0, res=2)  # albedo 1 with the albedo rule: no path ever ends
+    res = render(scene, {"type": "path", "estimator": "bsdf", "rr": "albedo", "rr_depth": 0}, spp=8, seed=0)
+    assert res.discarded == {"depth_cap@5": 32} and res.invalid == 32 and (res.image == 0).all()
+
+
+NAN_PLUGIN = '''
+import torch
+from mcrender.bsdf import Lambertian
+from mcrender.registry import BSDFS
+
+@BSDFS.register
+class NaNDiffuse(Lambertian):
+    """A Lambertian whose sample weights are NaN where u1 < 0.5 (a deliberately broken plugin)."""
+    name = "nan_diffuse_test"
+
+    def sample_local(self, wo, u1, u2):
+        s = super().sample_local(wo, u1, u2)
+        return type(s)(s.wi, torch.where((u1 < 0.5)[:, None], float("nan"), s.weight), s.pdf, s.is_delta, s.eta)
+'''
+
+
+def test_strict_cli_and_study_columns_report_discarded_samples(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from mcrender import registry
+    (tmp_path / "nanplug.py").write_text(NAN_PLUGIN)
+    scene = tmp_path / "s.yaml"
+    scene.write_text("""
+plugins: [nanplug.py]
+camera: {fov: 60, width: 12, height: 12, to_world: {look_at: {origin: [0.1, 0.2, 0.3], target: [0.5, -0.3, -1]}}}
+integrator: {type: path, max_depth: 3, estimator: bsdf}
+materials: {wall: {type: nan_diffuse_test, reflectance: 0.5}}
+shapes: [{name: box, type: cube, flip_normals: true, material: wall, emitter: {radiance: 1.0}}]
+""")
+    try:
+        run = lambda *a: subprocess.run([sys.executable, "-m", "mcrender", *a], capture_output=True, text=True)  # noqa: E731
+        r = run("render", str(scene), "--spp", "2", "--out", str(tmp_path / "o.exr"))
+        assert r.returncode == 0 and "bsdf_weight@0" in r.stdout and "non-finite samples were dropped" in r.stdout
+        r = run("render", str(scene), "--spp", "2", "--strict", "--out", str(tmp_path / "o.exr"))
+        assert r.returncode == 2 and "non-finite bsdf_weight at depth 0: pixel" in r.stderr, r.stderr
+        assert "material 'wall'" in r.stderr and "technique bsdf" in r.stderr and len(r.stderr.splitlines()) == 1
+        cfg = tmp_path / "study.yaml"
+        cfg.write_text(f"""
+scene: s.yaml
+resolution: [12, 12]
+reference: {{spp: 4, integrator: {{type: path, max_depth: 3, estimator: light}}, cache_dir: {tmp_path / 'refs'}}}
+seeds: 1
+spp: [2]
+metrics: [mse]
+settings: [{{label: broken, integrator: {{type: path, max_depth: 3, estimator: bsdf}}}}]
+out: {tmp_path / 'out'}
+""")
+        from mcrender.study import run_study
+        rows = run_study(cfg, log=lambda *a: None)
+        assert rows[0]["invalid"] > 0 and "bsdf_weight@0=" in rows[0]["discarded"]
+        data = json.loads((tmp_path / "out" / "results.json").read_text())
+        assert data["rows"][0]["discarded"] == rows[0]["discarded"]
+        assert "discarded" in (tmp_path / "out" / "results.csv").read_text().splitlines()[0]
+    finally:
+        registry.BSDFS.unregister("nan_diffuse_test")

@@ -6,8 +6,12 @@ import torch
 
 from mcrender.sampling import DiscreteDistribution
 from mcrender.sampling import warps as W
-from mcrender.sampling.ggx import (ggx_pdf_normal, ggx_pdf_visible, ggx_sample_normal,
-                                   ggx_sample_visible)
+from mcrender.sampling.ggx import (
+    ggx_pdf_normal,
+    ggx_pdf_visible,
+    ggx_sample_normal,
+    ggx_sample_visible,
+)
 from mcrender.testing import chi2_sphere_test
 
 N_TESTS = 20
