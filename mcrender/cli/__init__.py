@@ -40,8 +40,9 @@ def main(argv=None) -> int:
     except McRenderError as exc:
         print(f"mcrender: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("mcrender: interrupted", file=sys.stderr)
+    except KeyboardInterrupt:  # (render and reference report what they kept themselves)
+        print("mcrender: interrupted; references keep their checkpoints (re-run the same command to "
+              "resume them), other unfinished work is not kept", file=sys.stderr)
         return EXIT_INTERRUPTED
 
 
