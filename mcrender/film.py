@@ -57,12 +57,23 @@ class Accumulator:
         self.count.index_add_(0, chunk.pix, torch.ones_like(self.count[:1]).expand(chunk.pix.shape[0]))
         self.samples += int(chunk.pix.shape[0])
         self.invalid += int(chunk.invalid)
-        st = chunk.stats
-        for cause, k in st.discarded.items():
+        self._add_stats(chunk.stats.discarded, chunk.stats.rays_per_depth)
+
+    def _add_stats(self, discarded: dict, per: list) -> None:
+        for cause, k in discarded.items():
             self.discarded[cause] = self.discarded.get(cause, 0) + k
-        per = st.rays_per_depth
         r = self.rays_per_depth
         self.rays_per_depth = [a + b for a, b in zip(r, per)] + (per[len(r):] if len(per) > len(r) else r[len(per):])
+
+    def merge(self, other: "Accumulator") -> None:
+        """Add another accumulator's sums (e.g. one chunk's), in float64."""
+        self.sum = self.sum + other.sum.to(self.sum.device)
+        if self.sum2 is not None:
+            self.sum2 = self.sum2 + other.sum2.to(self.sum2.device)
+        self.count = self.count + other.count.to(self.count.device)
+        self.samples += other.samples
+        self.invalid += other.invalid
+        self._add_stats(other.discarded, other.rays_per_depth)
 
     def _per_pixel(self, s: Tensor, h: int, w: int) -> Tensor:
         return (s / self.count.clamp_min(1)[:, None]).to(torch.float32).view(h, w, 3)

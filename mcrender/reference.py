@@ -22,6 +22,7 @@ from typing import Optional
 import torch
 
 from . import __version__
+from .distributed import all_gather, barrier, world
 from .errors import ConfigError
 from .film import Accumulator, ChunkResult
 from .integrators import make_integrator
@@ -57,6 +58,67 @@ def reference_key(scene_path, integrator: dict, spp: int, seed: int, chunk_size:
     return hashlib.sha256(spec.encode()).hexdigest()[:16]
 
 
+class Checkpoint:
+    """A reference's progress on disk, shared by every rank of any run.
+
+    state.pt holds the folded prefix: the sums of chunks [0, next) added in chunk order (float64),
+    so the result does not depend on how many processes rendered them; chunks/<k>.pt holds a
+    finished chunk beyond the prefix (written atomically by the rank that rendered it). Folding
+    adds the contiguous run of chunk files after the prefix, in order, and deletes them."""
+
+    def __init__(self, folder: Path, n_pixels: int):
+        self.folder, self.n_pixels = Path(folder), n_pixels
+        self.chunks = self.folder / "chunks"
+        self.chunks.mkdir(parents=True, exist_ok=True)
+        self.state_path = self.folder / "state.pt"
+        self.load()
+
+    def load(self):
+        if self.state_path.is_file():
+            st = torch.load(self.state_path)
+            self.acc = Accumulator.from_state(st["acc"])
+            self.next, self.seconds, self.chunks_by_rank = st["next"], st["seconds"], st["chunks_by_rank"]
+        else:
+            self.acc = Accumulator(self.n_pixels, "cpu", moments=True)
+            self.next, self.seconds, self.chunks_by_rank = 0, 0.0, {}
+
+    def _file(self, k: int) -> Path:
+        return self.chunks / f"{k:09d}.pt"
+
+    def missing(self, total: int) -> list:
+        """Chunks neither folded nor waiting in a file, in order."""
+        have = {int(p.stem) for p in self.chunks.glob("*.pt")}
+        return [k for k in range(self.next, total) if k not in have]
+
+    def save_chunk(self, k: int, part: Accumulator, seconds: float, rank: int) -> None:
+        tmp = self._file(k).with_suffix(f".tmp{rank}")
+        torch.save({"acc": part.state_dict(), "seconds": seconds, "rank": rank}, tmp)
+        os.replace(tmp, self._file(k))  # a crash never leaves a half-written chunk
+
+    def fold(self) -> None:
+        """Add the contiguous finished chunks after the prefix, in chunk order."""
+        folded = False
+        while self._file(self.next).is_file():
+            c = torch.load(self._file(self.next))
+            self.acc.merge(Accumulator.from_state(c["acc"]))
+            self.seconds += c["seconds"]
+            self.chunks_by_rank.setdefault(str(c["rank"]), []).append(self.next)
+            self._file(self.next).unlink()
+            self.next += 1
+            folded = True
+        if folded:
+            tmp = self.state_path.with_suffix(".tmp")
+            torch.save({"acc": self.acc.state_dict(), "next": self.next, "seconds": self.seconds,
+                        "chunks_by_rank": self.chunks_by_rank}, tmp)
+            os.replace(tmp, self.state_path)
+
+    def remove(self) -> None:
+        self.state_path.unlink(missing_ok=True)
+        for p in self.chunks.glob("*"):
+            p.unlink()
+        self.chunks.rmdir()
+
+
 def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0,
                      chunk_size: int = DEFAULT_CHUNK, cache_dir="outputs/references",
                      max_chunks: Optional[int] = None, progress: Optional[bool] = False, log=print):
@@ -84,47 +146,58 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
         return read_exr(d / "reference.exr"), read_exr(d / "variance.exr"), meta
     P = res[0] * res[1]
     total_chunks = num_chunks(scene, spp, chunk_size)
-    state_path = d / "state.pt"
-    if state_path.is_file():
-        st = torch.load(state_path)
-        acc = Accumulator.from_state(st["acc"])
-        log(f"resuming reference {key} at chunk {st['next']}/{total_chunks}")
-    else:
-        acc = Accumulator(P, "cpu", moments=True)
-        st = {"next": 0, "seconds": 0.0}
+    wd = world(scene.device)
+    ck = Checkpoint(d, P)
+    missing = all_gather(wd, ck.missing(total_chunks))[0]  # rank 0's view, before anyone renders
+    if ck.next and wd.main:
+        log(f"resuming reference {key}: {total_chunks - len(missing)}/{total_chunks} chunks done")
+    mine = wd.share(missing)
     done_now = 0
     bar = None
-    if progress or (progress is None and sys.stderr.isatty()):
+    if wd.main and (progress or (progress is None and sys.stderr.isatty())):
         from tqdm import tqdm
-        bar = tqdm(total=total_chunks, initial=st["next"], unit="chunk", leave=False)
+        bar = tqdm(total=total_chunks, initial=total_chunks - len(missing), unit="chunk", leave=False)
     last_report = time.perf_counter()
     scene.prepare()
     try:
         with torch.no_grad():
-            while st["next"] < total_chunks:
+            for k in mine:
                 if max_chunks is not None and done_now >= max_chunks:
-                    return None, None, {"key": key, "next_chunk": st["next"], "chunks": total_chunks}
+                    break
                 t0 = time.perf_counter()
-                chunk = render_chunk(scene, integ, spp, rseed, chunk_size, st["next"])
-                acc.add(ChunkResult(chunk.pix.cpu(), chunk.L.cpu(), chunk.invalid, chunk.stats))
-                st["next"] += 1
-                st["seconds"] += time.perf_counter() - t0
-                st["acc"] = acc.state_dict()
-                tmp = state_path.with_suffix(".tmp")
-                torch.save(st, tmp)
-                os.replace(tmp, state_path)  # a crash never leaves a half-written checkpoint
+                chunk = render_chunk(scene, integ, spp, rseed, chunk_size, k)
+                part = Accumulator(P, "cpu", moments=True)
+                part.add(ChunkResult(chunk.pix.cpu(), chunk.L.cpu(), chunk.invalid, chunk.stats))
+                ck.save_chunk(k, part, time.perf_counter() - t0, wd.rank)
+                if wd.main:
+                    ck.fold()  # the prefix grows as chunks arrive: chunk files do not pile up
                 done_now += 1
                 if bar is not None:
-                    bar.update(1)
-                elif progress is None and time.perf_counter() - last_report > PROGRESS_EVERY_S:
+                    bar.update(wd.size)
+                elif wd.main and progress is None and time.perf_counter() - last_report > PROGRESS_EVERY_S:
                     last_report = time.perf_counter()
-                    log(f"reference {key}: chunk {st['next']}/{total_chunks}, {st['seconds']:.0f} s")
-    except KeyboardInterrupt:  # the finished chunks are checkpointed: a re-run resumes
+                    log(f"reference {key}: chunk {ck.next}/{total_chunks}, {ck.seconds:.0f} s")
+    except KeyboardInterrupt:  # the finished chunks are on disk: a re-run (any number of ranks) resumes
         if bar is not None:
             bar.close()
-        raise ReferenceInterrupted(st["next"], total_chunks, d) from None
+        raise ReferenceInterrupted(total_chunks - len(ck.missing(total_chunks)), total_chunks, d) from None
+    barrier(wd)
     if bar is not None:
         bar.close()
+    if wd.main:
+        ck.fold()
+    barrier(wd)
+    if not wd.main:
+        ck.load()
+    if ck.next < total_chunks:  # stopped early (max_chunks): incomplete
+        return None, None, {"key": key, "next_chunk": ck.next, "chunks": total_chunks,
+                            "done": total_chunks - len(ck.missing(total_chunks))}
+    if not wd.main:  # rank 0 writes the outputs; the others read them
+        barrier(wd)
+        from .io import read_exr
+        return read_exr(d / "reference.exr"), read_exr(d / "variance.exr"), json.loads(meta_path.read_text())
+    acc = ck.acc
+    st = {"seconds": ck.seconds}
     w, h = res
     mean = (acc.sum / spp).view(h, w, 3)
     m2 = (acc.sum2 / spp).view(h, w, 3)
@@ -132,10 +205,12 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
     meta = {"key": key, "spp": spp, "seed": rseed, "seconds": st["seconds"], "integrator": spec,
             "code_version": __version__, "scene": str(scene_path), "resolution": list(res),
             "chunk_size": chunk_size, "invalid_samples": acc.invalid, "discarded": acc.discarded,
+            "world_size": wd.size, "chunks_by_rank": ck.chunks_by_rank,
             "mean_variance_of_mean": float(var.mean())}
     write_exr(d / "reference.exr", mean.float(), meta)
     write_exr(d / "variance.exr", var, meta)
     meta_path.write_text(json.dumps(meta, indent=2))
-    state_path.unlink(missing_ok=True)
+    ck.remove()
+    barrier(wd)
     log(f"reference written: {d}/reference.exr ({spp} spp, {st['seconds']:.1f} s)")
     return mean.float(), var, meta

@@ -23,14 +23,17 @@ error maps), and a summary table on stdout.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
+import os
 from pathlib import Path
 from typing import List, Optional
 
 import torch
 
 from . import metrics as M
-from .errors import ConfigError, read_yaml
+from .distributed import all_gather, barrier, world
+from .errors import ConfigError, McRenderError, read_yaml
 from .integrators import make_integrator
 from .reference import render_reference
 from .registry import load_plugins
@@ -155,10 +158,42 @@ TONEMAP_NOTE = ("psnr and ssim are computed on sRGB-encoded images clipped to [0
                 "mse and relmse on linear radiance")
 
 
+def _cells(cfg) -> list:
+    """The study's units of work, in table order: (setting index, points). With an spp ladder a
+    cell is one setting at one spp (all seeds); with time budgets one setting (its calibration
+    and every budget). `cost` orders them longest first."""
+    seeds = int(cfg.get("seeds", 3))
+    if "spp" in cfg:
+        return [{"setting": i, "spp": int(v), "cost": int(v) * seeds}
+                for i in range(len(cfg["settings"])) for v in cfg["spp"]]
+    return [{"setting": i, "budgets": [float(t) for t in cfg["time_budget"]],
+             "cost": sum(cfg["time_budget"]) * seeds} for i in range(len(cfg["settings"]))]
+
+
+def _cell_key(cfg, cell, ref_meta) -> str:
+    spec = {"setting": cfg["settings"][cell["setting"]], "cell": {k: v for k, v in cell.items() if k != "cost"},
+            "seeds": cfg.get("seeds", 3), "resolution": cfg.get("resolution"), "metrics": cfg.get("metrics"),
+            "regions": cfg.get("regions"), "chunk": cfg.get("chunk_size"), "reference": ref_meta.get("key")}
+    return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _cell_name(cfg, cell) -> str:
+    label = cfg["settings"][cell["setting"]]["label"]
+    return f"{label} spp {cell['spp']}" if "spp" in cell else f"{label} (time budgets {cell['budgets']})"
+
+
 def run_study(cfg_or_path, out: Optional[Path] = None, log=print, overrides: Optional[dict] = None) -> List[dict]:
+    """Run a study; returns its rows (on rank 0 of a torchrun job; the other ranks return []).
+
+    Under torchrun the reference's chunks and then the cells are spread over the ranks (cells
+    longest first). Each finished cell is kept under <out>/cells/ until the study completes, so
+    when a cell fails (reported with its rank) the others are kept and a re-run does only what is
+    missing."""
     cfg = load_config(cfg_or_path) if not isinstance(cfg_or_path, dict) else cfg_or_path
     cfg = apply_overrides(cfg, overrides or {})
     scene, scene_path = _scene(cfg)
+    wd = world(scene.device)
+    say = log if wd.main else (lambda *a: None)
     name = cfg.get("name", cfg["_path"].stem)
     out = Path(out or cfg.get("out", f"outputs/studies/{name}"))
     out.mkdir(parents=True, exist_ok=True)
@@ -168,63 +203,113 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print, overrides: Opt
                                               rcfg.get("integrator"), int(rcfg.get("seed", 0)),
                                               int(rcfg.get("chunk_size", chunk)),
                                               rcfg.get("cache_dir", "outputs/references"), progress=None,
-                                              log=log)
+                                              log=say)
     metric_names = cfg.get("metrics", ["mse", "relmse", "psnr", "ssim"])
-    seeds = int(cfg.get("seeds", 3))
-    regions = cfg.get("regions", {})
-    rows, images = [], {}
-    for s in cfg["settings"]:
-        label = s["label"]
-        integ = make_integrator(s["integrator"] if isinstance(s["integrator"], str) else dict(s["integrator"]))
-        if "spp" in cfg:
-            points = [("spp", int(v)) for v in cfg["spp"]]
-        else:  # equal time: fit seconds = a + b spp on two calibration runs, solve for spp
-            _render_timed(scene, integ, 1, 997, chunk)  # warm-up
-            r1, _ = _render_timed(scene, integ, 2, 998, chunk)
-            r2, _ = _render_timed(scene, integ, 8, 999, chunk)
-            b = max((r2.seconds - r1.seconds) / 6, 1e-6)
-            a = max(r1.seconds - 2 * b, 0.0)
-            points = [("time", float(t), max(1, int(round((float(t) - a) / b)))) for t in cfg["time_budget"]]
-        for pt in points:
-            spp = pt[1] if pt[0] == "spp" else pt[2]
-            per_seed, depth_rays, discarded = [], [], {}
-            for seed in range(seeds):
-                res, rays = _render_timed(scene, integ, spp, seed, chunk)
-                m = M.compute(res.image, ref, metric_names)
-                for rn, (y0, y1, x0, x1) in regions.items():
-                    m[f"mse[{rn}]"] = float(M.mse(res.image[y0:y1, x0:x1], ref[y0:y1, x0:x1]))
-                m["seconds"] = res.seconds
-                m["invalid"] = float(res.invalid)  # dropped pixel samples (mean over seeds below)
-                for cause, k in res.discarded.items():
-                    discarded[cause] = discarded.get(cause, 0) + k
-                m["rays_per_sample"] = (rays / res.samples) if rays else float("nan")
-                if seed == 0 and res.rays_per_depth:
-                    depth_rays = [r / res.samples for r in res.rays_per_depth]
-                per_seed.append(m)
-                if seed == 0:
-                    images[(label, spp)] = res.image
-            row = {"label": label, "spp": spp, "budget": pt[1] if pt[0] == "time" else None, "seeds": seeds}
-            row["rays_per_depth"] = " ".join(f"{r:.3g}" for r in depth_rays)
-            # values discarded by cause@depth, summed over seeds ("" when none)
-            row["discarded"] = " ".join(f"{k}={v}" for k, v in sorted(discarded.items()))
-            for k in per_seed[0]:
-                v = torch.tensor([p[k] for p in per_seed], dtype=torch.float64)
-                row[k] = float(v.mean())
-                row[f"{k}_std"] = float(v.std()) if seeds > 1 else 0.0
-            row["efficiency"] = M.efficiency(row["mse"], row["seconds"]) if "mse" in row else float("nan")
-            rows.append(row)
-            log(f"  {label:24s} spp {spp:6d}  time {row['seconds']:7.3f} s  " +
-                "  ".join(f"{k} {row[k]:.4g}" for k in metric_names))
+    cells = _cells(cfg)
+    cell_dir = out / "cells"
+    cell_dir.mkdir(exist_ok=True)
+    for c in cells:
+        c["file"] = cell_dir / f"{_cell_key(cfg, c, ref_meta)}.pt"
+    todo = sorted((c for c in cells if not c["file"].is_file()), key=lambda c: -c["cost"])
+    todo = all_gather(wd, [c["file"].name for c in todo])[0]  # rank 0's list, before anyone works
+    by_file = {c["file"].name: c for c in cells}
+    for fname in wd.share(todo):
+        c = by_file[fname]
+        err = c["file"].with_suffix(".err.json")
+        try:
+            rows, images = _run_cell(cfg, c, scene, ref, metric_names, chunk, log)
+        except Exception as exc:  # keep going: the other cells' results are kept
+            err.write_text(json.dumps({"rank": wd.rank, "cell": _cell_name(cfg, c),
+                                       "error": f"{type(exc).__name__}: {exc}"}))
+            log(f"  rank {wd.rank} failed on cell {_cell_name(cfg, c)}: {type(exc).__name__}: {exc}")
+            continue
+        err.unlink(missing_ok=True)
+        tmp = c["file"].with_suffix(".tmp")
+        torch.save({"rows": rows, "images": images}, tmp)
+        os.replace(tmp, c["file"])
+    barrier(wd)
+    if not wd.main:
+        barrier(wd)
+        return []
+    rows, images, failed = [], {}, []
+    for c in cells:
+        if c["file"].is_file():
+            r = torch.load(c["file"])
+            rows += r["rows"]
+            images.update(r["images"])
+        else:
+            e = c["file"].with_suffix(".err.json")
+            failed.append(json.loads(e.read_text()) if e.is_file() else {"rank": "?", "cell": _cell_name(cfg, c),
+                                                                         "error": "not run"})
     _write(rows, out, name, ref_meta)
+    if failed:
+        barrier(wd)
+        msg = "; ".join(f"rank {f['rank']} failed on cell {f['cell']}: {f['error']}" for f in failed)
+        raise McRenderError(f"{len(failed)} of {len(cells)} study cells failed ({msg}); the {len(cells) - len(failed)} "
+                            f"finished ones are kept in {cell_dir} and in results.csv: re-run to do only the rest")
     _plots(rows, images, ref, out, metric_names)
     summary(rows, metric_names, log)
     if any(m in metric_names for m in ("psnr", "ssim")):
         log(f"({TONEMAP_NOTE})")
+    regions = cfg.get("regions", {})
     if regions:
         log("\nMSE per region")
         summary(rows, [f"mse[{r}]" for r in regions], log, extra=())
+    for c in cells:  # complete: the per-cell cache has served its purpose
+        c["file"].unlink(missing_ok=True)
     log(f"\nwrote {out}/results.csv, results.json, error_vs_time.png, error_vs_spp.png, efficiency.png, grid.png")
+    barrier(wd)
     return rows
+
+
+def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log):
+    """The rows and the seed-0 images of one cell."""
+    s = cfg["settings"][cell["setting"]]
+    label = s["label"]
+    integ = make_integrator(s["integrator"] if isinstance(s["integrator"], str) else dict(s["integrator"]))
+    seeds = int(cfg.get("seeds", 3))
+    regions = cfg.get("regions", {})
+    if "spp" in cell:
+        points = [("spp", cell["spp"])]
+    else:  # equal time: fit seconds = a + b spp on two calibration runs, solve for spp
+        _render_timed(scene, integ, 1, 997, chunk)  # warm-up
+        r1, _ = _render_timed(scene, integ, 2, 998, chunk)
+        r2, _ = _render_timed(scene, integ, 8, 999, chunk)
+        b = max((r2.seconds - r1.seconds) / 6, 1e-6)
+        a = max(r1.seconds - 2 * b, 0.0)
+        points = [("time", t, max(1, int(round((t - a) / b)))) for t in cell["budgets"]]
+    rows, images = [], {}
+    for pt in points:
+        spp = pt[1] if pt[0] == "spp" else pt[2]
+        per_seed, depth_rays, discarded = [], [], {}
+        for seed in range(seeds):
+            res, rays = _render_timed(scene, integ, spp, seed, chunk)
+            m = M.compute(res.image, ref, metric_names)
+            for rn, (y0, y1, x0, x1) in regions.items():
+                m[f"mse[{rn}]"] = float(M.mse(res.image[y0:y1, x0:x1], ref[y0:y1, x0:x1]))
+            m["seconds"] = res.seconds
+            m["invalid"] = float(res.invalid)  # dropped pixel samples (mean over seeds below)
+            for cause, k in res.discarded.items():
+                discarded[cause] = discarded.get(cause, 0) + k
+            m["rays_per_sample"] = (rays / res.samples) if rays else float("nan")
+            if seed == 0 and res.rays_per_depth:
+                depth_rays = [r / res.samples for r in res.rays_per_depth]
+            per_seed.append(m)
+            if seed == 0:
+                images[(label, spp)] = res.image
+        row = {"label": label, "spp": spp, "budget": pt[1] if pt[0] == "time" else None, "seeds": seeds}
+        row["rays_per_depth"] = " ".join(f"{r:.3g}" for r in depth_rays)
+        # values discarded by cause@depth, summed over seeds ("" when none)
+        row["discarded"] = " ".join(f"{k}={v}" for k, v in sorted(discarded.items()))
+        for k in per_seed[0]:
+            v = torch.tensor([p[k] for p in per_seed], dtype=torch.float64)
+            row[k] = float(v.mean())
+            row[f"{k}_std"] = float(v.std()) if seeds > 1 else 0.0
+        row["efficiency"] = M.efficiency(row["mse"], row["seconds"]) if "mse" in row else float("nan")
+        rows.append(row)
+        log(f"  {label:24s} spp {spp:6d}  time {row['seconds']:7.3f} s  " +
+            "  ".join(f"{k} {row[k]:.4g}" for k in metric_names))
+    return rows, images
 
 
 def _write(rows, out, name, ref_meta):

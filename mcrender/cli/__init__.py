@@ -36,7 +36,9 @@ def main(argv=None) -> int:
         _preload_plugins(argv)
         parser = build_parser()
         args = parser.parse_args(argv)
-        return args.func(args) or 0
+        code = args.func(args) or 0
+        _leave_process_group()
+        return code
     except McRenderError as exc:
         print(f"mcrender: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -44,6 +46,12 @@ def main(argv=None) -> int:
         print("mcrender: interrupted; references keep their checkpoints (re-run the same command to "
               "resume them), other unfinished work is not kept", file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def _leave_process_group() -> None:
+    import torch.distributed as dist
+    if dist.is_available() and dist.is_initialized():
+        dist.destroy_process_group()
 
 
 if __name__ == "__main__":

@@ -32,12 +32,16 @@ def cmd_reference(args):
         print(f"interrupted: {stop.done} of {stop.total} chunks are checkpointed in {stop.folder}; run the same "
               "command again to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
+    from ..distributed import world
+    if not world().main:  # under torchrun, rank 0 reports and writes --out
+        return 0
     d = Path(args.cache_dir) / meta["key"]
     if args.out:
         from ..io import write_exr
         write_exr(args.out, img, meta)
         print(f"wrote {args.out}")
-    print(f"reference {meta['key']}: {meta['spp']} spp, {meta['seconds']:.1f} s, in {d}")
+    ranks = f", {meta['world_size']} processes" if meta.get("world_size", 1) > 1 else ""
+    print(f"reference {meta['key']}: {meta['spp']} spp, {meta['seconds']:.1f} s of rendering{ranks}, in {d}")
     return 0
 
 
