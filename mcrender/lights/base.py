@@ -32,6 +32,9 @@ class Emitter(Plugin):
     the scene, used for parameter names such as "<id>.intensity")."""
 
     id: str = "emitter"
+    is_delta = False        # a Dirac delta (a point, a direction): found only by light sampling
+    is_environment = False  # at infinity, seen by escaped rays (eval, sample, pdf)
+    stackable = False
 
     def params(self) -> dict:
         return {p.name: getattr(self, p.name) for p in self.parameters if p.differentiable}
@@ -42,6 +45,12 @@ class Emitter(Plugin):
         setattr(self, key, self.param(key).tensor(value, f"emitter '{self.id}'", value.device
                                                   if hasattr(value, "device") else "cpu"))
 
-    def power(self) -> float:
-        """Emitted power used by power-proportional light selection."""
+    def power_for(self, scene_radius: float) -> float:
+        """Emitted power, for power-proportional light selection."""
+        raise NotImplementedError
+
+    def sample_from(self, x: Tensor) -> dict:
+        """A delta emitter not attached to a shape: for points x (N, 3) the direction to the
+        light and its contribution, dict(wi, weight = Le / p, pdf (1), dist (inf at infinity),
+        delta (True), p (a point on the shadow ray's far end))."""
         raise NotImplementedError

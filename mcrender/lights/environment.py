@@ -17,6 +17,7 @@ class ConstantEnvironment(Emitter):
     """Constant radiance from every direction."""
 
     name = "constant"
+    is_environment = True  # seen by escaped rays; at most one per scene
     parameters = (Param("radiance", "rgb", 1.0, 0.0, None, doc="radiance of the sky", differentiable=True),)
 
     def __init__(self, radiance, name: str = "environment"):

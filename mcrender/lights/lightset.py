@@ -28,6 +28,11 @@ class LightSet:
         if mode not in SAMPLING_MODES:
             raise ParameterError(f"light sampling mode must be one of {SAMPLING_MODES}, got {mode!r}")
         self.area, self.points, self.env = list(area), list(points), env
+        bad = [p.id for p in self.points if not p.is_delta]
+        if bad:
+            raise ParameterError(f"emitter(s) {bad}: an emitter not attached to a shape must be a delta light "
+                                 "(is_delta = True, with sample_from); attach an area emitter to a shape instead")
+        self._stacked = all(p.stackable for p in self.points)
         self.selection, self.mode, self.scene_radius = selection, mode, scene_radius
         self.soup = soup
         self.device = soup.v0.device
@@ -45,8 +50,8 @@ class LightSet:
     @property
     def kinds(self) -> list:
         """Registry names of the emitter kinds present."""
-        return [k for k, present in (("area", self.area), ("point", self.points), ("constant", self.env))
-                if present]
+        kinds = (["area"] if self.area else []) + sorted({p.name for p in self.points})
+        return kinds + ([self.env.name] if self.env is not None else [])
 
     def rebuild(self):
         """Recompute the selection tables (call after emitter geometry or radiance changed)."""
@@ -112,10 +117,17 @@ class LightSet:
             put(tri, self._sample_tris(si.p[tri], sel.ref[e[tri]], pmf[tri], u[tri], mode))
         pts = (kind == KIND_POINT).nonzero()[:, 0]
         if pts.numel():
-            j = sel.ref[e[pts]]
-            pos = torch.stack([p.position for p in self.points]).to(si.p)[j]
-            inten = torch.stack([p.intensity for p in self.points]).to(si.p)[j]
-            put(pts, sample_points(si.p[pts], pos, inten, pmf[pts]))
+            if self._stacked:  # point lights only: one batched gather
+                j = sel.ref[e[pts]]
+                pos = torch.stack([p.position for p in self.points]).to(si.p)[j]
+                inten = torch.stack([p.intensity for p in self.points]).to(si.p)[j]
+                put(pts, sample_points(si.p[pts], pos, inten, pmf[pts]))
+            else:  # other delta emitters (plugins): each samples its own points
+                j = sel.ref[e[pts]]
+                for k in j.unique().tolist():
+                    sub = pts[j == k]
+                    r = self.points[k].sample_from(si.p[sub])
+                    put(sub, {**r, "weight": r["weight"] / pmf[sub][:, None], "pdf": r["pdf"] * pmf[sub]})
         env = (kind == KIND_ENV).nonzero()[:, 0]
         if env.numel():
             put(env, self.env.sample(u[env], pmf[env]))

@@ -15,6 +15,8 @@ class PointLight(Emitter):
     """An isotropic point light."""
 
     name = "point"
+    is_delta = True
+    stackable = True  # many point lights are sampled in one batched gather (sample_points)
     parameters = (Param("position", "point", (0.0, 0.0, 0.0), doc="world position", differentiable=True),
                   Param("intensity", "rgb", 1.0, 0.0, None, doc="radiant intensity [W/sr]",
                         differentiable=True))
@@ -28,7 +30,7 @@ class PointLight(Emitter):
     def from_params(cls, p, id: str = "point"):
         return cls(p["position"], p["intensity"], id)
 
-    def power(self) -> float:
+    def power_for(self, scene_radius: float) -> float:
         return 4 * math.pi * float(self.intensity.detach().mean())
 
 

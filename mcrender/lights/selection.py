@@ -48,7 +48,7 @@ class LightSelector:
             tri_ids.append(ids)
             weights.append(a / total if total > 0 else torch.full_like(a, 1.0 / a.numel()))
             power.append(e.power_of(float(total)))
-        power += [p.power() for p in points]
+        power += [p.power_for(scene_radius) for p in points]
         if env is not None:
             power.append(env.power_for(scene_radius))
         if not power:

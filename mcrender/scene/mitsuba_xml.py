@@ -246,8 +246,11 @@ class MitsubaLoader:
         t = self.plugin_type(node, "emitter")
         props, _ = self.properties(node, "emitter", t)
         m = props.pop("to_world", None)
-        if m is not None and "position" in {p.name for p in EMITTERS[t].parameters} and "position" not in props:
+        names = {p.name for p in EMITTERS[t].parameters}
+        if m is not None and "position" in names and "position" not in props:
             props["position"] = m[:3, 3].tolist()
+        if m is not None and "direction" in names and "direction" not in props:
+            props["direction"] = m[:3, 2].tolist()  # Mitsuba: the light travels along local +z
         where, key = f"{self.path}:{node.line}", f"emitter '{t}'"
         return t, EMITTERS.build(t, props, where, key, **context)
 
@@ -281,16 +284,15 @@ class MitsubaLoader:
                 if self.attr(c, "type", required=True) == "area":
                     raise self.err("an area emitter must be nested inside a <shape>", c)
                 t = self.plugin_type(c, "emitter")
-                default_id = "environment" if t == "constant" else f"{t}_{len(points)}"
+                is_env = EMITTERS[t].is_environment
+                default_id = "environment" if is_env else f"{t}_{len(points)}"
                 t, light = self.emitter(c, id=self.attr(c, "id", default_id))
-                if t == "constant":
+                if is_env:
                     if env is not None:
-                        raise self.err("only one constant environment emitter is supported", c)
+                        raise self.err("only one environment emitter is supported", c)
                     env = light
-                elif t == "point":
-                    points.append(light)
                 else:
-                    raise self.err(f"emitter '{t}' cannot stand alone in <scene>", c)
+                    points.append(light)
             else:
                 raise self.err(f"unsupported element <{c.tag}> in <scene>; supported: default, integrator, "
                                "sensor, bsdf, shape, emitter", c)

@@ -181,7 +181,7 @@ class Scene:
             "emitter_kinds": self.lights.kinds,
             "area_lights": sum(s.emitter is not None for s in self.shapes),
             "emissive_triangles": sum(s.mesh.num_faces for s in self.shapes if s.emitter is not None),
-            "point_lights": len(self.point_lights),
+            "delta_lights": len(self.point_lights),
             "environment": self.environment is not None,
             "intersector": self.intersector.name,
             "light_selection": "none (no emitters)" if self.lights.empty else self.light_selection,

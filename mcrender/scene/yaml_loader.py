@@ -26,7 +26,7 @@ import torch
 
 from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError, read_yaml
-from ..lights import SELECTION, ConstantEnvironment
+from ..lights import SELECTION
 from ..registry import BSDFS, EMITTERS, SHAPES, load_plugins
 from . import transform as T
 from .build import make_shape_mesh, place_shape
@@ -221,11 +221,12 @@ def load_yaml_scene(path, device="cpu") -> Scene:
     for i, lt in enumerate(lights):
         key = f"lights[{i}]"
         lt = ctx.mapping(lt, key)
-        kinds = ("point", "constant")  # area emitters are attached to shapes
+        kinds = [k for k in EMITTERS if k != "area"]  # area emitters are attached to shapes
         kind = ctx.string(lt.get("type"), f"{key}.type", kinds)
-        name = ctx.string(lt.get("name", "environment" if kind == "constant" else f"{kind}{i}"), f"{key}.name")
+        env_kind = EMITTERS[kind].is_environment
+        name = ctx.string(lt.get("name", "environment" if env_kind else f"{kind}{i}"), f"{key}.name")
         light = EMITTERS.build(kind, {k: v for k, v in lt.items() if k not in LIGHT}, path, key, id=name)
-        if isinstance(light, ConstantEnvironment):
+        if env_kind:
             if env is not None:
                 raise ctx.err(key, "only one constant environment is supported")
             env = light
