@@ -5,11 +5,10 @@ the command line. Each decorator below makes a name valid everywhere: YAML and M
 materials, estimator configs (`heuristic: sqrt`), presets (`estimator: mis_sqrt`), studies, the
 CLI's choices and `mcrender plugins`; the contract tests check any BSDF in the registry.
 """
-import math
-
 import torch
 
-from mcrender.bsdf.base import BSDF, BSDFSample
+from mcrender.bsdf import Lambertian
+from mcrender.bsdf.base import BSDFSample
 from mcrender.estimators.config import EstimatorConfig, register_preset
 from mcrender.estimators.heuristics import finish
 from mcrender.registry import BSDFS, HEURISTICS, Param
@@ -17,20 +16,14 @@ from mcrender.sampling.warps import INV_2PI, sample_uniform_hemisphere
 
 
 @BSDFS.register
-class UniformDiffuse(BSDF):
+class UniformDiffuse(Lambertian):
     """Lambertian reflection f = R/π sampled *uniformly* over the hemisphere (pdf 1/2π): the
-    same expected image as `diffuse`, with the variance of eq. (2) instead of cosine sampling."""
+    same expected image as `diffuse`, with the variance of eq. (2) instead of cosine sampling.
+    It inherits eval and albedo (and the `reflectance` parameter) and replaces the sampling."""
 
     name = "diffuse_uniform"
     parameters = (Param("reflectance", "rgb", 0.5, 0.0, 1.0, doc="albedo R", differentiable=True),)
     examples = ({"reflectance": [0.3, 0.6, 0.9]},)
-
-    def __init__(self, reflectance=0.5, device="cpu"):
-        self._init_params({"reflectance": reflectance}, device)
-
-    def eval_local(self, wo, wi):
-        ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
-        return torch.where(ok[:, None], self.reflectance / math.pi * wi[:, 2:3], 0.0)
 
     def pdf_local(self, wo, wi):
         ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
@@ -45,9 +38,6 @@ class UniformDiffuse(BSDF):
         return BSDFSample(wi, w, torch.where(ok, torch.full_like(wi[:, 2], INV_2PI), 0.0),
                           torch.zeros(n, dtype=torch.bool, device=wo.device),
                           torch.ones(n, dtype=wo.dtype, device=wo.device))
-
-    def albedo_local(self, wo):
-        return torch.where((wo[:, 2] > 0)[:, None], self.reflectance.detach(), 0.0)
 
 
 @HEURISTICS.register(name="sqrt")

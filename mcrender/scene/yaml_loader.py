@@ -9,7 +9,8 @@
     shapes:     [{name, type: rectangle|cube|disk|sphere|mesh, file, transform: TRANSFORM,
                   material, emitter: {radiance}, flip_normals, face_normals, center, radius,
                   subdivisions, segments}]
-    lights:     [{type: point, name, position, intensity} | {type: constant, radiance}]
+    lights:     [{type: point, name, position, intensity} | {type: directional, direction, irradiance}
+                 | {type: constant, radiance} | {type: <a registered emitter>, ...}]
     plugins:    [user_plugins.py]  (Python files that register plugins, imported first)
 
 TRANSFORM is a list of operations applied in order ({translate: [x, y, z]}, {scale: s or

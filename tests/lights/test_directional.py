@@ -33,15 +33,17 @@ def test_directional_light_gives_the_exact_cosine_law():
         assert torch.allclose(L, torch.full_like(L, R / math.pi * 2.0 * math.cos(theta)), rtol=1e-5), est
 
 
-def test_directional_light_from_yaml_and_xml(tmp_path):
-    y = tmp_path / "d.yaml"
-    y.write_text("""
+PLANE_YAML = """
 camera: {fov: 40, width: 8, height: 8, to_world: {look_at: {origin: [0, 0, 3], target: [0, 0, 0]}}}
 integrator: {type: direct, estimator: light}
 materials: {d: {type: diffuse, reflectance: 0.6}}
 shapes: [{name: p, type: rectangle, transform: {scale: [10, 10, 1]}, material: d}]
-lights: [{type: directional, direction: [0, 0, -1], irradiance: 2.0}]
-""")
+"""
+
+
+def test_directional_light_from_yaml_and_xml(tmp_path):
+    y = tmp_path / "d.yaml"
+    y.write_text(PLANE_YAML + "lights: [{type: directional, direction: [0, 0, -1], irradiance: 2.0}]\n")
     img = render(load_scene(y), spp=1).image
     assert torch.allclose(img, torch.full_like(img, R / math.pi * 2.0), rtol=1e-5)
     x = tmp_path / "d.xml"
@@ -86,13 +88,7 @@ def test_an_emitter_registered_outside_renders_from_yaml(tmp_path):
     EMITTERS.register(TwinPoint)
     try:
         y = tmp_path / "t.yaml"
-        y.write_text("""
-camera: {fov: 40, width: 8, height: 8, to_world: {look_at: {origin: [0, 0, 3], target: [0, 0, 0]}}}
-integrator: {type: direct, estimator: light}
-materials: {d: {type: diffuse, reflectance: 0.6}}
-shapes: [{name: p, type: rectangle, transform: {scale: [10, 10, 1]}, material: d}]
-lights: [{type: twin_point_test, position: [0.2, 0.1, 1.5], intensity: 3.0}]
-""")
+        y.write_text(PLANE_YAML + "lights: [{type: twin_point_test, position: [0.2, 0.1, 1.5], intensity: 3.0}]\n")
         a = render(load_scene(y), spp=2, seed=1).image
         ref = plane_scene(point_lights=[PointLight(torch.tensor([0.2, 0.1, 1.5]), torch.full((3,), 6.0))])
         ref.camera = load_scene(y).camera
