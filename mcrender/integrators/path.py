@@ -99,13 +99,13 @@ class PathIntegrator(Integrator):
                 Le = Le * w[:, None]
             contrib = β * Le
             stats.check("emission", depth, contrib, idx, technique=direction)
-            L = L.index_add(0, idx, contrib)
+            L.index_add_(0, idx, contrib)
             # ---------------------- continue? ----------------------
             if not self.continues(depth):
                 if self.max_depth < 0:  # the safety cap of "unlimited": drop and count, never truncate
                     stats.count("depth_cap", depth, idx.numel())
                     stats.flagged.index_add_(0, idx, torch.ones_like(idx, dtype=torch.int32))
-                    L = L.index_add(0, idx, nan3.expand(idx.numel(), 3))
+                    L.index_add_(0, idx, nan3.expand(idx.numel(), 3))
                 break
             keep = si.valid & (β.detach().amax(-1) > 0)
             k = keep.nonzero()[:, 0]
@@ -123,13 +123,13 @@ class PathIntegrator(Integrator):
                 c = light_contribution(scene, sp.index(sub), sampler, cfg, n_light=c_l, n_dir=c_d) / c_l
                 c = β[sub] * c
                 stats.check("light_sample", depth, c, idx[sub], sp.mat[sub], f"light ({cfg.light})")
-                L = L.index_add(0, idx[sub], c)
+                L.index_add_(0, idx[sub], c)
             elif nee:
                 nl = cfg.n_light
                 c = light_contribution(scene, sp.repeat(nl), sampler, cfg, n_light=nl, n_dir=1.0 if mis else 0.0)
                 c = β * mean_over(c, nl)
                 stats.check("light_sample", depth, c, idx, sp.mat, f"light ({cfg.light})")
-                L = L.index_add(0, idx, c)
+                L.index_add_(0, idx, c)
             # ---------------------- Russian roulette by albedo: decided before sampling ----------
             q = None                                   # survival probability (None: no roulette)
             if self.rr == "albedo" and depth >= self.rr_depth:
@@ -148,7 +148,7 @@ class PathIntegrator(Integrator):
             else:
                 survive = torch.ones(m, dtype=torch.bool, device=dev)
             # a non-finite throughput or roulette probability ends the path and voids its sample
-            L = L.index_add(0, idx, torch.where(bad[:, None], nan3, 0.0))
+            L.index_add_(0, idx, torch.where(bad[:, None], nan3, 0.0))
             survive = survive & (bs.pdf > 0) & (β.detach().amax(-1) > 0) & ~bad
             s = survive.nonzero()[:, 0]
             rays = spawn_ray(si, bs.wi)
