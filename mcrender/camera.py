@@ -16,6 +16,7 @@ from .errors import ParameterError
 from .types import Rays
 
 FOV_AXES = ("x", "y", "diagonal", "smaller", "larger")
+MAX_SIDE, MAX_PIXELS = 1 << 16, 1 << 28  # a 16K x 16K film holds 12 GiB of float64 sums
 
 
 def look_at(origin, target, up, dtype=torch.float64) -> Tensor:
@@ -67,6 +68,10 @@ class PerspectiveCamera:
     def __post_init__(self):
         if self.width < 1 or self.height < 1:
             raise ParameterError(f"image size must be positive, got {self.width}x{self.height}")
+        if max(self.width, self.height) > MAX_SIDE or self.width * self.height > MAX_PIXELS:
+            raise ParameterError(f"image size {self.width}x{self.height} is beyond {MAX_SIDE} pixels a side or "
+                                 f"{MAX_PIXELS} pixels in all (the film alone would need "
+                                 f"{self.width * self.height * 48 / 2**30:.3g} GiB)")
         self.fov_x = x_fov(self.fov, self.fov_axis, self.width, self.height)
 
     def set_resolution(self, width: int, height: int) -> None:

@@ -139,8 +139,9 @@ class MitsubaLoader:
                 t = T.scale(self.xyz(op, 1.0))
             elif op.tag == "rotate":
                 axis = self.xyz(op, 0.0)
+                angle = self.number(self.attr(op, "angle", required=True), op, "angle")
                 try:
-                    t = T.rotate(axis, self.number(self.attr(op, "angle", required=True), op, "angle"))
+                    t = T.rotate(axis, angle)
                 except McRenderError as exc:
                     raise self.err(str(exc), op) from None
             elif op.tag == "matrix":

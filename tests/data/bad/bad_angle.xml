@@ -1,0 +1,1 @@
+<scene version="3.0.0"><sensor type="perspective"><float name="fov" value="40"/><film type="hdrfilm"><rfilter type="box"/></film></sensor><shape type="rectangle"><transform name="to_world"><rotate x="1" angle="abc"/></transform></shape></scene>

@@ -1,0 +1,3 @@
+camera: {fov: 40, width: 8, height: 8, to_world: {look_at: {origin: [0, 0, 3], target: [0, 0, 0]}}}
+materials: {m: {type: dielectric, int_ior: -1.5}}
+shapes: [{type: rectangle, material: m}]
