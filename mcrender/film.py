@@ -101,3 +101,52 @@ class Accumulator:
         acc.samples, acc.invalid = st["samples"], st["invalid"]
         acc.discarded, acc.rays_per_depth = dict(st["discarded"]), list(st["rays_per_depth"])
         return acc
+
+
+class TailStats:
+    """Heavy tails made visible, over the samples of one render in their order.
+
+    max_sample: the largest single-sample contribution (mean over RGB); top_fraction: the share
+    of the image's energy carried by the top 0.1% of samples (~0.001 for a flat integrand); the
+    sample variance of the first and second half of the samples: for a finite-variance estimator
+    they agree (doubling spp halves the variance of the mean), for a heavy tail they often
+    differ by a large factor, and `settled` is False when they differ by more than 2×.
+    """
+
+    TOP = 1e-3
+
+    def __init__(self, total_samples: int, device="cpu"):
+        self.total = total_samples
+        self.k = max(1, int(total_samples * self.TOP + 0.999))
+        self.top = torch.zeros(0, dtype=torch.float64, device=device)
+        self.seen = 0
+        self.energy = 0.0
+        self.max_sample = 0.0
+        self.halves = [[0, 0.0, 0.0], [0, 0.0, 0.0]]  # count, Σx, Σx² per half
+
+    def add(self, L: Tensor) -> None:
+        x = L.detach().to(torch.float64).mean(-1)
+        if x.numel() == 0:
+            return
+        self.energy += float(x.sum())
+        self.max_sample = max(self.max_sample, float(x.max()))
+        self.top = torch.topk(torch.cat([self.top, x.to(self.top.device)]), min(self.k, self.top.numel() + x.numel())).values
+        cut = max(0, min(x.numel(), self.total // 2 - self.seen))
+        for h, part in ((0, x[:cut]), (1, x[cut:])):
+            if part.numel():
+                self.halves[h][0] += part.numel()
+                self.halves[h][1] += float(part.sum())
+                self.halves[h][2] += float((part * part).sum())
+        self.seen += x.numel()
+
+    def _var(self, h) -> float:
+        n, s, s2 = self.halves[h]
+        return (s2 - s * s / n) / max(n - 1, 1) if n > 1 else float("nan")
+
+    def summary(self) -> dict:
+        v0, v1 = self._var(0), self._var(1)
+        ratio = max(v0, v1) / min(v0, v1) if min(v0, v1) > 0 else (1.0 if v0 == v1 else float("inf"))
+        enough = min(self.halves[0][0], self.halves[1][0]) >= 1000
+        return {"max_sample": self.max_sample,
+                "top_fraction": float(self.top.sum()) / self.energy if self.energy > 0 else 0.0,
+                "variance_halves": [v0, v1], "settled": bool(not enough or ratio <= 2.0)}

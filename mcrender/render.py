@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from .errors import ConfigError, McRenderError, NumericalError
-from .film import Accumulator, ChunkResult
+from .film import Accumulator, ChunkResult, TailStats
 from .integrators import Integrator, LiStats, make_integrator
 from .sampler import Sampler
 
@@ -41,6 +41,7 @@ class RenderResult:
     interrupted: bool = False  # True if Ctrl-C stopped the render: image holds the finished samples
     rays_per_depth: list = field(default_factory=list)  # rays traced at each depth, all chunks
     discarded: dict = field(default_factory=dict)  # cause -> values zeroed or dropped by guards
+    tails: dict = field(default_factory=dict)  # max_sample, top_fraction, variance_halves, settled
 
     @property
     def rays_per_sample(self) -> float:
@@ -94,13 +95,16 @@ def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int
 
 
 def render_chunks(scene, integrator, spp: int, seed: int, chunk_size: int, chunks, acc: Accumulator,
-                  progress=None, strict: bool = False) -> Accumulator:
+                  progress=None, strict: bool = False, tails: Optional[TailStats] = None) -> Accumulator:
     """Accumulate the given chunk indices into `acc` (and return it)."""
     for k in chunks:
         s0, s1 = chunk_range(scene, spp, chunk_size, k)
         if s0 >= s1:
             continue
-        acc.add(render_chunk(scene, integrator, spp, seed, chunk_size, k, strict))
+        c = render_chunk(scene, integrator, spp, seed, chunk_size, k, strict)
+        acc.add(c)
+        if tails is not None:
+            tails.add(c.L)
         if progress is not None:
             progress.update(s1 - s0)
     return acc
@@ -147,12 +151,13 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     t0 = time.perf_counter()
     ctx = torch.enable_grad() if _needs_graph(scene) else torch.no_grad()
     acc = Accumulator(P, scene.device, moments)
+    tails = TailStats(P * spp, scene.device)
     interrupted = False
     with ctx:
         scene.prepare()
         try:
             for k in range(n_chunks):
-                render_chunks(scene, integ, spp, seed, chunk_size, [k], acc, bar, strict)
+                render_chunks(scene, integ, spp, seed, chunk_size, [k], acc, bar, strict, tails)
         except KeyboardInterrupt:  # keep the finished chunks: a long render never loses its work
             interrupted = True
     if scene.device.type == "cuda":
@@ -162,4 +167,5 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
         bar.close()
     h, w = cam.height, cam.width
     return RenderResult(acc.mean(h, w), acc.second_moment(h, w), spp, dt, acc.samples, acc.invalid,
-                        integ.describe(), seed, interrupted, acc.rays_per_depth, dict(acc.discarded))
+                        integ.describe(), seed, interrupted, acc.rays_per_depth, dict(acc.discarded),
+                        tails.summary())

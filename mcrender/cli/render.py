@@ -28,7 +28,7 @@ def render_metadata(args, scene, res, requested_spp) -> dict:
     return {"scene": str(args.scene), "spp": res.samples / P, "spp_requested": requested_spp,
             "samples": res.samples, "seed": args.seed, "seconds": res.seconds, "integrator": res.integrator,
             "device": str(scene.device), "mcrender_version": __version__, "invalid_samples": res.invalid,
-            "discarded": res.discarded, "interrupted": res.interrupted,
+            "discarded": res.discarded, "interrupted": res.interrupted, "tails": res.tails,
             "resolution": [scene.camera.width, scene.camera.height]}
 
 
@@ -62,6 +62,14 @@ def cmd_render(args):
         print(f"warning: {res.invalid} non-finite samples were dropped")
     for cause, k in res.discarded.items():
         print(f"warning: {k} values discarded ({cause})")
+    t = res.tails
+    print(f"tails: largest sample {t['max_sample']:.4g}, top 0.1% of samples carry {100 * t['top_fraction']:.2f}% "
+          "of the energy")
+    if not t["settled"]:
+        v0, v1 = t["variance_halves"]
+        print(f"warning: the sample variance did not settle ({v0:.4g} in the first half of the samples, {v1:.4g} "
+              "in the second): a heavy tail, possibly infinite variance (e.g. throughput roulette at albedo > "
+              "0.95); error bars from this render are not reliable")
     for w in written:
         print(f"wrote {w}")
     if res.interrupted:

@@ -36,3 +36,30 @@ def test_float64_film_does_not_drift_over_1e8_samples():
     assert acc.samples == 10 ** 8
     assert ((acc.sum / acc.count[:, None]) / exact - 1).abs().max() < 1e-6
     assert (img / exact - 1).abs().max() < 1e-6
+
+
+def test_tail_measures_of_a_flat_and_a_heavy_tailed_stream():
+    from mcrender.film import TailStats
+    g = torch.Generator().manual_seed(0)
+    n = 200_000
+    flat = TailStats(n)
+    flat.add(torch.rand(n, 3, generator=g) * 0 + 1.0)  # a constant integrand
+    s = flat.summary()
+    assert s["settled"] and abs(s["top_fraction"] - 1e-3) < 1e-6 and s["max_sample"] == 1.0
+    pareto = TailStats(n)  # Pareto(α = 1.1): finite mean, infinite variance
+    u = torch.rand(n, generator=g, dtype=torch.float64)
+    x = u.pow(-1 / 1.1)
+    pareto.add(x[:, None].expand(n, 3).float())
+    s = pareto.summary()
+    assert not s["settled"] and s["top_fraction"] > 0.1
+    uniform = TailStats(n)
+    uniform.add(torch.rand(n, 3, generator=g))
+    assert uniform.summary()["settled"]
+
+
+def test_render_reports_its_tails():
+    res = render(furnace(0.5, 1.0, res=4), {"type": "path", "estimator": "bsdf", "max_depth": 3, "rr": "none"},
+                 spp=1024, seed=0)
+    t = res.tails
+    assert t["settled"] and abs(t["max_sample"] - 1.75) < 1e-5  # every path: 1 + 0.5 + 0.25
+    assert abs(t["top_fraction"] - 17 / 16384) < 1e-6  # the top ceil(0.1%) = 17 of 16384 equal samples
