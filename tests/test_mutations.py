@@ -63,7 +63,7 @@ def m_phong_pdf_n_plus_2(mp):
         if float(n) < 100:
             return p
         ps = self._spec_prob()
-        lobe = ps * ca ** n / (2 * torch.pi)
+        lobe = ps * Phong._cos_pow(ca, n) / (2 * torch.pi)
         return torch.where(ok, p + lobe, p)  # (n + 2) instead of (n + 1) in the lobe's density
     mp.setattr(Phong, "_pdf", pdf)
 

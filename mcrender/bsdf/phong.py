@@ -49,19 +49,28 @@ class Phong(BSDF):
 
     @staticmethod
     def _cos_alpha(wo, wi):
+        """(both above the surface, 1 - cos α) with 1 - cos α = |wi - r|² / 2 (no cancellation
+        near the mirror direction r, where a lobe of exponent 1e5 lives)."""
         ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
-        return ok, (wi * reflect_local(wo)).sum(-1).clamp(0, 1)
+        d = wi - reflect_local(wo)
+        return ok, (0.5 * (d * d).sum(-1)).clamp(0, 1)
+
+    @staticmethod
+    def _cos_pow(t, n):
+        """cos^n α from t = 1 - cos α: exp(n log1p(-t)); 0 beyond 90° (t = 1), 1 for n = 0."""
+        lobe = torch.exp(n * torch.log1p(-t.clamp(max=1 - 1e-7)))
+        return torch.where(t < 1, lobe, (n == 0).to(t.dtype) * torch.ones_like(t))
 
     def _eval(self, ok, ca, wi):
         n = self.exponent
-        spec = (n + 2) / (2 * math.pi) * ca ** n
+        spec = (n + 2) / (2 * math.pi) * self._cos_pow(ca, n)
         f = self.diffuse_reflectance / math.pi + self.specular_reflectance * spec[:, None]
         return torch.where(ok[:, None], f * wi[:, 2:3], 0.0)
 
     def _pdf(self, ok, ca, wi):
         n = self.exponent.detach()
         ps = self._spec_prob()
-        p = (1 - ps) * wi[:, 2] / math.pi + ps * (n + 1) / (2 * math.pi) * ca ** n
+        p = (1 - ps) * wi[:, 2] / math.pi + ps * (n + 1) / (2 * math.pi) * self._cos_pow(ca, n)
         return torch.where(ok, p, 0.0)
 
     def eval_local(self, wo, wi):

@@ -104,9 +104,13 @@ def sample_uniform_triangle(u: Tensor) -> Tensor:
 
 
 def sample_power_cosine(u: Tensor, exponent) -> Tensor:
-    """Power-cosine (Phong) lobe around +z, p(w) = (n + 1)/(2π) cos^n θ."""
-    z = u[:, 0] ** (1.0 / (exponent + 1.0))
-    r = _safe_sqrt(1 - z * z)
+    """Power-cosine (Phong) lobe around +z, p(w) = (n + 1)/(2π) cos^n θ.
+
+    Cancellation-free for large n: 1 - cos θ = -expm1(log(u) / (n + 1)) and
+    sin² θ = (1 - cos θ)(1 + cos θ), so a lobe of width 1e-3 rad keeps float32's precision."""
+    one_minus_z = -torch.expm1(torch.log(u[:, 0].clamp_min(1e-38)) / (exponent + 1.0))
+    z = 1 - one_minus_z
+    r = _safe_sqrt(one_minus_z * (1 + z))
     phi = 2 * math.pi * u[:, 1]
     return torch.stack([r * torch.cos(phi), r * torch.sin(phi), z], -1)
 
