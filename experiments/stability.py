@@ -28,6 +28,7 @@ import torch
 
 from mcrender.bsdf import Lambertian, Phong, RoughConductor, SmoothDielectric
 from mcrender.estimators import estimate_direct
+from mcrender.geometry.interaction import error_bound
 from mcrender.lights import ConstantEnvironment
 from mcrender.render import render
 from mcrender.sampler import Sampler
@@ -46,9 +47,10 @@ def points(x, n, normal=(0.0, 0.0, 1.0)):
     p = torch.tensor([x], dtype=torch.float32).expand(n, 3)
     nn = torch.tensor([normal], dtype=torch.float32).expand(n, 3)
     z = torch.zeros(n)
+    one = torch.ones(n)
     return Interaction(p=p, ng=nn, ns=nn, uv=torch.zeros(n, 2), t=z, prim=torch.zeros(n, dtype=torch.long),
                        shape=torch.zeros(n, dtype=torch.long), valid=torch.ones(n, dtype=torch.bool),
-                       eps=1e-5 * (p.abs().amax(-1) + 1e-30))
+                       eps=error_bound(one, z, z, p, p, p, nn))  # a point given exactly: its own ulps
 
 
 def polygon_irradiance(x, n, verts, Le):

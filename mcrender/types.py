@@ -77,7 +77,7 @@ class Interaction:
     p: (N, 3) position, ng: (N, 3) unit geometric normal (winding order),
     ns: (N, 3) unit shading normal, uv: (N, 2) texture coordinates,
     t: (N,) ray distance, prim: (N,) triangle, shape: (N,) shape id, valid: (N,) bool,
-    eps: (N,) ray-origin offset scaled to the magnitude of the coordinates.
+    eps: (N,) the rounding-error bound of p along ng (how far spawned rays are offset).
     """
 
     p: Tensor

@@ -39,7 +39,7 @@ def shadow_rays(sp: ShadingPoint, ls) -> Rays:
     """Shadow rays to light samples (finite points) or along wi (environment)."""
     si = sp.si
     finite = torch.isfinite(ls.dist)
-    r = spawn_ray_to(si, torch.where(finite[:, None], ls.p, si.p + ls.wi), ls.n)
+    r = spawn_ray_to(si, torch.where(finite[:, None], ls.p, si.p + ls.wi), ls.n, ls.eps)
     if bool(finite.all()):
         return r
     r_inf = spawn_ray(si, ls.wi.detach())

@@ -8,10 +8,24 @@ from ..types import Hits, Interaction, Rays
 from .mesh import TriangleSoup
 from .triangle import moller_trumbore
 
-# Offsets are relative to the magnitude of the coordinates involved: float32 carries ~7
-# digits, so a few hundred ulps (1e-5 relative) clears the rounding error of p at any scale.
-ORIGIN_EPS = 1e-5
-SHADOW_EPS = 1e-4  # shadow rays stop this fraction short of their target
+# Ray origins are offset by a conservative bound of the rounding error of the reconstructed point
+# (pbrt-v4's approach): p = b0 v0 + b1 v1 + b2 v2 in float32 is off by at most
+# γ(7) (|b0 v0| + |b1 v1| + |b2 v2|) per component; the offset along the geometric normal is that
+# bound projected on |n|, with a safety factor for the float32 barycentrics of Möller–Trumbore
+# (pbrt's watertight test computes them more exactly). Offsets thus follow the float error of
+# the point itself, not the magnitude of the largest coordinate: a scene far from the origin
+# gets offsets of a few of its own ulps.
+U32 = 2.0 ** -24
+GAMMA7 = 7 * U32 / (1 - 7 * U32)
+SAFETY = 4.0
+
+
+def error_bound(b0: Tensor, b1: Tensor, b2: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, n: Tensor) -> Tensor:
+    """Offset distance along the unit normal n (N, 3) that clears the float32 rounding error of
+    the point b0 v0 + b1 v1 + b2 v2, (N,), detached."""
+    with torch.no_grad():
+        abs_sum = (b0[:, None] * v0).abs() + (b1[:, None] * v1).abs() + (b2[:, None] * v2).abs()
+        return SAFETY * GAMMA7 * (n.abs() * abs_sum).sum(-1) + 1e-38
 
 
 def _normalize(x: Tensor) -> Tensor:
@@ -47,16 +61,20 @@ def surface_interaction(soup: TriangleSoup, rays: Rays, hits: Hits) -> Interacti
         uv = w[:, None] * tuv[:, 0] + u[:, None] * tuv[:, 1] + v[:, None] * tuv[:, 2]
     else:
         uv = torch.stack([u, v], -1)
-    scale = torch.stack([x.detach().abs().amax(-1) for x in (p, v0, v1, v2)], -1).amax(-1)
     return Interaction(p=p, ng=ng, ns=ns, uv=uv, t=t, prim=hits.prim,
                        shape=torch.where(valid, soup.shape_id[prim], torch.full_like(prim, -1)),
-                       valid=valid, eps=ORIGIN_EPS * (scale + 1e-30))
+                       valid=valid, eps=error_bound(w, u, v, v0, v1, v2, ng))
 
 
 def offset_point(p: Tensor, ng: Tensor, eps: Tensor, w: Tensor) -> Tensor:
-    """Move p off its surface along ng, to the side that direction w points to."""
-    side = torch.where((ng * w).sum(-1, keepdim=True) >= 0, 1.0, -1.0)
-    return p + (side * eps[:, None]) * ng.detach()
+    """Move p off its surface along ng by eps (its error bound), to the side that direction w
+    points to, then one float further away in each component (so rounding the sum cannot pull
+    the point back into the bound)."""
+    step = (torch.where((ng * w).sum(-1, keepdim=True) >= 0, 1.0, -1.0) * eps[:, None]) * ng.detach()
+    po = p + step
+    with torch.no_grad():
+        away = torch.nextafter(po, po + torch.sign(step) * float("inf")) - po
+    return po + torch.where(step != 0, away, torch.zeros_like(away))
 
 
 def spawn_ray(si: Interaction, d: Tensor) -> Rays:
@@ -64,17 +82,19 @@ def spawn_ray(si: Interaction, d: Tensor) -> Rays:
     return Rays.make(offset_point(si.p, si.ng, si.eps, d), d)
 
 
-def spawn_ray_to(si: Interaction, y: Tensor, ny: Tensor | None = None) -> Rays:
-    """Shadow ray from si towards point y (N, 3), stopping just short of y.
+def spawn_ray_to(si: Interaction, y: Tensor, ny: Tensor | None = None, eps_y: Tensor | None = None) -> Rays:
+    """Shadow ray from si towards point y (N, 3), ending at y moved off its own surface.
 
-    ny: optional normal at y, used to offset y off its own surface as well.
+    ny, eps_y: the normal at y and y's error bound; y is offset by the bound towards si, and the
+    ray ends there: it is shortened by the bound at the far end, not by a fraction of its length.
     """
     d = y - si.p
     o = offset_point(si.p, si.ng, si.eps, d)
     if ny is not None:
-        eps_y = ORIGIN_EPS * (y.detach().abs().amax(-1) + 1e-30)
+        if eps_y is None:
+            eps_y = SAFETY * GAMMA7 * (ny.abs() * y.detach().abs()).sum(-1) + 1e-38
         y = offset_point(y, ny, eps_y, -d)
     d = y - o
     dist = d.norm(dim=-1)
     d = d / dist.clamp_min(1e-30)[:, None]
-    return Rays.make(o, d, tmax=dist * (1 - SHADOW_EPS))
+    return Rays.make(o, d, tmax=dist)

@@ -12,6 +12,7 @@ import math
 import torch
 from torch import Tensor
 
+from ..geometry.interaction import error_bound
 from ..registry import EMITTERS, Param
 from ..sampling.spherical_triangle import sample_spherical_triangle, solid_angle
 from ..sampling.warps import sample_uniform_triangle
@@ -69,7 +70,8 @@ def sample_triangles(x: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, radiance: Te
                                                             v2.detach()), b)
     # the light point is re-expressed on the (differentiable) triangle at fixed barycentrics, so
     # both techniques are differentiable in area measure: the geometry moves with x and the vertices
-    y = (1 - b[:, 0] - b[:, 1])[:, None] * v0 + b[:, 0:1] * v1 + b[:, 1:2] * v2
+    b0 = 1 - b[:, 0] - b[:, 1]
+    y = b0[:, None] * v0 + b[:, 0:1] * v1 + b[:, 1:2] * v2
     d = y - x
     dist = d.norm(dim=-1).clamp_min(1e-30)
     wi = d / dist[:, None]
@@ -86,7 +88,8 @@ def sample_triangles(x: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, radiance: Te
     ok = ~(cos_y <= 0) & (A > 0) & ~(pdf <= 0)
     weight = torch.where(ok[:, None], radiance / pdf.clamp_min(1e-30)[:, None], 0.0)
     pdf = torch.where(ok, pdf.detach(), torch.zeros_like(pdf.detach()))
-    return dict(wi=wi, weight=weight, pdf=pdf, dist=dist, p=y, n=ny)
+    return dict(wi=wi, weight=weight, pdf=pdf, dist=dist, p=y, n=ny,
+                eps=error_bound(b0, b[:, 0], b[:, 1], v0.detach(), v1.detach(), v2.detach(), ny.detach()))
 
 
 def barycentrics_along(x: Tensor, w: Tensor, v0: Tensor, v1: Tensor, v2: Tensor) -> Tensor:

@@ -23,6 +23,7 @@ class LightSample:
     is_delta: Tensor
     p: Tensor
     n: Tensor
+    eps: Tensor | None = None  # (N,) rounding-error bound of p along n (area lights)
 
 
 class Emitter(Plugin):

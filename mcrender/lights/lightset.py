@@ -97,7 +97,8 @@ class LightSet:
         out = dict(wi=torch.zeros(n, 3, dtype=dt, device=dev), weight=torch.zeros(n, 3, dtype=dt, device=dev),
                    pdf=torch.zeros(n, dtype=dt, device=dev), dist=torch.zeros(n, dtype=dt, device=dev),
                    delta=torch.zeros(n, dtype=torch.bool, device=dev),
-                   p=torch.zeros(n, 3, dtype=dt, device=dev), n=torch.zeros(n, 3, dtype=dt, device=dev))
+                   p=torch.zeros(n, 3, dtype=dt, device=dev), n=torch.zeros(n, 3, dtype=dt, device=dev),
+                   eps=torch.zeros(n, dtype=dt, device=dev))
         if self.empty or n == 0:
             return self._record(out)
         sel = self.selector
@@ -135,7 +136,7 @@ class LightSet:
 
     @staticmethod
     def _record(o: dict) -> LightSample:
-        return LightSample(o["wi"], o["weight"], o["pdf"], o["dist"], o["delta"], o["p"], o["n"])
+        return LightSample(o["wi"], o["weight"], o["pdf"], o["dist"], o["delta"], o["p"], o["n"], o["eps"])
 
     # -- densities of directions found by other techniques ---------------------------------------
     def pdf_li(self, si, wi: Tensor, hit: Interaction, mode: Optional[str] = None) -> Tensor:
