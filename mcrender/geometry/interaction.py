@@ -15,6 +15,7 @@ from .triangle import moller_trumbore
 # (pbrt's watertight test computes them more exactly). Offsets thus follow the float error of
 # the point itself, not the magnitude of the largest coordinate: a scene far from the origin
 # gets offsets of a few of its own ulps.
+SHADOW_EPS = 1e-4
 U32 = 2.0 ** -24
 GAMMA7 = 7 * U32 / (1 - 7 * U32)
 SAFETY = 4.0
@@ -86,7 +87,7 @@ def spawn_ray_to(si: Interaction, y: Tensor, ny: Tensor | None = None, eps_y: Te
     """Shadow ray from si towards point y (N, 3), ending at y moved off its own surface.
 
     ny, eps_y: the normal at y and y's error bound; y is offset by the bound towards si, and the
-    ray ends there: it is shortened by the bound at the far end, not by a fraction of its length.
+    ray ends there (minus SHADOW_EPS of its length, a margin for the intersector's own rounding).
     """
     d = y - si.p
     o = offset_point(si.p, si.ng, si.eps, d)
@@ -97,4 +98,6 @@ def spawn_ray_to(si: Interaction, y: Tensor, ny: Tensor | None = None, eps_y: Te
     d = y - o
     dist = d.norm(dim=-1)
     d = d / dist.clamp_min(1e-30)[:, None]
-    return Rays.make(o, d, tmax=dist)
+    # and by a sliver of its length: Embree's hits are not conservative, and a ray that ends in
+    # front of a light seen at grazing incidence would otherwise be reported as hitting it
+    return Rays.make(o, d, tmax=dist * (1 - SHADOW_EPS))
