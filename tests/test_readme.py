@@ -46,6 +46,8 @@ def shrink(cmd: str) -> list:
         args[0] = sys.executable
         if args[1].endswith("mis_1d.py"):
             return args + ["--n", "20000"]
+        if args[1].endswith("stability.py"):
+            return args + ["--quick", "--n", "2000"]
         return args + ["--iterations", "1", "--spp", "1", "--reference-spp", "2", "--resolution", "12", "12"]
     sub = args[1]
     if sub in ("render", "reference"):
