@@ -1,9 +1,10 @@
 """Mutation check: each deliberate semantic bug below is monkeypatched in, and the few checks
 that target it must fail — proof that the suite catches a 1% error in what it tests.
 
-Each check is a plain function of the test modules that raises AssertionError on failure; the
-checks are statistical at fixed seeds (see their modules for false-failure probabilities), so a
-caught mutant is caught deterministically.
+Each check is a plain function of the test modules that raises AssertionError on failure and
+passes on the real code (its own module's tests run it); the checks are statistical at fixed
+seeds (see their modules for false-failure probabilities), so a caught mutant is caught
+deterministically.
 """
 import pytest
 import torch
@@ -168,7 +169,7 @@ def _point_light_check():
 
 DIFFUSE = {"type": "diffuse", "reflectance": [0.2, 0.5, 0.8]}
 PHONG = {"type": "phong", "diffuse_reflectance": 0.3, "specular_reflectance": 0.6, "exponent": 100.0}
-GGX = {"type": "roughconductor", "alpha": 0.3}
+GGX = {"type": "roughconductor", "alpha": 0.5}  # a registry example: its χ² runs in test_contract
 
 MUTANTS = {
     "diffuse eval x1.01": (m_eval(Lambertian, "eval_local"), [lambda: check_values("diffuse")]),
@@ -210,10 +211,3 @@ def test_every_mutant_is_caught(name, monkeypatch):
             except AssertionError as exc:
                 failures.append(str(exc)[:200])
     assert failures, f"mutant '{name}' survived its checks"
-
-
-@pytest.mark.parametrize("name", list(MUTANTS))
-def test_checks_pass_without_the_mutant(name):
-    """The same checks pass on the real code (so a caught mutant is caught for its bug)."""
-    for check in MUTANTS[name][1]:
-        check()

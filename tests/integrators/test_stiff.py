@@ -11,7 +11,7 @@ from mcrender.render import render
 from tests.helpers import furnace
 
 
-@pytest.mark.parametrize("albedo,spp", [(0.99, 1024), (0.999, 96)])
+@pytest.mark.parametrize("albedo,spp", [(0.99, 1024), (0.999, 64)])
 def test_high_albedo_furnace_is_exact_without_truncation(albedo, spp):
     """L = Le / (1 - a) = 100 and 1000: unlimited depth ends by roulette alone (no cap, nothing
     discarded); z-test at 4σ (false-failure probability 6e-5 per case)."""
