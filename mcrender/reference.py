@@ -90,21 +90,30 @@ class Checkpoint:
         have = {int(p.stem) for p in self.chunks.glob("*.pt")}
         return [k for k in range(self.next, total) if k not in have]
 
-    def save_chunk(self, k: int, part: Accumulator, seconds: float, rank: int) -> None:
+    def save_chunk(self, k: int, part: Accumulator, seconds: float, rank: int, main: bool) -> None:
+        """Record finished chunk k. On rank 0, the chunk next in line is folded straight from
+        memory (one process never writes chunk files); any other goes to a chunk file."""
+        if main and k == self.next:
+            self._fold_one(part, seconds, rank)
+            self.fold(force_save=True)
+            return
         tmp = self._file(k).with_suffix(f".tmp{rank}")
         torch.save({"acc": part.state_dict(), "seconds": seconds, "rank": rank}, tmp)
         os.replace(tmp, self._file(k))  # a crash never leaves a half-written chunk
 
-    def fold(self) -> None:
-        """Add the contiguous finished chunks after the prefix, in chunk order."""
-        folded = False
+    def _fold_one(self, part: Accumulator, seconds: float, rank: int) -> None:
+        self.acc.merge(part)
+        self.seconds += seconds
+        self.chunks_by_rank.setdefault(str(rank), []).append(self.next)
+        self.next += 1
+
+    def fold(self, force_save: bool = False) -> None:
+        """Add the contiguous finished chunk files after the prefix, in chunk order, and save."""
+        folded = force_save
         while self._file(self.next).is_file():
             c = torch.load(self._file(self.next))
-            self.acc.merge(Accumulator.from_state(c["acc"]))
-            self.seconds += c["seconds"]
-            self.chunks_by_rank.setdefault(str(c["rank"]), []).append(self.next)
             self._file(self.next).unlink()
-            self.next += 1
+            self._fold_one(Accumulator.from_state(c["acc"]), c["seconds"], c["rank"])
             folded = True
         if folded:
             tmp = self.state_path.with_suffix(".tmp")
@@ -168,9 +177,7 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
                 chunk = render_chunk(scene, integ, spp, rseed, chunk_size, k)
                 part = Accumulator(P, "cpu", moments=True)
                 part.add(ChunkResult(chunk.pix.cpu(), chunk.L.cpu(), chunk.invalid, chunk.stats))
-                ck.save_chunk(k, part, time.perf_counter() - t0, wd.rank)
-                if wd.main:
-                    ck.fold()  # the prefix grows as chunks arrive: chunk files do not pile up
+                ck.save_chunk(k, part, time.perf_counter() - t0, wd.rank, wd.main)
                 done_now += 1
                 if bar is not None:
                     bar.update(wd.size)
