@@ -58,14 +58,12 @@ def m_missing_cosine(mp):
 def m_phong_pdf_n_plus_2(mp):
     orig = Phong._pdf
 
-    def pdf(self, ok, ca, wi):
-        n = self.exponent.detach()
-        p = orig(self, ok, ca, wi)
-        if float(n) < 100:
+    def pdf(self, ok, lobe, wi):
+        p = orig(self, ok, lobe, wi)
+        if float(self.exponent.detach()) < 100:
             return p
-        ps = self._spec_prob()
-        lobe = ps * Phong._cos_pow(ca, n) / (2 * torch.pi)
-        return torch.where(ok, p + lobe, p)  # (n + 2) instead of (n + 1) in the lobe's density
+        # (n + 2) instead of (n + 1) in the lobe's density
+        return torch.where(ok, p + self._spec_prob() * lobe.detach() / (2 * torch.pi), p)
     mp.setattr(Phong, "_pdf", pdf)
 
 

@@ -61,27 +61,32 @@ class Phong(BSDF):
         lobe = torch.exp(n * torch.log1p(-t.clamp(max=1 - 1e-7)))
         return torch.where(t < 1, lobe, (n == 0).to(t.dtype) * torch.ones_like(t))
 
-    def _eval(self, ok, ca, wi):
+    def _lobe(self, wo, wi):
+        """(both above the surface, cos^n α), differentiable in the exponent."""
+        ok, t = self._cos_alpha(wo, wi)
+        return ok, self._cos_pow(t, self.exponent)
+
+    def _eval(self, ok, lobe, wi):
         n = self.exponent
-        spec = (n + 2) / (2 * math.pi) * self._cos_pow(ca, n)
+        spec = (n + 2) / (2 * math.pi) * lobe
         f = self.diffuse_reflectance / math.pi + self.specular_reflectance * spec[:, None]
         return torch.where(ok[:, None], f * wi[:, 2:3], 0.0)
 
-    def _pdf(self, ok, ca, wi):
+    def _pdf(self, ok, lobe, wi):
         n = self.exponent.detach()
         ps = self._spec_prob()
-        p = (1 - ps) * wi[:, 2] / math.pi + ps * (n + 1) / (2 * math.pi) * self._cos_pow(ca, n)
+        p = (1 - ps) * wi[:, 2] / math.pi + ps * (n + 1) / (2 * math.pi) * lobe.detach()
         return torch.where(ok, p, 0.0)
 
     def eval_local(self, wo, wi):
-        return self._eval(*self._cos_alpha(wo, wi), wi)
+        return self._eval(*self._lobe(wo, wi), wi)
 
     def pdf_local(self, wo, wi):
-        return self._pdf(*self._cos_alpha(wo, wi), wi)
+        return self._pdf(*self._lobe(wo, wi), wi)
 
     def eval_pdf_local(self, wo, wi):
-        ok, ca = self._cos_alpha(wo, wi)  # shared: the mirror-direction cosine
-        return self._eval(ok, ca, wi), self._pdf(ok, ca, wi)
+        ok, lobe = self._lobe(wo, wi)  # shared: cos^n of the angle to the mirror direction
+        return self._eval(ok, lobe, wi), self._pdf(ok, lobe, wi)
 
     def sample_local(self, wo, u1, u2):
         ps = self._spec_prob()
