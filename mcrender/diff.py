@@ -41,7 +41,7 @@ class GradResult:
 
 
 def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp: Optional[int] = None,
-                seed: int = 0, chunk_size: int = DEFAULT_CHUNK) -> GradResult:
+                seed: int = 0, chunk_size: int = DEFAULT_CHUNK, sampler=None) -> GradResult:
     """Render, evaluate loss_fn(image), and accumulate d loss / d parameter into each scene
     parameter that requires grad (`.grad`, like loss.backward()), chunk by chunk.
 
@@ -54,7 +54,7 @@ def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp
     spp = int(spp or scene.spp)
     t0 = time.perf_counter()
     with torch.no_grad():
-        res = render(scene, integ, spp, seed, chunk_size)  # (chunking as below)
+        res = render(scene, integ, spp, seed, chunk_size, sampler=sampler)  # (chunking as below)
     primal = res.image
     chunk_size = effective_chunk(integ, chunk_size)  # the chunks render() used
     img = primal.clone().requires_grad_(True)
@@ -65,7 +65,7 @@ def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp
     for k in range(num_chunks(scene, spp, chunk_size)):
         with torch.enable_grad():
             scene.prepare()  # fresh soup graph per chunk when vertices are differentiable
-            chunk = render_chunk(scene, integ, spp, seed, chunk_size, k)
+            chunk = render_chunk(scene, integ, spp, seed, chunk_size, k, sampler=sampler)
             contrib = (chunk.L * g_flat[chunk.pix]).sum()
             if contrib.requires_grad:
                 contrib.backward()

@@ -45,6 +45,7 @@ class Accumulator:
         self.count = torch.zeros(n_pixels, dtype=torch.float64, device=device)
         self.samples = 0
         self.invalid = 0
+        self.unslotted = 0  # sampler draws outside its pattern (see mcrender.samplers.base)
         self.discarded: Dict[str, int] = {}
         self.rays_per_depth: List[int] = []
 
@@ -57,6 +58,7 @@ class Accumulator:
         self.count.index_add_(0, chunk.pix, torch.ones_like(self.count[:1]).expand(chunk.pix.shape[0]))
         self.samples += int(chunk.pix.shape[0])
         self.invalid += int(chunk.invalid)
+        self.unslotted += int(chunk.stats.unslotted)
         self._add_stats(chunk.stats.discarded, chunk.stats.rays_per_depth)
 
     def _add_stats(self, discarded: dict, per: list) -> None:
@@ -73,6 +75,7 @@ class Accumulator:
         self.count = self.count + other.count.to(self.count.device)
         self.samples += other.samples
         self.invalid += other.invalid
+        self.unslotted += other.unslotted
         self._add_stats(other.discarded, other.rays_per_depth)
 
     def _per_pixel(self, s: Tensor, h: int, w: int) -> Tensor:
@@ -90,6 +93,7 @@ class Accumulator:
     def state_dict(self) -> dict:
         return {"sum": self.sum.detach().cpu(), "sum2": None if self.sum2 is None else self.sum2.cpu(),
                 "count": self.count.cpu(), "samples": self.samples, "invalid": self.invalid,
+                "unslotted": self.unslotted,
                 "discarded": dict(self.discarded), "rays_per_depth": list(self.rays_per_depth)}
 
     @staticmethod
@@ -99,6 +103,7 @@ class Accumulator:
         acc.sum2 = None if st["sum2"] is None else st["sum2"].to(device)
         acc.count = st["count"].to(device)
         acc.samples, acc.invalid = st["samples"], st["invalid"]
+        acc.unslotted = st.get("unslotted", 0)
         acc.discarded, acc.rays_per_depth = dict(st["discarded"]), list(st["rays_per_depth"])
         return acc
 

@@ -174,7 +174,8 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
                 if max_chunks is not None and done_now >= max_chunks:
                     break
                 t0 = time.perf_counter()
-                chunk = render_chunk(scene, integ, spp, rseed, chunk_size, k)
+                # independent samples: the reference's variance layer estimates its own noise
+                chunk = render_chunk(scene, integ, spp, rseed, chunk_size, k, sampler="independent")
                 part = Accumulator(P, "cpu", moments=True)
                 part.add(ChunkResult(chunk.pix.cpu(), chunk.L.cpu(), chunk.invalid, chunk.stats))
                 ck.save_chunk(k, part, time.perf_counter() - t0, wd.rank, wd.main)

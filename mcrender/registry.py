@@ -248,8 +248,9 @@ SHAPES = Registry("shape")
 INTEGRATORS = Registry("integrator")
 PRESETS = Registry("estimator preset")
 HEURISTICS = Registry("MIS heuristic")
+SAMPLERS = Registry("sampler")
 ALL = {"bsdf": BSDFS, "emitter": EMITTERS, "shape": SHAPES, "integrator": INTEGRATORS,
-       "estimator": PRESETS, "heuristic": HEURISTICS}
+       "estimator": PRESETS, "heuristic": HEURISTICS, "sampler": SAMPLERS}
 
 _loaded_files: Dict[str, object] = {}
 

@@ -1,9 +1,11 @@
 """The rendering loop: chunked over pixel samples, deterministic for a seed on a device.
 
-Sample s of the S = H·W·spp samples goes to pixel s mod (H·W) (so every chunk is a partial
-pass over the image). Chunk k draws all its random numbers from Sampler(seed, stream=k), so
-the result does not depend on how many chunks run in one call (resuming is exact) as long as
-`chunk_size` stays the same. Non-finite samples are counted (by cause, see LiStats) and dropped,
+Sample s of the S = H·W·spp samples goes to pixel s mod (H·W), as its sample number s div (H·W)
+(so every chunk is a partial pass over the image). Chunk k's sampler is built from (seed, k)
+and told each lane's pixel and sample number: the independent sampler draws from one stream per
+chunk, so its result does not depend on how many chunks run in one call (resuming is exact) as
+long as `chunk_size` stays the same; stratified and Sobol values depend on (seed, pixel, sample
+number, dimension) only, so their images are the same for every chunk size. Non-finite samples are counted (by cause, see LiStats) and dropped,
 never splatted; they still count in the pixel's sample number, so a dropped sample weighs as 0.
 """
 from __future__ import annotations
@@ -20,7 +22,8 @@ from torch import Tensor
 from .errors import ConfigError, McRenderError, NumericalError
 from .film import Accumulator, ChunkResult, TailStats
 from .integrators import Integrator, LiStats, make_integrator
-from .sampler import Sampler
+from .samplers import make_sampler, sampler_spec
+from .samplers.base import Slot
 
 DEFAULT_CHUNK = 1 << 18
 
@@ -42,17 +45,30 @@ class RenderResult:
     rays_per_depth: list = field(default_factory=list)  # rays traced at each depth, all chunks
     discarded: dict = field(default_factory=dict)  # cause -> values zeroed or dropped by guards
     tails: dict = field(default_factory=dict)  # max_sample, top_fraction, variance_halves, settled
+    sampler: dict = field(default_factory=dict)  # {type, ..., unslotted: draws outside the pattern}
 
     @property
     def rays_per_sample(self) -> float:
         return sum(self.rays_per_depth) / max(self.samples, 1)
 
     def variance_of_mean(self) -> Optional[Tensor]:
-        """Per-pixel variance of the pixel estimate, Var[L]/spp, (H, W, 3)."""
+        """Per-pixel variance of the pixel estimate, (H, W, 3): the unbiased sample variance of
+        the pixel's samples over spp, s² / spp. Exact in expectation for the independent sampler;
+        for stratified and Sobol samples (not independent) it is the variance an independent
+        render would have (their own is usually lower: measure it over seeds)."""
         if self.second_moment is None:
             return None
         var = (self.second_moment - self.image.detach() ** 2).clamp_min(0) * self.spp / max(self.spp - 1, 1)
         return var / self.spp
+
+    def relative_variance(self) -> Optional[Tensor]:
+        """Per-pixel variance of the estimate over its squared mean, (H, W, 3) (pbrt-v4's
+        relvariance layer); 0 where the mean is 0."""
+        v = self.variance_of_mean()
+        if v is None:
+            return None
+        m2 = self.image.detach() ** 2
+        return torch.where(m2 > 0, v / torch.where(m2 > 0, m2, torch.ones_like(m2)), torch.zeros_like(v))
 
 
 def _needs_graph(scene) -> bool:
@@ -67,19 +83,22 @@ def chunk_range(scene, spp: int, chunk_size: int, k: int):
 
 
 def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int,
-                 strict: bool = False) -> ChunkResult:
+                 strict: bool = False, sampler=None) -> ChunkResult:
     """Radiance of the samples of chunk k. Non-finite samples are zeroed and counted (`invalid`);
     those whose non-finite value no integrator guard identified are counted as 'radiance@final'.
-    strict: raise NumericalError at the first non-finite value instead."""
+    strict: raise NumericalError at the first non-finite value instead. sampler: a name or
+    spec (default: the scene's)."""
     cam = scene.camera
     P = cam.width * cam.height
     s0, s1 = chunk_range(scene, spp, chunk_size, k)
     dev = scene.device
-    pix = torch.arange(s0, s1, device=dev) % P
-    sampler = Sampler(seed, k, dev)
-    rays = cam.sample_rays(pix, sampler.next_2d(s1 - s0))
+    sid = torch.arange(s0, s1, device=dev)
+    pix = sid % P
+    smp = make_sampler(scene.sampler if sampler is None else sampler, seed, k, dev).start(pix, sid // P, spp)
+    rays = cam.sample_rays(pix, smp.next_2d(s1 - s0, "camera", Slot.camera(s1 - s0, dev)))
     stats = LiStats(strict=strict, pixel=pix, material_names=list(getattr(scene, "bsdf_names", ())))
-    L, stats = integrator.Li(scene, rays, sampler, stats=stats)
+    L, stats = integrator.Li(scene, rays, smp, stats=stats)
+    stats.unslotted = smp.unslotted
     bad = ~torch.isfinite(L).all(-1)
     invalid = int(bad.sum())
     if invalid:
@@ -95,13 +114,14 @@ def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int
 
 
 def render_chunks(scene, integrator, spp: int, seed: int, chunk_size: int, chunks, acc: Accumulator,
-                  progress=None, strict: bool = False, tails: Optional[TailStats] = None) -> Accumulator:
+                  progress=None, strict: bool = False, tails: Optional[TailStats] = None,
+                  sampler=None) -> Accumulator:
     """Accumulate the given chunk indices into `acc` (and return it)."""
     for k in chunks:
         s0, s1 = chunk_range(scene, spp, chunk_size, k)
         if s0 >= s1:
             continue
-        c = render_chunk(scene, integrator, spp, seed, chunk_size, k, strict)
+        c = render_chunk(scene, integrator, spp, seed, chunk_size, k, strict, sampler)
         acc.add(c)
         if tails is not None:
             tails.add(c.L)
@@ -120,14 +140,16 @@ def num_chunks(scene, spp: int, chunk_size: int) -> int:
 
 
 def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chunk_size: int = DEFAULT_CHUNK,
-           moments: bool = False, progress: Optional[bool] = None, strict: bool = False) -> RenderResult:
+           moments: bool = False, progress: Optional[bool] = None, strict: bool = False,
+           sampler=None) -> RenderResult:
     """Render the scene's camera view; returns linear RGB (H, W, 3) in a RenderResult.
 
     integrator: an Integrator, a name ('path', 'direct', 'distribution') or a config mapping;
     defaults to the scene's. With parameters that require grad (and grad enabled) the image
     carries an autograd graph over all chunks; see `mcrender.diff.render_grad` for the
     memory-bounded backward. strict: raise NumericalError (naming pixel, depth, technique and
-    material) at the first non-finite value instead of dropping and counting it.
+    material) at the first non-finite value instead of dropping and counting it. sampler: a
+    name ('independent', 'stratified', 'sobol') or {type: ...}; defaults to the scene's.
 
     Example:
         >>> res = render(scene, "path", spp=16, seed=1)
@@ -140,6 +162,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     spp = int(spp or scene.spp)
     if spp < 1:
         raise ConfigError(f"spp must be >= 1, got {spp}")
+    smp = sampler_spec(scene.sampler if sampler is None else sampler, None, "sampler")
     chunk_size = effective_chunk(integ, chunk_size)
     cam = scene.camera
     P = cam.width * cam.height
@@ -157,7 +180,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
         scene.prepare()
         try:
             for k in range(n_chunks):
-                render_chunks(scene, integ, spp, seed, chunk_size, [k], acc, bar, strict, tails)
+                render_chunks(scene, integ, spp, seed, chunk_size, [k], acc, bar, strict, tails, smp)
         except KeyboardInterrupt:  # keep the finished chunks: a long render never loses its work
             interrupted = True
     if scene.device.type == "cuda":
@@ -168,4 +191,4 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     h, w = cam.height, cam.width
     return RenderResult(acc.mean(h, w), acc.second_moment(h, w), spp, dt, acc.samples, acc.invalid,
                         integ.describe(), seed, interrupted, acc.rays_per_depth, dict(acc.discarded),
-                        tails.summary())
+                        tails.summary(), {**smp, "unslotted": acc.unslotted})

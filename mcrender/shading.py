@@ -11,12 +11,14 @@ its detached copy. Which materials are present (the dispatch groups) is computed
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
+from typing import Optional
 
 import torch
 from torch import Tensor
 
+from .samplers.base import Slot
 from .sampling.frame import Frame
 from .types import Interaction
 
@@ -31,11 +33,12 @@ class ShadingPoint:
     mat: Tensor
     frame: Frame
     wo_local: Tensor
+    slot: Optional[Slot] = None  # camera sample, copy and depth of each row (for samplers)
 
     @staticmethod
-    def make(si: Interaction, wo: Tensor, mat: Tensor) -> "ShadingPoint":
+    def make(si: Interaction, wo: Tensor, mat: Tensor, slot: Optional[Slot] = None) -> "ShadingPoint":
         fr = Frame.from_normal(si.ns)
-        return ShadingPoint(si, wo, mat, fr, fr.to_local(wo))
+        return ShadingPoint(si, wo, mat, fr, fr.to_local(wo), slot)
 
     def __len__(self) -> int:
         return self.wo.shape[0]
@@ -57,13 +60,15 @@ class ShadingPoint:
     def index(self, idx) -> "ShadingPoint":
         f = self.frame
         return ShadingPoint(self.si.index(idx), self.wo[idx], self.mat[idx],
-                            Frame(f.s[idx], f.t[idx], f.n[idx]), self.wo_local[idx])
+                            Frame(f.s[idx], f.t[idx], f.n[idx]), self.wo_local[idx],
+                            None if self.slot is None else self.slot.index(idx))
 
     def repeat(self, k: int) -> "ShadingPoint":
         """Each point k times in a row (for k samples per point): (N) -> (N k)."""
         if k == 1:
             return self
-        return self.index(torch.arange(len(self), device=self.wo.device).repeat_interleave(k))
+        sp = self.index(torch.arange(len(self), device=self.wo.device).repeat_interleave(k))
+        return sp if self.slot is None else replace(sp, slot=self.slot.repeat(k))
 
     # -- material dispatch -------------------------------------------------------------------
     def groups(self, n_materials: int):

@@ -56,7 +56,8 @@ def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *
     techniques in the MIS weight; n_dir = 0: no direction technique competes (weight 1).
     """
     n = len(sp)
-    ls = scene.lights.sample_li(sp.si, sampler.next_1d(n), sampler.next_2d(n), mode=cfg.light)
+    u_choice, u_point = sampler.next_1d(n, "light_choice", sp.slot), sampler.next_2d(n, "light_point", sp.slot)
+    ls = scene.lights.sample_li(sp.si, u_choice, u_point, mode=cfg.light)
     mis = cfg.uses_mis and n_dir > 0
     if mis:  # f at the (differentiable) light direction; the competing density is detached
         f, p_dir = eval_with_direction_pdf(scene, sp, ls.wi, cfg.direction)
@@ -134,7 +135,7 @@ def _one_sample(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig) -> Tenso
     """One-sample MIS: technique k with probability c_k; estimate w_k f / (c_k p_k)."""
     n = len(sp)
     cl = cfg.light_prob
-    pick_light = sampler.next_1d(n) < cl
+    pick_light = sampler.next_1d(n, "technique", sp.slot) < cl
     out = sp.wo.new_zeros(n, 3)
     li = pick_light.nonzero()[:, 0]
     di = (~pick_light).nonzero()[:, 0]

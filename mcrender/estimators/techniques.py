@@ -31,10 +31,14 @@ def _side(sp: ShadingPoint) -> Tensor:
     return torch.where(sp.wo_local[:, 2].detach() >= 0, 1.0, -1.0).to(sp.wo.dtype)
 
 
-def sample_direction(scene, sp: ShadingPoint, kind: str, sampler) -> BSDFSample:
-    """Sample wi at each shading point by `kind` ('uniform', 'cosine' or 'bsdf')."""
+def sample_direction(scene, sp: ShadingPoint, kind: str, sampler,
+                     purposes=("lobe", "direction")) -> BSDFSample:
+    """Sample wi at each shading point by `kind` ('uniform', 'cosine' or 'bsdf').
+
+    purposes: the sampler dimensions of the lobe choice and the direction (the distribution
+    integrator's branches draw from their own, see mcrender.samplers.base)."""
     n = len(sp)
-    u1, u2 = sampler.next_1d(n), sampler.next_2d(n)
+    u1, u2 = sampler.next_1d(n, purposes[0], sp.slot), sampler.next_2d(n, purposes[1], sp.slot)
     table = scene.bsdf_table
     if kind == "bsdf":
         return table.sample(sp, u1, u2)

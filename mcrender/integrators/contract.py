@@ -19,11 +19,15 @@ from ..types import Interaction, Rays
 
 @runtime_checkable
 class SamplerLike(Protocol):
-    """Uniform random numbers in [0, 1): next_1d(n) -> (n,), next_2d(n) -> (n, 2)."""
+    """Uniform numbers in [0, 1): next_1d(n, purpose, at) -> (n,), next_2d(...) -> (n, 2).
 
-    def next_1d(self, n: int) -> Tensor: ...
+    purpose and at (a `mcrender.samplers.Slot`: camera sample, copy, depth of each row) pick
+    the sample dimension (see mcrender.samplers.base); both may be omitted (independent
+    numbers)."""
 
-    def next_2d(self, n: int) -> Tensor: ...
+    def next_1d(self, n: int, purpose: Optional[str] = None, at=None) -> Tensor: ...
+
+    def next_2d(self, n: int, purpose: Optional[str] = None, at=None) -> Tensor: ...
 
 
 @runtime_checkable
@@ -59,7 +63,8 @@ class LiStats:
     (`finish()` turns the on-device counts into ints: one host sync per call);
     flagged: (N,) how many non-finite values each camera sample met (its radiance is NaN then,
     and the render loop drops it); strict: raise NumericalError at the first non-finite value;
-    pixel / material_names: what strict messages name.
+    pixel / material_names: what strict messages name; unslotted: draws a stratified or Sobol
+    sampler served from its independent stream (no purpose or slot given).
     """
 
     rays_per_depth: List[int] = field(default_factory=list)
@@ -68,6 +73,7 @@ class LiStats:
     pixel: Optional[Tensor] = None
     material_names: Sequence[str] = ()
     flagged: Optional[Tensor] = None
+    unslotted: int = 0  # sampler draws outside its pattern (set by the render loop)
     _pending: list = field(default_factory=list)
 
     def begin(self, n: int, device) -> "LiStats":

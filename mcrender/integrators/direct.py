@@ -8,6 +8,7 @@ import torch
 from ..errors import ConfigError
 from ..estimators.direct import estimate_direct
 from ..registry import INTEGRATORS
+from ..samplers.base import Slot
 from ..shading import ShadingPoint
 from .base import Integrator, depth_param, estimator_param
 from .contract import LiStats
@@ -39,7 +40,7 @@ class DirectIntegrator(Integrator):
         idx = si.valid.nonzero()[:, 0]
         if idx.numel():
             s = si.index(idx)
-            sp = ShadingPoint.make(s, wo[idx], scene.material(s))
+            sp = ShadingPoint.make(s, wo[idx], scene.material(s), Slot.of(idx, 0))
             c = estimate_direct(scene, sp, sampler, self.estimator)
             stats.check("direct", 1, c, idx, sp.mat, self.estimator.describe())
             L = L.index_add(0, idx, c)

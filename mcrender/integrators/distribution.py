@@ -11,6 +11,7 @@ from ..errors import ConfigError
 from ..estimators.direct import emission_along, estimate_direct
 from ..estimators.techniques import sample_direction
 from ..registry import INTEGRATORS, Param
+from ..samplers.base import Slot
 from ..shading import ShadingPoint
 from .base import Integrator, depth_param, estimator_param
 from .contract import LiStats
@@ -48,6 +49,7 @@ class DistributionIntegrator(Integrator):
         L = torch.where(si.valid[:, None], scene.lights.emitted(si, wo), scene.lights.environment(rays.d))
         β = torch.ones(n, 3, device=L.device, dtype=L.dtype)   # throughput of each branch
         owner = torch.arange(n, device=L.device)                 # camera sample of each branch
+        copy = torch.zeros_like(owner)                           # branch number (sampler slot)
         depth = 0
         stats = (stats or LiStats()).begin(n, L.device)
         stats.rays_per_depth.append(n)
@@ -57,9 +59,9 @@ class DistributionIntegrator(Integrator):
             k = si.valid.nonzero()[:, 0]
             if k.numel() == 0:
                 break
-            si, wo, β, owner = si.index(k), wo[k], β[k], owner[k]
+            si, wo, β, owner, copy = si.index(k), wo[k], β[k], owner[k], copy[k]
             # ---------------------- direct lighting at every vertex ----------------------
-            sp = ShadingPoint.make(si, wo, scene.material(si))
+            sp = ShadingPoint.make(si, wo, scene.material(si), Slot.of(owner, depth, copy))
             c = β * estimate_direct(scene, sp, sampler, cfg)
             stats.check("direct", depth + 1, c, owner, sp.mat, cfg.describe())
             L = L.index_add(0, owner, c)
@@ -67,7 +69,8 @@ class DistributionIntegrator(Integrator):
                 break
             # ---------------------- branch: N children per vertex, each β f cos / (N p) ----------
             sp, β, owner = sp.repeat(N), β.repeat_interleave(N, 0), owner.repeat_interleave(N)
-            bs = sample_direction(scene, sp, direction, sampler)
+            copy = sp.slot.copy
+            bs = sample_direction(scene, sp, direction, sampler, ("branch_lobe", "branch_direction"))
             c, hit = emission_along(scene, sp, bs, cfg, n_dir=1.0, n_light=0.0)
             if collect_delta and bool(bs.is_delta.any()):
                 L = L.index_add(0, owner, β * torch.where(bs.is_delta[:, None], c, 0.0) / N)

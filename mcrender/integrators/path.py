@@ -18,6 +18,7 @@ from ..estimators.heuristics import mis_weight
 from ..estimators.techniques import sample_direction
 from ..geometry.interaction import spawn_ray
 from ..registry import INTEGRATORS, Param
+from ..samplers.base import Slot
 from ..shading import ShadingPoint
 from .base import RR_RULES, Integrator, depth_param, estimator_param
 from .contract import LiStats
@@ -113,12 +114,12 @@ class PathIntegrator(Integrator):
                 break
             if k.numel() < keep.numel():
                 si, d, β, η, idx = si.index(k), d[k], β[k], η[k], idx[k]
-            sp = ShadingPoint.make(si, -d, scene.material(si))
+            sp = ShadingPoint.make(si, -d, scene.material(si), Slot.of(idx, depth))
             m = len(sp)
             # ---------------------- next-event estimation (eq. 15) ----------------------
             pick_dir = torch.ones(m, dtype=torch.bool, device=dev)
             if nee and one:
-                pick_dir = sampler.next_1d(m) >= c_l
+                pick_dir = sampler.next_1d(m, "technique", sp.slot) >= c_l
                 sub = (~pick_dir).nonzero()[:, 0]
                 c = light_contribution(scene, sp.index(sub), sampler, cfg, n_light=c_l, n_dir=c_d) / c_l
                 c = β[sub] * c
@@ -144,7 +145,7 @@ class PathIntegrator(Integrator):
                 q = (β.detach().amax(-1) * η * η).clamp(max=0.95)
             if q is not None:  # (a throughput already counted as non-finite is not counted again)
                 bad = bad | stats.check("roulette", depth, torch.where(bad, 0.0, q), idx, sp.mat, self.rr)
-                β, survive = roulette(β, q, sampler.next_1d(m))
+                β, survive = roulette(β, q, sampler.next_1d(m, "roulette", sp.slot))
             else:
                 survive = torch.ones(m, dtype=torch.bool, device=dev)
             # a non-finite throughput or roulette probability ends the path and voids its sample

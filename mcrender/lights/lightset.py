@@ -102,7 +102,7 @@ class LightSet:
         if self.empty or n == 0:
             return self._record(out)
         sel = self.selector
-        e = sel.dist.sample(u_sel)
+        e, u = sel.sample(u_sel, u)
         pmf = sel.dist.pmf(e).to(dt)
         if not self.points and self.env is None:  # only area lights: no per-kind split
             out.update(self._sample_tris(si.p, sel.ref[e], pmf, u, mode))

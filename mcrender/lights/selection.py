@@ -4,12 +4,19 @@ per-kind modules), as pbrt-v4's light samplers keep it.
 
 P(element) = P(emitter) · P(element | emitter), with P(emitter) uniform or proportional to power,
 and triangles of one area emitter chosen proportionally to their area.
+
+`sample(u_sel, u)` picks the emitter with u_sel and the triangle inside an area emitter with the
+first coordinate of the point sample u, rescaled into [0, 1) for the point (Mitsuba's "sample
+reuse"): the 2D point sample then covers the whole emitter surface, so a stratified or Sobol
+pattern stays stratified over it instead of being paired at random with a separate triangle
+choice. The rescaled coordinate keeps 24 - log2(1 / P(triangle | emitter)) bits of a float32 u.
 """
 from __future__ import annotations
 
 from typing import List, Optional
 
 import torch
+from torch import Tensor
 
 from ..errors import ParameterError
 from ..geometry.mesh import TriangleSoup
@@ -77,7 +84,30 @@ class LightSelector:
         table = torch.cat(pmf)
         self.dist = DiscreteDistribution(table.float().to(dev))
         self.n_elements = table.numel()
+        # emitter level: emitter k owns the elements [start[k], end[k]) of the element table
+        sizes = torch.tensor([ids.numel() for ids in tri_ids] + [1] * (len(power) - len(tri_ids)))
+        self.end = torch.cumsum(sizes, 0).to(dev)
+        self.start = self.end - sizes.to(dev)
+        self.emitter_dist = DiscreteDistribution(pe.float().to(dev))
+        cdf = self.dist.cdf.to(dev)
+        self.cdf = cdf
+        self.cdf_prev = torch.cat([cdf.new_zeros(1), cdf[:-1]])
         if tri_ids:
             all_tris = torch.cat(tri_ids)
             self.tri_to_elem[all_tris] = torch.arange(all_tris.numel(), device=dev)
             self.tri_emitter[all_tris] = torch.cat([torch.full_like(ids, k) for k, ids in enumerate(tri_ids)])
+
+    def sample(self, u_sel: Tensor, u: Tensor):
+        """(element (N,) int64, point sample (N, 2)): the emitter by u_sel, the element inside it
+        by u[:, 0] (rescaled for the point, see the module docstring)."""
+        k = self.emitter_dist.sample(u_sel)
+        s, e = self.start[k], self.end[k]
+        lo, hi = self.cdf_prev[s], self.cdf[e - 1]
+        v = lo + u[:, 0].to(torch.float64) * (hi - lo)
+        i = torch.searchsorted(self.cdf, v, right=True)
+        i = torch.minimum(torch.maximum(i, s), e - 1)
+        width = self.cdf[i] - self.cdf_prev[i]
+        x = ((v - self.cdf_prev[i]) / torch.where(width > 0, width, torch.ones_like(width))).clamp(0, 1 - 2 ** -24)
+        many = (e - s) > 1  # one-element emitters keep u as it is
+        u = torch.stack([torch.where(many, x.to(u.dtype), u[:, 0]), u[:, 1]], -1)
+        return i, u

@@ -53,7 +53,8 @@ class Scene:
     def __init__(self, shapes: List[Shape], bsdfs: Dict[str, BSDF], camera: Optional[PerspectiveCamera] = None,
                  point_lights: List[PointLight] = (), environment: Optional[ConstantEnvironment] = None,
                  backend: str = "auto", light_selection: str = "uniform",
-                 device="cpu", integrator: Optional[dict] = None, spp: int = 16, source: str = "<python>"):
+                 device="cpu", integrator: Optional[dict] = None, spp: int = 16, source: str = "<python>",
+                 sampler=None):
         if not shapes:
             raise McRenderError(f"{source}: scene has no shapes")
         self.device = torch.device(device)
@@ -75,6 +76,8 @@ class Scene:
         self.integrator = dict(integrator or {})
         self.spp = spp
         self.source = source
+        from ..samplers import sampler_spec
+        self.sampler = sampler_spec(sampler, source)  # {type: name, ...}: the render's default
         for s in self.shapes:
             s.mesh = s.mesh.to(self.device)
         self._geom_key = None
@@ -191,4 +194,5 @@ class Scene:
                       f"{self.camera.width}x{self.camera.height}, fov_x {self.camera.fov_x:.4g}°",
             "integrator": self.integrator,
             "spp": self.spp,
+            "sampler": self.sampler,
         }

@@ -3,6 +3,7 @@
     camera:     {fov, fov_axis, width, height, near_clip, far_clip, to_world: TRANSFORM}
     integrator: {type: path|direct|distribution, max_depth, rr, rr_depth, estimator, branching}
     spp:        samples per pixel (default 16)
+    sampler:    independent | stratified | sobol (default independent), or {type: ...}
     options:    {backend: auto|torch|bruteforce|embree, light_selection: uniform|power}
                 (how lights are sampled, area or solid angle, is the estimator's `light` field)
     materials:  {NAME: {type: diffuse|phong|roughconductor|conductor|dielectric|twosided, ...}}
@@ -33,7 +34,8 @@ from . import transform as T
 from .build import make_shape_mesh, place_shape
 from .scene import Scene, Shape
 
-TOP = {"camera", "integrator", "spp", "options", "materials", "shapes", "lights", "description", "plugins"}
+TOP = {"camera", "integrator", "spp", "sampler", "options", "materials", "shapes", "lights", "description",
+       "plugins"}
 CAMERA = {"fov", "fov_axis", "width", "height", "near_clip", "far_clip", "to_world"}
 OPTIONS = {"backend", "light_sampling", "light_selection"}
 SHAPE = {"name", "type", "transform", "material", "emitter", "flip_normals"}  # + the kind's parameters
@@ -244,9 +246,12 @@ def load_yaml_scene(path, device="cpu") -> Scene:
     except ConfigError as exc:
         raise ctx.err("integrator", str(exc)) from None
     spp = ctx.number(doc.get("spp", 16), "spp", 1, True)
+    from ..samplers import sampler_spec
+    sampler = sampler_spec(doc.get("sampler"), path, "sampler")
     try:
         return Scene(shapes, bsdfs, camera, points, env, backend=backend, light_selection=selection,
-                     device=device, integrator=integrator, spp=spp, source=str(path))
+                     device=device, integrator=integrator, spp=spp, source=str(path),
+                     sampler=sampler)
     except McRenderError as exc:
         if isinstance(exc, ConfigError):
             raise

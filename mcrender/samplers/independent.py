@@ -1,0 +1,16 @@
+"""`independent`: uniform pseudo-random numbers, one generator per (seed, chunk).
+
+The renderer's original sampler: purposes and slots are ignored, so its images depend on the
+chunk size (a chunk's numbers come from one stream in call order).
+"""
+from __future__ import annotations
+
+from .base import SAMPLERS, Sampler
+
+
+@SAMPLERS.register
+class IndependentSampler(Sampler):
+    """Independent uniform numbers (torch's generator per seed and chunk)."""
+
+    name = "independent"
+    parameters = ()
