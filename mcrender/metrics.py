@@ -7,6 +7,10 @@ Definitions (x: test image, r: reference, means over pixels and channels):
     PSNR   = 10 log10(range² / MSE(T(x), T(r)))
     SSIM   = mean SSIM(T(x), T(r)) with an 11x11 Gaussian window (σ = 1.5) over the valid
              region (no padding), constants K1 = 0.01, K2 = 0.03, as in Wang et al. 2004
+    *_robust: the same without the 0.1% of pixels with the largest error (SeeSharp's
+             outlier-robust variant: a handful of fireflies does not decide a comparison)
+    FLIP   = mean HDR-FLIP error (NVIDIA's perceptual metric, package `flip-evaluator`) of the
+             linear images, negative values clipped to 0 (FLIP's HDR mode needs them >= 0)
 T is the tone mapping named by `tonemap`: 'srgb' (clip to [0, 1] then the sRGB curve; range 1,
 the default), 'clip' (clip to [0, 1]; range 1) or None (raw values; pass `data_range`).
 PSNR and SSIM use kornia (torch, differentiable); tests cross-check them with scikit-image.
@@ -22,7 +26,8 @@ from .errors import InputError
 from .io.png import srgb_encode
 
 EPS = 1e-2
-METRICS = ("mse", "rmse", "relmse", "mape", "psnr", "ssim")
+METRICS = ("mse", "rmse", "relmse", "mape", "psnr", "ssim", "mse_robust", "relmse_robust", "flip")
+ROBUST_DROP = 1e-3  # fraction of pixels the robust variants leave out
 
 
 def _check(x: Tensor, ref: Tensor):
@@ -49,6 +54,39 @@ def rmse(x, ref) -> Tensor:
 def relmse(x, ref, eps: float = EPS) -> Tensor:
     x, ref = _check(x, ref)
     return ((x - ref) ** 2 / (ref ** 2 + eps)).mean()
+
+
+def _drop_top(per_pixel: Tensor, fraction: float = ROBUST_DROP) -> Tensor:
+    """Mean of a per-pixel error map (H, W) without its largest `fraction` of pixels."""
+    v = per_pixel.reshape(-1)
+    k = int(v.numel() * fraction)
+    if k == 0:
+        return v.mean()
+    return torch.topk(v, v.numel() - k, largest=False).values.mean()
+
+
+def mse_robust(x, ref, fraction: float = ROBUST_DROP) -> Tensor:
+    """MSE without the `fraction` of pixels whose (channel-mean) squared error is largest."""
+    x, ref = _check(x, ref)
+    return _drop_top(((x - ref) ** 2).mean(-1), fraction)
+
+
+def relmse_robust(x, ref, eps: float = EPS, fraction: float = ROBUST_DROP) -> Tensor:
+    x, ref = _check(x, ref)
+    return _drop_top(((x - ref) ** 2 / (ref ** 2 + eps)).mean(-1), fraction)
+
+
+def flip(x, ref) -> Tensor:
+    """Mean HDR-FLIP error of linear RGB images (H, W, 3); needs the `flip-evaluator` package."""
+    x, ref = _check(x, ref)
+    try:
+        import flip_evaluator
+    except ImportError:
+        raise InputError("the flip metric needs NVIDIA's FLIP package: pip install flip-evaluator") from None
+    import numpy as np
+    a = np.ascontiguousarray(ref.detach().clamp_min(0).float().cpu().numpy())
+    b = np.ascontiguousarray(x.detach().clamp_min(0).float().cpu().numpy())
+    return torch.tensor(float(flip_evaluator.evaluate(a, b, "HDR", applyMagma=False)[1]), dtype=torch.float64)
 
 
 def mape(x, ref, eps: float = EPS) -> Tensor:
@@ -108,7 +146,8 @@ def efficiency(mse_value: float, seconds: float) -> float:
 
 def compute(x, ref, names=METRICS, tonemap="srgb", data_range=None) -> dict:
     """{name: value} of the named metrics; psnr and ssim use `tonemap` and `data_range`."""
-    table = {"mse": mse, "rmse": rmse, "relmse": relmse, "mape": mape,
+    table = {"mse": mse, "rmse": rmse, "relmse": relmse, "mape": mape, "mse_robust": mse_robust,
+             "relmse_robust": relmse_robust, "flip": flip,
              "psnr": lambda a, b: psnr(a, b, tonemap, data_range), "ssim": lambda a, b: ssim(a, b, tonemap, data_range)}
     unknown = [n for n in names if n not in table]
     if unknown:

@@ -140,7 +140,7 @@ def num_chunks(scene, spp: int, chunk_size: int) -> int:
 
 
 def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chunk_size: int = DEFAULT_CHUNK,
-           moments: bool = False, progress: Optional[bool] = None, strict: bool = False,
+           moments: bool = True, progress: Optional[bool] = None, strict: bool = False,
            sampler=None) -> RenderResult:
     """Render the scene's camera view; returns linear RGB (H, W, 3) in a RenderResult.
 

@@ -29,6 +29,11 @@ def render_metadata(args, scene, res, requested_spp) -> dict:
             "samples": res.samples, "seed": args.seed, "seconds": res.seconds, "integrator": res.integrator,
             "device": str(scene.device), "mcrender_version": __version__, "invalid_samples": res.invalid,
             "discarded": res.discarded, "interrupted": res.interrupted, "tails": res.tails,
+            "sampler": res.sampler,
+            "layers": {"variance": "per-pixel variance of the pixel estimate, s^2 / spp (unbiased sample "
+                                   "variance of the pixel's samples; for stratified and Sobol samples it "
+                                   "is what independent samples would give)",
+                       "relvariance": "variance / mean^2 (0 where the mean is 0)"},
             "resolution": [scene.camera.width, scene.camera.height]}
 
 
@@ -48,16 +53,16 @@ def cmd_render(args):
     integ = make_integrator(integrator_spec(scene, args))
     spp = args.spp or scene.spp
     res = render(scene, integ, spp=spp, seed=args.seed, chunk_size=args.chunk_size, progress=None,
-                 strict=args.strict)
+                 strict=args.strict, sampler=args.sampler, moments=True)
     meta = render_metadata(args, scene, res, spp)
     if out.suffix.lower() == ".exr":
-        write_exr(out, res.image, meta)
+        write_exr(out, res.image, meta, {"variance": res.variance_of_mean(), "relvariance": res.relative_variance()})
         written = [out, write_png(preview, res.image, args.exposure)]
     else:
         written = [write_png(out, res.image, args.exposure)]
     done = meta["spp"]
     print(f"rendered {scene.camera.width}x{scene.camera.height} at {done:g} spp (seed {args.seed}, "
-          f"{scene.device}) in {res.seconds:.2f} s ({res.samples / max(res.seconds, 1e-9) / 1e6:.3f} M samples/s)")
+          f"{res.sampler['type']} sampler, {scene.device}) in {res.seconds:.2f} s ({res.samples / max(res.seconds, 1e-9) / 1e6:.3f} M samples/s)")
     if res.invalid:
         print(f"warning: {res.invalid} non-finite samples were dropped")
     for cause, k in res.discarded.items():
@@ -103,8 +108,12 @@ def add_commands(sub):
                       "preview next to it.")
     r.add_argument("--spp", type=positive_int, help="samples per pixel (default: the scene's)")
     add_sampling_args(r, 1 << 18, "random seed (default 0)")
+    from ..samplers import SAMPLERS
+    r.add_argument("--sampler", choices=SAMPLERS.names(),
+                   help="sample pattern (default: the scene's, else independent); see docs/samplers.md")
     r.add_argument("--exposure", type=float, default=0.0, help="PNG exposure in stops (default 0)")
-    r.add_argument("--out", help="output file: .exr (linear RGB with metadata, and a .png preview next to it) "
+    r.add_argument("--out", help="output file: .exr (linear RGB with metadata and the layers variance and "
+                                 "relvariance, and a .png preview next to it) "
                                  "or .png (preview only); default outputs/<scene>.exr")
     r.add_argument("--strict", action="store_true",
                    help="stop at the first non-finite value (names pixel, depth, technique, material)")

@@ -19,8 +19,10 @@ def _as_rgb(image) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float32)
 
 
-def write_exr(path, image, metadata: dict | None = None) -> Path:
-    """Write (H, W, 3) linear RGB as float32 EXR (ZIP); metadata is stored as JSON in the header."""
+def write_exr(path, image, metadata: dict | None = None, layers: dict | None = None) -> Path:
+    """Write (H, W, 3) linear RGB as float32 EXR (ZIP); metadata is stored as JSON in the header.
+    layers: {name: (H, W, 3)} extra RGB layers (channels name.R, name.G, name.B), e.g.
+    'variance' and 'relvariance' as pbrt-v4's G-buffer film writes them."""
     import OpenEXR
 
     path = Path(path)
@@ -28,9 +30,25 @@ def write_exr(path, image, metadata: dict | None = None) -> Path:
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     if metadata:
         header[META_KEY] = json.dumps(metadata, default=str)
-    with OpenEXR.File(header, {"RGB": _as_rgb(image)}) as f:
+    channels = {"RGB": _as_rgb(image)}
+    for name, layer in (layers or {}).items():
+        if layer is not None:
+            channels[f"{name}.RGB"] = _as_rgb(layer)
+    with OpenEXR.File(header, channels) as f:
         f.write(str(path))
     return path
+
+
+def read_exr_layers(path) -> dict:
+    """{layer name: (H, W, 3) float32 tensor} of an EXR's extra RGB layers ('variance', ...)."""
+    import OpenEXR
+
+    out = {}
+    with OpenEXR.File(str(path)) as f:
+        for name, c in f.channels().items():
+            if name.endswith(".RGB"):
+                out[name[:-4]] = torch.from_numpy(np.ascontiguousarray(c.pixels, dtype=np.float32))
+    return out
 
 
 def read_exr(path, with_metadata: bool = False, notes: list | None = None):

@@ -6,7 +6,8 @@ See `base` for the contract and the dimension layout shared by every estimator.
 from __future__ import annotations
 
 from ..errors import ConfigError
-from .base import PER_BOUNCE, PURPOSES, SAMPLERS, Sampler, Slot, dimension
+from ..registry import SAMPLERS
+from .base import PER_BOUNCE, PURPOSES, Sampler, Slot, dimension
 from .independent import IndependentSampler
 from .sobol import SobolSampler
 from .stratified import StratifiedSampler

@@ -31,7 +31,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from ..registry import Plugin
+from ..registry import SAMPLERS, Plugin  # noqa: F401  (SAMPLERS: re-exported)
 
 # offset of each purpose inside a vertex's block of dimensions, and its arity
 PURPOSES = {"technique": (0, 1), "light_choice": (1, 1), "light_point": (2, 2), "lobe": (4, 1),

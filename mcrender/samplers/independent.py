@@ -5,7 +5,8 @@ chunk size (a chunk's numbers come from one stream in call order).
 """
 from __future__ import annotations
 
-from .base import SAMPLERS, Sampler
+from ..registry import SAMPLERS
+from .base import Sampler
 
 
 @SAMPLERS.register

@@ -18,9 +18,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ..registry import SAMPLERS
 from .base import (
     I32,
-    SAMPLERS,
     Sampler,
     Slot,
     dimension,

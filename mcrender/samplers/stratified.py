@@ -17,7 +17,8 @@ import math
 import torch
 from torch import Tensor
 
-from .base import I32, SAMPLERS, Sampler, Slot, dimension, hash32, hash_int, s32, shr
+from ..registry import SAMPLERS
+from .base import I32, Sampler, Slot, dimension, hash32, hash_int, s32, shr
 from .sobol import derive
 
 
