@@ -153,3 +153,77 @@ def compute(x, ref, names=METRICS, tonemap="srgb", data_range=None) -> dict:
     if unknown:
         raise InputError(f"unknown metric(s) {unknown}; choose from {METRICS}")
     return {n: float(table[n](x, ref)) for n in names}
+
+
+# -- statistics a paper can quote ----------------------------------------------------------------
+def reference_noise(ref, ref_var, eps: float = EPS) -> dict:
+    """What a noisy reference adds to the expected MSE and relMSE of any test image: for a test
+    image x independent of the reference r (per-pixel variance of its mean `ref_var`),
+    E[(x - r)²] = E[(x - μ)²] + Var[r], so mean(ref_var) is subtracted from MSE; for relMSE the
+    first-order term mean(ref_var / (r² + ε)). The robust variants get the same terms."""
+    ref, ref_var = torch.as_tensor(ref).double(), torch.as_tensor(ref_var).double()
+    return {"mse": float(ref_var.mean()), "relmse": float((ref_var / (ref ** 2 + eps)).mean())}
+
+
+def t_quantile_975(df: int) -> float:
+    """Student's t 0.975 quantile (two-sided 95%), df >= 1."""
+    table = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262,
+             10: 2.228, 15: 2.131, 20: 2.086, 30: 2.042}
+    if df in table:
+        return table[df]
+    if df > 30:
+        return 1.96 + 2.4 / df
+    lo = max(k for k in table if k < df)
+    hi = min(k for k in table if k > df)
+    return table[lo] + (table[hi] - table[lo]) * (df - lo) / (hi - lo)
+
+
+def ci95(std: float, n: int) -> float:
+    """Half-width of the 95% confidence interval of a mean of n values with sample std `std`."""
+    return float("nan") if n < 2 else t_quantile_975(n - 1) * std / n ** 0.5
+
+
+def fit_rate(spp, means, stds=None, n: int = 1) -> dict:
+    """Convergence rate: slope of log(error) against log(spp) with its standard error.
+
+    Weighted least squares with the delta-method variance of log(mean over n seeds),
+    σ² = (std / (mean √n))²; the standard error is scaled up by √(χ²/dof) when the points
+    scatter more than their error bars say (and is the residual one without error bars).
+    Returns {slope, slope_se, points}.
+    """
+    import math
+    pts = [(math.log(s), math.log(m), (sd / (m * math.sqrt(n))) if (stds is not None and n > 1 and m > 0) else None)
+           for s, m, sd in zip(spp, means, stds if stds is not None else [None] * len(spp)) if m > 0]
+    k = len(pts)
+    if k < 2:
+        return {"slope": float("nan"), "slope_se": float("nan"), "points": k}
+    weighted = all(p[2] for p in pts)
+    w = [1 / p[2] ** 2 if weighted else 1.0 for p in pts]
+    W = sum(w)
+    xm = sum(wi * p[0] for wi, p in zip(w, pts)) / W
+    ym = sum(wi * p[1] for wi, p in zip(w, pts)) / W
+    sxx = sum(wi * (p[0] - xm) ** 2 for wi, p in zip(w, pts))
+    if sxx == 0:
+        return {"slope": float("nan"), "slope_se": float("nan"), "points": k}
+    b = sum(wi * (p[0] - xm) * (p[1] - ym) for wi, p in zip(w, pts)) / sxx
+    chi2 = sum(wi * (p[1] - ym - b * (p[0] - xm)) ** 2 for wi, p in zip(w, pts))
+    dof = k - 2
+    if weighted:
+        se = math.sqrt(1 / sxx) * (max(1.0, math.sqrt(chi2 / dof)) if dof > 0 else 1.0)
+    else:
+        se = math.sqrt(chi2 / dof / sxx) if dof > 0 else float("nan")
+    return {"slope": b, "slope_se": se, "points": k}
+
+
+def time_to_error(seconds, errors, target: float):
+    """Seconds needed to reach `target` error, interpolated log-log between the two measured
+    points that bracket it (None when no pair does: not extrapolated)."""
+    import math
+    pts = sorted(zip(seconds, errors))
+    for (t0, e0), (t1, e1) in zip(pts, pts[1:]):
+        if min(e0, e1) <= target <= max(e0, e1) and e0 > 0 and e1 > 0 and t0 > 0 and t1 > 0:
+            if e0 == e1:
+                return t0
+            f = (math.log(target) - math.log(e0)) / (math.log(e1) - math.log(e0))
+            return math.exp(math.log(t0) + f * (math.log(t1) - math.log(t0)))
+    return None

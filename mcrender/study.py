@@ -12,13 +12,27 @@ Config (YAML):
     metrics: [mse, relmse, psnr, ssim]
     regions: {name: [y0, y1, x0, x1]}        # optional: MSE per image region
     plugins: [my_plugins.py]                 # optional: files registering plugins (relative)
+    sampler: independent                     # optional default: independent | stratified | sobol
+    targets: [1e-2, 1e-3]                    # optional relMSE targets of the time-to-error table
     settings:
       - {label: uniform, integrator: {type: path, max_depth: 8, estimator: uniform}}
+      - {label: sobol, sampler: sobol, integrator: {type: path, estimator: mis_power}}
+      - {label: mine, integrator: {type: direct, estimator: {preset: mis, heuristic: my_mod:my_w}}}
     out: outputs/studies/cornell_estimators  # relative to the repository root / cwd
 
-Outputs: results.csv and results.json (one row per setting and point, mean and std over seeds),
-error_vs_time.png (log-log), error_vs_spp.png, efficiency.png, grid.png (renders and per-pixel
-error maps), and a summary table on stdout.
+A heuristic or estimator written `module:name` is that object of a user's Python module (the
+file module.py next to the config, or an importable module), registered under that name.
+
+Per row (setting and point, over seeds): each metric's mean, std and 95% confidence half-width
+(`_ci95`, Student t); `mse_corrected` / `relmse_corrected` (and the robust ones): the metric
+minus what the reference's own noise adds (see metrics.reference_noise); efficiency
+1 / (MSE · time) with `efficiency_ci95` (delta method). Per setting: the fitted convergence rate
+(slope of log MSE and log relMSE against log spp, with its standard error) and the time needed
+to reach each relMSE target.
+
+Outputs: results.csv and results.json (rows, fits, time to error), error_vs_time.png (log-log),
+error_vs_spp.png (with 95% intervals), efficiency.png, grid.png (renders and per-pixel error
+maps), and summary tables on stdout.
 """
 from __future__ import annotations
 
@@ -38,10 +52,12 @@ from .integrators import make_integrator
 from .reference import render_reference
 from .registry import load_plugins
 from .render import render
+from .samplers import sampler_spec
 from .scene import load_scene
 
 STUDY_KEYS = {"name", "scene", "resolution", "reference", "seeds", "spp", "time_budget", "metrics",
-              "regions", "settings", "out", "description", "chunk_size", "plugins"}
+              "regions", "settings", "out", "description", "chunk_size", "plugins", "sampler", "targets"}
+SETTING_KEYS = {"label", "integrator", "sampler"}
 
 
 def load_config(path) -> dict:
@@ -64,12 +80,24 @@ def load_config(path) -> dict:
     _check_values(cfg, path)
     if not isinstance(cfg["settings"], list) or not cfg["settings"]:
         raise ConfigError("expected a non-empty list of settings", path, "settings")
+    if "sampler" in cfg:
+        sampler_spec(cfg["sampler"], path, "sampler")
+    targets = cfg.get("targets", [])
+    if not isinstance(targets, list) or not all(isinstance(t, (int, float)) and t > 0 for t in targets):
+        raise ConfigError(f"expected a list of positive relMSE values, got {targets!r}", path, "targets")
     for i, s in enumerate(cfg["settings"]):
         if not isinstance(s, dict) or "label" not in s or "integrator" not in s:
             raise ConfigError("each setting needs 'label' and 'integrator'", path, f"settings[{i}]")
+        unknown = set(s) - SETTING_KEYS
+        if unknown:
+            raise ConfigError(f"unknown key(s) {sorted(unknown)}; allowed: {sorted(SETTING_KEYS)}", path,
+                              f"settings[{i}]")
         if not isinstance(s["integrator"], (dict, str)):
             raise ConfigError("an integrator is a name or a mapping", path, f"settings[{i}].integrator")
+        if "sampler" in s:
+            sampler_spec(s["sampler"], path, f"settings[{i}].sampler")
         try:
+            resolve_user_objects(s["integrator"], path.parent)
             make_integrator(s["integrator"] if isinstance(s["integrator"], str) else dict(s["integrator"]))
         except ConfigError as exc:
             raise ConfigError(str(exc), path, f"settings[{i}].integrator") from None
@@ -78,6 +106,53 @@ def load_config(path) -> dict:
             raise ConfigError(f"unknown metric {m!r}; choose from {M.METRICS}", path, "metrics")
     cfg["_path"] = path
     return cfg
+
+
+def _user_object(ref: str, base_dir: Path, kind: str):
+    """The object `name` of module `module` for a 'module:name' reference: the file
+    module.py in base_dir if there is one, else an importable module."""
+    import importlib
+    import importlib.util
+    mod_name, _, attr = ref.partition(":")
+    if not mod_name or not attr:
+        raise ConfigError(f"{kind} {ref!r}: expected 'module:name'")
+    f = base_dir / (mod_name.replace(".", "/") + ".py")
+    try:
+        if f.is_file():
+            spec = importlib.util.spec_from_file_location(f"mcrender_user.{mod_name}", f)
+            mod = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(mod)
+        else:
+            mod = importlib.import_module(mod_name)
+    except ImportError as exc:
+        raise ConfigError(f"{kind} {ref!r}: no file {f} and no importable module {mod_name!r} ({exc})") from None
+    if not hasattr(mod, attr):
+        raise ConfigError(f"{kind} {ref!r}: module {mod_name!r} has no {attr!r}")
+    return getattr(mod, attr)
+
+
+def resolve_user_objects(integrator, base_dir: Path) -> None:
+    """Register the 'module:name' heuristics and estimator presets an integrator spec names
+    (under that name), so that the registries resolve them like built-ins."""
+    from .estimators.config import EstimatorConfig
+    from .registry import HEURISTICS, PRESETS
+    if not isinstance(integrator, dict):
+        return
+    est = integrator.get("estimator")
+    if isinstance(est, str) and ":" in est and est not in PRESETS:
+        obj = _user_object(est, base_dir, "estimator")
+        if isinstance(obj, dict):
+            obj = EstimatorConfig(**obj)
+        if not isinstance(obj, EstimatorConfig):
+            raise ConfigError(f"estimator {est!r} is a {type(obj).__name__}, not an EstimatorConfig or mapping")
+        PRESETS.register(obj, name=est)
+    if isinstance(est, dict):
+        h = est.get("heuristic")
+        if isinstance(h, str) and ":" in h and h not in HEURISTICS:
+            fn = _user_object(h, base_dir, "heuristic")
+            if not callable(fn):
+                raise ConfigError(f"heuristic {h!r} is not a function")
+            HEURISTICS.register(fn, name=h)
 
 
 def _check_values(cfg, path):
@@ -149,8 +224,8 @@ def _scene(cfg):
     return scene, scene_path
 
 
-def _render_timed(scene, integ, spp, seed, chunk):
-    res = render(scene, integ, spp=spp, seed=seed, chunk_size=chunk)
+def _render_timed(scene, integ, spp, seed, chunk, sampler=None):
+    res = render(scene, integ, spp=spp, seed=seed, chunk_size=chunk, sampler=sampler, moments=False)
     return res, (sum(res.rays_per_depth) if res.rays_per_depth else None)
 
 
@@ -217,7 +292,7 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print, overrides: Opt
         c = by_file[fname]
         err = c["file"].with_suffix(".err.json")
         try:
-            rows, images = _run_cell(cfg, c, scene, ref, metric_names, chunk, log)
+            rows, images = _run_cell(cfg, c, scene, ref, metric_names, chunk, log, M.reference_noise(ref, ref_var))
         except Exception as exc:  # keep going: the other cells' results are kept
             err.write_text(json.dumps({"rank": wd.rank, "cell": _cell_name(cfg, c),
                                        "error": f"{type(exc).__name__}: {exc}"}))
@@ -241,7 +316,9 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print, overrides: Opt
             e = c["file"].with_suffix(".err.json")
             failed.append(json.loads(e.read_text()) if e.is_file() else {"rank": "?", "cell": _cell_name(cfg, c),
                                                                          "error": "not run"})
-    _write(rows, out, name, ref_meta)
+    fits = convergence(rows, metric_names)
+    tte = time_to_error_table(rows, cfg.get("targets") or default_targets(rows))
+    _write(rows, out, name, ref_meta, fits, tte)
     if failed:
         barrier(wd)
         msg = "; ".join(f"rank {f['rank']} failed on cell {f['cell']}: {f['error']}" for f in failed)
@@ -249,6 +326,7 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print, overrides: Opt
                             f"finished ones are kept in {cell_dir} and in results.csv: re-run to do only the rest")
     _plots(rows, images, ref, out, metric_names)
     summary(rows, metric_names, log)
+    print_fits(fits, tte, log)
     if any(m in metric_names for m in ("psnr", "ssim")):
         log(f"({TONEMAP_NOTE})")
     regions = cfg.get("regions", {})
@@ -262,19 +340,20 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print, overrides: Opt
     return rows
 
 
-def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log):
+def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log, ref_noise):
     """The rows and the seed-0 images of one cell."""
     s = cfg["settings"][cell["setting"]]
     label = s["label"]
     integ = make_integrator(s["integrator"] if isinstance(s["integrator"], str) else dict(s["integrator"]))
+    smp = s.get("sampler", cfg.get("sampler"))
     seeds = int(cfg.get("seeds", 3))
     regions = cfg.get("regions", {})
     if "spp" in cell:
         points = [("spp", cell["spp"])]
     else:  # equal time: fit seconds = a + b spp on two calibration runs, solve for spp
-        _render_timed(scene, integ, 1, 997, chunk)  # warm-up
-        r1, _ = _render_timed(scene, integ, 2, 998, chunk)
-        r2, _ = _render_timed(scene, integ, 8, 999, chunk)
+        _render_timed(scene, integ, 1, 997, chunk, smp)  # warm-up
+        r1, _ = _render_timed(scene, integ, 2, 998, chunk, smp)
+        r2, _ = _render_timed(scene, integ, 8, 999, chunk, smp)
         b = max((r2.seconds - r1.seconds) / 6, 1e-6)
         a = max(r1.seconds - 2 * b, 0.0)
         points = [("time", t, max(1, int(round((t - a) / b)))) for t in cell["budgets"]]
@@ -283,7 +362,7 @@ def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log):
         spp = pt[1] if pt[0] == "spp" else pt[2]
         per_seed, depth_rays, discarded = [], [], {}
         for seed in range(seeds):
-            res, rays = _render_timed(scene, integ, spp, seed, chunk)
+            res, rays = _render_timed(scene, integ, spp, seed, chunk, smp)
             m = M.compute(res.image, ref, metric_names)
             for rn, (y0, y1, x0, x1) in regions.items():
                 m[f"mse[{rn}]"] = float(M.mse(res.image[y0:y1, x0:x1], ref[y0:y1, x0:x1]))
@@ -297,7 +376,8 @@ def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log):
             per_seed.append(m)
             if seed == 0:
                 images[(label, spp)] = res.image
-        row = {"label": label, "spp": spp, "budget": pt[1] if pt[0] == "time" else None, "seeds": seeds}
+        row = {"label": label, "spp": spp, "budget": pt[1] if pt[0] == "time" else None, "seeds": seeds,
+               "sampler": sampler_spec(smp if smp is not None else scene.sampler)["type"]}
         row["rays_per_depth"] = " ".join(f"{r:.3g}" for r in depth_rays)
         # values discarded by cause@depth, summed over seeds ("" when none)
         row["discarded"] = " ".join(f"{k}={v}" for k, v in sorted(discarded.items()))
@@ -305,14 +385,69 @@ def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log):
             v = torch.tensor([p[k] for p in per_seed], dtype=torch.float64)
             row[k] = float(v.mean())
             row[f"{k}_std"] = float(v.std()) if seeds > 1 else 0.0
+            if k in M.METRICS:
+                row[f"{k}_ci95"] = M.ci95(row[f"{k}_std"], seeds)
+        for k in ("mse", "relmse", "mse_robust", "relmse_robust"):
+            if k in row:  # what the reference's own noise adds, taken out
+                row[f"{k}_corrected"] = row[k] - ref_noise[k.replace("_robust", "")]
         row["efficiency"] = M.efficiency(row["mse"], row["seconds"]) if "mse" in row else float("nan")
+        if "mse" in row and seeds > 1 and row["mse"] > 0:  # delta method: relative errors add
+            rel = ((row["mse_std"] / row["mse"]) ** 2 + (row["seconds_std"] / row["seconds"]) ** 2) ** 0.5
+            row["efficiency_ci95"] = M.ci95(row["efficiency"] * rel, seeds)
         rows.append(row)
         log(f"  {label:24s} spp {spp:6d}  time {row['seconds']:7.3f} s  " +
             "  ".join(f"{k} {row[k]:.4g}" for k in metric_names))
     return rows, images
 
 
-def _write(rows, out, name, ref_meta):
+def convergence(rows, metric_names) -> dict:
+    """{label: {metric: fit_rate(...)}} over each setting's spp ladder (needs >= 2 spp values)."""
+    fits = {}
+    for lab in dict.fromkeys(r["label"] for r in rows):
+        rs = sorted((r for r in rows if r["label"] == lab and r.get("budget") is None), key=lambda r: r["spp"])
+        if len({r["spp"] for r in rs}) < 2:
+            continue
+        fits[lab] = {m: M.fit_rate([r["spp"] for r in rs], [r[m] for r in rs], [r[f"{m}_std"] for r in rs],
+                                   rs[0]["seeds"])
+                     for m in ("mse", "relmse") if m in metric_names}
+    return fits
+
+
+def default_targets(rows) -> list:
+    """Powers of ten inside the range of relMSE the study measured (at most three)."""
+    import math
+    v = [r["relmse"] for r in rows if r.get("relmse", 0) > 0]
+    if not v:
+        return []
+    lo, hi = math.ceil(math.log10(min(v))), math.floor(math.log10(max(v)))
+    return [10.0 ** k for k in range(hi, lo - 1, -1)][:3]
+
+
+def time_to_error_table(rows, targets) -> dict:
+    """{label: {target: seconds or None}}: the time each setting needs to reach each relMSE."""
+    out = {}
+    for lab in dict.fromkeys(r["label"] for r in rows):
+        rs = [r for r in rows if r["label"] == lab and "relmse" in r]
+        out[lab] = {str(t): M.time_to_error([r["seconds"] for r in rs], [r["relmse"] for r in rs], float(t))
+                    for t in targets}
+    return out
+
+
+def print_fits(fits, tte, log=print) -> None:
+    if fits:
+        log("\nconvergence rate: slope of log error against log spp (± standard error; -1 for independent "
+            "Monte Carlo)")
+        for lab, f in fits.items():
+            log(f"  {lab:24s} " + "  ".join(f"{m} {v['slope']:+.3f} ± {v['slope_se']:.3f}" for m, v in f.items()))
+    targets = next(iter(tte.values()), {}) if tte else {}
+    if targets:
+        log("\ntime to reach relMSE (s; '-' outside the measured range: not extrapolated)")
+        log("  " + " " * 24 + "".join(f"{float(t):>12.3g}" for t in targets))
+        for lab, row in tte.items():
+            log(f"  {lab:24s}" + "".join(f"{v:12.4g}" if v is not None else f"{'-':>12s}" for v in row.values()))
+
+
+def _write(rows, out, name, ref_meta, fits=None, tte=None):
     keys = []
     for r in rows:
         keys += [k for k in r if k not in keys]
@@ -321,10 +456,11 @@ def _write(rows, out, name, ref_meta):
         w.writeheader()
         w.writerows(rows)
     (out / "results.json").write_text(json.dumps({"study": name, "reference": ref_meta, "metrics_note": TONEMAP_NOTE,
-                                                  "rows": rows}, indent=2))
+                                                  "rows": rows, "convergence": fits or {},
+                                                  "time_to_relmse": tte or {}}, indent=2))
 
 
-def summary(rows, metric_names, log=print, extra=("efficiency", "rays_per_sample")):
+def summary(rows, metric_names, log=print, extra=("mse_corrected", "efficiency", "rays_per_sample")):
     cols = ["label", "spp", "seconds"] + [m for m in metric_names] + list(extra)
     log("\n" + "  ".join(f"{c:>12s}" if c != "label" else f"{c:24s}" for c in cols))
     for r in rows:
@@ -351,8 +487,9 @@ def _plots(rows, images, ref, out, metric_names):
             rs = [r for r in rows if r["label"] == lab]
             for a, m in zip(ax, ("mse", "relmse")):
                 if m in rs[0]:
-                    a.errorbar([r[xkey] for r in rs], [r[m] for r in rs], yerr=[r[f"{m}_std"] for r in rs],
-                               marker="o", label=lab, capsize=2)
+                    err = [r.get(f"{m}_ci95", r[f"{m}_std"]) for r in rs]  # 95% interval over seeds
+                    err = [0.0 if e != e else e for e in err]
+                    a.errorbar([r[xkey] for r in rs], [r[m] for r in rs], yerr=err, marker="o", label=lab, capsize=2)
         for a, m in zip(ax, ("MSE", "relMSE")):
             a.set(xscale="log", yscale="log", xlabel="time [s]" if xkey == "seconds" else "spp", ylabel=m)
             a.grid(True, which="both", alpha=0.3)

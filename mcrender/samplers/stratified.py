@@ -35,16 +35,13 @@ def permute_mod(j: Tensor, n: int, units: Tensor, h: Tensor, mask: int, nx: int,
     n = 2^k: low bits from low bits), which would tie the strata of two dimensions together;
     the transposes x = u·ny + v -> v·nx + u of the nx × ny grid carry high digits into low ones.
     """
-    x = j
-    for r in range(3):
-        a = units[shr(derive(h, 10 + r), 1).long() % units.numel()]
-        b = shr(derive(h, 20 + r), 1).long() % n
-        x = (a * x + b) % n
-        if r < 2:
-            y = x ^ (shr(derive(h, 30 + r), 1).long() & mask)
-            x = torch.where(y < n, y, x)
-            x = (x % ny) * nx + x // ny
-    return x
+    k = shr(h, 1).long()  # 31 key bits, and two more words derived from them
+    k2, k3 = shr(derive(h, 10), 1).long(), shr(derive(h, 11), 1).long()
+    x = (units[k % units.numel()] * j + k2 % n) % n
+    y = x ^ (k3 & mask)
+    x = torch.where(y < n, y, x)
+    x = (x % ny) * nx + x // ny
+    return (units[(k >> 16) % units.numel()] * x + (k3 >> 8) % n) % n
 
 
 def _unit(h: Tensor, dtype) -> Tensor:

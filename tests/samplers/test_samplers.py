@@ -240,3 +240,39 @@ def test_registry_and_bad_names():
         make_sampler("halton2")
     with pytest.raises(ConfigError, match="has no parameter"):
         make_sampler({"type": "sobol", "scramble": "none"})
+
+
+def test_scene_yaml_sampler_field(tmp_path):
+    from mcrender.errors import ConfigError
+    from mcrender.scene import load_scene
+    src = open("configs/scenes/cornell_box.yaml").read()
+    good = tmp_path / "good.yaml"
+    good.write_text(src + "\nsampler: sobol\n")
+    scene = load_scene(good)
+    assert scene.sampler == {"type": "sobol"} and scene.summary()["sampler"] == {"type": "sobol"}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(src + "\nsampler: halton9\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml.*sampler.*unknown sampler 'halton9'"):
+        load_scene(bad)
+
+
+@pytest.mark.parametrize("name", ["stratified", "sobol"])
+def test_cornell_direct_unbiased_and_better_than_independent(name):
+    """Direct lighting (MIS) of the Cornell box, 64 spp, 16 seeds: the mean over seeds of each
+    quadrant (per channel) against a 2048-spp independent reference, a t-test with the spread
+    over seeds (Šidák over the 12 tests); and the MSE (reference noise taken out) at most 0.8×
+    the independent sampler's (measured: 0.07× for Sobol, 0.14× stratified at 64×64)."""
+    scene = cornell(16)
+    integ = {"type": "direct", "estimator": "mis_power"}
+    ref = render(scene, integ, spp=2048, seed=100)
+    noise = float(ref.variance_of_mean().double().mean())
+    quad = lambda x: x.double().reshape(2, 8, 2, 8, 3).mean((1, 3))  # noqa: E731
+    imgs = {s: [render(scene, integ, spp=64, seed=k, sampler=s, moments=False).image for k in range(16)]
+            for s in (name, "independent")}
+    q = torch.stack([quad(x) for x in imgs[name]])                  # (seeds, 2, 2, 3)
+    var = q.var(0) / q.shape[0] + quad(ref.variance_of_mean()) / 64
+    t = (q.mean(0) - quad(ref.image)) / var.sqrt()
+    assert float(t.abs().max()) < 5.0, t  # t(15) at the Šidák level 0.01/12 two-sided: ~4.1
+    mse = {s: sum(float(((x.double() - ref.image.double()) ** 2).mean()) for x in v) / 16 - noise
+           for s, v in imgs.items()}
+    assert mse[name] <= 0.8 * mse["independent"], mse
