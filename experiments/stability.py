@@ -83,14 +83,16 @@ def light_over_plane(half, radiance, tilt_deg=0.0, s=1.0, shift=0.0):
     plane, the whole thing scaled by s and moved by `shift` along x and y."""
     place = translate([shift, shift, 0.0]) @ scale(s)
     m = place @ translate([0.0, 0.0, 1.0]) @ rotate([1, 0, 0], tilt_deg) @ scale([half, half, 1.0])
-    light = rectangle().flipped().transformed(m.float())
-    plane = rectangle().transformed((place @ scale([50.0 * max(half, 1.0), 50.0 * max(half, 1.0), 1.0])).float())
+    # float64 world coordinates: the scene rounds them to float32 in its render frame
+    light = rectangle().flipped().to(dtype=torch.float64).transformed(m)
+    plane = rectangle().to(dtype=torch.float64).transformed(place @ scale([50.0 * max(half, 1.0), 50.0 * max(half, 1.0), 1.0]))
     scene = Scene([Shape("plane", plane, "plane"), Shape("light", light, "black", torch.full((3,), float(radiance)))],
                   {"plane": Lambertian(R), "black": Lambertian(0.0)})
     corners = (m.double() @ torch.tensor([[-1, -1, 0, 1], [1, -1, 0, 1], [1, 1, 0, 1], [-1, 1, 0, 1]],
                                          dtype=torch.float64).T).T[:, :3]
-    x = (place.double() @ torch.tensor([0.1, 0.05, 0.0, 1.0], dtype=torch.float64))[:3].tolist()
-    return scene, x, R / math.pi * polygon_irradiance(x, [0, 0, 1], corners, radiance)
+    x = (place.double() @ torch.tensor([0.1, 0.05, 0.0, 1.0], dtype=torch.float64))[:3]
+    exact = R / math.pi * polygon_irradiance(x.tolist(), [0, 0, 1], corners, radiance)
+    return scene, (x - scene.origin).tolist(), exact  # the shading point in the render frame
 
 
 def row(case, est, L, exact, dt, bad, top, settled=None):

@@ -101,10 +101,14 @@ class Param:
         if self.hi is not None and bool((v > self.hi).any()):
             raise ParameterError(f"{where} must be <= {self.hi}, got {v.tolist()}")
 
-    def tensor(self, value, owner: str, device="cpu", dtype=torch.float32) -> torch.Tensor:
+    def tensor(self, value, owner: str, device="cpu", dtype=None) -> torch.Tensor:
         """The value as a tensor: (3,) for 'rgb' and 'point', () for 'float'; range-checked.
-        A tensor given by the caller is kept (with its autograd graph) after the check."""
+        A tensor given by the caller is kept (with its autograd graph) after the check.
+        dtype: float32, except float64 for positions ('point'), which the scene places in its
+        render frame before rounding them to float32 (see Scene)."""
         t = value if torch.is_tensor(value) else None
+        if dtype is None:
+            dtype = torch.float64 if self.type == "point" else torch.float32
         if t is None:
             try:
                 t = torch.as_tensor(value, dtype=dtype, device=device)

@@ -15,8 +15,14 @@ from .triangle import moller_trumbore
 # (pbrt's watertight test computes them more exactly). Offsets thus follow the float error of
 # the point itself, not the magnitude of the largest coordinate: a scene far from the origin
 # gets offsets of a few of its own ulps.
-SHADOW_EPS = 1e-4
 U32 = 2.0 ** -24
+# Shadow rays stop short of their target by a bound of the intersector's error in t at the far
+# end: a hit on a plane at distance t seen at incidence cos θ is computed with an error up to a
+# few u t / |cos θ| (the denominator n·d carries an absolute error ~u), so a ray ending in front
+# of a light seen at grazing incidence would otherwise report the light itself. SHADOW_K u t /
+# |cos θ| is that bound with a safety factor; at normal incidence it is 1e-6 t, so occluders
+# nearer to a light than that are the only ones a shadow ray can miss.
+SHADOW_K = 16.0
 GAMMA7 = 7 * U32 / (1 - 7 * U32)
 SAFETY = 4.0
 
@@ -87,7 +93,8 @@ def spawn_ray_to(si: Interaction, y: Tensor, ny: Tensor | None = None, eps_y: Te
     """Shadow ray from si towards point y (N, 3), ending at y moved off its own surface.
 
     ny, eps_y: the normal at y and y's error bound; y is offset by the bound towards si, and the
-    ray ends there (minus SHADOW_EPS of its length, a margin for the intersector's own rounding).
+    ray ends there, less the intersector's error bound at the far end (SHADOW_K u t / |cos θ_y|,
+    θ_y the incidence at y; SHADOW_K u t without a normal).
     """
     d = y - si.p
     o = offset_point(si.p, si.ng, si.eps, d)
@@ -98,6 +105,11 @@ def spawn_ray_to(si: Interaction, y: Tensor, ny: Tensor | None = None, eps_y: Te
     d = y - o
     dist = d.norm(dim=-1)
     d = d / dist.clamp_min(1e-30)[:, None]
-    # and by a sliver of its length: Embree's hits are not conservative, and a ray that ends in
-    # front of a light seen at grazing incidence would otherwise be reported as hitting it
-    return Rays.make(o, d, tmax=dist * (1 - SHADOW_EPS))
+    with torch.no_grad():
+        margin = SHADOW_K * U32 * dist.detach()
+        if ny is not None:  # (a zero normal: a point target, no surface to clear)
+            cos_y = (ny.detach() * d.detach()).sum(-1).abs()
+            surface = ny.detach().abs().amax(-1) > 0
+            margin = torch.where(surface, margin / cos_y.clamp_min(1e-30), margin)
+    # an edge-on target (cos θ_y -> 0) contributes nothing: its empty interval is harmless
+    return Rays.make(o, d, tmax=(dist - margin).clamp_min(0))

@@ -47,10 +47,10 @@ class Mesh:
         n = -self.normals if self.normals is not None else None
         return Mesh(self.vertices, self.faces[:, [0, 2, 1]], n, self.uvs, self.name)
 
-    def to(self, device) -> "Mesh":
-        f = lambda x: None if x is None else x.to(device)  # noqa: E731
-        return Mesh(self.vertices.to(device), self.faces.to(device), f(self.normals),
-                    f(self.uvs), self.name)
+    def to(self, device=None, dtype=None) -> "Mesh":
+        """The mesh on `device` and/or with float `dtype` (vertices, normals, uvs)."""
+        f = lambda x: None if x is None else x.to(device=device, dtype=dtype)  # noqa: E731
+        return Mesh(f(self.vertices), self.faces.to(device), f(self.normals), f(self.uvs), self.name)
 
     def face_areas(self) -> Tensor:
         v = self.vertices[self.faces]

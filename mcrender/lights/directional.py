@@ -25,7 +25,7 @@ class DirectionalLight(Emitter):
 
     def __init__(self, direction=(0.0, 0.0, -1.0), irradiance=1.0, name: str = "directional"):
         self.id = name
-        self.direction = self.param("direction").tensor(direction, f"directional light '{name}'")
+        self.direction = self.param("direction").tensor(direction, f"directional light '{name}'", dtype=torch.float32)
         if float(self.direction.detach().norm()) == 0:
             from ..errors import ParameterError
             raise ParameterError(f"directional light '{name}': 'direction' must not be zero")

@@ -23,9 +23,10 @@ def place_shape(mesh, kind: str, to_world: torch.Tensor):
     """Apply to_world like Mitsuba 3 (checked against it): mesh files (obj, ply, ...) keep their
     winding, so a mirroring transform flips their normals; the built-in rectangle, disk, sphere
     and cube keep their orientation (the normal is transformed as a normal): shape plugins say
-    which with `keeps_orientation`, and re-wind their faces under a mirroring transform."""
-    m = mesh.transformed(to_world.to(mesh.vertices.dtype))
+    which with `keeps_orientation`, and re-wind their faces under a mirroring transform.
+    The result is float64: the scene rounds it to float32 in its render frame (see Scene)."""
+    from ..geometry.mesh import Mesh
+    m = mesh.to(dtype=torch.float64).transformed(to_world.double())
     if SHAPES[kind].keeps_orientation and float(torch.det(to_world[:3, :3].double())) < 0:
-        from ..geometry.mesh import Mesh
         m = Mesh(m.vertices, m.faces[:, [0, 2, 1]], m.normals, m.uvs, m.name)
     return m

@@ -351,7 +351,7 @@ class MitsubaLoader:
             raise self.err("perspective sensor needs a 'fov' (focal_length is not supported)", node)
         m = props.get("to_world", torch.eye(4, dtype=torch.float64))
         try:
-            cam = PerspectiveCamera(m.float(), float(fov), props.get("fov_axis", "x"), width, height,
+            cam = PerspectiveCamera(m.double(), float(fov), props.get("fov_axis", "x"), width, height,
                                     float(props.get("near_clip", 1e-2)), float(props.get("far_clip", 1e4)))
         except McRenderError as exc:
             raise self.err(str(exc), node) from None

@@ -78,6 +78,7 @@ class Scene:
         self.source = source
         from ..samplers import sampler_spec
         self.sampler = sampler_spec(sampler, source)  # {type: name, ...}: the render's default
+        self.origin = self._place_in_render_frame()
         for s in self.shapes:
             s.mesh = s.mesh.to(self.device)
         self._geom_key = None
@@ -85,6 +86,49 @@ class Scene:
         self.intersector = None
         self.lights: Optional[LightSet] = None
         self.prepare()
+
+    # -- the render frame ----------------------------------------------------------------
+    def _place_in_render_frame(self) -> Tensor:
+        """Round the geometry to float32 relative to a render-frame origin; returns the origin
+        (float64 (3,), world coordinates).
+
+        Loaders hand over vertices, point-light positions and the camera in float64 world
+        coordinates. A scene given (partly) in float64 and far from the world origin relative to
+        its size (the centre of its bounding box farther than the box's largest side) is moved
+        so that the centre is at 0 *before* rounding: float32 then resolves the scene as finely as at the origin, so that a
+        scene's image does not depend on where it sits (a Cornell box 1e5 units away would
+        otherwise lose 0.4% of its size to float32 spacing). Other scenes keep origin 0: a scene
+        built from float32 meshes (research code) is used exactly as given.
+        Coordinates in the render frame are world minus origin: that is what `si.p`, vertex and
+        position parameters and the camera's to_world hold after loading.
+        """
+        with torch.no_grad():
+            v = torch.cat([s.mesh.vertices.detach().double().reshape(-1, 3) for s in self.shapes])
+            lo, hi = v.min(0).values, v.max(0).values
+            centre, extent = (lo + hi) / 2, float((hi - lo).max())
+            given64 = any(s.mesh.vertices.dtype == torch.float64 for s in self.shapes)
+            far = given64 and float(centre.abs().max()) > extent
+            origin = centre if far else torch.zeros(3, dtype=torch.float64)
+
+        def place(x: Tensor) -> Tensor:
+            if not far and x.dtype == torch.float32:
+                return x  # a caller's tensor (maybe a leaf that requires grad) is kept as it is
+            return (x - origin.to(x.device, x.dtype)).float() if far else x.float()
+        for s in self.shapes:
+            m = s.mesh
+            n = None if m.normals is None else m.normals.float()
+            uv = None if m.uvs is None else m.uvs.float()
+            s.mesh = type(m)(place(m.vertices), m.faces, n, uv, m.name)
+        for p in self.point_lights:
+            if isinstance(getattr(p, "position", None), Tensor):
+                p.position = place(p.position)
+        if self.camera is not None:
+            m = self.camera.to_world
+            if far:
+                m = m.double().clone()
+                m[:3, 3] = m[:3, 3] - origin
+            self.camera.to_world = m if (m.dtype == torch.float32) else m.float()
+        return origin
 
     # -- assembly ----------------------------------------------------------------------
     def _key(self):
@@ -195,4 +239,5 @@ class Scene:
             "integrator": self.integrator,
             "spp": self.spp,
             "sampler": self.sampler,
+            "render_frame_origin": self.origin.tolist(),
         }

@@ -136,7 +136,7 @@ class MeshFile(Plugin):
         path = fn if fn.is_absolute() or base_dir is None else Path(base_dir) / fn
         if not path.is_file():
             raise McRenderError(f"mesh file not found: {path}")
-        m = load_mesh(path, face_normals=p["face_normals"])
+        m = load_mesh(path, dtype=torch.float64, face_normals=p["face_normals"])  # world placement in float64
         if p["face_normals"]:
             m.normals = None
         return m

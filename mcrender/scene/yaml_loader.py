@@ -160,7 +160,7 @@ def load_yaml_scene(path, device="cpu") -> Scene:
             if req not in cam:
                 raise ctx.err(f"camera.{req}", "is required")
         try:
-            camera = PerspectiveCamera(ctx.transform(cam["to_world"], "camera.to_world").float(),
+            camera = PerspectiveCamera(ctx.transform(cam["to_world"], "camera.to_world"),  # float64: see Scene
                                        float(ctx.number(cam["fov"], "camera.fov")),
                                        ctx.string(cam.get("fov_axis", "x"), "camera.fov_axis"),
                                        ctx.number(cam["width"], "camera.width", 1, True),
