@@ -1,9 +1,10 @@
 """Area emitters on triangle meshes (Mitsuba's `area`): one-sided, emitting on the side of the
 geometric normal. A point on a triangle is sampled uniformly by area (eq. 5, converted to solid
 angle with the Jacobian |x - y|² / cos θy) or uniformly in the triangle's solid angle (Arvo
-1995); solid-angle sampling falls back to area sampling for triangles that subtend less than
-`MIN_SOLID_ANGLE` (where the spherical formulas lose precision), and `pdf_triangles` applies the
-same rule.
+1995; float32, cancellation-free, see mcrender.sampling.spherical_triangle); solid-angle
+sampling falls back to area sampling for triangles that subtend less than `MIN_SOLID_ANGLE`
+(where the two densities agree to 1e-6 and area sampling is cheaper), and `pdf_triangles`
+applies the same rule to the same solid angle.
 """
 from __future__ import annotations
 
