@@ -35,13 +35,19 @@ def permute_mod(j: Tensor, n: int, units: Tensor, h: Tensor, mask: int, nx: int,
     n = 2^k: low bits from low bits), which would tie the strata of two dimensions together;
     the transposes x = u·ny + v -> v·nx + u of the nx × ny grid carry high digits into low ones.
     """
-    k = shr(h, 1).long()  # 31 key bits, and two more words derived from them
-    k2, k3 = shr(derive(h, 10), 1).long(), shr(derive(h, 11), 1).long()
-    x = (units[k % units.numel()] * j + k2 % n) % n
-    y = x ^ (k3 & mask)
+    m = units.numel()
+    k1, k2, k3, k4 = (shr(derive(h, 10 + i), 1).long() for i in range(4))  # 31-bit keys
+    # keys -> [0, m) and [0, n) by multiply-shift (Lemire), not by division
+    a1, a2 = units[(k1 * m) >> 31], units[(k3 * m) >> 31]
+    b1, b2 = (k2 * n) >> 31, (k4 * n) >> 31
+    if n * n + n < 2 ** 31:  # the affine maps fit int32, whose division is the cheaper one
+        j, a1, a2, b1, b2 = (t.to(I32) for t in (j, a1, a2, b1, b2))
+    x = (a1 * j + b1) % n
+    y = x ^ (k3 & mask).to(x.dtype)
     x = torch.where(y < n, y, x)
-    x = (x % ny) * nx + x // ny
-    return (units[(k >> 16) % units.numel()] * x + (k3 >> 8) % n) % n
+    v = x // ny
+    x = (x - v * ny) * nx + v  # the grid transpose u·ny + v -> v·nx + u
+    return ((a2 * x + b2) % n).long()
 
 
 def _unit(h: Tensor, dtype) -> Tensor:
@@ -85,6 +91,7 @@ class StratifiedSampler(Sampler):
         if k == 1:
             return ((stratum.to(self.dtype) + jx) / n).clamp_max(1 - 2 ** -24)[:, None]
         jy = _unit(derive(hj, 5), self.dtype)
-        sx, sy = stratum % self.nx, stratum // self.nx
+        sy = stratum // self.nx
+        sx = stratum - sy * self.nx
         u = torch.stack([(sx.to(self.dtype) + jx) / self.nx, (sy.to(self.dtype) + jy) / self.ny], -1)
         return u.clamp_max(1 - 2 ** -24)
