@@ -19,6 +19,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
+from . import threads
 from .errors import ConfigError, McRenderError, NumericalError
 from .film import Accumulator, ChunkResult, TailStats
 from .integrators import Integrator, LiStats, make_integrator
@@ -46,6 +47,7 @@ class RenderResult:
     discarded: dict = field(default_factory=dict)  # cause -> values zeroed or dropped by guards
     tails: dict = field(default_factory=dict)  # max_sample, top_fraction, variance_halves, settled
     sampler: dict = field(default_factory=dict)  # {type, ..., unslotted: draws outside the pattern}
+    threads: dict = field(default_factory=dict)  # CPU threads used: {policy, cores, max, min, changes}
 
     @property
     def rays_per_sample(self) -> float:
@@ -176,6 +178,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     acc = Accumulator(P, scene.device, moments)
     tails = TailStats(P * spp, scene.device)
     interrupted = False
+    threads.start_render()
     with ctx:
         scene.prepare()
         try:
@@ -191,4 +194,4 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     h, w = cam.height, cam.width
     return RenderResult(acc.mean(h, w), acc.second_moment(h, w), spp, dt, acc.samples, acc.invalid,
                         integ.describe(), seed, interrupted, acc.rays_per_depth, dict(acc.discarded),
-                        tails.summary(), {**smp, "unslotted": acc.unslotted})
+                        tails.summary(), {**smp, "unslotted": acc.unslotted}, threads.report())

@@ -360,9 +360,12 @@ def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log, ref_noise):
     rows, images = [], {}
     for pt in points:
         spp = pt[1] if pt[0] == "spp" else pt[2]
-        per_seed, depth_rays, discarded = [], [], {}
+        per_seed, depth_rays, discarded, disturbed = [], [], {}, 0
         for seed in range(seeds):
             res, rays = _render_timed(scene, integ, spp, seed, chunk, smp)
+            th = res.threads or {}
+            if th.get("changes") or (th.get("min") or 0) < (th.get("cores") or 0):
+                disturbed += 1  # other processes took cores during this render (mcrender.threads)
             m = M.compute(res.image, ref, metric_names)
             for rn, (y0, y1, x0, x1) in regions.items():
                 m[f"mse[{rn}]"] = float(M.mse(res.image[y0:y1, x0:x1], ref[y0:y1, x0:x1]))
@@ -379,6 +382,10 @@ def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log, ref_noise):
         row = {"label": label, "spp": spp, "budget": pt[1] if pt[0] == "time" else None, "seeds": seeds,
                "sampler": sampler_spec(smp if smp is not None else scene.sampler)["type"]}
         row["rays_per_depth"] = " ".join(f"{r:.3g}" for r in depth_rays)
+        row["timing_disturbed"] = disturbed  # seeds whose render shared the CPU with other work
+        if disturbed:
+            log(f"  warning: {label} spp {spp}: {disturbed} of {seeds} renders shared the CPU with other "
+                "processes (threads were reduced): their times, and the efficiency, are not comparable")
         # values discarded by cause@depth, summed over seeds ("" when none)
         row["discarded"] = " ".join(f"{k}={v}" for k, v in sorted(discarded.items()))
         for k in per_seed[0]:

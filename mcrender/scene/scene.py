@@ -14,6 +14,8 @@ from typing import Dict, List, Optional
 import torch
 from torch import Tensor
 
+from .. import threads
+
 from ..bsdf import BSDF, BSDFTable
 from ..camera import PerspectiveCamera
 from ..errors import McRenderError, ParameterError
@@ -186,12 +188,14 @@ class Scene:
         return self.intersector.intersect(rays)
 
     def occluded(self, rays: Rays) -> Tensor:
+        threads.adapt()  # a shared machine: see mcrender.threads
         return self.intersector.occluded(rays)
 
     def interaction(self, rays: Rays, hits: Hits) -> Interaction:
         return surface_interaction(self.soup, rays, hits)
 
     def trace(self, rays: Rays) -> Interaction:
+        threads.adapt()
         return self.interaction(rays, self.intersect(rays))
 
     def material(self, si: Interaction) -> Tensor:

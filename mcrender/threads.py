@@ -1,0 +1,102 @@
+"""CPU threads on a shared machine: use every core when alone, step aside when others compute.
+
+torch's OpenMP threads spin while they wait for each other; two renders with two threads each
+on two cores spend most of their time waiting for a descheduled partner (measured: each takes
+19x its time alone). A single thread per process has no partner to wait for. So while a render
+runs, `adapt()` (called at every batch of ray queries, at most every CHECK_S seconds) counts the
+runnable threads of *other* processes (/proc/loadavg minus this process's own running threads)
+and sets torch's thread count to the cores they leave free, at least 1; when they stop, it goes
+back up. `MCRENDER_THREADS=N` fixes the count (no adapting); `MCRENDER_THREADS=auto` is the
+default. Linux only (elsewhere the count is left as torch set it).
+
+    >>> from mcrender import threads
+    >>> threads.adapt()          # cheap: a clock read, and a /proc read every CHECK_S seconds
+    >>> threads.report()         # {'policy': 'auto', 'max': 2, 'min': 1, 'changes': 3}
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import torch
+
+CHECK_S = 0.05
+_state = {"last": 0.0, "max": None, "min": None, "changes": 0, "cores": None, "enabled": None}
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _policy():
+    v = os.environ.get("MCRENDER_THREADS", "auto").strip().lower()
+    if v in ("", "auto"):
+        return "auto"
+    try:
+        n = int(v)
+    except ValueError:
+        from .errors import ConfigError
+        raise ConfigError(f"MCRENDER_THREADS must be 'auto' or a whole number >= 1, got {v!r}") from None
+    if n < 1:
+        from .errors import ConfigError
+        raise ConfigError(f"MCRENDER_THREADS must be 'auto' or a whole number >= 1, got {v!r}")
+    return n
+
+
+def others_running() -> int:
+    """Runnable threads of other processes right now (0 when it cannot be read)."""
+    try:
+        with open("/proc/loadavg") as f:
+            running = int(f.read().split()[3].split("/")[0])
+        mine = 0
+        for t in os.listdir("/proc/self/task"):
+            try:
+                with open(f"/proc/self/task/{t}/stat") as f:
+                    if f.read().rsplit(")", 1)[1].split()[0] == "R":
+                        mine += 1
+            except OSError:
+                continue
+        return max(0, running - max(mine, 1))
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+def adapt(force: bool = False) -> int:
+    """Set torch's CPU thread count for the load right now; returns it."""
+    st = _state
+    if st["enabled"] is None:
+        pol = _policy()
+        st["cores"] = pol if pol != "auto" else _cores()
+        st["enabled"] = pol == "auto" and os.path.exists("/proc/loadavg")
+        if pol != "auto":
+            torch.set_num_threads(pol)
+    n = torch.get_num_threads()
+    if st["enabled"]:
+        now = time.monotonic()
+        if force or now - st["last"] >= CHECK_S:
+            st["last"] = now
+            want = max(1, st["cores"] - others_running())
+            if want != n:
+                torch.set_num_threads(want)
+                st["changes"] += 1
+                n = want
+    st["max"] = n if st["max"] is None else max(st["max"], n)
+    st["min"] = n if st["min"] is None else min(st["min"], n)
+    return n
+
+
+def start_render() -> None:
+    """Begin a render's record (max/min threads used, changes during the render), with the
+    thread count set for the load at its start."""
+    n = adapt(force=True)
+    _state.update(max=n, min=n, changes=0)
+
+
+def report() -> dict:
+    """{policy, cores, max, min, changes} since `start_render`."""
+    st = _state
+    return {"policy": "auto" if st["enabled"] else os.environ.get("MCRENDER_THREADS", "fixed"),
+            "cores": st["cores"], "max": st["max"], "min": st["min"], "changes": st["changes"]}
