@@ -6,8 +6,8 @@ quantities are rebuilt from differences that float32 holds exactly enough:
  - the solid angle (Van Oosterom–Strackee) from the edges e1 = v1 - v0, e2 = v2 - v0 and the
    vertex offsets d_i = v_i - p, without normalising first: tan(Ω/2) =
    |d0 · (e1 × e2)| / (|d0||d1||d2| + (d0·d1)|d2| + (d1·d2)|d0| + (d2·d0)|d1|);
- - the great-circle normals from d0 × e1, d1 × (e2 - e1), e2 × d2 (not from crosses of
-   nearly parallel unit vectors);
+ - the great-circle normals of the sides through A from d0 × e1 and e2 × d2 (not from
+   crosses of nearly parallel unit vectors);
  - angles between unit vectors from their chord (2 asin(|a - b| / 2)), not acos of a dot, and
    1 ∓ cos c of a side as |A ∓ B|² / 2;
  - 1 - cos b' of the arc A C' as 2 h² sin α (1 + cos c) / den (h = sin(A'/2)): the
@@ -58,16 +58,15 @@ def sample_spherical_triangle(p: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, u: 
     """Direction (N, 3) from p, uniform in the solid angle of the triangle; also returns Ω (N,)."""
     area, (d0, d1, d2, e1, e2) = _solid_angle_parts(p, v0, v1, v2)
     A, B, C = _unit(d0), _unit(d1), _unit(d2)
-    # great-circle normals of the sides (orientation: A×B, B×C, C×A), from edges
+    # great-circle normals of the sides through A (orientation: A×B, C×A), from edges
     n_ab = _unit(torch.cross(d0, e1, dim=-1))
-    n_bc = _unit(torch.cross(d1, e2 - e1, dim=-1))
     n_ca = _unit(torch.cross(e2, d2, dim=-1))
     alpha = _angle(n_ab, -n_ca)  # interior angle at A
     # Arvo: the sub-triangle of area A' = u0 Ω fixes C' on arc AC, at cos b' = q, with
     # s = sin(A' - α), t = cos(A' - α), uu = t - cos α, vv = s + sin α cos c (c = arc AB);
     # uu and vv by sum-to-product identities (they are differences of nearly equal terms)
     a_sub = u[:, 0] * area
-    sin_a, cos_a = torch.sin(alpha), torch.cos(alpha)
+    sin_a = torch.sin(alpha)
     s = torch.sin(a_sub - alpha)
     t = torch.cos(a_sub - alpha)
     h = torch.sin(a_sub / 2)

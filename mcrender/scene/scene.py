@@ -15,7 +15,6 @@ import torch
 from torch import Tensor
 
 from .. import threads
-
 from ..bsdf import BSDF, BSDFTable
 from ..camera import PerspectiveCamera
 from ..errors import McRenderError, ParameterError
