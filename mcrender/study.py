@@ -24,11 +24,11 @@ A heuristic or estimator written `module:name` is that object of a user's Python
 file module.py next to the config, or an importable module), registered under that name.
 
 Per row (setting and point, over seeds): each metric's mean, std and 95% confidence half-width
-(`_ci95`, Student t); `mse_corrected` / `relmse_corrected` (and the robust ones): the metric
-minus what the reference's own noise adds (see metrics.reference_noise); efficiency
-1 / (MSE · time) with `efficiency_ci95` (delta method). Per setting: the fitted convergence rate
-(slope of log MSE and log relMSE against log spp, with its standard error) and the time needed
-to reach each relMSE target.
+(`_ci95`, Student t); `mse_corrected` / `relmse_corrected`: the metric minus what the
+reference's own noise adds (see metrics.reference_noise); efficiency 1 / (MSE · time) with
+`efficiency_ci95` (delta method). Per setting: the fitted convergence rate (slope of log MSE and
+log relMSE, reference noise removed, against log spp, with its standard error) and the time
+needed to reach each relMSE target (reference noise removed).
 
 Outputs: results.csv and results.json (rows, fits, time to error), error_vs_time.png (log-log),
 error_vs_spp.png (with 95% intervals), efficiency.png, grid.png (renders and per-pixel error
@@ -245,8 +245,23 @@ def _cells(cfg) -> list:
              "cost": sum(cfg["time_budget"]) * seeds} for i in range(len(cfg["settings"]))]
 
 
-def _cell_key(cfg, cell, ref_meta) -> str:
-    spec = {"setting": cfg["settings"][cell["setting"]], "cell": {k: v for k, v in cell.items() if k != "cost"},
+def _user_files(integrator, base_dir: Path) -> list:
+    """Hashes of the user files a setting's `module:name` objects come from (cache keys)."""
+    est = integrator.get("estimator") if isinstance(integrator, dict) else None
+    refs = [est] if isinstance(est, str) else [est.get("heuristic")] if isinstance(est, dict) else []
+    out = []
+    for r in refs:
+        if isinstance(r, str) and ":" in r:
+            f = base_dir / (r.partition(":")[0].replace(".", "/") + ".py")
+            out.append(hashlib.sha256(f.read_bytes()).hexdigest()[:16] if f.is_file() else r)
+    return out
+
+
+def _cell_key(cfg, cell, ref_meta, scene_sampler=None) -> str:
+    s = cfg["settings"][cell["setting"]]
+    spec = {"setting": s, "cell": {k: v for k, v in cell.items() if k != "cost"},
+            "sampler": sampler_spec(s.get("sampler", cfg.get("sampler")) or scene_sampler),
+            "user_files": _user_files(s["integrator"], cfg["_path"].parent),
             "seeds": cfg.get("seeds", 3), "resolution": cfg.get("resolution"), "metrics": cfg.get("metrics"),
             "regions": cfg.get("regions"), "chunk": cfg.get("chunk_size"), "reference": ref_meta.get("key")}
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -266,6 +281,9 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print, overrides: Opt
     missing."""
     cfg = load_config(cfg_or_path) if not isinstance(cfg_or_path, dict) else cfg_or_path
     cfg = apply_overrides(cfg, overrides or {})
+    for s in cfg["settings"]:  # (a config given as a dict did not pass load_config)
+        resolve_user_objects(s["integrator"], cfg["_path"].parent)
+    resolve_user_objects(dict(cfg.get("reference", {})).get("integrator"), cfg["_path"].parent)
     scene, scene_path = _scene(cfg)
     wd = world(scene.device)
     say = log if wd.main else (lambda *a: None)
@@ -284,7 +302,7 @@ def run_study(cfg_or_path, out: Optional[Path] = None, log=print, overrides: Opt
     cell_dir = out / "cells"
     cell_dir.mkdir(exist_ok=True)
     for c in cells:
-        c["file"] = cell_dir / f"{_cell_key(cfg, c, ref_meta)}.pt"
+        c["file"] = cell_dir / f"{_cell_key(cfg, c, ref_meta, scene.sampler)}.pt"
     todo = sorted((c for c in cells if not c["file"].is_file()), key=lambda c: -c["cost"])
     todo = all_gather(wd, [c["file"].name for c in todo])[0]  # rank 0's list, before anyone works
     by_file = {c["file"].name: c for c in cells}
@@ -384,7 +402,7 @@ def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log, ref_noise):
         row["rays_per_depth"] = " ".join(f"{r:.3g}" for r in depth_rays)
         row["timing_disturbed"] = disturbed  # seeds whose render shared the CPU with other work
         if disturbed:
-            log(f"  warning: {label} spp {spp}: {disturbed} of {seeds} renders shared the CPU with other "
+            log(f"warning: {label} at {spp} spp: {disturbed} of {seeds} renders shared the CPU with other "
                 "processes (threads were reduced): their times, and the efficiency, are not comparable")
         # values discarded by cause@depth, summed over seeds ("" when none)
         row["discarded"] = " ".join(f"{k}={v}" for k, v in sorted(discarded.items()))
@@ -394,9 +412,9 @@ def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log, ref_noise):
             row[f"{k}_std"] = float(v.std()) if seeds > 1 else 0.0
             if k in M.METRICS:
                 row[f"{k}_ci95"] = M.ci95(row[f"{k}_std"], seeds)
-        for k in ("mse", "relmse", "mse_robust", "relmse_robust"):
+        for k in ("mse", "relmse"):
             if k in row:  # what the reference's own noise adds, taken out
-                row[f"{k}_corrected"] = row[k] - ref_noise[k.replace("_robust", "")]
+                row[f"{k}_corrected"] = row[k] - ref_noise[k]
         row["efficiency"] = M.efficiency(row["mse"], row["seconds"]) if "mse" in row else float("nan")
         if "mse" in row and seeds > 1 and row["mse"] > 0:  # delta method: relative errors add
             rel = ((row["mse_std"] / row["mse"]) ** 2 + (row["seconds_std"] / row["seconds"]) ** 2) ** 0.5
@@ -408,15 +426,21 @@ def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log, ref_noise):
 
 
 def convergence(rows, metric_names) -> dict:
-    """{label: {metric: fit_rate(...)}} over each setting's spp ladder (needs >= 2 spp values)."""
+    """{label: {metric: fit_rate(...)}} over each setting's spp ladder (needs >= 2 spp values),
+    of the reference-corrected MSE and relMSE (points where the correction leaves nothing
+    positive, i.e. at the reference's own noise level, are left out)."""
     fits = {}
     for lab in dict.fromkeys(r["label"] for r in rows):
         rs = sorted((r for r in rows if r["label"] == lab and r.get("budget") is None), key=lambda r: r["spp"])
         if len({r["spp"] for r in rs}) < 2:
             continue
-        fits[lab] = {m: M.fit_rate([r["spp"] for r in rs], [r[m] for r in rs], [r[f"{m}_std"] for r in rs],
-                                   rs[0]["seeds"])
-                     for m in ("mse", "relmse") if m in metric_names}
+        fits[lab] = {}
+        for m in ("mse", "relmse"):
+            if m not in metric_names:
+                continue
+            pts = [r for r in rs if r.get(f"{m}_corrected", r[m]) > 0]
+            fits[lab][m] = M.fit_rate([r["spp"] for r in pts], [r.get(f"{m}_corrected", r[m]) for r in pts],
+                                      [r[f"{m}_std"] for r in pts], rs[0]["seeds"])
     return fits
 
 
@@ -431,19 +455,21 @@ def default_targets(rows) -> list:
 
 
 def time_to_error_table(rows, targets) -> dict:
-    """{label: {target: seconds or None}}: the time each setting needs to reach each relMSE."""
+    """{label: {target: seconds or None}}: the time each setting needs to reach each relMSE
+    (reference-corrected)."""
     out = {}
     for lab in dict.fromkeys(r["label"] for r in rows):
-        rs = [r for r in rows if r["label"] == lab and "relmse" in r]
-        out[lab] = {str(t): M.time_to_error([r["seconds"] for r in rs], [r["relmse"] for r in rs], float(t))
+        rs = [r for r in rows if r["label"] == lab and r.get("relmse_corrected", r.get("relmse", 0)) > 0]
+        out[lab] = {str(t): M.time_to_error([r["seconds"] for r in rs],
+                                            [r.get("relmse_corrected", r["relmse"]) for r in rs], float(t))
                     for t in targets}
     return out
 
 
 def print_fits(fits, tte, log=print) -> None:
     if fits:
-        log("\nconvergence rate: slope of log error against log spp (± standard error; -1 for independent "
-            "Monte Carlo)")
+        log("\nconvergence rate: slope of log error (reference noise removed) against log spp (± standard "
+            "error; -1 for independent Monte Carlo)")
         for lab, f in fits.items():
             log(f"  {lab:24s} " + "  ".join(f"{m} {v['slope']:+.3f} ± {v['slope_se']:.3f}" for m, v in f.items()))
     targets = next(iter(tte.values()), {}) if tte else {}

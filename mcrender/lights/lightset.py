@@ -110,8 +110,8 @@ class LightSet:
         kind = sel.kind[e]
 
         def put(idx, vals):
-            for k, v in vals.items():
-                out[k] = out[k].index_put((idx,), v)
+            for k, v in vals.items():  # (a plugin's float64 values are cast to the batch's dtype)
+                out[k] = out[k].index_put((idx,), v.to(out[k].dtype) if v.dtype != out[k].dtype else v)
 
         tri = (kind == KIND_TRI).nonzero()[:, 0]
         if tri.numel():

@@ -17,7 +17,8 @@ class PointLight(Emitter):
     name = "point"
     is_delta = True
     stackable = True  # many point lights are sampled in one batched gather (sample_points)
-    parameters = (Param("position", "point", (0.0, 0.0, 0.0), doc="world position", differentiable=True),
+    parameters = (Param("position", "point", (0.0, 0.0, 0.0), doc="position (world; in the scene's render frame after loading)",
+                        differentiable=True),
                   Param("intensity", "rgb", 1.0, 0.0, None, doc="radiant intensity [W/sr]",
                         differentiable=True))
 
@@ -32,6 +33,13 @@ class PointLight(Emitter):
 
     def power_for(self, scene_radius: float) -> float:
         return 4 * math.pi * float(self.intensity.detach().mean())
+
+    def sample_from(self, x: Tensor) -> dict:
+        """For points x (N, 3): the direction to the light and I / d² (per unit pdf); used when
+        the scene mixes point lights with other delta emitters (no batched gather then)."""
+        n = x.shape[0]
+        return sample_points(x, self.position.to(x).expand(n, 3), self.intensity.to(x).expand(n, 3),
+                             torch.ones(n, dtype=x.dtype, device=x.device))
 
 
 def sample_points(x: Tensor, positions: Tensor, intensities: Tensor, pmf: Tensor) -> dict:

@@ -7,9 +7,11 @@ and triangles of one area emitter chosen proportionally to their area.
 
 `sample(u_sel, u)` picks the emitter with u_sel and the triangle inside an area emitter with the
 first coordinate of the point sample u, rescaled into [0, 1) for the point (Mitsuba's "sample
-reuse"): the 2D point sample then covers the whole emitter surface, so a stratified or Sobol
+reuse"): the 2D point sample then covers the whole emitter, so a stratified or Sobol
 pattern stays stratified over it instead of being paired at random with a separate triangle
-choice. The rescaled coordinate keeps 24 - log2(1 / P(triangle | emitter)) bits of a float32 u.
+choice. The rescaled coordinate keeps 24 - log2(1 / P(triangle | emitter)) bits of a float32 u,
+so reuse is limited to emitters whose every triangle has P >= 2^-12 (12 bits left, e.g. up to
+4096 equal triangles); larger meshes pick the triangle with the rest of u_sel, as before.
 """
 from __future__ import annotations
 
@@ -89,9 +91,15 @@ class LightSelector:
         self.end = torch.cumsum(sizes, 0).to(dev)
         self.start = self.end - sizes.to(dev)
         self.emitter_dist = DiscreteDistribution(pe.float().to(dev))
+        ecdf = self.emitter_dist.cdf.to(dev)
+        self.ecdf_prev = torch.cat([ecdf.new_zeros(1), ecdf[:-1]])
+        self.epmf = ecdf - self.ecdf_prev
         cdf = self.dist.cdf.to(dev)
         self.cdf = cdf
         self.cdf_prev = torch.cat([cdf.new_zeros(1), cdf[:-1]])
+        # sample reuse where every triangle of the emitter keeps 12 bits of the point coordinate
+        min_p = [float(w.min()) for w in weights] + [1.0] * (len(power) - len(tri_ids))
+        self.reuse = torch.tensor([m >= 2.0 ** -12 for m in min_p], device=dev)
         if tri_ids:
             all_tris = torch.cat(tri_ids)
             self.tri_to_elem[all_tris] = torch.arange(all_tris.numel(), device=dev)
@@ -103,11 +111,15 @@ class LightSelector:
         k = self.emitter_dist.sample(u_sel)
         s, e = self.start[k], self.end[k]
         lo, hi = self.cdf_prev[s], self.cdf[e - 1]
-        v = lo + u[:, 0].to(torch.float64) * (hi - lo)
+        reuse = self.reuse[k]
+        # the coordinate that picks the element inside emitter k: u[:, 0], or what is left of u_sel
+        rest = (u_sel.detach().to(torch.float64) - self.ecdf_prev[k]) / self.epmf[k].clamp_min(1e-300)
+        w = torch.where(reuse, u[:, 0].to(torch.float64), rest.clamp(0, 1))
+        v = torch.minimum(lo + w * (hi - lo), torch.nextafter(hi, lo))  # never the end: a 0-width last element
         i = torch.searchsorted(self.cdf, v, right=True)
         i = torch.minimum(torch.maximum(i, s), e - 1)
         width = self.cdf[i] - self.cdf_prev[i]
         x = ((v - self.cdf_prev[i]) / torch.where(width > 0, width, torch.ones_like(width))).clamp(0, 1 - 2 ** -24)
-        many = (e - s) > 1  # one-element emitters keep u as it is
-        u = torch.stack([torch.where(many, x.to(u.dtype), u[:, 0]), u[:, 1]], -1)
+        use = reuse & ((e - s) > 1)  # one-element emitters, and the large meshes, keep u as it is
+        u = torch.stack([torch.where(use, x.to(u.dtype), u[:, 0]), u[:, 1]], -1)
         return i, u

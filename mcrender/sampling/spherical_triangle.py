@@ -63,22 +63,26 @@ def sample_spherical_triangle(p: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, u: 
     n_ca = _unit(torch.cross(e2, d2, dim=-1))
     alpha = _angle(n_ab, -n_ca)  # interior angle at A
     # Arvo: the sub-triangle of area A' = u0 Ω fixes C' on arc AC, at cos b' = q, with
-    # s = sin(A' - α), t = cos(A' - α), uu = t - cos α, vv = s + sin α cos c (c = arc AB);
-    # uu and vv by sum-to-product identities (they are differences of nearly equal terms)
+    # s = sin(A' - α), t = cos(A' - α), uu = t - cos α, vv = s + sin α cos c (c = arc AB), h =
+    # sin(A'/2); by sum-to-product identities uu = -2 h sin(A'/2 - α) and
+    # vv = 2 h cos(A'/2 - α) - sin α (1 - cos c), which enter only through the closed forms below
     a_sub = u[:, 0] * area
     sin_a = torch.sin(alpha)
-    s = torch.sin(a_sub - alpha)
-    t = torch.cos(a_sub - alpha)
     h = torch.sin(a_sub / 2)
-    one_minus_cos_c = (A - B).norm(dim=-1) ** 2 / 2  # |A ∓ B|² / 2 = 1 ∓ cos c, each exact
+    # 1 ± cos c of side c = AB: |A + B|² / 2, and sin² c / (1 + cos c) from the edge cross
+    # d0 × e1 while c < 90° (|A - B|² / 2 carries an absolute error ~u, relative u / c)
     one_plus_cos_c = (A + B).norm(dim=-1) ** 2 / 2
-    uu = -2 * h * torch.sin(a_sub / 2 - alpha)
-    vv = 2 * h * torch.cos(a_sub / 2 - alpha) - sin_a * one_minus_cos_c
-    den = (vv * s + uu * t) * sin_a
+    sin_c = torch.cross(d0, e1, dim=-1).norm(dim=-1) / (d0.norm(dim=-1) * d1.norm(dim=-1))
+    one_minus_cos_c = torch.where(one_plus_cos_c > 1, sin_c * sin_c / one_plus_cos_c.clamp_min(1e-30),
+                                  (A - B).norm(dim=-1) ** 2 / 2)
+    # Arvo's denominator (vv s + uu t) sin α, whose two terms cancel for small triangles, in
+    # closed form: sin α (2 h² + sin α sin(α - A') (1 - cos c))
+    den = sin_a * (2 * h * h + sin_a * torch.sin(alpha - a_sub) * one_minus_cos_c)
     den = torch.where(den.abs() > 0, den, torch.full_like(den, 1e-30))
     # q = ((vv t - uu s) cos α - vv) / den; its distance from 1, which sin b' needs, is
-    # den - num = vv (1 - cos A') + uu sin A' = 2 h² sin α (1 + cos c), free of cancellation
-    one_minus_q = (2 * h * h * sin_a * one_plus_cos_c / den).clamp(0, 2)
+    # den - num = vv (1 - cos A') + uu sin A' = 2 h² sin α (1 + cos c), free of cancellation;
+    # C' stays on the arc A C: 1 - q <= 1 - cos b = |C - A|² / 2
+    one_minus_q = torch.minimum(2 * h * h * sin_a * one_plus_cos_c / den, (C - A).norm(dim=-1) ** 2 / 2).clamp_min(0)
     cos_b = 1 - one_minus_q
     sin_b = (one_minus_q * (2 - one_minus_q)).sqrt()
     c_perp = _unit(C - _dot(C, A)[:, None] * A)

@@ -114,15 +114,17 @@ class Scene:
         def place(x: Tensor) -> Tensor:
             if not far and x.dtype == torch.float32:
                 return x  # a caller's tensor (maybe a leaf that requires grad) is kept as it is
-            return (x - origin.to(x.device, x.dtype)).float() if far else x.float()
+            return (x.double() - origin.to(x.device)).float() if far else x.float()
         for s in self.shapes:
             m = s.mesh
             n = None if m.normals is None else m.normals.float()
             uv = None if m.uvs is None else m.uvs.float()
             s.mesh = type(m)(place(m.vertices), m.faces, n, uv, m.name)
-        for p in self.point_lights:
-            if isinstance(getattr(p, "position", None), Tensor):
-                p.position = place(p.position)
+        for p in self.point_lights:  # every position-like parameter ('point', not a direction)
+            for prm in getattr(p, "parameters", ()):
+                v = getattr(p, prm.name, None)
+                if prm.type == "point" and "direction" not in prm.name and isinstance(v, Tensor):
+                    setattr(p, prm.name, place(v))
         if self.camera is not None:
             m = self.camera.to_world
             if far:

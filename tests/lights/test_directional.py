@@ -97,3 +97,19 @@ def test_an_emitter_registered_outside_renders_from_yaml(tmp_path):
         assert load_scene(y).lights.kinds == ["twin_point_test"]
     finally:
         EMITTERS.unregister("twin_point_test")
+
+
+def test_point_and_directional_lights_together():
+    """A point light beside a directional one (no batched point-light gather then): light
+    sampling picks one of the two (pmf 1/2 each) and the mean is the sum of their terms."""
+    theta = math.radians(35)
+    d = [math.sin(theta), 0.0, -math.cos(theta)]
+    I, h = 3.0, 1.5
+    scene = plane_scene(point_lights=[DirectionalLight(d, 2.0), PointLight([0.0, 0.0, h], [I, I, I])])
+    n = 40000
+    x = [0.4, 0.0, 0.0]
+    sp = shading_points(scene, points_on_plane(x, count=n), torch.tensor([[0.0, 0.0, 1.0]]).expand(n, 3))
+    L = estimate_direct(scene, sp, Sampler(0), "light")[:, 0].double()
+    d2 = 0.16 + h * h
+    exact = R / math.pi * (2.0 * math.cos(theta) + I * (h / math.sqrt(d2)) / d2)
+    assert abs(float(L.mean()) - exact) < 4 * float(L.std()) / math.sqrt(n)

@@ -182,3 +182,38 @@ def test_radiance_gradient_and_area_sampling_geometry_gradient():
         assert torch.allclose(gL[i], fd, rtol=1e-3)
         fdx = (estimate(xs.detach() + d, L.detach()) - estimate(xs.detach() - d, L.detach())) / (2 * h)
         assert torch.allclose(gx[0, i], fdx, rtol=2e-2, atol=1e-3)
+
+
+def test_sample_reuse_only_where_the_point_keeps_its_bits():
+    """Emitters of a few triangles choose the triangle with the point sample's first coordinate
+    (rescaled); a mesh of 2^13 triangles (P < 2^-12 each) chooses it with the rest of u_sel and
+    leaves the point sample untouched. Both keep the element probabilities."""
+    from mcrender.geometry.mesh import TriangleSoup
+    from mcrender.lights.selection import LightSelector
+    from mcrender.scene.shapes import rectangle
+    g = torch.Generator().manual_seed(4)
+    k = 64  # 64 x 64 x 2 = 8192 triangles
+    xs = torch.linspace(-1, 1, k + 1)
+    v, f = [], []
+    for i in range(k):
+        for j in range(k):
+            base = len(v)
+            v += [[xs[i], xs[j], 0.0], [xs[i + 1], xs[j], 0.0], [xs[i + 1], xs[j + 1], 0.0], [xs[i], xs[j + 1], 0.0]]
+            f += [[base, base + 1, base + 2], [base, base + 2, base + 3]]
+    from mcrender.geometry.mesh import Mesh
+    big = Mesh(torch.tensor(v), torch.tensor(f))
+    small = rectangle()
+    soup = TriangleSoup.from_meshes([small, big])
+    sel = LightSelector(soup, [AreaEmitter(0, torch.ones(3)), AreaEmitter(1, torch.ones(3))], [], None,
+                        "uniform", 1.0)
+    assert sel.reuse.tolist() == [True, False]
+    n = 200000
+    u_sel, u = torch.rand(n, generator=g), torch.rand(n, 2, generator=g)
+    e, u2 = sel.sample(u_sel, u)
+    on_big = e >= 2
+    assert torch.equal(u2[on_big], u[on_big]) and not torch.equal(u2[~on_big], u[~on_big])
+    counts = torch.bincount(e, minlength=sel.n_elements).double()
+    expected = sel.dist.pmf_table.double() * n
+    assert abs(float(counts[:2].sum()) / n - 0.5) < 4 * math.sqrt(0.25 / n)
+    chi2 = float(((counts[2:] - expected[2:]) ** 2 / expected[2:]).sum())
+    assert chi2 < 8192 + 4.5 * math.sqrt(2 * 8192)
