@@ -5,7 +5,7 @@ description: >
   and the time to reach given relMSE. The reference is rendered with independent samples.
 scene: ../scenes/cornell_box.yaml
 resolution: [64, 64]
-reference: {spp: 8192, integrator: {type: path, max_depth: 8, estimator: mis_power}}
+reference: {spp: 32768, integrator: {type: path, max_depth: 8, estimator: mis_power}}  # (cached after the first run)
 seeds: 4
 spp: [1, 4, 16, 64, 256, 1024]
 metrics: [mse, relmse, mse_robust, relmse_robust]

@@ -5,7 +5,7 @@ description: >
   against spp with 95% intervals, fitted convergence rates and the time to reach given relMSE. The reference is rendered with independent samples.
 scene: ../scenes/cornell_box.yaml
 resolution: [64, 64]
-reference: {spp: 8192, integrator: {type: direct, estimator: mis_power}}
+reference: {spp: 65536, integrator: {type: direct, estimator: mis_power}}  # Sobol at 1024 spp reaches 8192 spp of independent noise
 seeds: 4
 spp: [1, 4, 16, 64, 256, 1024]
 metrics: [mse, relmse, mse_robust, relmse_robust]
