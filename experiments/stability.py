@@ -38,6 +38,11 @@ from mcrender.scene.transform import rotate, scale, translate
 from mcrender.shading import ShadingPoint
 from mcrender.types import Interaction
 
+
+def GGXConductor(*a, **k):  # the GGX rough conductor (the class defaults to Beckmann, as Mitsuba)
+    return RoughConductor(*a, distribution="ggx", **k)
+
+
 ROOT = Path(__file__).resolve().parents[1]
 R = 0.6
 DIRECT_ESTIMATORS = ["light_area", "light_solid_angle", "mis_power", "bsdf"]
@@ -155,7 +160,7 @@ def sweep(n, quick):
         for est in ("light", "mis_power", "bsdf"):
             L, dt, bad, top = direct_case(scene, [0.1, 0.0, 0.0], w, est, n)
             rows.append(row(f"grazing view cos {mu:g}", est, L, R * sky, dt, bad, top))
-    bsdfs = [(f"ggx alpha {a:g}", RoughConductor(a)) for a in ([1e-4, 1e-2, 1.0] if quick else [1e-4, 1e-3, 1e-2, 0.1, 0.5, 1.0])]
+    bsdfs = [(f"ggx alpha {a:g}", GGXConductor(a)) for a in ([1e-4, 1e-2, 1.0] if quick else [1e-4, 1e-3, 1e-2, 0.1, 0.5, 1.0])]
     bsdfs += [(f"phong n {e:g}", Phong(0.0, 1.0, e)) for e in ([1.0, 1e3, 1e5] if quick else [1.0, 10.0, 1e2, 1e3, 1e4, 1e5])]
     for name, b in bsdfs:
         plane = rectangle().transformed(scale([20.0, 20.0, 1.0]).float())

@@ -17,6 +17,10 @@ from mcrender.scene.transform import scale, translate
 from tests.helpers import cornell
 
 
+def GGXConductor(*a, **k):  # the GGX rough conductor (the class defaults to Beckmann, as Mitsuba)
+    return RoughConductor(*a, distribution="ggx", **k)
+
+
 def floor_scene(material="diffuse"):
     """One big floor triangle (no edges near the pixels), a back wall, a rectangle light."""
     tri = Mesh(torch.tensor([[-6.0, -4.0, 0.0], [6.0, -4.0, 0.0], [0.0, 6.0, 0.0]]), torch.tensor([[0, 1, 2]]))
@@ -24,7 +28,7 @@ def floor_scene(material="diffuse"):
                                     torch.tensor([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]],
                                                  dtype=torch.float64)).float())
     light = rectangle().flipped().transformed((translate([0.3, 0.0, 1.5]) @ scale([0.6, 0.4, 1.0])).float())
-    mats = {"floor": Lambertian(0.5) if material == "diffuse" else RoughConductor(0.3),
+    mats = {"floor": Lambertian(0.5) if material == "diffuse" else GGXConductor(0.3),
             "wall": Lambertian([0.7, 0.4, 0.2]), "black": Lambertian(0.0)}
     cam = PerspectiveCamera(look_at([0.0, -2.5, 2.0], [0.0, 1.2, 0.4], [0, 0, 1]), 30.0, "x", 6, 6)
     return Scene([Shape("floor", tri, "floor"), Shape("wall", wall, "wall"),
@@ -178,7 +182,7 @@ def test_gradcheck_bsdf_evals_and_warp_pdfs():
     a = torch.tensor(0.4, dtype=torch.float64, requires_grad=True)
     n = torch.tensor(8.0, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda x: Phong(0.2, 0.5, x).eval_local(wo, w), (n,))
-    assert torch.autograd.gradcheck(lambda x: RoughConductor(x).eval_local(wo, w), (a,))  # pdf_local detaches α by design
+    assert torch.autograd.gradcheck(lambda x: GGXConductor(x).eval_local(wo, w), (a,))  # pdf_local detaches α by design
     assert torch.autograd.gradcheck(lambda x: ggx_pdf_visible(wo, w, x), (a,))
     assert torch.autograd.gradcheck(lambda x: W.pdf_power_cosine(w, x), (n,))
     wq = w.clone().requires_grad_(True)

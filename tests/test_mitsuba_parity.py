@@ -74,6 +74,13 @@ cases = {
   <shape type="cube"><transform name="to_world"><scale value="0.4"/><rotate y="1" angle="30"/></transform>
     <bsdf type="roughconductor"><string name="distribution" value="ggx"/><float name="alpha" value="0.3"/>
       <rgb name="eta" value="0.2, 0.9, 1.1"/><rgb name="k" value="3.9, 2.4, 2.2"/></bsdf></shape>'''),
+ # Mitsuba's default distribution (beckmann) with visible-normal sampling; Mitsuba approximates
+ # Beckmann's G1 (within 0.35%), mcrender uses it exactly
+ "point_beckmann": scene(extra='''<emitter type="point"><point name="position" x="0.5" y="2" z="1"/><rgb name="intensity" value="5"/></emitter>
+  <shape type="cube"><transform name="to_world"><scale value="0.4"/><rotate y="1" angle="30"/></transform>
+    <bsdf type="roughconductor"><float name="alpha" value="0.3"/>
+      <rgb name="eta" value="0.2, 0.9, 1.1"/><rgb name="k" value="3.9, 2.4, 2.2"/></bsdf></shape>''',
+    integ='<integrator type="path"><integer name="max_depth" value="3"/></integrator>'),
  "glass_env": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
   <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
     <bsdf type="dielectric"><float name="int_ior" value="1.5"/><float name="ext_ior" value="1.0"/></bsdf></shape>''',
@@ -92,5 +99,5 @@ def test_conventions_match_mitsuba(tmp_path, name):
     xml = tmp_path / f"{name}.xml"
     xml.write_text(cases[name])
     z, _ = _compare(mi, xml, spp=256, seed=5, block=4)
-    # 72 blocks per case, 6 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
+    # 72 blocks per case, 7 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
     assert z.abs().max() < 4.5, (name, z.abs().max())

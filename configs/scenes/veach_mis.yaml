@@ -11,10 +11,10 @@ camera:
 integrator: {type: direct, estimator: mis_power}
 spp: 16
 materials:
-  plate1: {type: roughconductor, alpha: 0.005, specular_reflectance: 0.8}
-  plate2: {type: roughconductor, alpha: 0.02, specular_reflectance: 0.8}
-  plate3: {type: roughconductor, alpha: 0.05, specular_reflectance: 0.8}
-  plate4: {type: roughconductor, alpha: 0.1, specular_reflectance: 0.8}
+  plate1: {type: roughconductor, distribution: ggx, alpha: 0.005, specular_reflectance: 0.8}
+  plate2: {type: roughconductor, distribution: ggx, alpha: 0.02, specular_reflectance: 0.8}
+  plate3: {type: roughconductor, distribution: ggx, alpha: 0.05, specular_reflectance: 0.8}
+  plate4: {type: roughconductor, distribution: ggx, alpha: 0.1, specular_reflectance: 0.8}
   black: {type: diffuse, reflectance: 0.0}
 shapes:
   - name: plate1

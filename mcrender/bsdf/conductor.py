@@ -1,5 +1,6 @@
-"""Conductors: GGX rough conductor (Walter et al. 2007, separable Smith masking, VNDF sampling)
-and the smooth (perfect mirror) conductor, Mitsuba's `roughconductor` and `conductor`.
+"""Conductors: rough conductor with the GGX (Walter et al. 2007) or Beckmann microfacet
+distribution (separable Smith masking; visible-normal or all-normal sampling) and the smooth
+(perfect mirror) conductor, Mitsuba's `roughconductor` and `conductor`.
 Fresnel: complex IOR (eta, k as RGB), or none (Mitsuba's material = "none": F = 1).
 """
 from __future__ import annotations
@@ -8,7 +9,8 @@ import torch
 
 from ..errors import ParameterError
 from ..registry import BSDFS, Param
-from ..sampling.ggx import ggx_d, ggx_g1, ggx_pdf_visible, ggx_sample_visible
+from ..sampling import beckmann as B
+from ..sampling import ggx as G
 from .albedo_table import lookup, tabulate_albedo
 from .base import BSDF, BSDFSample, DeltaBSDF, reflect_local, smooth_sample_result
 from .fresnel import fresnel_conductor
@@ -48,19 +50,34 @@ class _ConductorFresnel(BSDF):
 
 @BSDFS.register
 class RoughConductor(_ConductorFresnel):
-    """f = F(wi·h) D(h) G1(wo) G1(wi) / (4 cos θo cos θi); α in [1e-4, 1] (isotropic GGX)."""
+    """f = F(wi·h) D(h) G1(wo) G1(wi) / (4 cos θo cos θi); α in [1e-4, 1] (isotropic GGX or
+    Beckmann, Mitsuba's default), sampled by visible normals or by D(m) cos θm."""
 
     name = "roughconductor"
     parameters = (
-        Param("alpha", "float", 0.1, 1e-4, 1.0, doc="GGX roughness", differentiable=True),
-        Param("distribution", "str", "ggx", choices=("ggx",), doc="microfacet distribution"),
-        Param("sample_visible", "bool", True, choices=(True,), doc="visible-normal sampling"),
+        Param("alpha", "float", 0.1, 1e-4, 1.0, doc="roughness (isotropic)", differentiable=True),
+        Param("distribution", "str", "beckmann", choices=("beckmann", "ggx"),
+              doc="microfacet distribution (Mitsuba's default: beckmann)"),
+        Param("sample_visible", "bool", True, doc="visible-normal sampling (else D(m) cos θm)"),
     ) + FRESNEL_PARAMS
-    examples = tuple({"alpha": a} for a in (0.01, 0.1, 0.5, 1.0)) + \
-        ({"alpha": 0.3, "eta": [0.2, 0.92, 1.1], "k": [3.9, 2.45, 2.14]},)
+    examples = tuple({"alpha": a, "distribution": "ggx"} for a in (0.01, 0.1, 0.5, 1.0)) + \
+        ({"alpha": 0.3, "distribution": "ggx", "eta": [0.2, 0.92, 1.1], "k": [3.9, 2.45, 2.14]},
+         {"alpha": 0.3, "distribution": "ggx", "sample_visible": False},
+         {"alpha": 0.05, "distribution": "beckmann"}, {"alpha": 0.4, "distribution": "beckmann"},
+         {"alpha": 0.4, "distribution": "beckmann", "sample_visible": False})
 
     def __init__(self, alpha=0.1, eta=None, k=None, specular_reflectance=1.0, device="cpu",
-                 distribution="ggx", sample_visible=True):
+                 distribution="beckmann", sample_visible=True):
+        if distribution not in ("beckmann", "ggx"):
+            raise ParameterError(f"roughconductor: distribution must be 'beckmann' or 'ggx', got {distribution!r}")
+        self.distribution, self.sample_visible = distribution, bool(sample_visible)
+        mod = B if distribution == "beckmann" else G
+        p = distribution
+        self._d, self._g1 = getattr(mod, f"{p}_d"), getattr(mod, f"{p}_g1")
+        self._sample_m = getattr(mod, f"{p}_sample_visible") if self.sample_visible else \
+            (lambda v, u, a: getattr(mod, f"{p}_sample_normal")(u, a))
+        self._pdf_m = getattr(mod, f"{p}_pdf_visible") if self.sample_visible else \
+            (lambda v, m, a: getattr(mod, f"{p}_pdf_normal")(m, a))
         self._init_params({"alpha": alpha}, device)
         self._init_fresnel(eta, k, specular_reflectance, device)
         self._table = None
@@ -76,15 +93,15 @@ class RoughConductor(_ConductorFresnel):
 
     def _eval(self, ok, h, wo, wi):
         a = self.alpha
-        D = ggx_d(h, a)
-        G = ggx_g1(wo, h, a) * ggx_g1(wi, h, a)
+        D = self._d(h, a)
+        G = self._g1(wo, h, a) * self._g1(wi, h, a)
         F = self.fresnel((wi * h).sum(-1))
         val = F * (D * G / (4 * wo[:, 2].clamp_min(1e-30)))[:, None]
         return torch.where(ok[:, None], val, 0.0)
 
     def _pdf(self, ok, h, wo):
-        # VNDF: p(wi) = p(h | wo) / (4 wo·h) = G1(wo) D(h) / (4 cos θo)
-        p = ggx_pdf_visible(wo, h, self.alpha.detach()) / (4 * (wo * h).sum(-1).clamp_min(1e-30))
+        # p(wi) = p(h | wo) / (4 wo·h); visible normals: = G1(wo) D(h) / (4 cos θo)
+        p = self._pdf_m(wo, h, self.alpha.detach()) / (4 * (wo * h).sum(-1).clamp_min(1e-30))
         return torch.where(ok, p, 0.0)
 
     def eval_local(self, wo, wi):
@@ -102,7 +119,7 @@ class RoughConductor(_ConductorFresnel):
     def sample_local(self, wo, u1, u2):
         a = self.alpha.detach()
         up = torch.tensor([0.0, 0.0, 1.0], dtype=wo.dtype, device=wo.device)
-        m = ggx_sample_visible(torch.where(wo[:, 2:3] > 0, wo, up), u2, a)
+        m = self._sample_m(torch.where(wo[:, 2:3] > 0, wo, up), u2, a)
         wi = 2 * (wo * m).sum(-1, keepdim=True) * m - wo
         wi = wi / wi.norm(dim=-1, keepdim=True).clamp_min(1e-30)
         return smooth_sample_result(self, wo, wi, (wo[:, 2] > 0) & (wi[:, 2] > 0))

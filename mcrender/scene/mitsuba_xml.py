@@ -3,7 +3,7 @@
 Supported: scene, default/$param substitution, ref/id, integrator path|direct, sensor
 perspective (+ film hdrfilm with rfilter box, sampler independent), shapes obj, ply, rectangle,
 cube, disk, sphere (disk and sphere are tessellated: Mitsuba's are analytic), bsdfs diffuse,
-roughconductor (ggx), conductor, dielectric, twosided, emitters area, point, constant; rgb,
+roughconductor (beckmann, the default, or ggx; isotropic), conductor, dielectric, twosided, emitters area, point, constant; rgb,
 float, integer, boolean, string, point, vector and transform values. Everything else is an
 error naming the element, its line and the supported alternatives; nothing is silently ignored.
 Mitsuba's defaults apply where a value is absent. Area emitters are sampled by area, as

@@ -17,6 +17,11 @@ from mcrender.bsdf.fresnel import fresnel_conductor, fresnel_dielectric
 from mcrender.errors import ParameterError
 from mcrender.testing import chi2_sphere_test
 
+
+def GGXConductor(*a, **k):  # the GGX rough conductor (the class defaults to Beckmann, as Mitsuba)
+    return RoughConductor(*a, distribution="ggx", **k)
+
+
 N_TESTS = 3
 
 
@@ -27,7 +32,7 @@ def wo_at(deg, n=1):
 
 @pytest.mark.parametrize("deg", [0.0, 60.0, 89.0])
 def test_twosided_below_surface_chi2(deg):
-    b = TwoSided(RoughConductor(alpha=0.5))
+    b = TwoSided(GGXConductor(alpha=0.5))
     wo = wo_at(deg) * torch.tensor([1.0, 1.0, -1.0])
 
     def sample(n):
@@ -41,7 +46,7 @@ def test_twosided_below_surface_chi2(deg):
     assert (s.wi[s.pdf > 0, 2] <= 0).all()  # reflects on the side it is lit from
 
 
-ALL = [Lambertian(0.7), Phong(0.2, 0.7, 20.0), RoughConductor(0.2), RoughConductor(0.6, eta=[1.5, 1.0, 0.5], k=[2.0, 3.0, 4.0])]
+ALL = [Lambertian(0.7), Phong(0.2, 0.7, 20.0), GGXConductor(0.2), GGXConductor(0.6, eta=[1.5, 1.0, 0.5], k=[2.0, 3.0, 4.0])]
 
 
 def random_dirs(n, upper=True):
@@ -87,8 +92,8 @@ def test_mirror_and_dielectric():
 
 def test_edge_cases_are_finite():
     grazing = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 1e-8], [0.6, 0.0, -0.8], [0.0, 0.0, 1.0]])
-    bs = ALL + [RoughConductor(1e-4), SmoothConductor(), SmoothDielectric(), SmoothDielectric(1.0, 1.0),
-                TwoSided(RoughConductor(1e-4)), Phong(0.0, 1.0, 0.0)]
+    bs = ALL + [GGXConductor(1e-4), SmoothConductor(), SmoothDielectric(), SmoothDielectric(1.0, 1.0),
+                TwoSided(GGXConductor(1e-4)), Phong(0.0, 1.0, 0.0)]
     n = grazing.shape[0]
     for b in bs:
         for wo in grazing:
@@ -104,7 +109,7 @@ def test_edge_cases_are_finite():
 
 
 def test_near_mirror_ggx_concentrates():
-    b = RoughConductor(1e-4)
+    b = GGXConductor(1e-4)
     wo = wo_at(30.0, 1000)
     s = b.sample_local(wo, torch.rand(1000), torch.rand(1000, 2))
     r = wo * torch.tensor([-1.0, -1.0, 1.0])
@@ -115,9 +120,9 @@ def test_near_mirror_ggx_concentrates():
 
 def test_parameter_validation():
     with pytest.raises(ParameterError, match="alpha"):
-        RoughConductor(alpha=-0.1)
+        GGXConductor(alpha=-0.1)
     with pytest.raises(ParameterError, match="alpha"):
-        RoughConductor(alpha=0.0)
+        GGXConductor(alpha=0.0)
     with pytest.raises(ParameterError, match="reflectance"):
         Lambertian(1.5)
     with pytest.raises(ParameterError, match="int_ior"):
@@ -151,19 +156,19 @@ def test_gradients_match_finite_differences():
         u1, u2 = torch.rand(n, generator=g).double(), torch.rand(n, 2, generator=g).double()
         w = torch.rand(n, 3, generator=g).double()
         _fd_check(lambda p: Lambertian(p), [0.3, 0.5, 0.7], lambda b: (b.eval_local(wo, wi) * w).sum())
-        _fd_check(lambda p: RoughConductor(p), 0.3, lambda b: (b.eval_local(wo, wi) * w).sum())
-        _fd_check(lambda p: RoughConductor(0.4, eta=p, k=[3.0, 2.0, 1.0]), [0.5, 1.0, 1.5],
+        _fd_check(lambda p: GGXConductor(p), 0.3, lambda b: (b.eval_local(wo, wi) * w).sum())
+        _fd_check(lambda p: GGXConductor(0.4, eta=p, k=[3.0, 2.0, 1.0]), [0.5, 1.0, 1.5],
                   lambda b: (b.eval_local(wo, wi) * w).sum())
         _fd_check(lambda p: Phong(0.2, 0.5, p), 12.0, lambda b: (b.eval_local(wo, wi) * w).sum())
         # sample weights: at the sampled (detached) direction, d weight / dα = (d eval / dα) / pdf
-        s0 = RoughConductor(0.3).sample_local(wo, u1, u2)
+        s0 = GGXConductor(0.3).sample_local(wo, u1, u2)
         ok = s0.pdf > 0
         pdf0 = s0.pdf.clamp_min(1e-30)[:, None]
         at_wi = lambda b: ((b.eval_local(wo, s0.wi) / pdf0 * w)[ok]).sum()  # noqa: E731
-        _fd_check(lambda p: RoughConductor(p), 0.3, at_wi)
+        _fd_check(lambda p: GGXConductor(p), 0.3, at_wi)
         a = torch.tensor(0.3, requires_grad=True)
-        g_w, = torch.autograd.grad(((RoughConductor(a).sample_local(wo, u1, u2).weight * w)[ok]).sum(), a)
-        g_e, = torch.autograd.grad(at_wi(RoughConductor(a)), a)
+        g_w, = torch.autograd.grad(((GGXConductor(a).sample_local(wo, u1, u2).weight * w)[ok]).sum(), a)
+        g_e, = torch.autograd.grad(at_wi(GGXConductor(a)), a)
         assert torch.allclose(g_w, g_e, rtol=1e-6)
         # dielectric: (1 - F)/stopgrad(1 - F) carries dF/dη even though the choice is discrete
         def ior_fn(b):
@@ -172,7 +177,7 @@ def test_gradients_match_finite_differences():
         b = SmoothDielectric(int_ior=p, ext_ior=1.0)
         gr, = torch.autograd.grad(ior_fn(b), p)
         assert torch.isfinite(gr) and gr != 0
-        torch.autograd.gradcheck(lambda a: RoughConductor(a).eval_local(wo, wi), (torch.tensor(0.35, requires_grad=True),))
+        torch.autograd.gradcheck(lambda a: GGXConductor(a).eval_local(wo, wi), (torch.tensor(0.35, requires_grad=True),))
         torch.autograd.gradcheck(lambda r: Lambertian(r).eval_local(wo, wi), (torch.tensor([0.3, 0.4, 0.5], requires_grad=True),))
     finally:
         torch.set_default_dtype(torch.float32)
@@ -186,12 +191,12 @@ def test_sample_weight_gradient_is_unbiased():
     wo = torch.tensor([[math.sqrt(1 - mu * mu), 0.0, mu]]).expand(n, 3)
     a = torch.tensor(0.3, requires_grad=True)
     g = torch.stack([torch.autograd.grad(
-        RoughConductor(a).sample_local(wo, torch.rand(n), torch.rand(n, 2)).weight[:, 0].mean(), a)[0]
+        GGXConductor(a).sample_local(wo, torch.rand(n), torch.rand(n, 2)).weight[:, 0].mean(), a)[0]
         for _ in range(k)])
     g_mean, g_se = float(g.mean()), float(g.std()) / math.sqrt(k)
 
     def rho(alpha):
-        b = RoughConductor(alpha)
+        b = GGXConductor(alpha)
         t = tabulate_albedo(lambda x, u1, u2: b.sample_local(x, u1, u2).weight, n_mu=26, res=256)
         return float(t[16, 0])
 

@@ -11,6 +11,11 @@ import torch
 
 from mcrender.bsdf import Lambertian, Phong, RoughConductor, TwoSided
 
+
+def GGXConductor(*a, **k):  # the GGX rough conductor (the class defaults to Beckmann, as Mitsuba)
+    return RoughConductor(*a, distribution="ggx", **k)
+
+
 # (θo, φo, θi, φi) in degrees: near-normal, oblique, grazing, near-mirror
 ANGLE_PAIRS = [(10, 0, 20, 180), (40, 0, 35, 180), (60, 30, 20, 250), (75, 0, 70, 170), (30, 0, 30, 180),
                (85, 90, 40, 0), (5, 0, 80, 45)]
@@ -89,11 +94,11 @@ CASES = {
     "diffuse": (lambda: Lambertian([0.2, 0.5, 0.8]), lambda wo, wi: ref_diffuse([0.2, 0.5, 0.8], wo, wi)),
     "phong-10": (lambda: Phong(0.3, 0.6, 10.0), lambda wo, wi: ref_phong([0.3] * 3, [0.6] * 3, 10.0, wo, wi)),
     "phong-300": (lambda: Phong(0.2, 0.5, 300.0), lambda wo, wi: ref_phong([0.2] * 3, [0.5] * 3, 300.0, wo, wi)),
-    "ggx-0.05": (lambda: RoughConductor(0.05), lambda wo, wi: ref_ggx(0.05, wo, wi)),
-    "ggx-0.3": (lambda: RoughConductor(0.3), lambda wo, wi: ref_ggx(0.3, wo, wi)),
-    "ggx-0.8-fresnel": (lambda: RoughConductor(0.8, eta=list(ETA), k=list(K)),
+    "ggx-0.05": (lambda: GGXConductor(0.05), lambda wo, wi: ref_ggx(0.05, wo, wi)),
+    "ggx-0.3": (lambda: GGXConductor(0.3), lambda wo, wi: ref_ggx(0.3, wo, wi)),
+    "ggx-0.8-fresnel": (lambda: GGXConductor(0.8, eta=list(ETA), k=list(K)),
                         lambda wo, wi: ref_ggx(0.8, wo, wi, ETA, K)),
-    "twosided-ggx": (lambda: TwoSided(RoughConductor(0.3)),
+    "twosided-ggx": (lambda: TwoSided(GGXConductor(0.3)),
                      lambda wo, wi: ref_ggx(0.3, (wo[0], wo[1], abs(wo[2])), (wi[0], wi[1], wi[2] * (1 if wo[2] >= 0 else -1)))),
 }
 

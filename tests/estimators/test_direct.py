@@ -13,6 +13,11 @@ from mcrender.scene.shapes import disk, rectangle
 from mcrender.scene.transform import scale, translate
 from tests.helpers import points_on_plane, polygon_irradiance, shading_points
 
+
+def GGXConductor(*a, **k):  # the GGX rough conductor (the class defaults to Beckmann, as Mitsuba)
+    return RoughConductor(*a, distribution="ggx", **k)
+
+
 R = 0.6
 ESTIMATORS = ["uniform", "cosine", "bsdf", "light_area", "light_solid_angle", "mis_balance", "mis_power",
               "mis_mean", "mis_maximum", "mis_cutoff", "mis_onesample"]
@@ -80,7 +85,7 @@ def _check_mis(v):
 def test_mis_variance_close_to_best_strategy():
     wo = torch.tensor([[0.5, 0.0, 0.866]])
     # glossy plate + large light: BSDF sampling wins
-    glossy, _ = light_over_plane("rect", h=0.5, Le=1.0, bsdf=RoughConductor(0.2))
+    glossy, _ = light_over_plane("rect", h=0.5, Le=1.0, bsdf=GGXConductor(0.2))
     glossy.shapes[1].mesh = glossy.shapes[1].mesh.transformed(scale([2.0, 2.0, 1.0]).float())
     glossy.prepare(force=True)
     v = {e: _variance(glossy, [-0.2, 0.0, 0.0], wo, e) for e in ("bsdf", "light", "mis_balance", "mis_power")}

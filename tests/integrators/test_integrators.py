@@ -15,6 +15,11 @@ from mcrender.scene.shapes import rectangle
 from mcrender.scene.transform import scale, translate
 from tests.helpers import cornell, furnace
 
+
+def GGXConductor(*a, **k):  # the GGX rough conductor (the class defaults to Beckmann, as Mitsuba)
+    return RoughConductor(*a, distribution="ggx", **k)
+
+
 A, LE = 0.6, 1.0
 
 
@@ -104,7 +109,7 @@ def test_point_light_and_near_mirror_are_finite_and_correct():
     light = rectangle().flipped().transformed((translate([0, 0, 3.0]) @ scale([4.0, 4.0, 1.0])).float())
     cam = PerspectiveCamera(look_at([0.5, 0.2, 2.0], [0, 0, 0], [0, 1, 0]), 5.0, "x", 4, 4)
     scene = Scene([Shape("m", mirror, "glossy"), Shape("l", light, "black", torch.tensor([1.0, 2.0, 3.0]))],
-                  {"glossy": RoughConductor(1e-4), "black": Lambertian(0.0)}, cam)
+                  {"glossy": GGXConductor(1e-4), "black": Lambertian(0.0)}, cam)
     for est in ("mis", "bsdf", "light"):
         img = render(scene, {"type": "path", "estimator": est, "max_depth": 2}, spp=16, seed=1).image
         assert torch.isfinite(img).all()

@@ -1,0 +1,119 @@
+"""The Beckmann microfacet distribution, isotropic, local frame (z = normal): Mitsuba's default.
+
+D(m) = exp(-tan² θm / α²) / (π α² cos⁴ θm); Smith masking with the exact Beckmann Λ,
+G1(v) = 1 / (1 + Λ(a)), Λ(a) = (erf(a) - 1) / 2 + exp(-a²) / (2 a √π), a = 1 / (α tan θv)
+(Mitsuba 3 uses a rational approximation of G1, within 0.35%, which does not match the density
+its visible-normal sampler draws from; here the sampler, the pdf and eval use the same G1).
+Visible normals are sampled by inverting the CDF of the visible slopes (Heitz and d'Eon 2014,
+"Importance sampling microfacet-based BSDFs using the distribution of visible normals", with
+Jakob's numerically robust inversion: a fitted first guess, then safeguarded Newton steps on
+the CDF in the erf domain), p(m | v) = G1(v) max(0, v·m) D(m) / v_z. Computed in float64.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+INV_SQRT_PI = 1.0 / math.sqrt(math.pi)
+
+
+def _tan2(m: Tensor) -> Tensor:
+    return (m[:, 0] ** 2 + m[:, 1] ** 2) / (m[:, 2] ** 2).clamp_min(1e-300)
+
+
+def beckmann_d(m: Tensor, alpha) -> Tensor:
+    """Normal distribution D(m), (N,). m: (N, 3) unit; alpha: scalar or (N,)."""
+    md = m.double()
+    a2 = torch.as_tensor(alpha, device=m.device).double() ** 2
+    cos2 = md[:, 2] ** 2
+    d = torch.exp(-_tan2(md) / a2) / (math.pi * a2 * cos2 * cos2).clamp_min(1e-300)
+    return torch.where(md[:, 2] > 0, d, torch.zeros_like(d)).to(m.dtype)
+
+
+def beckmann_lambda(v: Tensor, alpha) -> Tensor:
+    """Smith's Λ(v) for Beckmann, (N,), float64."""
+    vd = v.double()
+    al = torch.as_tensor(alpha, device=v.device).double()
+    xy = (vd[:, 0] ** 2 + vd[:, 1] ** 2).sqrt()
+    a = vd[:, 2].abs() / (al * xy).clamp_min(1e-300)        # 1 / (α tan θ)
+    lam = (torch.erf(a) - 1) / 2 + torch.exp(-a * a) / (2 * a * math.sqrt(math.pi)).clamp_min(1e-300)
+    return torch.where(a < 25, lam, torch.zeros_like(lam)).clamp_min(0)  # (a >= 25: Λ < 1e-270)
+
+
+def beckmann_g1(v: Tensor, m: Tensor, alpha) -> Tensor:
+    """Smith's monodirectional masking G1(v, m), (N,)."""
+    g = (1.0 / (1.0 + beckmann_lambda(v, alpha))).to(v.dtype)
+    ok = ((v * m).sum(-1) * v[:, 2]) > 0
+    return torch.where(ok & (v[:, 2] != 0), g, torch.zeros_like(g))
+
+
+def beckmann_sample_normal(u: Tensor, alpha) -> Tensor:
+    """Plain normal sampling, p(m) = D(m) cos θm: tan² θ = -α² ln(1 - u0), φ = 2π u1."""
+    ud = u.double()
+    al = torch.as_tensor(alpha, device=u.device).double()
+    t2 = -al * al * torch.log1p(-ud[:, 0])
+    cos_t = 1.0 / (1 + t2).sqrt()
+    sin_t = (t2 / (1 + t2)).sqrt()
+    phi = 2 * math.pi * ud[:, 1]
+    return torch.stack([sin_t * torch.cos(phi), sin_t * torch.sin(phi), cos_t], -1).to(u.dtype)
+
+
+def beckmann_pdf_normal(m: Tensor, alpha) -> Tensor:
+    return beckmann_d(m, alpha) * m[:, 2].clamp_min(0)
+
+
+def _visible_slopes(theta: Tensor, u: Tensor):
+    """Slopes (x, y) of the unit-roughness Beckmann surface seen from elevation θ (from the
+    normal), x along the view: the inverse of the visible-slope CDF, float64 (N,)."""
+    u1 = u[:, 0].clamp(1e-6, 1 - 1e-7)
+    tan_t = torch.tan(theta)
+    cot_t = 1.0 / tan_t.clamp_min(1e-300)
+    # everything in the erf domain: b = erf(x), CDF(b) = norm (1 + b + tanθ e^{-x²} / √π)
+    lo = torch.full_like(u1, -1.0)
+    hi = torch.erf(cot_t)
+    norm = 1.0 / (1 + hi + INV_SQRT_PI * tan_t * torch.exp(-cot_t * cot_t))
+    fit = 1 + theta * (-0.876 + theta * (0.4265 - 0.0594 * theta))
+    b = hi - (1 + hi) * torch.pow(1 - u1, fit)  # a good first guess
+    for _ in range(12):  # safeguarded Newton: bisection when a step leaves the bracket
+        b = torch.where((b >= lo) & (b <= hi), b, 0.5 * (lo + hi))
+        x = torch.erfinv(b.clamp(-1 + 1e-15, 1 - 1e-15))
+        value = norm * (1 + b + INV_SQRT_PI * tan_t * torch.exp(-x * x)) - u1
+        deriv = norm * (1 - x * tan_t)
+        lo = torch.where(value > 0, lo, b)
+        hi = torch.where(value > 0, b, hi)
+        b = b - value / torch.where(deriv.abs() > 1e-300, deriv, torch.full_like(deriv, 1e-300))
+    b = torch.where((b >= lo) & (b <= hi), b, 0.5 * (lo + hi))
+    sx = torch.erfinv(b.clamp(-1 + 1e-15, 1 - 1e-15))
+    sy = torch.erfinv((2 * u[:, 1].clamp(1e-7, 1 - 1e-7) - 1))
+    # normal incidence: the visible slopes are the slopes, a 2D Gaussian
+    r = (-torch.log1p(-u1)).sqrt()
+    phi = 2 * math.pi * u[:, 1]
+    normal = theta < 1e-4
+    return torch.where(normal, r * torch.cos(phi), sx), torch.where(normal, r * torch.sin(phi), sy)
+
+
+def beckmann_sample_visible(v: Tensor, u: Tensor, alpha) -> Tensor:
+    """Visible-normal sampling for v (N, 3) with v_z > 0 (stretch, sample, unstretch)."""
+    dt = v.dtype
+    vd, ud = v.double(), u.double()
+    al = torch.as_tensor(alpha, device=v.device).double()
+    vs = torch.stack([al * vd[:, 0], al * vd[:, 1], vd[:, 2]], -1)
+    vs = vs / vs.norm(dim=-1, keepdim=True).clamp_min(1e-300)
+    xy = (vs[:, 0] ** 2 + vs[:, 1] ** 2).sqrt()
+    theta = torch.atan2(xy, vs[:, 2])
+    cos_p = torch.where(xy > 0, vs[:, 0] / xy.clamp_min(1e-300), torch.ones_like(xy))
+    sin_p = torch.where(xy > 0, vs[:, 1] / xy.clamp_min(1e-300), torch.zeros_like(xy))
+    sx, sy = _visible_slopes(theta, ud)
+    # rotate into the view's azimuth, then unstretch
+    tx = (cos_p * sx - sin_p * sy) * al
+    ty = (sin_p * sx + cos_p * sy) * al
+    m = torch.stack([-tx, -ty, torch.ones_like(tx)], -1)
+    return (m / m.norm(dim=-1, keepdim=True)).to(dt)
+
+
+def beckmann_pdf_visible(v: Tensor, m: Tensor, alpha) -> Tensor:
+    """p(m | v) = G1(v, m) max(0, v·m) D(m) / v_z."""
+    vm = (v * m).sum(-1).clamp_min(0)
+    return beckmann_g1(v, m, alpha) * vm * beckmann_d(m, alpha) / v[:, 2].clamp_min(1e-30)

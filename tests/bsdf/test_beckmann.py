@@ -1,0 +1,39 @@
+"""The Beckmann distribution: D normalised, Smith's G1 exact (the visible normals integrate to
+the projected area), values against scalar formulas; sampling is χ²-tested by the BSDF contract
+(roughconductor's Beckmann examples, visible and all normals)."""
+import math
+
+import pytest
+import torch
+
+from mcrender.sampling.beckmann import beckmann_d, beckmann_g1, beckmann_pdf_visible
+
+
+def hemisphere_grid(n=600):
+    th = (torch.arange(n, dtype=torch.float64) + 0.5) * (math.pi / 2) / n
+    ph = (torch.arange(2 * n, dtype=torch.float64) + 0.5) * (2 * math.pi) / (2 * n)
+    T, P = torch.meshgrid(th, ph, indexing="ij")
+    m = torch.stack([torch.sin(T) * torch.cos(P), torch.sin(T) * torch.sin(P), torch.cos(T)], -1).reshape(-1, 3)
+    dw = (torch.sin(T) * (math.pi / 2 / n) * (2 * math.pi / (2 * n))).reshape(-1)
+    return m, dw
+
+
+@pytest.mark.parametrize("alpha", [0.1, 0.3, 0.8])
+def test_d_is_normalised_and_visible_normals_integrate_to_one(alpha):
+    m, dw = hemisphere_grid()
+    assert abs(float((beckmann_d(m, alpha) * m[:, 2] * dw).sum()) - 1) < 2e-3
+    for theta in (0.2, 1.0, 1.4):  # ∫ G1(v) max(0, v·m) D(m) dm = cos θv (Smith's normalisation)
+        v = torch.tensor([[math.sin(theta), 0.0, math.cos(theta)]], dtype=torch.float64).expand_as(m)
+        total = float((beckmann_pdf_visible(v, m, alpha) * dw).sum())
+        assert abs(total - 1) < 3e-3, (alpha, theta, total)
+
+
+def test_values_against_scalar_formulas():
+    alpha, tm, tv = 0.25, 0.4, 1.1
+    m = torch.tensor([[math.sin(tm), 0.0, math.cos(tm)]], dtype=torch.float64)
+    v = torch.tensor([[math.sin(tv) * 0.6, math.sin(tv) * 0.8, math.cos(tv)]], dtype=torch.float64)
+    d = math.exp(-math.tan(tm) ** 2 / alpha ** 2) / (math.pi * alpha ** 2 * math.cos(tm) ** 4)
+    a = 1 / (alpha * math.tan(tv))
+    lam = (math.erf(a) - 1) / 2 + math.exp(-a * a) / (2 * a * math.sqrt(math.pi))
+    assert float(beckmann_d(m, alpha)) == pytest.approx(d, rel=1e-12)
+    assert float(beckmann_g1(v, m, alpha)) == pytest.approx(1 / (1 + lam), rel=1e-12)
