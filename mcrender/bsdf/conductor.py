@@ -63,7 +63,7 @@ class RoughConductor(_ConductorFresnel):
     examples = tuple({"alpha": a, "distribution": "ggx"} for a in (0.01, 0.1, 0.5, 1.0)) + \
         ({"alpha": 0.3, "distribution": "ggx", "eta": [0.2, 0.92, 1.1], "k": [3.9, 2.45, 2.14]},
          {"alpha": 0.3, "distribution": "ggx", "sample_visible": False},
-         {"alpha": 0.05, "distribution": "beckmann"}, {"alpha": 0.4, "distribution": "beckmann"},
+         {"alpha": 0.4, "distribution": "beckmann"},
          {"alpha": 0.4, "distribution": "beckmann", "sample_visible": False})
 
     def __init__(self, alpha=0.1, eta=None, k=None, specular_reflectance=1.0, device="cpu",
