@@ -131,28 +131,32 @@ def _user_object(ref: str, base_dir: Path, kind: str):
     return getattr(mod, attr)
 
 
+def _user_refs(integrator) -> list:
+    """[(kind, 'module:name')] an integrator spec names: its estimator, or its heuristic."""
+    est = integrator.get("estimator") if isinstance(integrator, dict) else None
+    refs = [("estimator", est)] if isinstance(est, str) else \
+        [("heuristic", est.get("heuristic"))] if isinstance(est, dict) else []
+    return [(k, r) for k, r in refs if isinstance(r, str) and ":" in r]
+
+
 def resolve_user_objects(integrator, base_dir: Path) -> None:
     """Register the 'module:name' heuristics and estimator presets an integrator spec names
     (under that name), so that the registries resolve them like built-ins."""
     from .estimators.config import EstimatorConfig
     from .registry import HEURISTICS, PRESETS
-    if not isinstance(integrator, dict):
-        return
-    est = integrator.get("estimator")
-    if isinstance(est, str) and ":" in est and est not in PRESETS:
-        obj = _user_object(est, base_dir, "estimator")
-        if isinstance(obj, dict):
-            obj = EstimatorConfig(**obj)
-        if not isinstance(obj, EstimatorConfig):
-            raise ConfigError(f"estimator {est!r} is a {type(obj).__name__}, not an EstimatorConfig or mapping")
-        PRESETS.register(obj, name=est)
-    if isinstance(est, dict):
-        h = est.get("heuristic")
-        if isinstance(h, str) and ":" in h and h not in HEURISTICS:
-            fn = _user_object(h, base_dir, "heuristic")
-            if not callable(fn):
-                raise ConfigError(f"heuristic {h!r} is not a function")
-            HEURISTICS.register(fn, name=h)
+    for kind, ref in _user_refs(integrator):
+        if ref in (PRESETS if kind == "estimator" else HEURISTICS):
+            continue
+        obj = _user_object(ref, base_dir, kind)
+        if kind == "estimator":
+            obj = EstimatorConfig(**obj) if isinstance(obj, dict) else obj
+            if not isinstance(obj, EstimatorConfig):
+                raise ConfigError(f"estimator {ref!r} is a {type(obj).__name__}, not an EstimatorConfig or mapping")
+            PRESETS.register(obj, name=ref)
+        else:
+            if not callable(obj):
+                raise ConfigError(f"heuristic {ref!r} is not a function")
+            HEURISTICS.register(obj, name=ref)
 
 
 def _check_values(cfg, path):
@@ -247,13 +251,10 @@ def _cells(cfg) -> list:
 
 def _user_files(integrator, base_dir: Path) -> list:
     """Hashes of the user files a setting's `module:name` objects come from (cache keys)."""
-    est = integrator.get("estimator") if isinstance(integrator, dict) else None
-    refs = [est] if isinstance(est, str) else [est.get("heuristic")] if isinstance(est, dict) else []
     out = []
-    for r in refs:
-        if isinstance(r, str) and ":" in r:
-            f = base_dir / (r.partition(":")[0].replace(".", "/") + ".py")
-            out.append(hashlib.sha256(f.read_bytes()).hexdigest()[:16] if f.is_file() else r)
+    for _, r in _user_refs(integrator):
+        f = base_dir / (r.partition(":")[0].replace(".", "/") + ".py")
+        out.append(hashlib.sha256(f.read_bytes()).hexdigest()[:16] if f.is_file() else r)
     return out
 
 

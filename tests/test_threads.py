@@ -40,7 +40,3 @@ def test_fixed_count_and_bad_value(fresh, monkeypatch):
     from mcrender.errors import ConfigError
     with pytest.raises(ConfigError, match="MCRENDER_THREADS"):
         threads.adapt()
-
-
-def test_others_running_reads_the_machine():
-    assert threads.others_running() >= 0

@@ -96,7 +96,6 @@ class Sampler(Plugin):
     """
 
     name = "sampler"
-    deterministic_per_sample = False  # True: values depend on (seed, pixel, sample, dim) only
 
     def __init__(self, seed: int = 0, stream: int = 0, device="cpu", dtype=torch.float32):
         self.seed, self.stream = int(seed), int(stream)
@@ -223,3 +222,30 @@ def unit_from_reversed(r: Tensor, dtype=torch.float32) -> Tensor:
 
 def log2_ceil(n: int) -> int:
     return max(0, math.ceil(math.log2(n))) if n > 1 else 0
+
+
+def derive(h: Tensor, k: int) -> Tensor:
+    """A further 32-bit seed from seed h (one xorshift-multiply round keyed by k)."""
+    x = (h ^ s32(hash_int(0x51ED27 + k))) * s32(0x9E3779B1)
+    return x ^ shr(x, 15)
+
+
+class PatternSampler(Sampler):
+    """Base of the samplers whose values depend on (seed, pixel, sample number, dimension,
+    copy) only: a per-pixel key hashed once per chunk, a per-dimension seed per draw."""
+
+    _slotted = True
+
+    def start(self, pix, index, spp):
+        super().start(pix, index, spp)
+        self.base = hash32(self.pix.to(I32) ^ s32(hash_int(self.seed * 0x2545F491 + 0x1234567)))
+        self.j = self.index.to(I32)  # sample number in the pixel
+        return self
+
+    def _seed(self, dim: int, at: Slot) -> Tensor:
+        """(N,) 32-bit seed of dimension `dim` for the rows of slot `at`."""
+        h = self.base[at.lane] ^ s32(hash_int(dim * 0x68E31DA4 + 0x5BD1E995))
+        if at.copy is not None:
+            h = h + at.copy.to(I32) * s32(0x9E3779B9)
+        return hash32(h)
+

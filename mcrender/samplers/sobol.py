@@ -21,11 +21,10 @@ from torch import Tensor
 from ..registry import SAMPLERS
 from .base import (
     I32,
-    Sampler,
+    PatternSampler,
     Slot,
+    derive,
     dimension,
-    hash32,
-    hash_int,
     log2_ceil,
     nested_scramble,
     s32,
@@ -81,35 +80,18 @@ def permute(j: Tensor, m: int, h: Tensor) -> Tensor:
     return x ^ (x >> s1)
 
 
-def derive(h: Tensor, k: int) -> Tensor:
-    """A further 32-bit seed from seed h (one xorshift-multiply round keyed by k)."""
-    x = (h ^ s32(hash_int(0x51ED27 + k))) * s32(0x9E3779B1)
-    return x ^ shr(x, 15)
-
-
 @SAMPLERS.register
-class SobolSampler(Sampler):
+class SobolSampler(PatternSampler):
     """Owen-scrambled Sobol, padded per dimension; best with spp a power of two."""
 
     name = "sobol"
     parameters = ()
-    deterministic_per_sample = True
-    _slotted = True
 
     def start(self, pix, index, spp):
         super().start(pix, index, spp)
         self.m = log2_ceil(self.spp)
-        self.mask = (1 << self.m) - 1
         self.table = sobol_reversed_table(self.m, self.device)
-        self.base = hash32(self.pix.to(I32) ^ s32(hash_int(self.seed * 0x2545F491 + 0x1234567)))
-        self.j = self.index.to(I32)
         return self
-
-    def _seed(self, dim: int, at: Slot) -> Tensor:
-        h = self.base[at.lane] ^ s32(hash_int(dim * 0x68E31DA4 + 0x5BD1E995))
-        if at.copy is not None:
-            h = h + at.copy.to(I32) * s32(0x9E3779B9)
-        return hash32(h)
 
     def _draw(self, k: int, purpose: str, at: Slot) -> Tensor:
         d = dimension(purpose, at.depth)

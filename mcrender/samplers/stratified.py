@@ -18,8 +18,7 @@ import torch
 from torch import Tensor
 
 from ..registry import SAMPLERS
-from .base import I32, Sampler, Slot, dimension, hash32, hash_int, s32, shr
-from .sobol import derive
+from .base import I32, PatternSampler, Slot, derive, dimension, hash32, s32, shr
 
 
 def grid(n: int):
@@ -55,13 +54,11 @@ def _unit(h: Tensor, dtype) -> Tensor:
 
 
 @SAMPLERS.register
-class StratifiedSampler(Sampler):
+class StratifiedSampler(PatternSampler):
     """Jittered stratification per pixel and dimension (exactly one sample per stratum)."""
 
     name = "stratified"
     parameters = ()
-    deterministic_per_sample = True
-    _slotted = True
 
     def start(self, pix, index, spp):
         super().start(pix, index, spp)
@@ -71,20 +68,12 @@ class StratifiedSampler(Sampler):
         self.units = units.to(self.device)
         self.nx, self.ny = grid(n)
         self.mask = (1 << max(n - 1, 0).bit_length()) - 1  # XOR keys stay below the next power of 2
-        self.base = hash32(self.pix.to(I32) ^ s32(hash_int(self.seed * 0x27D4EB2F + 0x165667B1)))
-        self.j = self.index.to(torch.int64)
         return self
-
-    def _seed(self, dim: int, at: Slot) -> Tensor:
-        h = self.base[at.lane] ^ s32(hash_int(dim * 0x68E31DA4 + 0x1B873593))
-        if at.copy is not None:
-            h = h + at.copy.to(I32) * s32(0x9E3779B9)
-        return hash32(h)
 
     def _draw(self, k: int, purpose: str, at: Slot) -> Tensor:
         n = self.spp
         h = self._seed(dimension(purpose, at.depth), at)
-        j = self.j[at.lane]
+        j = self.j[at.lane].long()
         stratum = permute_mod(j, n, self.units, h, self.mask, self.nx, self.ny)
         hj = hash32(h ^ (j.to(I32) * s32(0x9E3779B9)))   # the jitter: per sample, not per pixel
         jx = _unit(hj, self.dtype)
