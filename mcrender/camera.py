@@ -2,7 +2,8 @@
 
 Camera space: +z looks forward, +x points left and +y up (Mitsuba's look-at frame is
 [left, up, forward]); image x grows to the right and image y downwards. A box pixel filter is a
-uniform jitter inside the pixel. Rays start at the near clip plane, as in Mitsuba.
+uniform jitter inside the pixel; other filters (mcrender.filters) splat samples onto the
+pixels they cover, or draw the jitter from the filter (filter importance sampling). Rays start at the near clip plane, as in Mitsuba.
 """
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import torch
 from torch import Tensor
 
 from .errors import ParameterError
+from .filters import FILTER_SAMPLING, make_filter
 from .types import Rays
 
 FOV_AXES = ("x", "y", "diagonal", "smaller", "larger")
@@ -64,8 +66,13 @@ class PerspectiveCamera:
     height: int = 256
     near_clip: float = 1e-2
     far_clip: float = 1e4
+    rfilter: object = None  # pixel reconstruction filter (mcrender.filters; None: box)
+    filter_sampling: str = "splat"  # 'splat' (Mitsuba's hdrfilm) or 'importance' (see filters)
 
     def __post_init__(self):
+        self.rfilter = make_filter(self.rfilter)
+        if self.filter_sampling not in FILTER_SAMPLING:
+            raise ParameterError(f"filter_sampling must be one of {list(FILTER_SAMPLING)}, got {self.filter_sampling!r}")
         if self.width < 1 or self.height < 1:
             raise ParameterError(f"image size must be positive, got {self.width}x{self.height}")
         if max(self.width, self.height) > MAX_SIDE or self.width * self.height > MAX_PIXELS:

@@ -60,13 +60,13 @@ def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp
     img = primal.clone().requires_grad_(True)
     loss = loss_fn(img)
     g_img, = torch.autograd.grad(loss, img)
-    g_flat = (g_img / spp).reshape(-1, 3)
+    g_flat = g_img.reshape(-1, 3)
     params = {k: v for k, v in scene_parameters(scene).items() if v.requires_grad}
     for k in range(num_chunks(scene, spp, chunk_size)):
         with torch.enable_grad():
             scene.prepare()  # fresh soup graph per chunk when vertices are differentiable
             chunk = render_chunk(scene, integ, spp, seed, chunk_size, k, sampler=sampler)
-            contrib = (chunk.L * g_flat[chunk.pix]).sum()
+            contrib = (chunk.L * res.film.sample_coefficients(chunk, g_flat)).sum()
             if contrib.requires_grad:
                 contrib.backward()
     grads = {k: (v.grad.clone() if v.grad is not None else torch.zeros_like(v)) for k, v in params.items()}

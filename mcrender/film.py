@@ -6,9 +6,23 @@ each depth. Its state is plain tensors and numbers, so a checkpoint is `state_di
 
 The per-pixel count includes dropped (non-finite) samples: a dropped sample contributes 0 to
 the pixel mean, exactly as the render loop has always defined it.
+
+With a splatting reconstruction filter (see `mcrender.filters`) the film is weighted: pixel j
+holds S_w = Σ_i w_ij and S_wL = Σ_i w_ij L_i, and its estimate is I_j = S_wL / S_w; its second
+moment is the weighted mean of squares Σ w L² / S_w. The variance of I_j is the delta-method
+variance of the ratio, Var(Σ_i Y_i) / S_w² with Y_i = w_ij (L_i - I_j), taken over the strata
+the samples come from: the n_k samples of each source pixel k are independent and uniform in
+it (the image's pixels stratify the film), so
+
+    Var(I_j) = Σ_k n_k / (n_k - 1) [Σ_{i∈k} Y_i² - (Σ_{i∈k} Y_i)² / n_k] / S_w².
+
+For that the film keeps, besides Σ w², Σ w² L and Σ w² L², the sums A_jk = Σ_{i∈k} w_ij L_i and
+B_jk = Σ_{i∈k} w_ij for every source pixel k of the filter's footprint ((2r+1)² per pixel).
+For the box filter (w = 1, k = j) this is s²/spp.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Dict, List, Optional
 
@@ -27,6 +41,31 @@ class ChunkResult:
     L: Tensor
     invalid: int
     stats: LiStats
+    pos: Optional[Tensor] = None  # (n, 2) film positions in pixels (for splatting filters)
+
+
+@dataclass(frozen=True)
+class FilmSpec:
+    """How samples reach pixels: the camera's splatting filter and the film size."""
+
+    rfilter: object
+    width: int
+    height: int
+
+    @staticmethod
+    def of(camera) -> Optional["FilmSpec"]:
+        """None where each sample stays in its own pixel: the box filter, or filter importance
+        sampling (whose weights f/p are already in the samples' L)."""
+        f = camera.rfilter
+        if f is None or f.is_box or camera.filter_sampling == "importance":
+            return None
+        return FilmSpec(f, camera.width, camera.height)
+
+    def targets(self, chunk: "ChunkResult"):
+        """(pixel (M,), weight (M,) float64, sample (M,), footprint slot (M,)) of a chunk's
+        contributions (see mcrender.filters.splat_targets)."""
+        from .filters import splat_targets
+        return splat_targets(self.rfilter, chunk.pos, self.width, self.height)
 
 
 class Accumulator:
@@ -38,11 +77,21 @@ class Accumulator:
         >>> img = acc.mean(64, 64)    # (64, 64, 3) float32
     """
 
-    def __init__(self, n_pixels: int, device="cpu", moments: bool = False):
+    WEIGHTED = ("wsum", "w2sum", "w2L", "w2L2", "pairA", "pairB")  # the weighted film's extra sums
+
+    def __init__(self, n_pixels: int, device="cpu", moments: bool = False, film: Optional[FilmSpec] = None):
         self.n_pixels = n_pixels
-        self.sum = torch.zeros(n_pixels, 3, dtype=torch.float64, device=device)
-        self.sum2 = torch.zeros(n_pixels, 3, dtype=torch.float64, device=device) if moments else None
-        self.count = torch.zeros(n_pixels, dtype=torch.float64, device=device)
+        self.film = film
+        z = lambda *shape: torch.zeros(n_pixels, *shape, dtype=torch.float64, device=device)  # noqa: E731
+        self.sum = z(3)
+        self.sum2 = z(3) if moments else None
+        self.count = z()
+        self.weighted = film is not None
+        if self.weighted:
+            self.wsum = z()
+            self.w2sum, self.w2L, self.w2L2 = (z(), z(3), z(3)) if moments else (None, None, None)
+            K = (2 * film.rfilter.footprint() + 1) ** 2
+            self.pairA, self.pairB = (z(K, 3), z(K)) if moments else (None, None)
         self.samples = 0
         self.invalid = 0
         self.unslotted = 0  # sampler draws outside its pattern (see mcrender.samplers.base)
@@ -51,15 +100,34 @@ class Accumulator:
 
     def add(self, chunk: ChunkResult) -> None:
         L = chunk.L.to(torch.float64)
-        self.sum = self.sum.index_add(0, chunk.pix, L)
-        if self.sum2 is not None:
-            Ld = L.detach()
-            self.sum2.index_add_(0, chunk.pix, Ld * Ld)
+        if self.weighted:
+            self._add_weighted(chunk, L)
+        else:
+            self.sum = self.sum.index_add(0, chunk.pix, L)
+            if self.sum2 is not None:
+                Ld = L.detach()
+                self.sum2.index_add_(0, chunk.pix, Ld * Ld)
         self.count.index_add_(0, chunk.pix, torch.ones_like(self.count[:1]).expand(chunk.pix.shape[0]))
         self.samples += int(chunk.pix.shape[0])
         self.invalid += int(chunk.invalid)
         self.unslotted += int(chunk.stats.unslotted)
         self._add_stats(chunk.stats.discarded, chunk.stats.rays_per_depth)
+
+    def _add_weighted(self, chunk: ChunkResult, L: Tensor) -> None:
+        tgt, w, i, slot = self.film.targets(chunk)
+        Li = L[i]
+        self.sum = self.sum.index_add(0, tgt, w[:, None] * Li)
+        self.wsum.index_add_(0, tgt, w)
+        if self.sum2 is not None:
+            Ld = Li.detach()
+            w2 = w * w
+            self.sum2.index_add_(0, tgt, w[:, None] * Ld * Ld)
+            self.w2sum.index_add_(0, tgt, w2)
+            self.w2L.index_add_(0, tgt, w2[:, None] * Ld)
+            self.w2L2.index_add_(0, tgt, w2[:, None] * Ld * Ld)
+            K = self.pairB.shape[1]
+            self.pairA.view(-1, 3).index_add_(0, tgt * K + slot, w[:, None] * Ld)
+            self.pairB.view(-1).index_add_(0, tgt * K + slot, w)
 
     def _add_stats(self, discarded: dict, per: list) -> None:
         for cause, k in discarded.items():
@@ -73,25 +141,75 @@ class Accumulator:
         if self.sum2 is not None:
             self.sum2 = self.sum2 + other.sum2.to(self.sum2.device)
         self.count = self.count + other.count.to(self.count.device)
+        if self.weighted:
+            for k in self.WEIGHTED:
+                a = getattr(self, k)
+                if a is not None:
+                    setattr(self, k, a + getattr(other, k).to(a.device))
         self.samples += other.samples
         self.invalid += other.invalid
         self.unslotted += other.unslotted
         self._add_stats(other.discarded, other.rays_per_depth)
 
-    def _per_pixel(self, s: Tensor, h: int, w: int) -> Tensor:
-        return (s / self.count.clamp_min(1)[:, None]).to(torch.float32).view(h, w, 3)
+    def _norm(self) -> Tensor:
+        """Per-pixel normaliser: the sample count, or the filter weight sum (0 -> 1)."""
+        if not self.weighted:
+            return self.count.clamp_min(1)
+        return torch.where(self.wsum != 0, self.wsum, torch.ones_like(self.wsum))
 
-    def mean(self, h: int, w: int) -> Tensor:
+    def _per_pixel(self, s: Tensor, h: int, w: int, dtype=torch.float32) -> Tensor:
+        return (s / self._norm()[:, None]).to(dtype).view(h, w, 3)
+
+    def mean(self, h: int, w: int, dtype=torch.float32) -> Tensor:
         """(h, w, 3) mean radiance per pixel (float32; carries the graph if L did)."""
-        return self._per_pixel(self.sum, h, w)
+        return self._per_pixel(self.sum, h, w, dtype)
 
-    def second_moment(self, h: int, w: int) -> Optional[Tensor]:
-        """(h, w, 3) mean of squares per pixel, or None without moments."""
-        return None if self.sum2 is None else self._per_pixel(self.sum2, h, w)
+    def second_moment(self, h: int, w: int, dtype=torch.float32) -> Optional[Tensor]:
+        """(h, w, 3) (weighted) mean of squares per pixel, or None without moments."""
+        return None if self.sum2 is None else self._per_pixel(self.sum2, h, w, dtype)
+
+    def variance_of_mean(self, h: int, w: int, dtype=torch.float32) -> Optional[Tensor]:
+        """(h, w, 3) variance of each pixel's estimate (see the module docstring): s² / n for
+        the box filter; the delta-method variance of the weighted mean otherwise."""
+        if self.sum2 is None:
+            return None
+        m = (self.sum.detach() / self._norm()[:, None])
+        if not self.weighted:
+            n = self.count[:, None]
+            var = (self.sum2 / n.clamp_min(1) - m * m).clamp_min(0) / (n - 1).clamp_min(1)
+        else:
+            # Σ_i Y_i² and Σ_k (Σ_{i∈k} Y_i)² / n_k, Y_i = w_ij (L_i - I_j) (module docstring)
+            sq = self.w2L2 - 2 * m * self.w2L + m * m * self.w2sum[:, None]
+            K = self.pairB.shape[1]
+            r = (math.isqrt(K) - 1) // 2
+            j = torch.arange(self.n_pixels, device=m.device)
+            o = torch.arange(K, device=m.device)
+            sy = (j // w)[:, None] - (o // (2 * r + 1) - r)[None, :]  # source pixel of each slot
+            sx = (j % w)[:, None] - (o % (2 * r + 1) - r)[None, :]
+            inside = (sx >= 0) & (sx < w) & (sy >= 0) & (sy < h)
+            n_src = torch.where(inside, self.count[(sy.clamp(0, h - 1) * w + sx.clamp(0, w - 1))],
+                                torch.ones_like(sx, dtype=self.count.dtype)).clamp_min(1)
+            strata = ((self.pairA - m[:, None, :] * self.pairB[..., None]) ** 2 / n_src[..., None]).sum(1)
+            n = self.count[:, None]  # the spp of the pixels around j (equal in a complete render)
+            var = (sq - strata).clamp_min(0) * n / (n - 1).clamp_min(1) / (self._norm()[:, None] ** 2)
+        return var.to(dtype).view(h, w, 3)
+
+    def sample_coefficients(self, chunk: ChunkResult, g: Tensor) -> Tensor:
+        """∂(Σ_j g_j · I_j) / ∂L_i for a chunk's samples, (n, 3): g_j / count_j for the box,
+        Σ_j g_j w_ij / S_w,j for a weighted film (the weights do not depend on parameters).
+        g: (P, 3) per-pixel gradient of the loss."""
+        if not self.weighted:
+            return g[chunk.pix] / self.count.clamp_min(1)[chunk.pix, None].to(g.dtype)
+        tgt, w, i, _ = self.film.targets(chunk)
+        c = (g[tgt].double() * (w / self._norm()[tgt])[:, None])
+        return torch.zeros(chunk.pix.shape[0], 3, dtype=torch.float64, device=g.device).index_add_(0, i, c).to(g.dtype)
 
     # -- checkpoints -----------------------------------------------------------------------------
     def state_dict(self) -> dict:
+        weighted = {k: (None if getattr(self, k) is None else getattr(self, k).cpu()) for k in self.WEIGHTED} \
+            if self.weighted else None
         return {"sum": self.sum.detach().cpu(), "sum2": None if self.sum2 is None else self.sum2.cpu(),
+                "weighted": weighted,
                 "count": self.count.cpu(), "samples": self.samples, "invalid": self.invalid,
                 "unslotted": self.unslotted,
                 "discarded": dict(self.discarded), "rays_per_depth": list(self.rays_per_depth)}
@@ -102,6 +220,10 @@ class Accumulator:
         acc.sum = st["sum"].to(device)
         acc.sum2 = None if st["sum2"] is None else st["sum2"].to(device)
         acc.count = st["count"].to(device)
+        if st.get("weighted") is not None:  # sums of a filtered film (merge and read only)
+            acc.weighted = True
+            for k, v in st["weighted"].items():
+                setattr(acc, k, None if v is None else v.to(device))
         acc.samples, acc.invalid = st["samples"], st["invalid"]
         acc.unslotted = st.get("unslotted", 0)
         acc.discarded, acc.rays_per_depth = dict(st["discarded"]), list(st["rays_per_depth"])

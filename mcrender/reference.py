@@ -24,7 +24,7 @@ import torch
 from . import __version__
 from .distributed import all_gather, barrier, world
 from .errors import ConfigError
-from .film import Accumulator, ChunkResult
+from .film import Accumulator, ChunkResult, FilmSpec
 from .integrators import make_integrator
 from .io import write_exr
 from .render import DEFAULT_CHUNK, num_chunks, render_chunk
@@ -66,8 +66,8 @@ class Checkpoint:
     finished chunk beyond the prefix (written atomically by the rank that rendered it). Folding
     adds the contiguous run of chunk files after the prefix, in order, and deletes them."""
 
-    def __init__(self, folder: Path, n_pixels: int):
-        self.folder, self.n_pixels = Path(folder), n_pixels
+    def __init__(self, folder: Path, n_pixels: int, film=None):
+        self.folder, self.n_pixels, self.film = Path(folder), n_pixels, film
         self.chunks = self.folder / "chunks"
         self.chunks.mkdir(parents=True, exist_ok=True)
         self.state_path = self.folder / "state.pt"
@@ -79,7 +79,7 @@ class Checkpoint:
             self.acc = Accumulator.from_state(st["acc"])
             self.next, self.seconds, self.chunks_by_rank = st["next"], st["seconds"], st["chunks_by_rank"]
         else:
-            self.acc = Accumulator(self.n_pixels, "cpu", moments=True)
+            self.acc = Accumulator(self.n_pixels, "cpu", moments=True, film=self.film)
             self.next, self.seconds, self.chunks_by_rank = 0, 0.0, {}
 
     def _file(self, k: int) -> Path:
@@ -156,7 +156,8 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
     P = res[0] * res[1]
     total_chunks = num_chunks(scene, spp, chunk_size)
     wd = world(scene.device)
-    ck = Checkpoint(d, P)
+    film = FilmSpec.of(scene.camera)
+    ck = Checkpoint(d, P, film)
     missing = all_gather(wd, ck.missing(total_chunks))[0]  # rank 0's view, before anyone renders
     if ck.next and wd.main:
         log(f"resuming reference {key}: {total_chunks - len(missing)}/{total_chunks} chunks done")
@@ -176,8 +177,9 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
                 t0 = time.perf_counter()
                 # independent samples: the reference's variance layer estimates its own noise
                 chunk = render_chunk(scene, integ, spp, rseed, chunk_size, k, sampler="independent")
-                part = Accumulator(P, "cpu", moments=True)
-                part.add(ChunkResult(chunk.pix.cpu(), chunk.L.cpu(), chunk.invalid, chunk.stats))
+                part = Accumulator(P, "cpu", moments=True, film=film)
+                cpu = lambda t: None if t is None else t.cpu()  # noqa: E731
+                part.add(ChunkResult(chunk.pix.cpu(), chunk.L.cpu(), chunk.invalid, chunk.stats, cpu(chunk.pos)))
                 ck.save_chunk(k, part, time.perf_counter() - t0, wd.rank, wd.main)
                 done_now += 1
                 if bar is not None:
@@ -207,9 +209,8 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
     acc = ck.acc
     st = {"seconds": ck.seconds}
     w, h = res
-    mean = (acc.sum / spp).view(h, w, 3)
-    m2 = (acc.sum2 / spp).view(h, w, 3)
-    var = ((m2 - mean ** 2).clamp_min(0) * spp / max(spp - 1, 1) / spp).float()
+    mean = acc.mean(h, w, torch.float64)
+    var = acc.variance_of_mean(h, w)
     meta = {"key": key, "spp": spp, "seed": rseed, "seconds": st["seconds"], "integrator": spec,
             "code_version": __version__, "scene": str(scene_path), "resolution": list(res),
             "chunk_size": chunk_size, "invalid_samples": acc.invalid, "discarded": acc.discarded,

@@ -253,8 +253,9 @@ INTEGRATORS = Registry("integrator")
 PRESETS = Registry("estimator preset")
 HEURISTICS = Registry("MIS heuristic")
 SAMPLERS = Registry("sampler")
+FILTERS = Registry("reconstruction filter")
 ALL = {"bsdf": BSDFS, "emitter": EMITTERS, "shape": SHAPES, "integrator": INTEGRATORS,
-       "estimator": PRESETS, "heuristic": HEURISTICS, "sampler": SAMPLERS}
+       "estimator": PRESETS, "heuristic": HEURISTICS, "sampler": SAMPLERS, "filter": FILTERS}
 
 _loaded_files: Dict[str, object] = {}
 

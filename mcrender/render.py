@@ -21,7 +21,7 @@ from torch import Tensor
 
 from . import threads
 from .errors import ConfigError, McRenderError, NumericalError
-from .film import Accumulator, ChunkResult, TailStats
+from .film import Accumulator, ChunkResult, FilmSpec, TailStats
 from .integrators import Integrator, LiStats, make_integrator
 from .samplers import make_sampler, sampler_spec
 from .samplers.base import Slot
@@ -48,6 +48,9 @@ class RenderResult:
     tails: dict = field(default_factory=dict)  # max_sample, top_fraction, variance_halves, settled
     sampler: dict = field(default_factory=dict)  # {type, ..., unslotted: draws outside the pattern}
     threads: dict = field(default_factory=dict)  # CPU threads used: {policy, cores, max, min, changes}
+    variance: Optional[Tensor] = None  # (H, W, 3) variance of each pixel's estimate (see variance_of_mean)
+    rfilter: dict = field(default_factory=dict)  # the reconstruction filter: {type, radius, ...}
+    film: Optional[Accumulator] = field(default=None, repr=False)  # the film's sums (for gradients)
 
     @property
     def rays_per_sample(self) -> float:
@@ -57,7 +60,10 @@ class RenderResult:
         """Per-pixel variance of the pixel estimate, (H, W, 3): the unbiased sample variance of
         the pixel's samples over spp, s² / spp. Exact in expectation for the independent sampler;
         for stratified and Sobol samples (not independent) it is the variance an independent
-        render would have (their own is usually lower: measure it over seeds)."""
+        render would have (their own is usually lower: measure it over seeds). With a splatting
+        filter: the delta-method variance of the weighted pixel mean (see mcrender.film)."""
+        if self.variance is not None:
+            return self.variance
         if self.second_moment is None:
             return None
         var = (self.second_moment - self.image.detach() ** 2).clamp_min(0) * self.spp / max(self.spp - 1, 1)
@@ -97,7 +103,9 @@ def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int
     sid = torch.arange(s0, s1, device=dev)
     pix = sid % P
     smp = make_sampler(scene.sampler if sampler is None else sampler, seed, k, dev).start(pix, sid // P, spp)
-    rays = cam.sample_rays(pix, smp.next_2d(s1 - s0, "camera", Slot.camera(s1 - s0, dev)))
+    u = smp.next_2d(s1 - s0, "camera", Slot.camera(s1 - s0, dev))
+    jitter, weight = film_jitter(cam, u)
+    rays = cam.sample_rays(pix, jitter)
     stats = LiStats(strict=strict, pixel=pix, material_names=list(getattr(scene, "bsdf_names", ())))
     L, stats = integrator.Li(scene, rays, smp, stats=stats)
     stats.unslotted = smp.unslotted
@@ -112,7 +120,26 @@ def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int
                 raise NumericalError(f"non-finite radiance from integrator '{integrator.name}': pixel {int(pix[i])}")
             stats.discarded["radiance@final"] = stats.discarded.get("radiance@final", 0) + n_unexplained
         L = torch.where(bad[:, None], torch.zeros_like(L), L)
-    return ChunkResult(pix, L, invalid, stats)
+    if weight is not None:  # filter importance sampling: the sample is w·L (E[w] = 1)
+        L = L * weight[:, None].to(L.dtype)
+    pos = None
+    if FilmSpec.of(cam) is not None:  # film position of each sample (splatting filters)
+        pos = torch.stack([(pix % cam.width).to(jitter.dtype), (pix // cam.width).to(jitter.dtype)], -1) + jitter
+    return ChunkResult(pix, L, invalid, stats, pos)
+
+
+def film_jitter(cam, u: Tensor):
+    """Offsets of the camera samples inside their pixel, (n, 2), and their filter weights.
+
+    Box filter and splatting: u itself (uniform in the pixel), weights None. Filter importance
+    sampling: offsets drawn from the filter around the pixel centre (they may leave the pixel),
+    with weight f/p per sample, E[w] = 1 (see mcrender.filters): the pixel estimate is the
+    plain mean of w·L, unbiased for ∫ f L / ∫ f even where f < 0."""
+    if cam.rfilter.is_box or cam.filter_sampling == "splat":
+        return u, None
+    ox, wx = cam.rfilter.sample(u[:, 0])
+    oy, wy = cam.rfilter.sample(u[:, 1])
+    return torch.stack([ox, oy], -1) + 0.5, wx * wy
 
 
 def render_chunks(scene, integrator, spp: int, seed: int, chunk_size: int, chunks, acc: Accumulator,
@@ -175,7 +202,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
         bar = tqdm(total=P * spp, unit="spl", unit_scale=True, leave=False)
     t0 = time.perf_counter()
     ctx = torch.enable_grad() if _needs_graph(scene) else torch.no_grad()
-    acc = Accumulator(P, scene.device, moments)
+    acc = Accumulator(P, scene.device, moments, FilmSpec.of(cam))
     tails = TailStats(P * spp, scene.device)
     interrupted = False
     threads.start_render()
@@ -194,4 +221,5 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     h, w = cam.height, cam.width
     return RenderResult(acc.mean(h, w), acc.second_moment(h, w), spp, dt, acc.samples, acc.invalid,
                         integ.describe(), seed, interrupted, acc.rays_per_depth, dict(acc.discarded),
-                        tails.summary(), {**smp, "unslotted": acc.unslotted}, threads.report())
+                        tails.summary(), {**smp, "unslotted": acc.unslotted}, threads.report(),
+                        acc.variance_of_mean(h, w), cam.rfilter.describe(), acc)

@@ -41,6 +41,23 @@ def _compare(mi, xml, spp, seed, block):
     return z, rel
 
 
+def _compare_over_seeds(mi, xml, spp, seeds, block):
+    """Block t-scores of mcrender vs Mitsuba, both over `seeds` renders: the variance of each
+    block mean is taken across seeds, which holds for splatted films, whose neighbouring pixels
+    are correlated (a sum of per-pixel variances would understate it)."""
+    H = W = None
+    sc, ms = load_mitsuba(xml), mi.load_file(str(xml))
+    ours = torch.stack([render(sc, spp=spp, seed=100 + s).image.double() for s in range(seeds)])
+    theirs = torch.as_tensor(np.stack([np.array(mi.render(ms, spp=spp, seed=s))[..., :3] for s in range(seeds)]),
+                             dtype=torch.float64)
+    _, H, W, _ = ours.shape
+    blk = lambda x: x.reshape(seeds, H // block, block, W // block, block, 3).mean((2, 4))  # noqa: E731
+    a, b = blk(ours), blk(theirs)
+    floor = (1e-5 * b.mean(0).abs()) ** 2  # noise-free blocks: float32 colour round-off (see _compare)
+    se = ((a.var(0) + b.var(0)) / seeds + floor).clamp_min(1e-20).sqrt()
+    return (a.mean(0) - b.mean(0)) / se
+
+
 def test_cornell_box_matches_mitsuba_in_expectation(tmp_path):
     mi = _mitsuba()
     text = XML.read_text().replace('name="width" value="256"', 'name="width" value="32"') \
@@ -55,17 +72,23 @@ def test_cornell_box_matches_mitsuba_in_expectation(tmp_path):
 # Small scenes that exercise one convention each: fov axes on non-square films, GGX with complex
 # IOR under a point light, a glass sphere (analytic in Mitsuba, tessellated here) under an
 # environment, Mitsuba's `direct` with emitter/bsdf sample counts and a twosided BSDF.
-def scene(fov_axis="x", w=24, h=16, extra="", integ='<integrator type="path"><integer name="max_depth" value="4"/></integrator>'):
+def scene(fov_axis="x", w=24, h=16, extra="", integ='<integrator type="path"><integer name="max_depth" value="4"/></integrator>',
+          rfilter='<rfilter type="box"/>'):
     return f"""<scene version="3.0.0">
   {integ}
   <sensor type="perspective"><float name="fov" value="50"/><string name="fov_axis" value="{fov_axis}"/>
     <transform name="to_world"><lookat origin="0.3, 1.5, 4" target="0, 0, 0" up="0, 1, 0"/></transform>
-    <film type="hdrfilm"><integer name="width" value="{w}"/><integer name="height" value="{h}"/><rfilter type="box"/></film>
+    <film type="hdrfilm"><integer name="width" value="{w}"/><integer name="height" value="{h}"/>{rfilter}</film>
   </sensor>
   <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/><scale value="3"/><translate y="-0.5"/></transform>
     <bsdf type="diffuse"><rgb name="reflectance" value="0.6, 0.5, 0.4"/></bsdf></shape>
   {extra}
 </scene>"""
+CUBE_UNDER_POINT_LIGHT = '''<emitter type="point"><point name="position" x="0.5" y="2" z="1"/><rgb name="intensity" value="5"/></emitter>
+  <shape type="cube"><transform name="to_world"><scale value="0.4"/><rotate y="1" angle="30"/></transform>
+    <bsdf type="diffuse"><rgb name="reflectance" value="0.8, 0.3, 0.2"/></bsdf></shape>
+  <emitter type="constant"><rgb name="radiance" value="0.3"/></emitter>'''
+DIRECT = '<integrator type="direct"/>'
 cases = {
  "fov_y": scene("y", extra='<emitter type="constant"><rgb name="radiance" value="0.5"/></emitter>'),
  "fov_diag": scene("diagonal", extra='<emitter type="constant"><rgb name="radiance" value="0.5"/></emitter>'),
@@ -81,6 +104,10 @@ cases = {
     <bsdf type="roughconductor"><float name="alpha" value="0.3"/>
       <rgb name="eta" value="0.2, 0.9, 1.1"/><rgb name="k" value="3.9, 2.4, 2.2"/></bsdf></shape>''',
     integ='<integrator type="path"><integer name="max_depth" value="3"/></integrator>'),
+ # reconstruction filters splat onto neighbours (Mitsuba's default gaussian, and tent) on a
+ # scene with sharp edges
+ "filter_gaussian": scene(extra=CUBE_UNDER_POINT_LIGHT, rfilter="", integ=DIRECT),
+ "filter_tent": scene(extra=CUBE_UNDER_POINT_LIGHT, rfilter='<rfilter type="tent"/>', integ=DIRECT),
  "glass_env": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
   <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
     <bsdf type="dielectric"><float name="int_ior" value="1.5"/><float name="ext_ior" value="1.0"/></bsdf></shape>''',
@@ -98,6 +125,11 @@ def test_conventions_match_mitsuba(tmp_path, name):
     mi = _mitsuba()
     xml = tmp_path / f"{name}.xml"
     xml.write_text(cases[name])
+    if name.startswith("filter_"):
+        # t with 2 x 7 degrees of freedom: P(|t| > 6) ~ 3e-5 per block
+        t = _compare_over_seeds(mi, xml, spp=32, seeds=8, block=4)
+        assert t.abs().max() < 6, (name, t.abs().max())
+        return
     z, _ = _compare(mi, xml, spp=256, seed=5, block=4)
-    # 72 blocks per case, 7 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
+    # 72 blocks per case, 9 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
     assert z.abs().max() < 4.5, (name, z.abs().max())

@@ -1,7 +1,8 @@
 """Import of the Mitsuba 3 XML subset most research scenes use.
 
 Supported: scene, default/$param substitution, ref/id, integrator path|direct, sensor
-perspective (+ film hdrfilm with rfilter box, sampler independent), shapes obj, ply, rectangle,
+perspective (+ film hdrfilm with rfilter box|tent|gaussian|mitchell|lanczos, gaussian by
+default as in Mitsuba, sampler independent), shapes obj, ply, rectangle,
 cube, disk, sphere (disk and sphere are tessellated: Mitsuba's are analytic), bsdfs diffuse,
 roughconductor (beckmann, the default, or ggx; isotropic), conductor, dielectric, twosided, emitters area, point, constant; rgb,
 float, integer, boolean, string, point, vector and transform values. Everything else is an
@@ -21,7 +22,7 @@ import torch
 
 from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError
-from ..registry import BSDFS, EMITTERS, SHAPES
+from ..registry import BSDFS, EMITTERS, FILTERS, SHAPES
 from . import transform as T
 from .build import make_shape_mesh, place_shape
 from .scene import Scene, Shape
@@ -64,14 +65,13 @@ PLUGINS = {
                    "direct": {"emitter_samples", "bsdf_samples", "shading_samples"}},
     "sensor": {"perspective": {"fov", "fov_axis", "near_clip", "far_clip", "to_world"}},
     "film": {"hdrfilm": {"width", "height", "pixel_format", "component_format", "file_format"}},
-    "rfilter": {"box": set()},
     "sampler": {"independent": {"sample_count", "seed"}},
 }
 
 
 # kinds read from the registries, with the XML-only values every plugin of the kind takes
 REGISTERED = {"bsdf": (BSDFS, set()), "shape": (SHAPES, {"flip_normals", "to_world"}),
-              "emitter": (EMITTERS, {"to_world"})}
+              "emitter": (EMITTERS, {"to_world"}), "rfilter": (FILTERS, set())}
 
 
 class MitsubaLoader:
@@ -327,32 +327,33 @@ class MitsubaLoader:
     def sensor(self, node: Node):
         t = self.plugin_type(node, "sensor")
         props, nested = self.properties(node, "sensor", t, allow_children=("film", "sampler"))
-        width, height, spp, box = 768, 576, 4, False
+        width, height, spp = 768, 576, 4
+        rfilter = FILTERS.build("gaussian")  # Mitsuba's default reconstruction filter
         for c in nested:
             if c.tag == "film":
                 ft = self.plugin_type(c, "film")
                 fp, fn = self.properties(c, "film", ft, allow_children=("rfilter",))
                 width, height = int(fp.get("width", 768)), int(fp.get("height", 576))
                 for r in fn:
-                    self.plugin_type(r, "rfilter")
-                    self.properties(r, "rfilter", "box")
-                    box = True
+                    if r.tag == "ref":
+                        raise self.err("<ref> is not supported inside <film>; give the <rfilter>", r)
+                    rt = self.plugin_type(r, "rfilter")
+                    rp, _ = self.properties(r, "rfilter", rt)
+                    rfilter = FILTERS.build(rt, rp, f"{self.path}:{r.line}", f"rfilter '{rt}'")
             elif c.tag == "sampler":
                 st = self.plugin_type(c, "sampler")
                 sp, _ = self.properties(c, "sampler", st)
                 spp = int(sp.get("sample_count", 4))
             else:
                 raise self.err(f"unexpected <{c.tag}> in sensor", c)
-        if not box:
-            raise self.err("the film needs <rfilter type=\"box\"/>: Mitsuba's default reconstruction filter "
-                           "(gaussian) is not supported", node)
         fov = props.get("fov")
         if fov is None:
             raise self.err("perspective sensor needs a 'fov' (focal_length is not supported)", node)
         m = props.get("to_world", torch.eye(4, dtype=torch.float64))
         try:
             cam = PerspectiveCamera(m.double(), float(fov), props.get("fov_axis", "x"), width, height,
-                                    float(props.get("near_clip", 1e-2)), float(props.get("far_clip", 1e4)))
+                                    float(props.get("near_clip", 1e-2)), float(props.get("far_clip", 1e4)),
+                                    rfilter)
         except McRenderError as exc:
             raise self.err(str(exc), node) from None
         return cam, spp

@@ -241,6 +241,9 @@ class Scene:
             "delta_bsdfs": self.bsdf_table.has_delta,
             "camera": None if self.camera is None else
                       f"{self.camera.width}x{self.camera.height}, fov_x {self.camera.fov_x:.4g}°",
+            "pixel_filter": None if self.camera is None else
+                            {**self.camera.rfilter.describe(), "sampling": "none (box)" if self.camera.rfilter.is_box
+                             else self.camera.filter_sampling},
             "integrator": self.integrator,
             "spp": self.spp,
             "sampler": self.sampler,

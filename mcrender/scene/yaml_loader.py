@@ -1,6 +1,8 @@
 """YAML scene descriptions (configs/scenes/*.yaml).
 
-    camera:     {fov, fov_axis, width, height, near_clip, far_clip, to_world: TRANSFORM}
+    camera:     {fov, fov_axis, width, height, near_clip, far_clip, to_world: TRANSFORM,
+                 filter: box|tent|gaussian|mitchell|lanczos or {type, ...} (default box),
+                 filter_sampling: splat|importance (default splat; see mcrender.filters)}
     integrator: {type: path|direct|distribution, max_depth, rr, rr_depth, estimator, branching}
     spp:        samples per pixel (default 16)
     sampler:    independent | stratified | sobol (default independent), or {type: ...}
@@ -28,6 +30,7 @@ import torch
 
 from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError, read_yaml
+from ..filters import FILTER_SAMPLING, make_filter
 from ..lights import SELECTION
 from ..registry import BSDFS, EMITTERS, SHAPES, load_plugins
 from . import transform as T
@@ -36,7 +39,7 @@ from .scene import Scene, Shape
 
 TOP = {"camera", "integrator", "spp", "sampler", "options", "materials", "shapes", "lights", "description",
        "plugins"}
-CAMERA = {"fov", "fov_axis", "width", "height", "near_clip", "far_clip", "to_world"}
+CAMERA = {"fov", "fov_axis", "width", "height", "near_clip", "far_clip", "to_world", "filter", "filter_sampling"}
 OPTIONS = {"backend", "light_sampling", "light_selection"}
 SHAPE = {"name", "type", "transform", "material", "emitter", "flip_normals"}  # + the kind's parameters
 LIGHT = {"type", "name"}  # + the emitter kind's parameters
@@ -166,7 +169,10 @@ def load_yaml_scene(path, device="cpu") -> Scene:
                                        ctx.number(cam["width"], "camera.width", 1, True),
                                        ctx.number(cam["height"], "camera.height", 1, True),
                                        float(ctx.number(cam.get("near_clip", 1e-2), "camera.near_clip", 0)),
-                                       float(ctx.number(cam.get("far_clip", 1e4), "camera.far_clip", 0)))
+                                       float(ctx.number(cam.get("far_clip", 1e4), "camera.far_clip", 0)),
+                                       make_filter(cam.get("filter"), path, "camera.filter"),
+                                       ctx.string(cam.get("filter_sampling", "splat"), "camera.filter_sampling",
+                                                  FILTER_SAMPLING))
         except McRenderError as exc:
             if isinstance(exc, ConfigError):
                 raise

@@ -101,8 +101,11 @@ BROKEN_XML = {
     "negative_alpha": ("<scene><bsdf type='roughconductor'><float name='alpha' value='-0.1'/></bsdf></scene>", "alpha"),
     "undefined_param": ("<scene><sensor type='perspective'><float name='fov' value='$fov'/></sensor></scene>",
                         "undefined parameter $fov"),
-    "gaussian_filter": ("<scene><sensor type='perspective'><float name='fov' value='30'/><film type='hdrfilm'/></sensor></scene>",
-                        "rfilter"),
+    "unknown_filter": ("<scene><sensor type='perspective'><float name='fov' value='30'/><film type='hdrfilm'>"
+                       "<rfilter type='catmullrom'/></film></sensor></scene>", "unsupported rfilter type 'catmullrom'"),
+    "filter_param": ("<scene><sensor type='perspective'><float name='fov' value='30'/><film type='hdrfilm'>"
+                     "<rfilter type='gaussian'><float name='sigma' value='1'/></rfilter></film></sensor></scene>",
+                     "no parameter 'sigma'"),
     "texture": ("<scene><bsdf type='diffuse'><texture type='bitmap' name='reflectance'/></bsdf></scene>", "texture"),
     "unknown_top": ("<scene><medium type='homogeneous'/></scene>", "unsupported element <medium>"),
     "bad_ref": ("<scene><shape type='cube'><ref id='ghost'/></shape></scene>", "ghost"),

@@ -1,0 +1,220 @@
+"""Pixel reconstruction filters (Mitsuba's `rfilter` plugins): box, tent, gaussian, mitchell,
+lanczos, one registry (`mcrender.registry.FILTERS`).
+
+A filter is separable, f(x, y) = f(x) f(y), with x, y in pixels from a pixel centre. The film
+estimates each pixel j as the weighted mean
+
+    I_j = Σ_i w_ij L_i / Σ_i w_ij,   w_ij = f(p_i - c_j)                          (splatting)
+
+over the samples i at film positions p_i (uniform in their pixel), as Mitsuba's `hdrfilm`
+does: every sample is added to each pixel its filter covers. The box filter (radius 1/2) keeps
+each sample in its own pixel with weight 1. Filter importance sampling (`filter_sampling:
+importance`) instead draws the offset p_i - c_j from |f| around the sample's own pixel centre
+and adds the sample to that pixel only, with weight f / p (±∫|f| for these tabulated filters;
+exactly 1 for the tent), and the pixel is the plain mean of w·L (E[w] = 1): pixels then hold
+independent samples and the estimate stays unbiased for ∫ f L / ∫ f even where f < 0.
+
+Example:
+    >>> f = FILTERS.build("gaussian", {"stddev": 0.5})
+    >>> f.radius
+    2.0
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+from .errors import ConfigError
+from .registry import FILTERS, Param, Plugin
+
+TABLE = 1024  # cells of the tabulated |f| used by filter importance sampling
+
+
+class ReconstructionFilter(Plugin):
+    """Base: `radius` (pixels) and the 1D profile `eval(x)`, (N,) -> (N,)."""
+
+    radius: float = 0.5
+    name = "rfilter"
+
+    def eval(self, x: Tensor) -> Tensor:
+        raise NotImplementedError
+
+    @property
+    def is_box(self) -> bool:
+        return False
+
+    def footprint(self) -> int:
+        """Pixels a sample reaches along one axis: offsets -k..k around its own pixel."""
+        return int(math.ceil(self.radius - 0.5 + 1e-9))
+
+    def describe(self) -> dict:
+        return {"type": self.name, "radius": self.radius,
+                **{p.name: getattr(self, p.name) for p in self.parameters}}
+
+    # -- importance sampling of |f| ----------------------------------------------------------
+    def _table(self, device, dtype):
+        key = (str(device), dtype)
+        cache = self.__dict__.setdefault("_tables", {})
+        if key not in cache:
+            r = self.radius
+            edges = torch.linspace(-r, r, TABLE + 1, dtype=torch.float64)
+            # cell masses by a 16-point midpoint rule inside each cell: exact enough for a pdf
+            sub = edges[:-1, None] + (torch.arange(16, dtype=torch.float64) + 0.5) / 16 * (2 * r / TABLE)
+            mass = self.eval(sub.reshape(-1)).abs().reshape(TABLE, 16).mean(1) * (2 * r / TABLE)
+            cdf = torch.cat([mass.new_zeros(1), mass.cumsum(0)])
+            total = float(cdf[-1])
+            signed = float((self.eval(sub.reshape(-1)).reshape(TABLE, 16).mean(1) * (2 * r / TABLE)).sum())
+            cache[key] = ((cdf / total).to(device, dtype), edges.to(device, dtype), total, signed)
+        return cache[key]
+
+    def sample(self, u: Tensor):
+        """Offsets from the pixel centre distributed as the tabulated |f| (piecewise constant),
+        and the weight f(x) / p(x) / ∫f (1 for a non-negative filter sampled exactly).
+
+        u: (N,) in [0, 1) -> x (N,), weight (N,)."""
+        cdf, edges, total, signed = self._table(u.device, torch.float64)
+        ud = u.to(torch.float64)
+        i = (torch.searchsorted(cdf, ud, right=True) - 1).clamp(0, TABLE - 1)
+        lo, hi = cdf[i], cdf[i + 1]
+        t = ((ud - lo) / (hi - lo).clamp_min(1e-300)).clamp(0, 1)
+        cell = edges[1] - edges[0]
+        x = edges[i] + t * cell
+        pdf = (hi - lo) / cell  # density of x, normalised over [-r, r]
+        w = self.eval(x) / (pdf * signed).clamp_min(1e-300)
+        return x.to(u.dtype), w.to(u.dtype)
+
+
+@FILTERS.register
+class BoxFilter(ReconstructionFilter):
+    """Each sample in its own pixel, weight 1 (radius 1/2)."""
+
+    name = "box"
+    parameters = ()
+    radius = 0.5
+
+    @property
+    def is_box(self) -> bool:
+        return True
+
+    def eval(self, x):
+        return (x.abs() <= 0.5).to(x.dtype)
+
+    def sample(self, u):
+        return u - 0.5, torch.ones_like(u)
+
+
+@FILTERS.register
+class TentFilter(ReconstructionFilter):
+    """f(x) = max(0, 1 - |x| / r) (Mitsuba's `tent`, radius 1 by default)."""
+
+    name = "tent"
+    parameters = (Param("radius", "float", 1.0, 1e-3, 16.0, doc="pixels"),)
+
+    def __init__(self, radius=1.0):
+        self.radius = float(radius)
+
+    def eval(self, x):
+        return (1 - x.abs() / self.radius).clamp_min(0)
+
+    def sample(self, u):
+        # the tent's CDF inverted exactly: weight 1
+        r = self.radius
+        a = torch.sqrt((2 * u).clamp_min(0)) - 1
+        b = 1 - torch.sqrt((2 - 2 * u).clamp_min(0))
+        return r * torch.where(u < 0.5, a, b), torch.ones_like(u)
+
+
+@FILTERS.register
+class GaussianFilter(ReconstructionFilter):
+    """f(x) = max(0, exp(-x²/(2σ²)) - exp(-r²/(2σ²))), r = 4σ (Mitsuba's `gaussian`, its
+    default filter: σ = 0.5 pixel)."""
+
+    name = "gaussian"
+    parameters = (Param("stddev", "float", 0.5, 1e-3, 4.0, doc="standard deviation in pixels"),)
+
+    def __init__(self, stddev=0.5):
+        self.stddev = float(stddev)
+        self.radius = 4 * self.stddev
+
+    def eval(self, x):
+        a = -1 / (2 * self.stddev ** 2)
+        return ((a * x * x).exp() - math.exp(a * self.radius ** 2)).clamp_min(0)
+
+
+@FILTERS.register
+class MitchellFilter(ReconstructionFilter):
+    """Mitchell-Netravali cubic, B = C = 1/3 by default, radius 2 (Mitsuba's `mitchell`);
+    negative lobes."""
+
+    name = "mitchell"
+    parameters = (Param("B", "float", 1 / 3, 0.0, 1.0), Param("C", "float", 1 / 3, 0.0, 1.0))
+    radius = 2.0
+
+    def __init__(self, B=1 / 3, C=1 / 3):
+        self.B, self.C = float(B), float(C)
+
+    def eval(self, x):
+        B, C = self.B, self.C
+        x = (x * (2 / self.radius)).abs()  # the cubic's support is |x| < 2
+        x2, x3 = x * x, x * x * x
+        inner = ((12 - 9 * B - 6 * C) * x3 + (-18 + 12 * B + 6 * C) * x2 + (6 - 2 * B)) / 6
+        outer = ((-B - 6 * C) * x3 + (6 * B + 30 * C) * x2 + (-12 * B - 48 * C) * x + (8 * B + 24 * C)) / 6
+        return torch.where(x < 1, inner, torch.where(x < 2, outer, torch.zeros_like(x)))
+
+
+@FILTERS.register
+class LanczosFilter(ReconstructionFilter):
+    """Windowed sinc, sinc(x) sinc(x / lobes) for |x| < lobes (Mitsuba's `lanczos`, 3 lobes);
+    negative lobes."""
+
+    name = "lanczos"
+    parameters = (Param("lobes", "int", 3, 1, 16),)
+
+    def __init__(self, lobes=3):
+        self.lobes = int(lobes)
+        self.radius = float(self.lobes)
+
+    def eval(self, x):
+        ax = x.abs()
+        s = torch.sinc(x) * torch.sinc(x / self.lobes)  # torch.sinc(x) = sin(πx) / (πx)
+        return torch.where(ax < self.radius, s, torch.zeros_like(x))
+
+
+FILTER_SAMPLING = ("splat", "importance")
+
+
+def make_filter(spec, where=None, key="filter") -> ReconstructionFilter:
+    """A filter from a name, {type: name, **params}, a filter or None (box)."""
+    if spec is None:
+        return BoxFilter()
+    if isinstance(spec, ReconstructionFilter):
+        return spec
+    if isinstance(spec, str):
+        spec = {"type": spec}
+    if not isinstance(spec, dict) or "type" not in spec:
+        raise ConfigError(f"a filter is a name or a mapping with 'type' ({', '.join(FILTERS)}), got {spec!r}",
+                          where, key)
+    return FILTERS.build(spec["type"], {k: v for k, v in spec.items() if k != "type"}, where, key)
+
+
+def splat_targets(rfilter: ReconstructionFilter, pos: Tensor, width: int, height: int):
+    """Pixels and weights of samples splatted by `rfilter`.
+
+    pos: (N, 2) film positions in pixels (x right, y down; pixel (i, j) covers [i, i+1) x [j, j+1)).
+    Returns (pix (M,), weight (M,), sample (M,), slot (M,)): every (pixel, sample) pair inside
+    the image with a non-zero weight f(x - cx) f(y - cy); slot in [0, (2k+1)²) is the target's
+    offset from the sample's own pixel, (dy + k) (2k+1) + (dx + k)."""
+    k = rfilter.footprint()
+    offs = torch.arange(-k, k + 1, device=pos.device)
+    ix = torch.floor(pos[:, 0]).long()[:, None] + offs  # (N, 2k+1) candidate columns
+    iy = torch.floor(pos[:, 1]).long()[:, None] + offs
+    wx = rfilter.eval(pos[:, :1].double() - (ix.double() + 0.5)) * ((ix >= 0) & (ix < width))
+    wy = rfilter.eval(pos[:, 1:].double() - (iy.double() + 0.5)) * ((iy >= 0) & (iy < height))
+    w = (wy[:, :, None] * wx[:, None, :]).reshape(pos.shape[0], -1)  # (N, (2k+1)^2)
+    pix = (iy.clamp(0, height - 1)[:, :, None] * width + ix.clamp(0, width - 1)[:, None, :]).reshape(w.shape)
+    keep = w != 0
+    sample = torch.arange(pos.shape[0], device=pos.device)[:, None].expand_as(w)
+    slot = torch.arange(w.shape[1], device=pos.device)[None, :].expand_as(w)
+    return pix[keep], w[keep], sample[keep], slot[keep]

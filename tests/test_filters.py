@@ -1,0 +1,175 @@
+"""Reconstruction filters: profiles against Mitsuba's closed forms, splatting (constant stays
+constant, an impulse covers the footprint with weights summing to 1), filter importance
+sampling (χ² against |f|, E[w] = 1), both modes of the film agree in expectation, the splatted
+film's variance layer, gradients through the splat, and the loaders."""
+import math
+
+import pytest
+import torch
+from scipy import stats
+
+from mcrender.film import Accumulator, ChunkResult, FilmSpec
+from mcrender.filters import TABLE, make_filter, splat_targets
+from mcrender.integrators import LiStats
+from mcrender.render import render
+from mcrender.testing.chi2 import sidak_alpha
+from tests.helpers import cornell
+
+NAMES = ("box", "tent", "gaussian", "mitchell", "lanczos")
+
+
+def test_profiles_match_mitsubas_closed_forms():
+    x = torch.tensor([0.0, 0.25, 0.5, 1.0, 1.5, 2.5], dtype=torch.float64)
+    g = make_filter("gaussian")
+    e = lambda t: math.exp(-t * t / 0.5) - math.exp(-8.0)  # noqa: E731  σ = 0.5, r = 2
+    assert torch.allclose(g.eval(x), torch.tensor([e(0), e(.25), e(.5), e(1), e(1.5), 0.0], dtype=torch.float64))
+    t = make_filter({"type": "tent", "radius": 1.5})
+    assert torch.allclose(t.eval(x), torch.tensor([1, 5 / 6, 2 / 3, 1 / 3, 0, 0], dtype=torch.float64))
+    m = make_filter("mitchell")  # B = C = 1/3: f(0) = 8/9, f(1) = 1/18 on the cubic's own scale
+    assert torch.allclose(m.eval(torch.tensor([0.0, 1.0, 2.0], dtype=torch.float64)),
+                          torch.tensor([8 / 9, 1 / 18, 0.0], dtype=torch.float64))
+    lz = make_filter("lanczos")
+    s = lambda v: math.sin(math.pi * v) / (math.pi * v)  # noqa: E731
+    assert abs(float(lz.eval(torch.tensor([0.5], dtype=torch.float64))) - s(0.5) * s(0.5 / 3)) < 1e-12
+    assert g.radius == 2.0 and make_filter("tent").radius == 1.0 and lz.radius == 3.0
+
+
+def _chunk(pos, L, width):
+    pix = pos[:, 1].floor().long() * width + pos[:, 0].floor().long()
+    return ChunkResult(pix, L, 0, LiStats(), pos)
+
+
+@pytest.mark.parametrize("name", NAMES[1:])
+def test_a_constant_stays_constant_and_an_impulse_covers_the_footprint(name):
+    f = make_filter(name)
+    W, H = 9, 7
+    g = torch.Generator().manual_seed(3)
+    pos = torch.rand(20000, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
+    acc = Accumulator(W * H, moments=True, film=FilmSpec(f, W, H))
+    acc.add(_chunk(pos, torch.full((20000, 3), 0.37, dtype=torch.float64), W))
+    img = acc.mean(H, W, torch.float64)
+    assert torch.allclose(img, torch.full_like(img, 0.37), rtol=1e-12), img
+    # one sample at (4.3, 3.6): weights f(x - cx) f(y - cy) on every pixel of the footprint
+    p = torch.tensor([[4.3, 3.6]], dtype=torch.float64)
+    pix, w, _, _ = splat_targets(f, p, W, H)
+    cx = torch.arange(W, dtype=torch.float64) + 0.5
+    cy = torch.arange(H, dtype=torch.float64) + 0.5
+    full = f.eval(p[0, 1] - cy)[:, None] * f.eval(p[0, 0] - cx)[None, :]
+    got = torch.zeros(H * W, dtype=torch.float64).index_add_(0, pix, w).view(H, W)
+    assert torch.allclose(got, full, atol=1e-15)
+    assert set(pix.tolist()) == set(full.flatten().nonzero()[:, 0].tolist())
+    assert abs(float((w / w.sum()).sum()) - 1) < 1e-12
+
+
+@pytest.mark.parametrize("name", NAMES[1:])
+def test_filter_importance_sampling_follows_the_filter(name):
+    """χ² of the sampled offsets against the tabulated |f| (Šidák over the four filters), and the
+    weights' mean is 1 (a z-test); so E[w g(x)] = ∫ f g / ∫ f."""
+    f = make_filter(name)
+    n, bins = 400_000, 64
+    u = torch.rand(n, generator=torch.Generator().manual_seed(7), dtype=torch.float64)
+    x, w = f.sample(u)
+    edges = torch.linspace(-f.radius, f.radius, bins + 1, dtype=torch.float64)
+    sub = edges[:-1, None] + (torch.arange(64, dtype=torch.float64) + 0.5) / 64 * (edges[1] - edges[0])
+    mass = f.eval(sub.reshape(-1)).abs().reshape(bins, 64).mean(1)
+    expected = (mass / mass.sum() * n).numpy()
+    counts = torch.histc(x, bins, -f.radius, f.radius).numpy()
+    keep = expected > 5
+    chi2 = float((((counts - expected) ** 2 / expected)[keep]).sum())
+    p = stats.chi2.sf(chi2, int(keep.sum()) - 1)
+    assert p > sidak_alpha(0.01, 4), (name, chi2, p)
+    z = (float(w.mean()) - 1) / max(float(w.std()) / math.sqrt(n), 1e-300)
+    assert abs(z) < 4, (name, z)
+    # the same test refuses offsets spread 1% too wide
+    wide = torch.histc(x * 1.01, bins, -f.radius, f.radius).numpy()
+    assert stats.chi2.sf(float((((wide - expected) ** 2 / expected)[keep]).sum()), int(keep.sum()) - 1) < 1e-3
+    assert (x.abs() <= f.radius).all()
+    assert TABLE >= 256
+
+
+def test_splatting_and_importance_sampling_agree_in_expectation():
+    """A Gaussian-filtered Cornell box, splatted (ratio of weighted sums) and filter-importance
+    sampled (plain mean of w L): the same expected interior pixels (block z-test), and both
+    differ from the box filter's image at the edges of objects."""
+    scene = cornell(16)
+    integ = {"type": "direct", "estimator": "mis_power"}
+    out = {}
+    for mode in ("splat", "importance"):
+        scene.camera.rfilter, scene.camera.filter_sampling = make_filter("gaussian"), mode
+        r = render(scene, integ, spp=256, seed={"splat": 1, "importance": 2}[mode])
+        out[mode] = (r.image.double()[2:-2, 2:-2], r.variance_of_mean().double()[2:-2, 2:-2])
+    scene.camera.rfilter, scene.camera.filter_sampling = make_filter("box"), "splat"
+    box = render(scene, integ, spp=256, seed=3)
+    blk = lambda t: t.reshape(3, 4, 3, 4, 3).mean((1, 3))  # noqa: E731
+    (a, va), (b, vb) = out["splat"], out["importance"]
+    z = (blk(a) - blk(b)) / ((blk(va) + blk(vb)) / 16).sqrt()
+    assert z.abs().max() < 4.5, z.abs().max()
+    zb = (blk(a) - blk(box.image.double()[2:-2, 2:-2])) / ((blk(va) + blk(box.variance_of_mean().double()[2:-2, 2:-2])) / 16).sqrt()
+    assert zb.abs().max() > 6, zb.abs().max()
+
+
+def test_splatted_variance_layer_matches_the_variance_over_seeds():
+    scene = cornell(8)
+    scene.camera.rfilter = make_filter("gaussian")
+    integ = {"type": "direct", "estimator": "mis_power"}
+    imgs, layers = [], []
+    for seed in range(30):
+        r = render(scene, integ, spp=8, seed=seed)
+        imgs.append(r.image.double())
+        layers.append(r.variance_of_mean().double())
+    emp, est = torch.stack(imgs).var(0), torch.stack(layers).mean(0)
+    keep = (est > 0).flatten()
+    d = ((est - emp) / est).flatten()[keep]
+    z = float(d.mean()) / (float(d.std()) / math.sqrt(d.numel()))
+    assert abs(z) < 4, z
+    # the box filter's formula (s² / spp over the pixel's own samples) on a splatted film is
+    # off: each pixel averages correlated neighbours
+    naive = torch.stack([(render(scene, integ, spp=8, seed=s).second_moment.double() - imgs[s] ** 2) / 7
+                         for s in range(4)]).mean(0)
+    dn = ((naive - emp) / naive).flatten()[keep]
+    assert abs(float(dn.mean()) / (float(dn.std()) / math.sqrt(dn.numel()))) > 4
+
+
+def test_gradients_through_the_splat():
+    """render_grad's per-sample coefficients Σ_j g_j w_ij / S_w,j against autograd through the
+    whole splatted image."""
+    from mcrender.diff import render_grad
+    scene = cornell(6)
+    scene.camera.rfilter = make_filter("tent")
+    p = scene.params["red.reflectance"]
+    p.requires_grad_(True)
+    integ = {"type": "direct", "estimator": "mis_power"}
+    weights = torch.rand(6, 6, 3, generator=torch.Generator().manual_seed(1))
+    img = render(scene, integ, spp=4, seed=3, chunk_size=37).image
+    (img * weights).sum().backward()
+    g_full = p.grad.clone()
+    p.grad = None
+    r = render_grad(scene, lambda im: (im * weights).sum(), integ, spp=4, seed=3, chunk_size=37)
+    p.requires_grad_(False)
+    assert g_full.abs().sum() > 0
+    assert torch.allclose(r.grads["red.reflectance"], g_full, rtol=1e-4, atol=1e-7)
+
+
+def test_loaders_take_filters(tmp_path):
+    from mcrender.scene import load_mitsuba, load_scene
+    xml = tmp_path / "s.xml"
+    body = """<scene version="3.0.0"><sensor type="perspective"><float name="fov" value="40"/>
+      <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/>{}</film></sensor>
+      <shape type="rectangle"/></scene>"""
+    xml.write_text(body.format(""))
+    assert load_mitsuba(xml).camera.rfilter.name == "gaussian"  # Mitsuba's default
+    xml.write_text(body.format('<rfilter type="gaussian"><float name="stddev" value="0.25"/></rfilter>'))
+    assert load_mitsuba(xml).camera.rfilter.radius == 1.0
+    xml.write_text(body.format('<rfilter type="tent"/>'))
+    assert load_mitsuba(xml).camera.rfilter.name == "tent"
+    y = tmp_path / "s.yaml"
+    y.write_text("""camera: {fov: 40, width: 8, height: 8, to_world: {look_at: {origin: [0, 0, 3], target: [0, 0, 0], up: [0, 1, 0]}},
+  filter: {type: mitchell, B: 0.5}, filter_sampling: importance}
+shapes: [{type: rectangle}]
+""")
+    cam = load_scene(y).camera
+    assert cam.rfilter.name == "mitchell" and cam.rfilter.B == 0.5 and cam.filter_sampling == "importance"
+    y.write_text(y.read_text().replace("importance", "sideways"))
+    from mcrender.errors import ConfigError
+    with pytest.raises(ConfigError, match="camera.filter_sampling"):
+        load_scene(y)
