@@ -89,6 +89,10 @@ CUBE_UNDER_POINT_LIGHT = '''<emitter type="point"><point name="position" x="0.5"
     <bsdf type="diffuse"><rgb name="reflectance" value="0.8, 0.3, 0.2"/></bsdf></shape>
   <emitter type="constant"><rgb name="radiance" value="0.3"/></emitter>'''
 DIRECT = '<integrator type="direct"/>'
+CUBE_WITH = '''<emitter type="point"><point name="position" x="0.5" y="2" z="1"/><rgb name="intensity" value="5"/></emitter>
+  <emitter type="constant"><rgb name="radiance" value="0.4"/></emitter>
+  <shape type="cube"><transform name="to_world"><scale value="0.4"/><rotate y="1" angle="30"/></transform>
+    {}</shape>'''
 cases = {
  "fov_y": scene("y", extra='<emitter type="constant"><rgb name="radiance" value="0.5"/></emitter>'),
  "fov_diag": scene("diagonal", extra='<emitter type="constant"><rgb name="radiance" value="0.5"/></emitter>'),
@@ -108,6 +112,20 @@ cases = {
  # scene with sharp edges
  "filter_gaussian": scene(extra=CUBE_UNDER_POINT_LIGHT, rfilter="", integ=DIRECT),
  "filter_tent": scene(extra=CUBE_UNDER_POINT_LIGHT, rfilter='<rfilter type="tent"/>', integ=DIRECT),
+ # plastics, a thin pane and a blend (direct light from a point and an environment)
+ "plastic": scene(extra=CUBE_WITH.format('<bsdf type="plastic"><rgb name="diffuse_reflectance" value="0.7, 0.3, 0.1"/></bsdf>')),
+ "roughplastic": scene(extra=CUBE_WITH.format('<bsdf type="roughplastic"><float name="alpha" value="0.25"/>'
+                                              '<rgb name="diffuse_reflectance" value="0.2, 0.5, 0.8"/></bsdf>')),
+ "roughplastic_ggx_nonlinear": scene(extra=CUBE_WITH.format(
+     '<bsdf type="roughplastic"><string name="distribution" value="ggx"/><float name="alpha" value="0.1"/>'
+     '<boolean name="nonlinear" value="true"/><rgb name="diffuse_reflectance" value="0.9, 0.6, 0.3"/></bsdf>')),
+ "thindielectric_blend": scene(extra=CUBE_WITH.format(
+     '<bsdf type="blendbsdf"><float name="weight" value="0.3"/><bsdf type="diffuse"/>'
+     '<bsdf type="roughconductor"><float name="alpha" value="0.2"/></bsdf></bsdf>') + '''
+  <shape type="rectangle"><transform name="to_world"><scale value="0.5"/><rotate x="1" angle="20"/><translate x="-0.5" y="0.3" z="1"/></transform>
+    <bsdf type="thindielectric"/></shape>'''),
+ "gold": scene(extra=CUBE_WITH.format('<bsdf type="roughconductor"><string name="material" value="Au"/>'
+                                      '<float name="alpha" value="0.2"/></bsdf>')),
  "glass_env": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
   <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
     <bsdf type="dielectric"><float name="int_ior" value="1.5"/><float name="ext_ior" value="1.0"/></bsdf></shape>''',
@@ -131,5 +149,5 @@ def test_conventions_match_mitsuba(tmp_path, name):
         assert t.abs().max() < 6, (name, t.abs().max())
         return
     z, _ = _compare(mi, xml, spp=256, seed=5, block=4)
-    # 72 blocks per case, 9 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
+    # 72 blocks per case, 14 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
     assert z.abs().max() < 4.5, (name, z.abs().max())

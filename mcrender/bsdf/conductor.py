@@ -9,14 +9,14 @@ import torch
 
 from ..errors import ParameterError
 from ..registry import BSDFS, Param
-from ..sampling import beckmann as B
-from ..sampling import ggx as G
 from .albedo_table import lookup, tabulate_albedo
 from .base import BSDF, BSDFSample, DeltaBSDF, reflect_local, smooth_sample_result
 from .fresnel import fresnel_conductor
+from .microfacet import Microfacet
 
 FRESNEL_PARAMS = (
-    Param("material", "str", "none", doc="named metal (only 'none': F = 1; or give eta and k)"),
+    Param("material", "str", "none", doc="named metal (Au, Ag, Al, Cu, Cr, ... as Mitsuba's RGB variants; "
+                                          "'none': F = 1) or give eta and k"),
     Param("eta", "rgb", None, 0.0, None, doc="real part of the IOR (RGB); absent: no Fresnel", differentiable=True),
     Param("k", "rgb", None, 0.0, None, doc="imaginary part of the IOR (RGB)", differentiable=True),
     Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, doc="scale of the reflectance", differentiable=True),
@@ -38,8 +38,11 @@ class _ConductorFresnel(BSDF):
         if mat != "none" and (p["eta"] is not None or p["k"] is not None):
             raise ParameterError(f"conductor: give either material ({mat!r}) or eta and k, not both")
         if mat != "none":
-            raise ParameterError(f"conductor material preset {mat!r} is not supported (spectral data); "
-                                 "give 'eta' and 'k' as RGB values, or material 'none' (F = 1)")
+            from .conductor_presets import CONDUCTORS, conductor_preset
+            preset = conductor_preset(mat)
+            if preset is None:
+                raise ParameterError(f"{cls.name}: unknown material {mat!r}; known: none, {', '.join(CONDUCTORS)}")
+            p["eta"], p["k"] = preset
         return cls(**p)
 
     def fresnel(self, cos_i):
@@ -68,16 +71,9 @@ class RoughConductor(_ConductorFresnel):
 
     def __init__(self, alpha=0.1, eta=None, k=None, specular_reflectance=1.0, device="cpu",
                  distribution="beckmann", sample_visible=True):
-        if distribution not in ("beckmann", "ggx"):
-            raise ParameterError(f"roughconductor: distribution must be 'beckmann' or 'ggx', got {distribution!r}")
-        self.distribution, self.sample_visible = distribution, bool(sample_visible)
-        mod = B if distribution == "beckmann" else G
-        p = distribution
-        self._d, self._g1 = getattr(mod, f"{p}_d"), getattr(mod, f"{p}_g1")
-        self._sample_m = getattr(mod, f"{p}_sample_visible") if self.sample_visible else \
-            (lambda v, u, a: getattr(mod, f"{p}_sample_normal")(u, a))
-        self._pdf_m = getattr(mod, f"{p}_pdf_visible") if self.sample_visible else \
-            (lambda v, m, a: getattr(mod, f"{p}_pdf_normal")(m, a))
+        self.mf = Microfacet(distribution, sample_visible, self.name)
+        self.distribution, self.sample_visible = self.mf.distribution, self.mf.sample_visible
+        self._d, self._g1, self._sample_m, self._pdf_m = self.mf.d, self.mf.g1, self.mf.sample, self.mf.pdf
         self._init_params({"alpha": alpha}, device)
         self._init_fresnel(eta, k, specular_reflectance, device)
         self._table = None

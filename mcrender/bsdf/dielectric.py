@@ -148,3 +148,52 @@ class TwoSided(BSDF):
     def albedo_local(self, wo):
         f = wo[:, 2] < 0
         return self.inner.albedo_local(self._flip(wo, f))
+
+
+@BSDFS.register
+class ThinDielectric(DeltaBSDF):
+    """A thin dielectric sheet (Mitsuba's `thindielectric`, a window pane): delta reflection and
+    straight-through delta transmission, with the sheet's internal reflections summed in closed
+    form, R = F + (1 - F)² F / (1 - F²) = 2F / (1 + F), T = 1 - R; both sides alike."""
+
+    name = "thindielectric"
+    parameters = (
+        Param("int_ior", "ior", "bk7", 1e-6, None, doc="interior IOR (number or name)", differentiable=True),
+        Param("ext_ior", "ior", "air", 1e-6, None, doc="exterior IOR (number or name)", differentiable=True),
+        Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, differentiable=True),
+        Param("specular_transmittance", "rgb", 1.0, 0.0, 1.0, differentiable=True),
+    )
+    examples = ({"int_ior": 1.8, "specular_transmittance": [0.9, 0.6, 0.3]},)
+
+    def __init__(self, int_ior=1.5046, ext_ior=1.000277, specular_reflectance=1.0,
+                 specular_transmittance=1.0, device="cpu"):
+        self._init_params({"int_ior": ior_value(int_ior), "ext_ior": ior_value(ext_ior),
+                           "specular_reflectance": specular_reflectance,
+                           "specular_transmittance": specular_transmittance}, device)
+
+    def _R(self, cos_o):
+        F, _, _ = fresnel_dielectric(cos_o.abs(), self.int_ior / self.ext_ior)
+        return 2 * F / (1 + F)
+
+    def delta_direction_local(self, wo, s):
+        reflected = (s.wi[:, 2] * wo[:, 2].detach()) > 0
+        return torch.where(reflected[:, None], reflect_local(wo), -wo)
+
+    def sample_local(self, wo, u1, u2):
+        R = self._R(wo[:, 2])
+        Rd = R.detach()
+        refl = u1 < Rd
+        one = torch.ones_like(R)
+        w_r = R / torch.where(Rd > 0, Rd, one)
+        w_t = (1 - R) / torch.where(Rd < 1, 1 - Rd, one)
+        weight = torch.where(refl[:, None], w_r[:, None] * self.specular_reflectance,
+                             w_t[:, None] * self.specular_transmittance)
+        pdf = torch.where(refl, Rd, 1 - Rd)
+        ok = (pdf > 0) & (wo[:, 2] != 0)
+        n = wo.shape[0]
+        return BSDFSample(torch.where(refl[:, None], reflect_local(wo), -wo), torch.where(ok[:, None], weight, 0.0),
+                          ok.to(wo.dtype), torch.ones(n, dtype=torch.bool, device=wo.device), one.detach())
+
+    def albedo_local(self, wo):
+        R = self._R(wo[:, 2]).detach()[:, None]
+        return R * self.specular_reflectance.detach() + (1 - R) * self.specular_transmittance.detach()

@@ -34,6 +34,7 @@ class Node:
     attrib: Dict[str, str]
     line: int
     children: List["Node"] = field(default_factory=list)
+    file: Optional[Path] = None  # the document it came from (an <include>d file)
 
 
 def parse_xml(text: str, file) -> Node:
@@ -42,7 +43,7 @@ def parse_xml(text: str, file) -> Node:
     p = xml.parsers.expat.ParserCreate()
 
     def start(tag, attrs):
-        n = Node(tag, dict(attrs), p.CurrentLineNumber)
+        n = Node(tag, dict(attrs), p.CurrentLineNumber, file=Path(file))
         (stack[-1].children if stack else root).append(n)
         stack.append(n)
 
@@ -84,7 +85,11 @@ class MitsubaLoader:
         self.device = device
 
     def err(self, msg, node: Optional[Node] = None):
-        return ConfigError(msg, self.path, line=node.line if node is not None else None)
+        return ConfigError(msg, node.file or self.path if node is not None else self.path,
+                           line=node.line if node is not None else None)
+
+    def where(self, node: Node) -> str:
+        return f"{node.file or self.path}:{node.line}"
 
     # -- values ------------------------------------------------------------------------------
     def attr(self, node: Node, key: str, default=None, required=False) -> Optional[str]:
@@ -186,6 +191,15 @@ class MitsubaLoader:
             raise self.err(f"<{tag} name=\"{node.attrib.get('name')}\">: invalid value {v!r}", node) from None
         raise self.err(f"unsupported value type <{tag}>", node)
 
+    def spectrum(self, node: Node):
+        """<spectrum value="v"/>: a grey (flat) spectrum, as RGB (v, v, v). Spectral curves
+        (wavelength:value pairs, files) need a spectral renderer: an error."""
+        if "filename" in node.attrib or ":" in node.attrib.get("value", ""):
+            raise self.err("spectral curves are not supported (mcrender renders RGB); give a single "
+                           "value for a flat spectrum, or use <rgb>", node)
+        v = self.numbers(self.attr(node, "value", required=True), node, 1)
+        return v * 3
+
     def properties(self, node: Node, kind: str, ptype: str, allow_children=()):
         """Named values of a plugin element, plus its nested plugin children."""
         allowed = self.plugins(kind)[ptype]
@@ -197,7 +211,13 @@ class MitsubaLoader:
                     raise self.err(f"{kind} '{ptype}' has no parameter '{name}'; supported: "
                                    f"{', '.join(sorted(allowed)) or 'none'}", c)
                 props[name] = self.value(c)
-            elif c.tag == "spectrum" or c.tag == "texture":
+            elif c.tag == "spectrum":
+                name = self.attr(c, "name", required=True)
+                if name not in allowed:
+                    raise self.err(f"{kind} '{ptype}' has no parameter '{name}'; supported: "
+                                   f"{', '.join(sorted(allowed)) or 'none'}", c)
+                props[name] = self.spectrum(c)
+            elif c.tag == "texture":
                 raise self.err(f"<{c.tag}> is not supported; use <rgb> or <float> values", c)
             elif c.tag in allow_children or c.tag == "ref":
                 nested.append(c)
@@ -224,7 +244,7 @@ class MitsubaLoader:
     def bsdf(self, node: Node):
         t = self.plugin_type(node, "bsdf")
         props, nested = self.properties(node, "bsdf", t, allow_children=("bsdf",))
-        where, key = f"{self.path}:{node.line}", f"bsdf '{t}'"
+        where, key = self.where(node), f"bsdf '{t}'"
         slots = [p.name for p in BSDFS[t].parameters if p.type == "bsdf"]
         if slots and len(nested) != len(slots):
             raise self.err(f"{t} needs exactly {len(slots)} nested <bsdf> or <ref>", node)
@@ -252,8 +272,28 @@ class MitsubaLoader:
             props["position"] = m[:3, 3].tolist()
         if m is not None and "direction" in names and "direction" not in props:
             props["direction"] = m[:3, 2].tolist()  # Mitsuba: the light travels along local +z
-        where, key = f"{self.path}:{node.line}", f"emitter '{t}'"
+        where, key = self.where(node), f"emitter '{t}'"
         return t, EMITTERS.build(t, props, where, key, **context)
+
+    def expand_includes(self, root: Node, chain: list):
+        """The scene's children with every <include filename="..."/> replaced by the children of
+        the included file's <scene> (paths relative to the including file; recursive)."""
+        out = []
+        for c in root.children:
+            if c.tag != "include":
+                out.append(c)
+                continue
+            f = Path(self.attr(c, "filename", required=True))
+            f = (chain[-1].parent / f).resolve() if not f.is_absolute() else f
+            if not f.is_file():
+                raise self.err(f"included file not found: {f}", c)
+            if f in chain:
+                raise self.err(f"<include> cycle: {' -> '.join(str(x) for x in chain + [f])}", c)
+            sub = parse_xml(f.read_text(), f)
+            if sub.tag != "scene":
+                raise ConfigError(f"root element must be <scene>, got <{sub.tag}>", f, line=sub.line)
+            out.extend(self.expand_includes(sub, chain + [f]))
+        return out
 
     def load(self) -> Scene:
         if not self.path.is_file():
@@ -264,7 +304,7 @@ class MitsubaLoader:
         shapes, bsdfs, points = [], {}, []
         env = None
         camera, spp, integrator = None, 4, self.path_integrator({})  # Mitsuba's default: path
-        for c in root.children:
+        for c in self.expand_includes(root, [self.path.resolve()]):
             if c.tag == "default":
                 n = self.attr(c, "name", required=True)
                 self.defaults[n] = c.attrib.get("value", "")
@@ -295,8 +335,8 @@ class MitsubaLoader:
                 else:
                     points.append(light)
             else:
-                raise self.err(f"unsupported element <{c.tag}> in <scene>; supported: default, integrator, "
-                               "sensor, bsdf, shape, emitter", c)
+                raise self.err(f"unsupported element <{c.tag}> in <scene>; supported: default, include, "
+                               "integrator, sensor, bsdf, shape, emitter", c)
         if camera is None:
             raise ConfigError("scene has no <sensor>", self.path)
         if not shapes:
@@ -339,7 +379,7 @@ class MitsubaLoader:
                         raise self.err("<ref> is not supported inside <film>; give the <rfilter>", r)
                     rt = self.plugin_type(r, "rfilter")
                     rp, _ = self.properties(r, "rfilter", rt)
-                    rfilter = FILTERS.build(rt, rp, f"{self.path}:{r.line}", f"rfilter '{rt}'")
+                    rfilter = FILTERS.build(rt, rp, self.where(r), f"rfilter '{rt}'")
             elif c.tag == "sampler":
                 st = self.plugin_type(c, "sampler")
                 sp, _ = self.properties(c, "sampler", st)
@@ -362,7 +402,7 @@ class MitsubaLoader:
         t = self.plugin_type(node, "shape")
         props, nested = self.properties(node, "shape", t, allow_children=("bsdf", "emitter"))
         name = self.attr(node, "id") or f"{t}_{node.line}"
-        where = f"{self.path}:{node.line}"
+        where = self.where(node)
         own = {k: v for k, v in props.items() if k not in REGISTERED["shape"][1]}
         mesh = make_shape_mesh(t, own, self.dir, where, f"shape '{name}'")
         bsdf_name, radiance = "__default__", None

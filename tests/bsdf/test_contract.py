@@ -64,9 +64,9 @@ def test_sample_matches_pdf_chi2(spec, deg):
     b = build_bsdf(spec)
     wo = wo_at(deg)
 
-    def sample(n):
+    def sample(n):  # the smooth lobes' directions (a delta lobe's samples count as failures)
         s = b.sample_local(wo.expand(n, 3), torch.rand(n), torch.rand(n, 2))
-        return s.wi, s.pdf > 0
+        return s.wi, (s.pdf > 0) & ~s.is_delta
 
     grid = lobe_grid(b, wo)
     r = chi2_sphere_test(sample, lambda w: b.pdf_local(wo.expand(w.shape[0], 3), w),
@@ -83,11 +83,11 @@ def test_weight_eval_pdf_and_reciprocity(spec):
     n = 20000
     wo = upper_dirs(n, g)
     s = b.sample_local(wo, torch.rand(n, generator=g), torch.rand(n, 2, generator=g))
-    ok = s.pdf > 0
+    ok = (s.pdf > 0) & ~s.is_delta
     # weight = eval / pdf at the sampled direction; invalid samples carry nothing
     f, p = b.eval_local(wo, s.wi), b.pdf_local(wo, s.wi)
     assert torch.allclose(s.weight[ok], f[ok] / p[ok, None], rtol=2e-3, atol=1e-5)
-    assert torch.isfinite(s.weight).all() and (s.weight[~ok] == 0).all()
+    assert torch.isfinite(s.weight).all() and (s.weight[s.pdf <= 0] == 0).all()
     assert torch.allclose(s.pdf[ok], p[ok], rtol=1e-4)
     # eval_pdf is (eval, pdf)
     wi = upper_dirs(n, g)
@@ -110,6 +110,9 @@ def test_energy_and_albedo(spec, deg):
     r = (1 - z * z).clamp_min(0).sqrt()
     wi = torch.stack([r * torch.cos(2 * math.pi * u[:, 1]), r * torch.sin(2 * math.pi * u[:, 1]), z], -1)
     est = b.eval_local(wo, wi) * 2 * math.pi
+    if b.has_delta:  # smooth and delta lobes (plastic, blends): the albedo is E[sample weight]
+        s = b.sample_local(wo, torch.rand(n), torch.rand(n, 2))
+        est = est + torch.where(s.is_delta[:, None], s.weight, 0.0)
     mean, se = est.mean(0), est.std(0) / math.sqrt(n)
     assert (mean <= 1 + 4 * se + 1e-4).all()
     alb = b.albedo_local(wo[:1])[0]

@@ -27,7 +27,7 @@ EXPECTED = {  # file -> words the one-line message must contain
     "zero_width.yaml": ["camera.width", ">= 1"],
     "bad_angle.xml": [":1", "angle", "abc"],
     "truncated.xml": [":2", "malformed XML"],
-    "unsupported_plugin.xml": [":1", "plastic"],
+    "unsupported_plugin.xml": [":1", "hanrahan_krueger"],
 }
 
 

@@ -199,3 +199,32 @@ def test_mirroring_transforms_follow_mitsuba(tmp_path):
     assert (n[soup.shape_id == 0][:, 2] > 0).all()  # rectangle still faces +z
     assert ((n * centre).sum(-1)[soup.shape_id == 1] > 0).all()  # cube faces still point outwards
     assert (n[soup.shape_id == 2][:, 2] < 0).all()  # the mesh's normal flipped
+
+
+def test_xml_include_spectrum_and_named_metals(tmp_path):
+    """<include> (relative, nested, cycles refused), a flat <spectrum>, Mitsuba's named metals."""
+    (tmp_path / "parts").mkdir()
+    (tmp_path / "parts" / "mats.xml").write_text("""<scene version="3.0.0">
+      <bsdf type="roughconductor" id="gold"><string name="material" value="Au"/></bsdf>
+      <include filename="more.xml"/></scene>""")
+    (tmp_path / "parts" / "more.xml").write_text("""<scene version="3.0.0">
+      <bsdf type="diffuse" id="grey"><spectrum name="reflectance" value="0.25"/></bsdf></scene>""")
+    main = tmp_path / "main.xml"
+    main.write_text("""<scene version="3.0.0"><include filename="parts/mats.xml"/>
+      <sensor type="perspective"><float name="fov" value="40"/><film type="hdrfilm"><integer name="width" value="4"/>
+      <integer name="height" value="4"/></film></sensor>
+      <shape type="rectangle"><ref id="gold"/></shape><shape type="cube"><ref id="grey"/></shape></scene>""")
+    sc = load_scene(main)
+    assert torch.allclose(sc.bsdfs["grey"].reflectance, torch.full((3,), 0.25))
+    assert torch.allclose(sc.bsdfs["gold"].eta, torch.tensor([0.14304, 0.37531, 1.44205]))
+    (tmp_path / "parts" / "more.xml").write_text('<scene version="3.0.0"><include filename="mats.xml"/></scene>')
+    with pytest.raises(ConfigError, match="cycle"):
+        load_scene(main)
+    (tmp_path / "parts" / "more.xml").write_text("""<scene version="3.0.0">
+      <bsdf type="diffuse"><spectrum name="reflectance" value="400:0.1, 700:0.5"/></bsdf></scene>""")
+    with pytest.raises(ConfigError, match=r"more.xml:2.*spectral curves"):
+        load_scene(main)
+    (tmp_path / "parts" / "mats.xml").write_text("""<scene version="3.0.0">
+      <bsdf type="conductor"><string name="material" value="Kryptonite"/></bsdf></scene>""")
+    with pytest.raises(ConfigError, match="unknown material 'Kryptonite'"):
+        load_scene(main)

@@ -1,1 +1,1 @@
-<scene version="3.0.0"><sensor type="perspective"><float name="fov" value="40"/><film type="hdrfilm"><rfilter type="box"/></film></sensor><shape type="rectangle"><bsdf type="plastic"/></shape></scene>
+<scene version="3.0.0"><sensor type="perspective"><float name="fov" value="40"/><film type="hdrfilm"><rfilter type="box"/></film></sensor><shape type="rectangle"><bsdf type="hanrahan_krueger"/></shape></scene>
