@@ -61,10 +61,10 @@ class SceneParameters:
         sc = self.scene
         if k not in self:
             raise UnknownParameterError(f"no scene parameter {k!r}; available: {', '.join(sorted(self.keys()))}")
-        prefix, _, attr = k.rpartition(".")
         value = torch.as_tensor(value, device=sc.device) if not torch.is_tensor(value) else value
         for name, obj, rebuild in _owners(sc):
-            if name == prefix and attr in obj.params():
+            attr = k[len(name) + 1:] if k.startswith(name + ".") else None  # ('m', 'reflectance.data')
+            if attr is not None and attr in obj.params():
                 obj.set_param(attr, value)
                 if rebuild == "lights" or (rebuild == "shape" and attr == "vertices"):
                     sc.prepare(force=True)

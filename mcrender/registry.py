@@ -12,7 +12,7 @@ everywhere at once:
     >>> @BSDFS.register
     ... class Velvet(BSDF):
     ...     name = "velvet"
-    ...     parameters = (Param("reflectance", "rgb", 0.5, lo=0, hi=1),)
+    ...     parameters = (Param("reflectance", "rgb", 0.5, lo=0, hi=1, texture=True),)
     ...     ...
 """
 from __future__ import annotations
@@ -56,6 +56,7 @@ class Param:
     choices: Optional[tuple] = None
     doc: str = ""
     differentiable: bool = False
+    texture: bool = False  # may be a texture (mcrender.textures), evaluated per shading point
 
     def __post_init__(self):
         if self.type not in PARAM_TYPES:
@@ -71,7 +72,8 @@ class Param:
             rng = f" in [{'-inf' if self.lo is None else self.lo}, {'inf' if self.hi is None else self.hi}]"
         ch = f" one of {list(self.choices)}" if self.choices else ""
         d = "required" if self.required else f"default {self.default!r}"
-        return f"{self.name} ({self.type}{rng}{ch}; {d}){': ' + self.doc if self.doc else ''}"
+        tx = "; or a texture" if self.texture else ""
+        return f"{self.name} ({self.type}{rng}{ch}; {d}{tx}){': ' + self.doc if self.doc else ''}"
 
     def check(self, value, owner: str):
         """Validate a plain value (from a file or the command line); tensors are checked by
@@ -207,8 +209,12 @@ class Registry:
         for p in cls.parameters:
             if p.name in params:
                 v = params[p.name]
+                textured = isinstance(v, dict) or hasattr(v, "eval_as")  # a texture: checked when built
+                if textured and not p.texture and p.type in ("float", "rgb"):
+                    raise ConfigError(f"{self.kind} '{name}': '{p.name}' cannot be a texture", where, key)
+                textured = textured and p.texture
                 try:
-                    out[p.name] = v if p.type in ("rgb", "point", "ior", "bsdf", "any") else p.check(v, name)
+                    out[p.name] = v if textured or p.type in ("rgb", "point", "ior", "bsdf", "any") else p.check(v, name)
                 except ParameterError as exc:
                     raise ConfigError(str(exc), where, key) from None
             elif p.required:
@@ -254,8 +260,10 @@ PRESETS = Registry("estimator preset")
 HEURISTICS = Registry("MIS heuristic")
 SAMPLERS = Registry("sampler")
 FILTERS = Registry("reconstruction filter")
+TEXTURES = Registry("texture")
 ALL = {"bsdf": BSDFS, "emitter": EMITTERS, "shape": SHAPES, "integrator": INTEGRATORS,
-       "estimator": PRESETS, "heuristic": HEURISTICS, "sampler": SAMPLERS, "filter": FILTERS}
+       "estimator": PRESETS, "heuristic": HEURISTICS, "sampler": SAMPLERS, "filter": FILTERS,
+       "texture": TEXTURES}
 
 _loaded_files: Dict[str, object] = {}
 

@@ -69,6 +69,41 @@ def test_cornell_box_matches_mitsuba_in_expectation(tmp_path):
     assert rel.abs().max() < 0.01, rel
 
 
+def test_textured_cornell_box_matches_mitsuba(tmp_path):
+    """The Cornell box with a checkerboard floor (uv scaled), a bilinear 4 x 4 PNG on the back
+    wall and a nearest-filtered one, mirrored, on the large box (cube uv layout, sRGB decoding,
+    texel centres, wrap modes)."""
+    mi = _mitsuba()
+    from PIL import Image
+    rng = np.random.default_rng(3)
+    Image.fromarray(rng.integers(0, 256, (4, 4, 3), dtype=np.uint8)).save(tmp_path / "tex.png")
+    text = XML.read_text().replace('name="width" value="256"', 'name="width" value="24"') \
+                          .replace('name="height" value="256"', 'name="height" value="24"')
+    text = text.replace('<bsdf type="diffuse" id="white">', '''<bsdf type="diffuse" id="checker">
+    <texture type="checkerboard" name="reflectance"><rgb name="color0" value="0.8, 0.7, 0.6"/><rgb name="color1" value="0.1, 0.2, 0.3"/>
+      <transform name="to_uv"><scale x="3" y="2"/></transform></texture></bsdf>
+  <texture type="bitmap" id="img"><string name="filename" value="tex.png"/></texture>
+  <bsdf type="diffuse" id="painting"><ref name="reflectance" id="img"/></bsdf>
+  <bsdf type="diffuse" id="tiles"><texture type="bitmap" name="reflectance"><string name="filename" value="tex.png"/>
+    <string name="filter_type" value="nearest"/><string name="wrap_mode" value="mirror"/>
+    <transform name="to_uv"><scale x="1.5" y="1.5"/></transform></texture></bsdf>
+  <bsdf type="diffuse" id="white">''')
+    def material_of(shape_id, new):  # the <ref> of one shape
+        nonlocal text
+        k = text.index(f'id="{shape_id}"')
+        r = text.index('<ref id="white"/>', k)
+        text = text[:r] + f'<ref id="{new}"/>' + text[r + len('<ref id="white"/>'):]
+    material_of("floor", "checker")
+    material_of("back", "painting")
+    material_of("large-box", "tiles")
+    assert text.count('id="checker"/>') == 1 and 'ref id="painting"' in text and 'ref id="tiles"' in text
+    xml = tmp_path / "cb_textured.xml"
+    xml.write_text(text)
+    z, rel = _compare(mi, xml, spp=256, seed=13, block=4)
+    assert z.abs().max() < 4.5, z.abs().max()
+    assert rel.abs().max() < 0.01, rel
+
+
 # Small scenes that exercise one convention each: fov axes on non-square films, GGX with complex
 # IOR under a point light, a glass sphere (analytic in Mitsuba, tessellated here) under an
 # environment, Mitsuba's `direct` with emitter/bsdf sample counts and a twosided BSDF.

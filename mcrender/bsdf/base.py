@@ -18,6 +18,7 @@ types, ranges and defaults; the ones marked differentiable are exposed by `param
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -51,6 +52,16 @@ class BSDFSample:
                           torch.zeros(n, dtype=torch.bool, device=like.device), like.new_ones(n))
 
 
+def check_texture_range(tex, p, owner: str) -> None:
+    """A texture's values must lie in the parameter's range, like a constant's (nothing is
+    clamped): an error naming the material, the parameter and the texture."""
+    lo, hi = tex.value_range()
+    what = getattr(tex, "filename", None) or tex.name
+    if (p.lo is not None and lo < p.lo) or (p.hi is not None and hi > p.hi):
+        raise ParameterError(f"{owner}: texture {what} for '{p.name}' has values in [{lo:.6g}, {hi:.6g}], "
+                             f"outside the parameter's range [{p.lo}, {p.hi}]")
+
+
 class BSDF(Plugin):
     """Base class. Subclasses set `name`, `parameters` and implement the *_local methods."""
 
@@ -60,25 +71,71 @@ class BSDF(Plugin):
     # example parameter sets the registry's contract tests use (defaults when empty)
     examples: tuple = ()
 
+    textures: dict = {}  # parameter name -> Texture (per-point values, see `at`)
+
     def _init_params(self, values: dict, device="cpu") -> None:
-        """Set the differentiable parameters named in `values` as range-checked tensors."""
+        """Set the differentiable parameters named in `values` as range-checked tensors; a
+        texture (for a parameter marked texture=True) is kept in `textures`, and the attribute
+        holds its mean as a constant stand-in until the BSDF is bound to points (`at`)."""
+        from ..textures import is_texture_spec, make_texture
         for p in self.parameters:
             if p.differentiable and p.name in values:
-                setattr(self, p.name, p.tensor(values[p.name], self.name, device))
+                v = values[p.name]
+                if p.texture and is_texture_spec(v):
+                    tex = make_texture(v, key=f"{self.name}.{p.name}").to(device)
+                    check_texture_range(tex, p, self.name)
+                    self.textures = {**self.textures, p.name: tex}
+                    setattr(self, p.name, tex.mean_as(p.type).to(device))
+                elif is_texture_spec(v):
+                    raise ParameterError(f"{self.name}: '{p.name}' cannot be a texture")
+                else:
+                    setattr(self, p.name, p.tensor(v, self.name, device))
+
+    def at(self, sp: ShadingPoint) -> "BSDF":
+        """This BSDF with its textured parameters evaluated at the points of sp: (N, 3) or (N,)
+        tensors (itself when nothing is textured)."""
+        if not self.textures:
+            return self
+        self._prepare_constants()
+        b = copy.copy(self)
+        for k, tex in self.textures.items():
+            setattr(b, k, tex.eval_as(sp.si.uv, self.param(k).type))
+        return b
+
+    def _prepare_constants(self) -> None:
+        """Build what a bound copy shares with this BSDF (tables from the mean parameters)."""
 
     # -- parameters ------------------------------------------------------------------
     @property
     def param_names(self) -> tuple:
-        return tuple(p.name for p in self.parameters if p.differentiable)
+        out = []
+        for p in self.parameters:
+            if p.differentiable:
+                tex = self.textures.get(p.name)
+                out += [p.name] if tex is None else [f"{p.name}.{k}" for k in tex.params()]
+        return tuple(out)
 
     def params(self) -> dict:
-        """Differentiable parameters by name (tensors that may require grad)."""
-        return {k: getattr(self, k) for k in self.param_names}
+        """Differentiable parameters by name (tensors that may require grad); a texture's
+        tensors as '<parameter>.<name>' (e.g. 'reflectance.data')."""
+        out = {}
+        for p in self.parameters:
+            if p.differentiable:
+                tex = self.textures.get(p.name)
+                if tex is None:
+                    out[p.name] = getattr(self, p.name)
+                else:
+                    out.update({f"{p.name}.{k}": v for k, v in tex.params().items()})
+        return out
 
     def set_param(self, key: str, value: Tensor) -> None:
         if key not in self.param_names:
             raise ParameterError(f"material '{self.name}' has no parameter {key!r}; it has {self.param_names}")
-        setattr(self, key, self.param(key).tensor(value, self.name))
+        if "." in key and key.split(".", 1)[0] in self.textures:
+            name, sub = key.split(".", 1)
+            self.textures[name].set_param(sub, value)
+        else:
+            setattr(self, key, self.param(key).tensor(value, self.name))
         self._invalidate()
 
     def _invalidate(self):
@@ -87,15 +144,15 @@ class BSDF(Plugin):
     # -- world-space interface (ShadingPoint) -----------------------------------------------
     def eval(self, sp: ShadingPoint, wi: Tensor) -> Tensor:
         """f(wo, wi) · |cos θi|, (N, 3)."""
-        return self.eval_local(sp.wo_local, sp.to_local(wi))
+        return self.at(sp).eval_local(sp.wo_local, sp.to_local(wi))
 
     def pdf(self, sp: ShadingPoint, wi: Tensor) -> Tensor:
         """Solid-angle density of sample() producing wi, (N,); 0 for delta lobes."""
-        return self.pdf_local(sp.wo_local, sp.to_local(wi))
+        return self.at(sp).pdf_local(sp.wo_local, sp.to_local(wi))
 
     def eval_pdf(self, sp: ShadingPoint, wi: Tensor):
         """(eval, pdf) at wi: one change of frame."""
-        return self.eval_pdf_local(sp.wo_local, sp.to_local(wi))
+        return self.at(sp).eval_pdf_local(sp.wo_local, sp.to_local(wi))
 
     def sample(self, sp: ShadingPoint, u1: Tensor, u2: Tensor) -> BSDFSample:
         """u1: (N,) lobe choice, u2: (N, 2) direction.
@@ -104,22 +161,23 @@ class BSDF(Plugin):
         gradients are wanted, the weight is re-evaluated as eval(wo, wi) / stopgrad(pdf) with the
         differentiable shading frame, so changes of the normal and parameters reach the weight.
         """
-        s = self.sample_local(sp.wo_local.detach(), u1, u2)
+        b = self.at(sp)
+        s = b.sample_local(sp.wo_local.detach(), u1, u2)
         wi = sp.frame_detached.to_world(s.wi).detach()
         weight = s.weight
         grad = torch.is_grad_enabled() and self._needs_grad(sp)
         if self.has_smooth and grad:
             smooth = ~s.is_delta & (s.pdf > 0)
-            w = self.eval(sp, wi) / torch.where(smooth, s.pdf, torch.ones_like(s.pdf))[:, None]
+            w = b.eval_local(sp.wo_local, sp.to_local(wi)) / torch.where(smooth, s.pdf, torch.ones_like(s.pdf))[:, None]
             weight = torch.where(smooth[:, None], w, weight)
         if self.has_delta and grad:
             # a delta lobe's direction and weight are functions of wo, the normal and the IOR, not
             # sampling decisions: re-derive both with autograd from the attached wo (the same
             # random numbers choose the same lobes: choices depend on values only)
-            wl = self.delta_direction_local(sp.wo_local, s)
+            wl = b.delta_direction_local(sp.wo_local, s)
             if wl is not None:
                 wi = torch.where(s.is_delta[:, None], sp.frame.to_world(wl), wi)
-                weight = torch.where(s.is_delta[:, None], self.sample_local(sp.wo_local, u1, u2).weight, weight)
+                weight = torch.where(s.is_delta[:, None], b.sample_local(sp.wo_local, u1, u2).weight, weight)
         return BSDFSample(wi, weight, s.pdf, s.is_delta, s.eta)
 
     def delta_direction_local(self, wo: Tensor, s: BSDFSample):
@@ -133,7 +191,7 @@ class BSDF(Plugin):
 
     def albedo(self, sp: ShadingPoint) -> Tensor:
         """Directional albedo ρ(wo) = ∫ f cos dwi (eq. 9-12), (N, 3), detached."""
-        return self.albedo_local(sp.wo_local)
+        return self.at(sp).albedo_local(sp.wo_local)
 
     # -- local-frame implementation -------------------------------------------------------------
     def eval_local(self, wo, wi):
@@ -152,8 +210,11 @@ class BSDF(Plugin):
         raise NotImplementedError
 
     def to(self, device):
-        for k in self.param_names:
-            setattr(self, k, getattr(self, k).to(device))
+        for p in self.parameters:
+            if p.differentiable and isinstance(getattr(self, p.name, None), Tensor):
+                setattr(self, p.name, getattr(self, p.name).to(device))
+        for t in self.textures.values():
+            t.to(device)
         self._invalidate()
         return self
 

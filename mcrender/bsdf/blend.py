@@ -8,6 +8,8 @@ BSDF's weight (blend and choice probabilities cancel).
 """
 from __future__ import annotations
 
+import copy
+
 import torch
 
 from ..registry import BSDFS, Param
@@ -20,7 +22,8 @@ class BlendBSDF(BSDF):
 
     name = "blendbsdf"
     parameters = (
-        Param("weight", "float", 0.5, 0.0, 1.0, doc="share of the second BSDF", differentiable=True),
+        Param("weight", "float", 0.5, 0.0, 1.0, doc="share of the second BSDF", differentiable=True,
+              texture=True),
         Param("bsdf_0", "bsdf", doc="the first nested material"),
         Param("bsdf_1", "bsdf", doc="the second nested material"),
     )
@@ -63,8 +66,22 @@ class BlendBSDF(BSDF):
         return self
 
     # -- local frame ---------------------------------------------------------------------------
-    def eval_local(self, wo, wi):
+    def _col(self):
+        """The weight as a column for RGB values: () or (N, 1) (a texture)."""
         w = self.weight
+        return w if w.dim() == 0 else w[:, None]
+
+    def at(self, sp):
+        b = super().at(sp)  # the weight
+        parts = tuple(p.at(sp) for p in self.parts)
+        if b is self and all(q is p for q, p in zip(parts, self.parts)):
+            return self
+        b = copy.copy(b)
+        b.parts = parts
+        return b
+
+    def eval_local(self, wo, wi):
+        w = self._col()
         return (1 - w) * self.parts[0].eval_local(wo, wi) + w * self.parts[1].eval_local(wo, wi)
 
     def pdf_local(self, wo, wi):
@@ -73,15 +90,14 @@ class BlendBSDF(BSDF):
 
     def eval_pdf_local(self, wo, wi):
         (f0, p0), (f1, p1) = (b.eval_pdf_local(wo, wi) for b in self.parts)
-        w = self.weight
-        wd = w.detach()
+        w, wd = self._col(), self.weight.detach()
         return (1 - w) * f0 + w * f1, (1 - wd) * p0 + wd * p1
 
     def sample_local(self, wo, u1, u2):
-        w = float(self.weight.detach())
+        w = self.weight.detach().to(u1.dtype).expand_as(u1)
         second = u1 >= 1 - w
         # the lobe number, rescaled within the chosen BSDF's share
-        u_in = torch.where(second, (u1 - (1 - w)) / max(w, 1e-30), u1 / max(1 - w, 1e-30)).clamp(0, 1 - 2 ** -24)
+        u_in = torch.where(second, (u1 - (1 - w)) / w.clamp_min(1e-30), u1 / (1 - w).clamp_min(1e-30)).clamp(0, 1 - 2 ** -24)
         s0, s1 = (b.sample_local(wo, u_in, u2) for b in self.parts)
         pick = lambda a, b: torch.where(second.view(-1, *([1] * (a.dim() - 1))), b, a)  # noqa: E731
         wi, delta = pick(s0.wi, s1.wi), pick(s0.is_delta, s1.is_delta)
@@ -107,5 +123,5 @@ class BlendBSDF(BSDF):
             ((ws[0].detach() - s.wi).norm(dim=-1, keepdim=True) < 1e-4), ws[0], ws[1])
 
     def albedo_local(self, wo):
-        w = self.weight.detach()
+        w = self._col().detach()
         return (1 - w) * self.parts[0].albedo_local(wo) + w * self.parts[1].albedo_local(wo)

@@ -19,7 +19,8 @@ FRESNEL_PARAMS = (
                                           "'none': F = 1) or give eta and k"),
     Param("eta", "rgb", None, 0.0, None, doc="real part of the IOR (RGB); absent: no Fresnel", differentiable=True),
     Param("k", "rgb", None, 0.0, None, doc="imaginary part of the IOR (RGB)", differentiable=True),
-    Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, doc="scale of the reflectance", differentiable=True),
+    Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, doc="scale of the reflectance", differentiable=True,
+          texture=True),
 )
 
 
@@ -58,7 +59,8 @@ class RoughConductor(_ConductorFresnel):
 
     name = "roughconductor"
     parameters = (
-        Param("alpha", "float", 0.1, 1e-4, 1.0, doc="roughness (isotropic)", differentiable=True),
+        Param("alpha", "float", 0.1, 1e-4, 1.0, doc="roughness (isotropic)", differentiable=True,
+              texture=True),
         Param("distribution", "str", "beckmann", choices=("beckmann", "ggx"),
               doc="microfacet distribution (Mitsuba's default: beckmann)"),
         Param("sample_visible", "bool", True, doc="visible-normal sampling (else D(m) cos θm)"),
@@ -80,6 +82,9 @@ class RoughConductor(_ConductorFresnel):
 
     def _invalidate(self):
         self._table = None
+
+    def _prepare_constants(self):
+        self.albedo_local(torch.tensor([[0.0, 0.0, 1.0]], device=self.alpha.device))  # the table
 
     @staticmethod
     def _half(wo, wi):

@@ -7,6 +7,8 @@ discrete choice.
 """
 from __future__ import annotations
 
+import copy
+
 import torch
 
 from ..errors import ParameterError
@@ -39,8 +41,8 @@ class SmoothDielectric(DeltaBSDF):
     parameters = (
         Param("int_ior", "ior", "bk7", 1e-6, None, doc="interior IOR (number or name)", differentiable=True),
         Param("ext_ior", "ior", "air", 1e-6, None, doc="exterior IOR (number or name)", differentiable=True),
-        Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, differentiable=True),
-        Param("specular_transmittance", "rgb", 1.0, 0.0, 1.0, differentiable=True),
+        Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
+        Param("specular_transmittance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
     )
     examples = ({}, {"int_ior": 1.33, "ext_ior": 1.0})
 
@@ -104,6 +106,14 @@ class TwoSided(BSDF):
         from . import build_bsdf
         return cls(build_bsdf(p["bsdf"]))
 
+    def at(self, sp):
+        inner = self.inner.at(sp)
+        if inner is self.inner:
+            return self
+        b = copy.copy(self)
+        b.inner = inner
+        return b
+
     @property
     def param_names(self):
         return self.inner.param_names
@@ -160,8 +170,8 @@ class ThinDielectric(DeltaBSDF):
     parameters = (
         Param("int_ior", "ior", "bk7", 1e-6, None, doc="interior IOR (number or name)", differentiable=True),
         Param("ext_ior", "ior", "air", 1e-6, None, doc="exterior IOR (number or name)", differentiable=True),
-        Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, differentiable=True),
-        Param("specular_transmittance", "rgb", 1.0, 0.0, 1.0, differentiable=True),
+        Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
+        Param("specular_transmittance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
     )
     examples = ({"int_ior": 1.8, "specular_transmittance": [0.9, 0.6, 0.3]},)
 

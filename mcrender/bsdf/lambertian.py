@@ -15,7 +15,7 @@ class Lambertian(BSDF):
     """Ideal diffuse reflector f = R / π, sampled by the cosine-weighted hemisphere."""
 
     name = "diffuse"
-    parameters = (Param("reflectance", "rgb", 0.5, 0.0, 1.0, doc="albedo R", differentiable=True),)
+    parameters = (Param("reflectance", "rgb", 0.5, 0.0, 1.0, doc="albedo R", differentiable=True, texture=True),)
     examples = ({"reflectance": [0.2, 0.5, 0.8]},)
 
     def __init__(self, reflectance=0.5, device="cpu"):

@@ -34,8 +34,10 @@ from .fresnel import fresnel_dielectric
 from .microfacet import Microfacet
 
 PLASTIC_PARAMS = (
-    Param("diffuse_reflectance", "rgb", 0.5, 0.0, 1.0, doc="albedo of the base", differentiable=True),
-    Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, doc="scale of the coating's reflection", differentiable=True),
+    Param("diffuse_reflectance", "rgb", 0.5, 0.0, 1.0, doc="albedo of the base", differentiable=True,
+          texture=True),
+    Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, doc="scale of the coating's reflection", differentiable=True,
+          texture=True),
     Param("int_ior", "ior", "polypropylene", 1e-6, None, doc="coating IOR (number or name)"),
     Param("ext_ior", "ior", "air", 1e-6, None, doc="exterior IOR (number or name)"),
     Param("nonlinear", "bool", False, doc="ρ / (1 - ρ F_dr) instead of ρ / (1 - F_dr)"),
@@ -69,10 +71,11 @@ class _Plastic(BSDF):
                            "specular_reflectance": specular_reflectance}, device)
 
     @property
-    def spec_weight(self) -> float:
-        d = float(self.diffuse_reflectance.detach().mean())
-        s = float(self.specular_reflectance.detach().mean())
-        return s / (d + s) if d + s > 0 else 0.0
+    def spec_weight(self):
+        """mean(specular) / (mean(diffuse) + mean(specular)): () or (N,) for textures."""
+        d = self.diffuse_reflectance.detach().mean(-1)
+        s = self.specular_reflectance.detach().mean(-1)
+        return torch.where(d + s > 0, s / (d + s).clamp_min(1e-30), torch.zeros_like(s))
 
     def _rho(self, r_int):
         rho = self.diffuse_reflectance
@@ -260,6 +263,9 @@ class RoughPlastic(_Plastic):
 
     def _invalidate(self):
         self._alb = None
+
+    def _prepare_constants(self):
+        self.albedo_local(torch.tensor([[0.0, 0.0, 1.0]], device=self.t_table.device))  # the table
 
     def to(self, device):
         super().to(device)

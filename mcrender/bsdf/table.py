@@ -42,7 +42,7 @@ class BSDFTable:
         self.has_smooth = any(b.has_smooth for b in self.bsdfs)
         self.delta_only = torch.tensor([b.has_delta and not b.has_smooth for b in self.bsdfs] or [False])
         # diffuse materials are merged: one evaluation with gathered reflectances, no masking
-        self.all_diffuse = all(type(b) is Lambertian for b in self.bsdfs)
+        self.all_diffuse = all(type(b) is Lambertian and not b.textures for b in self.bsdfs)
 
     @property
     def kinds(self) -> list:

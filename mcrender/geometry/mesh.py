@@ -102,6 +102,8 @@ def load_mesh(path, dtype=torch.float32, device="cpu", face_normals: bool = Fals
     uv = getattr(vis, "uv", None)
     if uv is not None and len(uv) == len(tm.vertices):
         uvs = torch.as_tensor(np.array(uv), dtype=dtype, device=device)
+        if path.suffix.lower() == ".obj":  # Mitsuba's convention: OBJ's v runs upwards, images downwards
+            uvs = torch.stack([uvs[:, 0], 1 - uvs[:, 1]], -1)
     try:
         return Mesh(v, f, normals, uvs, name=str(path))
     except MeshError as exc:

@@ -22,7 +22,7 @@ import torch
 
 from ..camera import PerspectiveCamera
 from ..errors import ConfigError, McRenderError
-from ..registry import BSDFS, EMITTERS, FILTERS, SHAPES
+from ..registry import BSDFS, EMITTERS, FILTERS, SHAPES, TEXTURES
 from . import transform as T
 from .build import make_shape_mesh, place_shape
 from .scene import Scene, Shape
@@ -72,7 +72,8 @@ PLUGINS = {
 
 # kinds read from the registries, with the XML-only values every plugin of the kind takes
 REGISTERED = {"bsdf": (BSDFS, set()), "shape": (SHAPES, {"flip_normals", "to_world"}),
-              "emitter": (EMITTERS, {"to_world"}), "rfilter": (FILTERS, set())}
+              "emitter": (EMITTERS, {"to_world"}), "rfilter": (FILTERS, set()),
+              "texture": (TEXTURES, set())}
 
 
 class MitsubaLoader:
@@ -217,8 +218,14 @@ class MitsubaLoader:
                     raise self.err(f"{kind} '{ptype}' has no parameter '{name}'; supported: "
                                    f"{', '.join(sorted(allowed)) or 'none'}", c)
                 props[name] = self.spectrum(c)
-            elif c.tag == "texture":
-                raise self.err(f"<{c.tag}> is not supported; use <rgb> or <float> values", c)
+            elif c.tag == "texture" or (c.tag == "ref" and "name" in c.attrib):
+                name = self.attr(c, "name", required=True)
+                if name not in allowed:
+                    raise self.err(f"{kind} '{ptype}' has no parameter '{name}'; supported: "
+                                   f"{', '.join(sorted(allowed)) or 'none'}", c)
+                if kind != "bsdf" or not BSDFS[ptype].param(name).texture:
+                    raise self.err(f"{kind} '{ptype}': '{name}' cannot be a texture", c)
+                props[name] = self.texture(c)
             elif c.tag in allow_children or c.tag == "ref":
                 nested.append(c)
             else:
@@ -253,6 +260,20 @@ class MitsubaLoader:
         for name, c in zip(slots, nested):
             props[name] = self.resolve_bsdf(c)
         return BSDFS.build(t, props, where, key)
+
+    def texture(self, node: Node):
+        """A <texture> (bitmap, checkerboard) or a <ref> to one defined before."""
+        from ..textures import Texture
+        if node.tag == "ref":
+            i = self.attr(node, "id", required=True)
+            if not isinstance(self.ids.get(i), Texture):
+                raise self.err(f"<ref id=\"{i}\"> does not name a texture defined before it", node)
+            return self.ids[i]
+        t = self.plugin_type(node, "texture")
+        props, _ = self.properties(node, "texture", t)
+        base = (node.file or self.path).parent
+        return TEXTURES.build(t, props, self.where(node), f"texture '{t}'", base_dir=base) if t == "bitmap" \
+            else TEXTURES.build(t, props, self.where(node), f"texture '{t}'")
 
     def resolve_bsdf(self, node: Node):
         if node.tag == "ref":
@@ -319,6 +340,10 @@ class MitsubaLoader:
                 bsdfs[name] = b
                 if i:
                     self.ids[i] = b
+            elif c.tag == "texture":
+                tex = self.texture(c)
+                if "id" in c.attrib:
+                    self.ids[self.attr(c, "id")] = tex
             elif c.tag == "shape":
                 shapes.append(self.shape(c, bsdfs))
             elif c.tag == "emitter":
@@ -336,7 +361,7 @@ class MitsubaLoader:
                     points.append(light)
             else:
                 raise self.err(f"unsupported element <{c.tag}> in <scene>; supported: default, include, "
-                               "integrator, sensor, bsdf, shape, emitter", c)
+                               "integrator, sensor, bsdf, texture, shape, emitter", c)
         if camera is None:
             raise ConfigError("scene has no <sensor>", self.path)
         if not shapes:

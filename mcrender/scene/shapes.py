@@ -28,8 +28,15 @@ def rectangle(name="rectangle") -> Mesh:
     return _mesh(v, [[0, 1, 2], [2, 3, 0]], None, uv, name)
 
 
+# Texture coordinates of the cube's faces, Mitsuba's layout, as functions of the corner (x, y, z)
+# per (axis, sign) of the face normal
+_CUBE_UV = {(0, 1.0): lambda x, y, z: ((y + 1) / 2, (1 - z) / 2), (0, -1.0): lambda x, y, z: ((y + 1) / 2, (z + 1) / 2),
+            (1, 1.0): lambda x, y, z: ((1 - x) / 2, (1 - z) / 2), (1, -1.0): lambda x, y, z: ((z + 1) / 2, (x + 1) / 2),
+            (2, 1.0): lambda x, y, z: ((y + 1) / 2, (x + 1) / 2), (2, -1.0): lambda x, y, z: ((1 - y) / 2, (x + 1) / 2)}
+
+
 def cube(name="cube") -> Mesh:
-    verts, faces = [], []
+    verts, faces, uvs = [], [], []
     for axis in range(3):
         for sign in (-1.0, 1.0):
             n = np.zeros(3)
@@ -40,12 +47,13 @@ def cube(name="cube") -> Mesh:
                 p = np.zeros(3)
                 p[axis], p[a], p[b] = sign, x, y
                 verts.append(p)
+                uvs.append(_CUBE_UV[(axis, sign)](*p))
             # winding so that the geometric normal points along n
             if sign > 0:
                 faces += [[base, base + 1, base + 2], [base, base + 2, base + 3]]
             else:
                 faces += [[base, base + 2, base + 1], [base, base + 3, base + 2]]
-    return _mesh(verts, faces, None, None, name)
+    return _mesh(verts, faces, None, uvs, name)
 
 
 def disk(segments: int = 64, name="disk") -> Mesh:

@@ -8,7 +8,9 @@
     sampler:    independent | stratified | sobol (default independent), or {type: ...}
     options:    {backend: auto|torch|bruteforce|embree, light_selection: uniform|power}
                 (how lights are sampled, area or solid angle, is the estimator's `light` field)
-    materials:  {NAME: {type: diffuse|phong|roughconductor|conductor|dielectric|twosided, ...}}
+    materials:  {NAME: {type: diffuse|phong|roughconductor|conductor|dielectric|twosided|plastic|..., ...}}
+                (a parameter marked 'or a texture' in `mcrender plugins bsdf` takes {type: bitmap,
+                filename, filter_type, wrap_mode, raw, to_uv} or {type: checkerboard, color0, color1})
     shapes:     [{name, type: rectangle|cube|disk|sphere|mesh, file, transform: TRANSFORM,
                   material, emitter: {radiance}, flip_normals, face_normals, center, radius,
                   subdivisions, segments}]
@@ -139,6 +141,13 @@ def _material(ctx: _Ctx, spec, key):
     for p in BSDFS[kind].parameters:  # nested materials are checked with their own key path
         if p.type == "bsdf" and p.name in params:
             params[p.name] = _material(ctx, params[p.name], f"{key}.{p.name}")
+        elif isinstance(params.get(p.name), dict):  # a texture: built here (files relative to the scene)
+            from ..textures import make_texture
+            k = f"{key}.{p.name}"
+            if not p.texture:
+                raise ctx.err(k, f"'{p.name}' of a {kind} cannot be a texture")
+            params[p.name] = make_texture(params[p.name], ctx.file, k,
+                                          base_dir=ctx.file.parent if params[p.name].get("type") == "bitmap" else None)
     return BSDFS.build(kind, params, ctx.file, key)
 
 
