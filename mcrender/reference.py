@@ -27,7 +27,7 @@ from .errors import ConfigError
 from .film import Accumulator, ChunkResult, FilmSpec
 from .integrators import make_integrator
 from .io import write_exr
-from .render import DEFAULT_CHUNK, num_chunks, render_chunk
+from .render import DEFAULT_CHUNK, check_estimator, num_chunks, render_chunk
 
 REFERENCE_SEED = 1_000_003
 PROGRESS_EVERY_S = 10.0  # a one-line progress report this often when stderr is not a terminal
@@ -141,6 +141,7 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
     if int(spp) < 1:
         raise ConfigError(f"a reference needs spp >= 1, got {spp}")
     integ = make_integrator(integrator if integrator is not None else scene.integrator)
+    check_estimator(scene, integ)
     spec = integ.describe()
     rseed = REFERENCE_SEED + int(seed)
     res = (scene.camera.width, scene.camera.height)

@@ -79,6 +79,16 @@ class RenderResult:
         return torch.where(m2 > 0, v / torch.where(m2 > 0, m2, torch.ones_like(m2)), torch.zeros_like(v))
 
 
+def check_estimator(scene, integ) -> None:
+    """Refuse, before any work, an estimator the scene's emitters cannot serve unbiased (an
+    MIS-compensated environment map needs BSDF sampling combined by MIS)."""
+    env = getattr(scene, "environment", None)
+    cfg = getattr(integ, "estimator", None)
+    if env is None or cfg is None or not hasattr(env, "check_estimator") or cfg.light is None:
+        return
+    env.check_estimator(cfg.direction is not None and cfg.heuristic is not None and cfg.n_dir > 0, scene.source)
+
+
 def _needs_graph(scene) -> bool:
     from .params import scene_parameters
     return torch.is_grad_enabled() and any(t.requires_grad for t in scene_parameters(scene).values())
@@ -188,6 +198,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     if scene.camera is None:
         raise McRenderError(f"{scene.source}: scene has no camera")
     integ: Integrator = make_integrator(integrator if integrator is not None else scene.integrator)
+    check_estimator(scene, integ)
     spp = int(spp or scene.spp)
     if spp < 1:
         raise ConfigError(f"spp must be >= 1, got {spp}")

@@ -104,6 +104,24 @@ def test_textured_cornell_box_matches_mitsuba(tmp_path):
     assert rel.abs().max() < 0.01, rel
 
 
+def test_environment_map_matches_mitsuba(tmp_path):
+    """A rotated, peaked equirectangular map lighting a plane and a rough metal cube, and seen
+    directly (lookup convention, rotation, importance sampling under MIS)."""
+    mi = _mitsuba()
+    from mcrender.io import write_exr
+    g = torch.Generator().manual_seed(2)
+    sky = torch.rand(16, 32, 3, generator=g) * 1.5
+    sky[4, 9] = torch.tensor([60.0, 50.0, 30.0])
+    write_exr(tmp_path / "sky.exr", sky)
+    xml = tmp_path / "env.xml"
+    xml.write_text(scene(w=24, h=16, extra='''<emitter type="envmap"><string name="filename" value="sky.exr"/>
+      <transform name="to_world"><rotate y="1" angle="70"/><rotate x="1" angle="10"/></transform></emitter>
+      <shape type="cube"><transform name="to_world"><scale value="0.4"/><rotate y="1" angle="30"/></transform>
+        <bsdf type="roughconductor"><float name="alpha" value="0.2"/><string name="material" value="Cu"/></bsdf></shape>'''))
+    z, rel = _compare(mi, xml, spp=256, seed=7, block=4)
+    assert z.abs().max() < 4.5, z.abs().max()
+
+
 # Small scenes that exercise one convention each: fov axes on non-square films, GGX with complex
 # IOR under a point light, a glass sphere (analytic in Mitsuba, tessellated here) under an
 # environment, Mitsuba's `direct` with emitter/bsdf sample counts and a twosided BSDF.

@@ -43,5 +43,6 @@ class ConstantEnvironment(Emitter):
                     dist=torch.full_like(p, math.inf))
 
     @staticmethod
-    def pdf(pmf: float) -> float:
-        return pmf * INV_4PI
+    def pdf(d: Tensor, pmf: float) -> Tensor:
+        """Solid-angle density of sample() producing d (N, 3), times the selection pmf."""
+        return torch.full((d.shape[0],), pmf * INV_4PI, dtype=d.dtype, device=d.device)

@@ -150,7 +150,7 @@ class LightSet:
             if self.empty or n == 0:
                 return out
             if self.env is not None:
-                out = torch.where(~hit.valid, torch.full_like(out, self.env.pdf(self.selector.env_pmf)), out)
+                out = torch.where(~hit.valid, self.env.pdf(wi, self.selector.env_pmf), out)
             if not self.area:
                 return out
             prim = hit.prim.clamp_min(0)

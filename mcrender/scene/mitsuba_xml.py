@@ -37,6 +37,12 @@ class Node:
     file: Optional[Path] = None  # the document it came from (an <include>d file)
 
 
+def takes_base_dir(cls) -> bool:
+    """Whether a plugin reads files (its from_params takes base_dir)."""
+    import inspect
+    return "base_dir" in inspect.signature(cls.from_params).parameters
+
+
 def parse_xml(text: str, file) -> Node:
     root: List[Node] = []
     stack: List[Node] = []
@@ -293,7 +299,13 @@ class MitsubaLoader:
             props["position"] = m[:3, 3].tolist()
         if m is not None and "direction" in names and "direction" not in props:
             props["direction"] = m[:3, 2].tolist()  # Mitsuba: the light travels along local +z
+        if m is not None and "to_world" in names:
+            props["to_world"] = m
+        elif m is not None and not ({"position", "direction"} & names):
+            raise self.err(f"emitter '{t}' takes no to_world", node)
         where, key = self.where(node), f"emitter '{t}'"
+        if takes_base_dir(EMITTERS[t]):
+            context = {**context, "base_dir": (node.file or self.path).parent}
         return t, EMITTERS.build(t, props, where, key, **context)
 
     def expand_includes(self, root: Node, chain: list):

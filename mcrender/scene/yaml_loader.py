@@ -243,10 +243,15 @@ def load_yaml_scene(path, device="cpu") -> Scene:
         kind = ctx.string(lt.get("type"), f"{key}.type", kinds)
         env_kind = EMITTERS[kind].is_environment
         name = ctx.string(lt.get("name", "environment" if env_kind else f"{kind}{i}"), f"{key}.name")
-        light = EMITTERS.build(kind, {k: v for k, v in lt.items() if k not in LIGHT}, path, key, id=name)
+        lp = {k: v for k, v in lt.items() if k not in LIGHT}
+        if "to_world" in lp and any(p.name == "to_world" for p in EMITTERS[kind].parameters):
+            lp["to_world"] = ctx.transform(lp["to_world"], f"{key}.to_world")
+        from .mitsuba_xml import takes_base_dir
+        extra = {"base_dir": path.parent} if takes_base_dir(EMITTERS[kind]) else {}
+        light = EMITTERS.build(kind, lp, path, key, id=name, **extra)
         if env_kind:
             if env is not None:
-                raise ctx.err(key, "only one constant environment is supported")
+                raise ctx.err(key, "only one environment emitter (constant or envmap) is supported")
             env = light
         else:
             points.append(light)
