@@ -100,5 +100,16 @@ class Interaction:
     def replace(self, **kw) -> "Interaction":
         return replace(self, **kw)
 
+    @staticmethod
+    def miss(n: int, device, dtype=torch.float32) -> "Interaction":
+        """n misses (valid = False) with finite placeholder values."""
+        z3 = torch.zeros(n, 3, device=device, dtype=dtype)
+        z3[:, 2] = 1
+        z = torch.zeros(n, device=device, dtype=dtype)
+        return Interaction(z3.clone(), z3, z3.clone(), torch.zeros(n, 2, device=device, dtype=dtype), z,
+                           torch.full((n,), -1, dtype=torch.long, device=device),
+                           torch.full((n,), -1, dtype=torch.long, device=device),
+                           torch.zeros(n, dtype=torch.bool, device=device), z.clone())
+
 
 _FIELDS = ("p", "ng", "ns", "uv", "t", "prim", "shape", "valid", "eps")

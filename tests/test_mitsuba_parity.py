@@ -123,7 +123,7 @@ def test_environment_map_matches_mitsuba(tmp_path):
 
 
 # Small scenes that exercise one convention each: fov axes on non-square films, GGX with complex
-# IOR under a point light, a glass sphere (analytic in Mitsuba, tessellated here) under an
+# IOR under a point light, a glass sphere (analytic in both) under an
 # environment, Mitsuba's `direct` with emitter/bsdf sample counts and a twosided BSDF.
 def scene(fov_axis="x", w=24, h=16, extra="", integ='<integrator type="path"><integer name="max_depth" value="4"/></integrator>',
           rfilter='<rfilter type="box"/>'):
@@ -179,6 +179,14 @@ cases = {
     <bsdf type="thindielectric"/></shape>'''),
  "gold": scene(extra=CUBE_WITH.format('<bsdf type="roughconductor"><string name="material" value="Au"/>'
                                       '<float name="alpha" value="0.2"/></bsdf>')),
+ # analytic spheres: a small sphere light, a rough metal ball (scaled), a glass ball (refraction
+ # through the analytic surface), seen and lit
+ "spheres": scene(extra='''<shape type="sphere"><point name="center" x="0.5" y="1" z="0"/><float name="radius" value="0.1"/>
+    <emitter type="area"><rgb name="radiance" value="30"/></emitter></shape>
+  <shape type="sphere"><transform name="to_world"><scale value="0.4"/><translate x="-0.4"/></transform>
+    <bsdf type="roughconductor"><float name="alpha" value="0.2"/></bsdf></shape>
+  <shape type="sphere"><point name="center" x="0.6" y="0" z="0.5"/><float name="radius" value="0.3"/>
+    <bsdf type="dielectric"/></shape>'''),
  "glass_env": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
   <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
     <bsdf type="dielectric"><float name="int_ior" value="1.5"/><float name="ext_ior" value="1.0"/></bsdf></shape>''',
@@ -202,5 +210,5 @@ def test_conventions_match_mitsuba(tmp_path, name):
         assert t.abs().max() < 6, (name, t.abs().max())
         return
     z, _ = _compare(mi, xml, spp=256, seed=5, block=4)
-    # 72 blocks per case, 14 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
+    # 72 blocks per case, 15 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
     assert z.abs().max() < 4.5, (name, z.abs().max())

@@ -2,7 +2,8 @@ description: >
   Veach-style MIS scene: four plates of increasing GGX roughness (alpha 0.005, 0.02, 0.05, 0.1)
   reflect four sphere lights of equal power whose radii span 30x (0.03 .. 0.9; radiance
   proportional to 1/r^2). Light sampling wins on rough plates and small lights, BSDF sampling
-  on smooth plates and large lights; MIS should do well everywhere. Spheres are tessellated.
+  on smooth plates and large lights; MIS should do well everywhere. The spheres are analytic
+  (light sampling by the cone each subtends).
 camera:
   fov: 38
   width: 256
@@ -37,28 +38,24 @@ shapes:
     type: sphere
     center: [-3.75, 0.5, 0.0]
     radius: 0.03
-    subdivisions: 3
     material: black
     emitter: {radiance: 1111.11}
   - name: light2
     type: sphere
     center: [-1.25, 0.5, 0.0]
     radius: 0.1
-    subdivisions: 3
     material: black
     emitter: {radiance: 100}
   - name: light3
     type: sphere
     center: [1.25, 0.5, 0.0]
     radius: 0.3
-    subdivisions: 3
     material: black
     emitter: {radiance: 11.1111}
   - name: light4
     type: sphere
     center: [3.75, 0.5, 0.0]
     radius: 0.9
-    subdivisions: 3
     material: black
     emitter: {radiance: 1.23457}
 lights:

@@ -130,11 +130,16 @@ class TriangleSoup:
         return int(self.v0.shape[0])
 
     @staticmethod
-    def from_meshes(meshes: Sequence[Mesh]) -> "TriangleSoup":
+    def from_meshes(meshes: Sequence[Mesh], shape_ids: Optional[Sequence[int]] = None, device=None) -> "TriangleSoup":
+        """shape_ids: the shape index of each mesh (default 0, 1, ...); no meshes: an empty soup."""
+        if not meshes:
+            z = torch.zeros(0, 3, device=device)
+            return TriangleSoup(z, z.clone(), z.clone(), torch.zeros(0, dtype=torch.long, device=device))
+        shape_ids = list(range(len(meshes))) if shape_ids is None else list(shape_ids)
         tris = [m.vertices[m.faces] for m in meshes]
         tri = torch.cat(tris, 0)
         ids = torch.cat([torch.full((m.num_faces,), i, dtype=torch.long, device=tri.device)
-                         for i, m in enumerate(meshes)])
+                         for i, m in zip(shape_ids, meshes)])
         normals = uvs = has_n = None
         if any(m.normals is not None for m in meshes):
             normals = torch.cat([m.normals[m.faces] if m.normals is not None
@@ -142,7 +147,9 @@ class TriangleSoup:
             has_n = torch.cat([torch.full((m.num_faces,), m.normals is not None,
                                           device=tri.device) for m in meshes])
         if any(m.uvs is not None for m in meshes):
-            uvs = torch.cat([m.uvs[m.faces] if m.uvs is not None
-                             else torch.zeros(m.num_faces, 3, 2, dtype=tri.dtype, device=tri.device)
+            # a mesh without texture coordinates gets the barycentric ones, (u, v) = (b1, b2), as
+            # when no mesh has any (and as in Mitsuba)
+            bary = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=tri.dtype, device=tri.device)
+            uvs = torch.cat([m.uvs[m.faces] if m.uvs is not None else bary.expand(m.num_faces, 3, 2)
                              for m in meshes], 0)
         return TriangleSoup(tri[:, 0], tri[:, 1], tri[:, 2], ids, normals, uvs, has_n)

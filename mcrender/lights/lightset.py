@@ -13,21 +13,23 @@ from torch import Tensor
 
 from ..errors import ParameterError
 from ..geometry.mesh import TriangleSoup
+from ..geometry.sphere import pdf_sphere, sample_sphere
 from ..types import Interaction
 from .area import SAMPLING_MODES, AreaEmitter, pdf_triangles, sample_triangles
 from .base import LightSample
 from .environment import ConstantEnvironment
 from .point import PointLight, sample_points
-from .selection import KIND_ENV, KIND_POINT, KIND_TRI, LightSelector
+from .selection import KIND_ENV, KIND_POINT, KIND_SPHERE, KIND_TRI, LightSelector
 
 
 class LightSet:
     def __init__(self, soup: TriangleSoup, area: List[AreaEmitter] = (), points: List[PointLight] = (),
                  env: Optional[ConstantEnvironment] = None, selection: str = "uniform",
-                 mode: str = "solid_angle", scene_radius: float = 1.0):
+                 mode: str = "solid_angle", scene_radius: float = 1.0, spheres=None, sphere_emitters=()):
         if mode not in SAMPLING_MODES:
             raise ParameterError(f"light sampling mode must be one of {SAMPLING_MODES}, got {mode!r}")
         self.area, self.points, self.env = list(area), list(points), env
+        self.spheres, self.sphere_emitters = spheres, list(sphere_emitters)  # [(sphere k, radiance, name)]
         bad = [p.id for p in self.points if not p.is_delta]
         if bad:
             raise ParameterError(f"emitter(s) {bad}: an emitter not attached to a shape must be a delta light "
@@ -50,22 +52,24 @@ class LightSet:
     @property
     def kinds(self) -> list:
         """Registry names of the emitter kinds present."""
-        kinds = (["area"] if self.area else []) + sorted({p.name for p in self.points})
+        kinds = (["area"] if self.area else []) + (["area (analytic sphere)"] if self.sphere_emitters else []) + \
+            sorted({p.name for p in self.points})
         return kinds + ([self.env.name] if self.env is not None else [])
 
     def rebuild(self):
         """Recompute the selection tables (call after emitter geometry or radiance changed)."""
         self.selector = LightSelector(self.soup, self.area, self.points, self.env, self.selection,
-                                      self.scene_radius)
+                                      self.scene_radius, self.spheres, self.sphere_emitters)
 
     # -- emission ---------------------------------------------------------------------
     def radiance_table(self) -> Tensor:
-        return torch.stack([e.radiance for e in self.area]).to(self.device)
+        """(emitters, 3): area emitters, then analytic sphere emitters (tri_emitter's numbering)."""
+        return torch.stack([e.radiance for e in self.area] + [r for _, r, _ in self.sphere_emitters]).to(self.device)
 
     def emitted(self, si: Interaction, wo: Tensor) -> Tensor:
         """Le(si, wo) for surface hits, (N, 3) (0 off emitters and on their back side)."""
         out = wo.new_zeros(wo.shape[0], 3)
-        if not self.area or len(si) == 0:
+        if not (self.area or self.sphere_emitters) or len(si) == 0:
             return out
         prim = si.prim.clamp_min(0)
         em = torch.where(si.valid, self.selector.tri_emitter[prim], torch.full_like(prim, -1))
@@ -104,7 +108,7 @@ class LightSet:
         sel = self.selector
         e, u = sel.sample(u_sel, u)
         pmf = sel.dist.pmf(e).to(dt)
-        if not self.points and self.env is None:  # only area lights: no per-kind split
+        if not self.points and self.env is None and not self.sphere_emitters:  # only area lights: no split
             out.update(self._sample_tris(si.p, sel.ref[e], pmf, u, mode))
             return self._record(out)
         kind = sel.kind[e]
@@ -132,6 +136,12 @@ class LightSet:
         env = (kind == KIND_ENV).nonzero()[:, 0]
         if env.numel():
             put(env, self.env.sample(u[env], pmf[env]))
+        sph = (kind == KIND_SPHERE).nonzero()[:, 0] if self.sphere_emitters else pts[:0]
+        if sph.numel():
+            k = sel.ref[e[sph]]
+            S = self.spheres
+            rad = self.radiance_table()[sel.tri_emitter[S.offset + k]]
+            put(sph, sample_sphere(si.p[sph], S.center[k], S.radius[k], S.flip[k], rad, pmf[sph], u[sph], mode))
         return self._record(out)
 
     @staticmethod
@@ -151,15 +161,23 @@ class LightSet:
                 return out
             if self.env is not None:
                 out = torch.where(~hit.valid, self.env.pdf(wi, self.selector.env_pmf), out)
-            if not self.area:
+            if not (self.area or self.sphere_emitters):
                 return out
             prim = hit.prim.clamp_min(0)
             elem = torch.where(hit.valid, self.selector.tri_to_elem[prim], torch.full_like(prim, -1))
-            idx = (elem >= 0).nonzero()[:, 0]
-            if idx.numel() == 0:
-                return out
-            pmf = self.selector.dist.pmf(elem[idx]).to(wi.dtype)
-            x = (si if torch.is_tensor(si) else si.p)[idx].detach()
-            v0, v1, v2 = (v.detach() for v in self._tri(prim[idx]))
-            p = pdf_triangles(x, wi[idx], hit.p[idx].detach(), v0, v1, v2, pmf, mode)
-            return out.index_put((idx,), p)
+            F = len(self.soup)
+            xs = si if torch.is_tensor(si) else si.p
+            idx = ((elem >= 0) & (prim < F)).nonzero()[:, 0]
+            if idx.numel():
+                pmf = self.selector.dist.pmf(elem[idx]).to(wi.dtype)
+                v0, v1, v2 = (v.detach() for v in self._tri(prim[idx]))
+                p = pdf_triangles(xs[idx].detach(), wi[idx], hit.p[idx].detach(), v0, v1, v2, pmf, mode)
+                out = out.index_put((idx,), p)
+            sidx = ((elem >= 0) & (prim >= F)).nonzero()[:, 0] if self.sphere_emitters else idx[:0]
+            if sidx.numel():
+                S, k = self.spheres, prim[sidx] - F
+                pmf = self.selector.dist.pmf(elem[sidx]).to(wi.dtype)
+                p = pdf_sphere(xs[sidx].detach(), hit.p[sidx].detach(), hit.ng[sidx].detach(), S.center[k],
+                               S.radius[k], pmf, mode)
+                out = out.index_put((sidx,), p)
+            return out

@@ -15,6 +15,7 @@ so reuse is limited to emitters whose every triangle has P >= 2^-12 (12 bits lef
 """
 from __future__ import annotations
 
+import math
 from typing import List, Optional
 
 import torch
@@ -28,7 +29,7 @@ from .environment import ConstantEnvironment
 from .point import PointLight
 
 SELECTION = ("uniform", "power")
-KIND_TRI, KIND_POINT, KIND_ENV = 0, 1, 2
+KIND_TRI, KIND_POINT, KIND_ENV, KIND_SPHERE = 0, 1, 2, 3
 
 
 class LightSelector:
@@ -37,11 +38,12 @@ class LightSelector:
     (-1 off emitters); env_pmf: probability of the environment element."""
 
     def __init__(self, soup: TriangleSoup, area: List[AreaEmitter], points: List[PointLight],
-                 env: Optional[ConstantEnvironment], selection: str, scene_radius: float):
+                 env: Optional[ConstantEnvironment], selection: str, scene_radius: float,
+                 spheres=None, sphere_emitters=()):
         if selection not in SELECTION:
             raise ParameterError(f"light selection must be one of {SELECTION}, got {selection!r}")
         dev = soup.v0.device
-        F = len(soup)
+        F = len(soup) + (spheres.n if spheres is not None else 0)  # prims: triangles, then spheres
         self.tri_to_elem = torch.full((F,), -1, dtype=torch.long, device=dev)
         self.tri_emitter = torch.full((F,), -1, dtype=torch.long, device=dev)
         self.n_elements, self.env_pmf = 0, 0.0
@@ -57,6 +59,8 @@ class LightSelector:
             tri_ids.append(ids)
             weights.append(a / total if total > 0 else torch.full_like(a, 1.0 / a.numel()))
             power.append(e.power_of(float(total)))
+        for k, radiance, _ in sphere_emitters:  # one element per analytic sphere
+            power.append(float(spheres.radius[k]) ** 2 * 4 * math.pi * math.pi * float(radiance.detach().mean()))
         power += [p.power_for(scene_radius) for p in points]
         if env is not None:
             power.append(env.power_for(scene_radius))
@@ -72,9 +76,14 @@ class LightSelector:
             kinds.append(torch.full((ids.numel(),), KIND_TRI))
             pmf.append(pe[k] * weights[k].double().cpu())
             ref.append(ids.cpu())
+        n_sph = len(sphere_emitters)
+        for j, (k, _, _) in enumerate(sphere_emitters):
+            kinds.append(torch.tensor([KIND_SPHERE]))
+            pmf.append(pe[len(area) + j].reshape(1))
+            ref.append(torch.tensor([k]))
         for j in range(len(points)):
             kinds.append(torch.tensor([KIND_POINT]))
-            pmf.append(pe[len(area) + j].reshape(1))
+            pmf.append(pe[len(area) + n_sph + j].reshape(1))
             ref.append(torch.tensor([j]))
         if env is not None:
             kinds.append(torch.tensor([KIND_ENV]))
@@ -100,10 +109,15 @@ class LightSelector:
         # sample reuse where every triangle of the emitter keeps 12 bits of the point coordinate
         min_p = [float(w.min()) for w in weights] + [1.0] * (len(power) - len(tri_ids))
         self.reuse = torch.tensor([m >= 2.0 ** -12 for m in min_p], device=dev)
+        n_tri_elems = 0
         if tri_ids:
             all_tris = torch.cat(tri_ids)
+            n_tri_elems = all_tris.numel()
             self.tri_to_elem[all_tris] = torch.arange(all_tris.numel(), device=dev)
             self.tri_emitter[all_tris] = torch.cat([torch.full_like(ids, k) for k, ids in enumerate(tri_ids)])
+        for j, (k, _, _) in enumerate(sphere_emitters):  # the sphere's prim is F_triangles + k
+            self.tri_to_elem[spheres.offset + k] = n_tri_elems + j
+            self.tri_emitter[spheres.offset + k] = len(area) + j
 
     def sample(self, u_sel: Tensor, u: Tensor):
         """(element (N,) int64, point sample (N, 2)): the emitter by u_sel, the element inside it

@@ -26,6 +26,9 @@ def place_shape(mesh, kind: str, to_world: torch.Tensor):
     which with `keeps_orientation`, and re-wind their faces under a mirroring transform.
     The result is float64: the scene rounds it to float32 in its render frame (see Scene)."""
     from ..geometry.mesh import Mesh
+    from ..geometry.sphere import AnalyticSphere
+    if isinstance(mesh, AnalyticSphere):
+        return mesh.transformed(to_world)
     m = mesh.to(dtype=torch.float64).transformed(to_world.double())
     if SHAPES[kind].keeps_orientation and float(torch.det(to_world[:3, :3].double())) < 0:
         m = Mesh(m.vertices, m.faces[:, [0, 2, 1]], m.normals, m.uvs, m.name)

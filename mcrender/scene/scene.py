@@ -8,7 +8,7 @@ from their detached values and rebuilt when they change.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Dict, List, Optional
 
 import torch
@@ -21,6 +21,7 @@ from ..errors import McRenderError, ParameterError
 from ..geometry.interaction import surface_interaction
 from ..geometry.intersector import make_intersector
 from ..geometry.mesh import Mesh, TriangleSoup
+from ..geometry.sphere import AnalyticSphere, SphereSet
 from ..lights import AreaEmitter, ConstantEnvironment, LightSet, PointLight
 from ..types import Hits, Interaction, Rays
 
@@ -28,13 +29,17 @@ from ..types import Hits, Interaction, Rays
 @dataclass
 class Shape:
     name: str
-    mesh: Mesh
+    mesh: Mesh  # a triangle mesh, or an AnalyticSphere
     bsdf: str  # name of a material in Scene.bsdfs
     emitter: Optional[Tensor] = None  # area-light radiance (3,), or None
 
+    @property
+    def analytic(self) -> bool:
+        return isinstance(self.mesh, AnalyticSphere)
+
     def params(self) -> dict:
-        """Differentiable parameters: vertex positions and, for emitters, the radiance."""
-        out = {"vertices": self.mesh.vertices}
+        """Differentiable parameters: vertex positions (meshes) and, for emitters, the radiance."""
+        out = {} if self.analytic else {"vertices": self.mesh.vertices}
         if self.emitter is not None:
             out["radiance"] = self.emitter
         return out
@@ -104,10 +109,13 @@ class Scene:
         position parameters and the camera's to_world hold after loading.
         """
         with torch.no_grad():
-            v = torch.cat([s.mesh.vertices.detach().double().reshape(-1, 3) for s in self.shapes])
+            v = torch.cat([s.mesh.vertices.detach().double().reshape(-1, 3) for s in self.meshes] +
+                          [torch.stack([s.mesh.center.double() - s.mesh.radius, s.mesh.center.double() + s.mesh.radius])
+                           for s in self.shapes if s.analytic])
             lo, hi = v.min(0).values, v.max(0).values
             centre, extent = (lo + hi) / 2, float((hi - lo).max())
-            given64 = any(s.mesh.vertices.dtype == torch.float64 for s in self.shapes)
+            given64 = any(s.mesh.vertices.dtype == torch.float64 for s in self.meshes) or \
+                any(s.mesh.center.dtype == torch.float64 for s in self.shapes if s.analytic)
             far = given64 and float(centre.abs().max()) > extent
             origin = centre if far else torch.zeros(3, dtype=torch.float64)
 
@@ -117,6 +125,9 @@ class Scene:
             return (x.double() - origin.to(x.device)).float() if far else x.float()
         for s in self.shapes:
             m = s.mesh
+            if s.analytic:
+                s.mesh = replace(m, center=place(m.center))
+                continue
             n = None if m.normals is None else m.normals.float()
             uv = None if m.uvs is None else m.uvs.float()
             s.mesh = type(m)(place(m.vertices), m.faces, n, uv, m.name)
@@ -134,19 +145,27 @@ class Scene:
         return origin
 
     # -- assembly ----------------------------------------------------------------------
+    @property
+    def meshes(self) -> List[Shape]:
+        """The shapes made of triangles (not analytic spheres)."""
+        return [s for s in self.shapes if not s.analytic]
+
     def _key(self):
-        return tuple((id(s.mesh.vertices), s.mesh.vertices._version) for s in self.shapes)
+        return tuple((id(s.mesh.vertices), s.mesh.vertices._version) if not s.analytic else
+                     (id(s.mesh), float(s.mesh.radius)) for s in self.shapes)
 
     @property
     def soup(self) -> TriangleSoup:
-        """Triangles of all shapes (concatenated once per prepare())."""
+        """Triangles of all meshes (concatenated once per prepare()); shape ids index `shapes`."""
         if self._soup is None:
-            self._soup = TriangleSoup.from_meshes([s.mesh for s in self.shapes])
+            ids = [i for i, s in enumerate(self.shapes) if not s.analytic]
+            self._soup = TriangleSoup.from_meshes([self.shapes[i].mesh for i in ids], shape_ids=ids,
+                                                  device=self.device)
         return self._soup
 
     @property
     def differentiable_geometry(self) -> bool:
-        return any(s.mesh.vertices.requires_grad for s in self.shapes)
+        return any(s.mesh.vertices.requires_grad for s in self.meshes)
 
     def prepare(self, force: bool = False) -> None:
         """(Re)build the acceleration structure and light tables if the geometry changed.
@@ -162,38 +181,79 @@ class Scene:
             return
         self._soup = None
         soup = self.soup
-        self.intersector = make_intersector(soup.v0.detach(), soup.v1.detach(), soup.v2.detach(), self.backend)
+        self.intersector = make_intersector(soup.v0.detach(), soup.v1.detach(), soup.v2.detach(), self.backend) \
+            if len(soup) else None
+        sph = [(i, s) for i, s in enumerate(self.shapes) if s.analytic]
+        self.spheres = SphereSet([s.mesh for _, s in sph], [i for i, _ in sph], len(soup), self.device) \
+            if sph else None
         self._geom_key = key
-        lo = torch.minimum(torch.minimum(soup.v0, soup.v1), soup.v2).detach().amin(0)
-        hi = torch.maximum(torch.maximum(soup.v0, soup.v1), soup.v2).detach().amax(0)
+        pts = [soup.v0.detach(), soup.v1.detach(), soup.v2.detach()]
+        if self.spheres is not None:
+            r = self.spheres.radius.float()[:, None]
+            pts += [self.spheres.center - r, self.spheres.center + r]
+        pts = torch.cat(pts)
+        lo, hi = pts.amin(0), pts.amax(0)
         self.bbox = (lo, hi)
         self.scene_radius = float((hi - lo).norm() / 2)
-        area = [AreaEmitter(i, s.emitter, s.name) for i, s in enumerate(self.shapes) if s.emitter is not None]
+        area = [AreaEmitter(i, s.emitter, s.name) for i, s in enumerate(self.shapes)
+                if s.emitter is not None and not s.analytic]
+        spheres = [(k, self.shapes[i].emitter, self.shapes[i].name) for k, (i, _) in enumerate(sph)
+                   if self.shapes[i].emitter is not None]
         # how points on lights are sampled (area / solid angle) is the estimator's choice, passed
         # with every query: the scene only decides which light (selection)
         self.lights = LightSet(soup, area, self.point_lights, self.environment, self.light_selection,
-                               scene_radius=self.scene_radius)
+                               scene_radius=self.scene_radius, spheres=self.spheres, sphere_emitters=spheres)
 
     def _refresh_lights(self):
         """Keep the light set pointing at the current (possibly grad-carrying) tensors."""
         if self.lights is not None:
             self.lights.soup = self.soup
-            k = 0
+            k = j = 0
             for s in self.shapes:
-                if s.emitter is not None:
+                if s.emitter is not None and not s.analytic:
                     self.lights.area[k].radiance = s.emitter
                     k += 1
+                elif s.emitter is not None:
+                    self.lights.sphere_emitters[j] = (*self.lights.sphere_emitters[j][:1], s.emitter,
+                                                      *self.lights.sphere_emitters[j][2:])
+                    j += 1
 
     # -- queries used by estimators ----------------------------------------------------------
     def intersect(self, rays: Rays) -> Hits:
-        return self.intersector.intersect(rays)
+        h = self.intersector.intersect(rays) if self.intersector is not None else \
+            Hits.empty(len(rays), rays.o.device, rays.o.dtype)
+        if self.spheres is None:
+            return h
+        t, k = self.spheres.intersect(rays, h.t)  # spheres nearer than the triangle hit
+        hit = k >= 0
+        return Hits(torch.where(hit, t.to(h.t.dtype), h.t), torch.where(hit, k + self.spheres.offset, h.prim),
+                    torch.where(hit, torch.zeros_like(h.u), h.u), torch.where(hit, torch.zeros_like(h.v), h.v))
 
     def occluded(self, rays: Rays) -> Tensor:
         threads.adapt()  # a shared machine: see mcrender.threads
-        return self.intersector.occluded(rays)
+        occ = self.intersector.occluded(rays) if self.intersector is not None else \
+            torch.zeros(len(rays), dtype=torch.bool, device=rays.o.device)
+        if self.spheres is not None:
+            occ = occ | self.spheres.occluded(rays)
+        return occ
 
     def interaction(self, rays: Rays, hits: Hits) -> Interaction:
-        return surface_interaction(self.soup, rays, hits)
+        if self.spheres is None:
+            return surface_interaction(self.soup, rays, hits)
+        F = self.spheres.offset
+        on_sphere = hits.prim >= F
+        if len(self.soup):
+            tri_hits = Hits(hits.t, torch.where(on_sphere, torch.full_like(hits.prim, -1), hits.prim), hits.u, hits.v)
+            si = surface_interaction(self.soup, rays, tri_hits)
+        else:
+            si = Interaction.miss(len(rays), rays.o.device, rays.o.dtype)
+        k = torch.where(on_sphere, hits.prim - F, torch.full_like(hits.prim, -1))
+        p, ng, uv, eps, shape = self.spheres.interaction(rays, hits.t, k)
+        m, m1 = on_sphere[:, None], on_sphere
+        return Interaction(p=torch.where(m, p, si.p), ng=torch.where(m, ng, si.ng), ns=torch.where(m, ng, si.ns),
+                           uv=torch.where(m, uv, si.uv), t=torch.where(m1, hits.t.to(si.t.dtype), si.t),
+                           prim=hits.prim, shape=torch.where(m1, shape, si.shape), valid=si.valid | m1,
+                           eps=torch.where(m1, eps, si.eps))
 
     def trace(self, rays: Rays) -> Interaction:
         threads.adapt()
@@ -220,7 +280,7 @@ class Scene:
     # -- description -------------------------------------------------------------------------------
     @property
     def num_triangles(self) -> int:
-        return sum(s.mesh.num_faces for s in self.shapes)
+        return sum(s.mesh.num_faces for s in self.meshes)
 
     def summary(self) -> dict:
         used = sorted({s.bsdf for s in self.shapes})
@@ -232,10 +292,12 @@ class Scene:
             "bsdf_kinds_evaluated": self.bsdf_table.kinds,
             "emitter_kinds": self.lights.kinds,
             "area_lights": sum(s.emitter is not None for s in self.shapes),
-            "emissive_triangles": sum(s.mesh.num_faces for s in self.shapes if s.emitter is not None),
+            "emissive_triangles": sum(s.mesh.num_faces for s in self.meshes if s.emitter is not None),
+            "analytic_spheres": sum(s.analytic for s in self.shapes),
             "delta_lights": len(self.point_lights),
             "environment": self.environment is not None,
-            "intersector": self.intersector.name,
+            "intersector": (self.intersector.name if self.intersector is not None else "none") +
+                           (" + analytic spheres" if self.spheres is not None else ""),
             "light_selection": "none (no emitters)" if self.lights.empty else self.light_selection,
             "light_sampling": "none (no emitters)" if self.lights.empty else self._light_technique(),
             "delta_bsdfs": self.bsdf_table.has_delta,

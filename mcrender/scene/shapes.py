@@ -1,8 +1,9 @@
 """Built-in shapes with Mitsuba 3's conventions (before to_world):
 rectangle [-1, 1]² in z = 0 with normal +z; cube [-1, 1]³ (flat faces, outward normals);
 disk of radius 1 in z = 0 with normal +z; sphere of radius 1 at the origin.
-Disks and spheres are tessellated (Mitsuba intersects them analytically): the disk is a
-polygon with `segments` sides, the sphere an icosphere with smooth vertex normals.
+Spheres are analytic (mcrender.geometry.sphere), or icospheres with smooth vertex normals
+(`tessellate: true`); disks are tessellated (Mitsuba intersects them analytically): a polygon
+with `segments` sides.
 """
 from __future__ import annotations
 
@@ -116,18 +117,25 @@ class Disk(Plugin):
 
 @SHAPES.register
 class Sphere(Plugin):
-    """A sphere (an icosphere with smooth normals: Mitsuba's sphere is analytic)."""
+    """A sphere: analytic (ray-sphere intersection, exact area, emitters sampled by the cone
+    they subtend), as Mitsuba's; or an icosphere with smooth normals (`tessellate`)."""
 
     name = "sphere"
     keeps_orientation = True
     parameters = (Param("center", "point", (0.0, 0.0, 0.0)),
                   Param("radius", "float", 1.0, 1e-30, None),
-                  Param("subdivisions", "int", 4, 0, 8, doc="icosphere subdivisions"))
+                  Param("tessellate", "bool", False, doc="an icosphere instead of the analytic sphere"),
+                  Param("subdivisions", "int", None, 0, 8, doc="icosphere subdivisions (tessellate: true; 4)"))
 
     @classmethod
-    def from_params(cls, p, base_dir=None) -> Mesh:
-        c = Param("center", "point").tensor(p["center"], "sphere").tolist()
-        return sphere(p["subdivisions"], c, float(p["radius"]))
+    def from_params(cls, p, base_dir=None):
+        c = Param("center", "point").tensor(p["center"], "sphere")
+        if not p["tessellate"]:
+            if p["subdivisions"] is not None:
+                raise McRenderError("sphere: 'subdivisions' needs 'tessellate: true' (the sphere is analytic)")
+            from ..geometry.sphere import AnalyticSphere
+            return AnalyticSphere(c.double(), float(p["radius"]))
+        return sphere(4 if p["subdivisions"] is None else p["subdivisions"], c.tolist(), float(p["radius"]))
 
 
 class MeshFile(Plugin):

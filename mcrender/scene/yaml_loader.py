@@ -13,7 +13,7 @@
                 filename, filter_type, wrap_mode, raw, to_uv} or {type: checkerboard, color0, color1})
     shapes:     [{name, type: rectangle|cube|disk|sphere|mesh, file, transform: TRANSFORM,
                   material, emitter: {radiance}, flip_normals, face_normals, center, radius,
-                  subdivisions, segments}]
+                  tessellate, subdivisions, segments}]
     lights:     [{type: point, name, position, intensity} | {type: directional, direction, irradiance}
                  | {type: constant, radiance} | {type: <a registered emitter>, ...}]
     plugins:    [user_plugins.py]  (Python files that register plugins, imported first)

@@ -83,8 +83,9 @@ def test_mitsuba_conventions():
     assert sc.camera.width == 32 and sc.camera.fov_x == 45
     assert sc.spp == 4  # Mitsuba's default sample_count
     assert sc.point_lights and sc.environment is not None
-    s = sc.shapes[2].mesh.vertices
-    assert torch.allclose((s - torch.tensor([0.0, -4, 0])).norm(dim=-1), torch.full((s.shape[0],), 0.5), atol=1e-5)
+    s = sc.shapes[2].mesh  # an analytic sphere, as Mitsuba's
+    assert sc.shapes[2].analytic and torch.allclose(s.center.double(), torch.tensor([0.0, -4, 0], dtype=torch.float64))
+    assert s.radius == 0.5 and sc.summary()["analytic_spheres"] == 1
 
 
 BROKEN_XML = {

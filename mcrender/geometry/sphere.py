@@ -1,0 +1,208 @@
+"""Analytic spheres (Mitsuba's `sphere`): the shape, ray intersection and surface interaction.
+
+Spheres are primitives beside the triangles: the scene numbers them after the F triangles of
+its soup (prim = F + k), so hit records, emitter tables and shading treat both alike.
+
+Intersection in float64 with the robust forms of pbrt-v4 (and Hearn & Baker): the squared
+distance of the centre from the ray, |oc - (oc·d) d|², replaces b² - c (no cancellation for rays
+far away), and the near root is taken as c / q (no cancellation for origins near the surface).
+The hit point is re-projected onto the sphere, c + r (p - c) / |p - c|, as pbrt does; its error
+bound (for offsetting new rays) is a few float32 ulps of |p| + r.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Optional
+
+import torch
+from torch import Tensor
+
+from ..errors import ParameterError
+
+U32 = 2.0 ** -24
+EPS_K = 64.0  # ulps of |p| + r: the float32 rounding of the re-projected point, with margin
+
+
+@dataclass
+class AnalyticSphere:
+    """A sphere shape's geometry: centre (3,) (float64 until the scene places it), radius,
+    flip (normals point inwards), frame (3, 3) rotation of its uv parameterisation."""
+
+    center: Tensor
+    radius: float
+    flip: bool = False
+    frame: Optional[Tensor] = None
+    name: str = "sphere"
+    num_faces: int = 0  # no triangles
+
+    def transformed(self, m: Tensor) -> "AnalyticSphere":
+        """to_world applied: a similarity only (rotation, uniform scale, translation)."""
+        m = m.double()
+        A = m[:3, :3]
+        s = torch.linalg.svdvals(A)
+        if float(s.max() - s.min()) > 1e-6 * float(s.max()):
+            raise ParameterError(f"sphere '{self.name}': to_world scales unevenly (singular values "
+                                 f"{[round(float(x), 6) for x in s]}); a sphere takes only uniform scaling")
+        scale = float(s[0])
+        c = m[:3, :3] @ self.center.double() + m[:3, 3]
+        R = A / scale
+        frame = R if self.frame is None else R @ self.frame.double()
+        # the normal keeps pointing outwards under a mirroring transform (like Mitsuba's sphere)
+        return replace(self, center=c, radius=self.radius * scale, frame=frame)
+
+    def flipped(self) -> "AnalyticSphere":
+        return replace(self, flip=not self.flip)
+
+    def to(self, device=None, dtype=None) -> "AnalyticSphere":
+        c = self.center.to(device=device, dtype=dtype or self.center.dtype)
+        f = None if self.frame is None else self.frame.to(device=device)
+        return replace(self, center=c, frame=f)
+
+    @property
+    def area(self) -> float:
+        return 4 * math.pi * self.radius ** 2
+
+
+class SphereSet:
+    """The scene's analytic spheres: centres (S, 3) float32 (render frame), radii (S,), flip (S,),
+    shape ids (S,), uv frames (S, 3, 3); prims numbered from `offset` (the triangle count)."""
+
+    CHUNK = 64  # spheres tested at once (an (N, CHUNK) batch)
+
+    def __init__(self, spheres, shape_ids, offset: int, device):
+        self.n = len(spheres)
+        self.offset = offset
+        self.center = torch.stack([s.center.float() for s in spheres]).to(device)
+        self.radius = torch.tensor([s.radius for s in spheres], dtype=torch.float64, device=device)
+        self.flip = torch.tensor([s.flip for s in spheres], dtype=torch.bool, device=device)
+        self.shape = torch.as_tensor(shape_ids, dtype=torch.long, device=device)
+        eye = torch.eye(3, dtype=torch.float64)
+        self.frame = torch.stack([eye if s.frame is None else s.frame.double() for s in spheres]).float().to(device)
+
+    # -- queries ---------------------------------------------------------------------------
+    def _roots(self, o: Tensor, d: Tensor, k0: int, k1: int):
+        """Both roots (N, s) of the rays against spheres k0..k1, float64 (NaN: no hit)."""
+        c = self.center[k0:k1].double()
+        r = self.radius[k0:k1]
+        oc = o.double()[:, None, :] - c[None]                  # (N, s, 3)
+        dd = d.double()[:, None, :]
+        b = -(oc * dd).sum(-1)                                  # distance along d to the closest point
+        perp = oc + b[..., None] * dd
+        disc = (r - perp.norm(dim=-1)) * (r + perp.norm(dim=-1))  # r² - |perp|², without cancellation
+        cc = (oc * oc).sum(-1) - r * r
+        sq = disc.clamp_min(0).sqrt()
+        q = b + torch.where(b >= 0, sq, -sq)
+        t0 = cc / torch.where(q == 0, torch.full_like(q, 1e-300), q)
+        t1 = q
+        lo, hi = torch.minimum(t0, t1), torch.maximum(t0, t1)
+        hit = disc >= 0
+        return torch.where(hit, lo, torch.nan), torch.where(hit, hi, torch.nan)
+
+    def intersect(self, rays, tmax: Tensor):
+        """Closest sphere hit with t in (tmin, min(tmax, rays.tmax)): (t (N,) float32 (inf on a
+        miss), k (N,) sphere index or -1)."""
+        N = len(rays)
+        best = torch.full((N,), math.inf, dtype=torch.float64, device=rays.o.device)
+        kbest = torch.full((N,), -1, dtype=torch.long, device=rays.o.device)
+        lim = torch.minimum(rays.tmax.double(), tmax.double())
+        tmin = rays.tmin.double()[:, None]
+        for k0 in range(0, self.n, self.CHUNK):
+            k1 = min(self.n, k0 + self.CHUNK)
+            lo, hi = self._roots(rays.o, rays.d, k0, k1)
+            t = torch.where(lo > tmin, lo, torch.where(hi > tmin, hi, torch.nan))
+            t = torch.where(t < lim[:, None], t, torch.nan)
+            t = torch.nan_to_num(t, nan=math.inf)
+            tm, j = t.min(1)
+            better = tm < best
+            best = torch.where(better, tm, best)
+            kbest = torch.where(better, j + k0, kbest)
+        return best.float(), kbest
+
+    def occluded(self, rays) -> Tensor:
+        t, k = self.intersect(rays, rays.tmax)
+        return k >= 0
+
+    def interaction(self, rays, t: Tensor, k: Tensor):
+        """Fields of the Interaction at sphere hits (rows with k < 0 get placeholders)."""
+        kk = k.clamp_min(0)
+        c, r = self.center[kk], self.radius[kk].float()
+        p_ray = rays.o + t.clamp_max(3e38)[:, None].detach() * rays.d
+        v = p_ray - c
+        n = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+        p = c + r[:, None] * n                                   # re-projected onto the sphere
+        ng = torch.where(self.flip[kk][:, None], -n, n)
+        loc = (n[:, None, :] @ self.frame[kk]).squeeze(1)          # in the sphere's own frame
+        phi = torch.remainder(torch.atan2(loc[:, 1], loc[:, 0]), 2 * math.pi)
+        theta = torch.acos(loc[:, 2].clamp(-1, 1))
+        uv = torch.stack([phi / (2 * math.pi), theta / math.pi], -1)
+        eps = EPS_K * U32 * (p.detach().abs().amax(-1) + r)
+        return p, ng, uv, eps, self.shape[kk]
+
+
+def sample_sphere(x: Tensor, c: Tensor, r: Tensor, flip: Tensor, radiance: Tensor, pmf: Tensor, u: Tensor,
+                  mode: str) -> dict:
+    """A point on spheres (centre c (N, 3), radius r (N,)) seen from x (N, 3).
+
+    mode 'solid_angle': uniform in the cone the sphere subtends from x when x is outside
+    (pbrt's and Mitsuba's technique: every sample lands on the visible cap), uniform by area
+    from inside; 'area': uniform by area. Le is one-sided (the normal's side; flip: inwards).
+    Returns the fields of a LightSample (without is_delta), float32 like x."""
+    dt = x.dtype
+    xd, cd, rd = x.detach().double(), c.detach().double(), r.double()
+    u = u.double()
+    wc = cd - xd
+    dc = wc.norm(dim=-1)
+    wc = wc / dc.clamp_min(1e-300)[:, None]
+    outside = dc > rd * (1 + 1e-7)
+    cone = outside & (mode == "solid_angle")
+    # cone: 1 - cos θmax = (r/d)² / (1 + cos θmax), exact for tiny spheres far away
+    s2 = (rd / dc.clamp_min(1e-300)) ** 2
+    cos_max = (1 - s2).clamp_min(0).sqrt()
+    one_minus = s2 / (1 + cos_max)
+    x1 = u[:, 0] * one_minus                                   # 1 - cos θ, uniform in [0, 1 - cos θmax]
+    cos_t = 1 - x1
+    sin_t = (x1 * (2 - x1)).clamp_min(0).sqrt()
+    phi = 2 * math.pi * u[:, 1]
+    from ..sampling.frame import Frame
+    fr = Frame.from_normal(wc)
+    d_cone = fr.to_world(torch.stack([sin_t * torch.cos(phi), sin_t * torch.sin(phi), cos_t], -1))
+    # the near intersection with the sphere: t = (d² - r²) / (d cos θ + sqrt(r² - d² sin² θ))
+    disc = (rd * rd - dc * dc * sin_t * sin_t).clamp_min(0)
+    t_near = (dc - rd) * (dc + rd) / (dc * cos_t + disc.sqrt()).clamp_min(1e-300)
+    y_cone = xd + t_near[:, None] * d_cone
+    # area: uniform on the sphere
+    z = 1 - 2 * u[:, 0]
+    rr = (1 - z * z).clamp_min(0).sqrt()
+    nrm = torch.stack([rr * torch.cos(phi), rr * torch.sin(phi), z], -1)
+    y_area = cd + rd[:, None] * nrm
+    y = torch.where(cone[:, None], y_cone, y_area)
+    n_out = (y - cd) / rd[:, None]
+    n = torch.where(flip[:, None], -n_out, n_out)
+    dvec = y - xd
+    dist = dvec.norm(dim=-1).clamp_min(1e-300)
+    wi = dvec / dist[:, None]
+    cos_y = -(n * wi).sum(-1)
+    pdf_cone = pmf.double() / (2 * math.pi * one_minus.clamp_min(1e-300))
+    pdf_area = pmf.double() / (4 * math.pi * rd * rd) * dist * dist / cos_y.abs().clamp_min(1e-300)
+    pdf = torch.where(cone, pdf_cone, pdf_area)
+    ok = (cos_y > 0) & (pdf > 0) & torch.isfinite(pdf)
+    weight = torch.where(ok[:, None], radiance.double() / pdf.clamp_min(1e-300)[:, None], 0.0)
+    eps = EPS_K * U32 * (y.abs().amax(-1) + rd)
+    return dict(wi=wi.to(dt), weight=weight.to(dt), pdf=torch.where(ok, pdf, 0.0).to(dt), dist=dist.to(dt),
+                p=y.to(dt), n=n.to(dt), eps=eps.to(dt))
+
+
+def pdf_sphere(x: Tensor, y: Tensor, n: Tensor, c: Tensor, r: Tensor, pmf: Tensor, mode: str) -> Tensor:
+    """Solid-angle density with which `sample_sphere` from x produces the point y (normal n)."""
+    xd, cd, rd = x.double(), c.double(), r.double()
+    dc = (cd - xd).norm(dim=-1)
+    s2 = (rd / dc.clamp_min(1e-300)) ** 2
+    one_minus = s2 / (1 + (1 - s2).clamp_min(0).sqrt())
+    dvec = y.double() - xd
+    d2 = (dvec * dvec).sum(-1)
+    cos_y = -(n.double() * dvec).sum(-1) / d2.sqrt().clamp_min(1e-300)
+    cone = (dc > rd * (1 + 1e-7)) & (mode == "solid_angle")
+    p = torch.where(cone, pmf.double() / (2 * math.pi * one_minus.clamp_min(1e-300)),
+                    pmf.double() / (4 * math.pi * rd * rd) * d2 / cos_y.abs().clamp_min(1e-300))
+    return torch.where(cos_y > 0, p, 0.0).to(x.dtype)

@@ -1,0 +1,162 @@
+"""Analytic spheres: intersection (near, far, inside, far from the origin), cone sampling (χ²
+against its pdf, tiny and large spheres), irradiance from a sphere light against the closed
+form for cone and area sampling, MIS consistency, a furnace inside a sphere, one-sidedness."""
+import math
+
+import pytest
+import torch
+
+from mcrender.bsdf import Lambertian
+from mcrender.camera import PerspectiveCamera, look_at
+from mcrender.geometry.sphere import (
+    AnalyticSphere,
+    SphereSet,
+    pdf_sphere,
+    sample_sphere,
+)
+from mcrender.render import render
+from mcrender.scene import Scene, Shape
+from mcrender.scene.shapes import rectangle
+from mcrender.scene.transform import rotate, scale, translate
+from mcrender.testing import chi2_sphere_test
+from mcrender.types import Rays
+
+
+def _set(c, r, flip=False):
+    return SphereSet([AnalyticSphere(torch.tensor(c, dtype=torch.float64), r, flip)], [0], 0, "cpu")
+
+
+def test_intersection_distances():
+    s = _set([0.0, 0.0, 0.0], 1.0)
+    o = torch.tensor([[0.0, 0.0, -5.0], [0.0, 0.0, 0.0], [0.0, 0.999, -5.0], [0.0, 1.001, -5.0]])
+    d = torch.tensor([[0.0, 0.0, 1.0]]).expand(4, 3)
+    t, k = s.intersect(Rays.make(o, d), torch.full((4,), math.inf))
+    assert torch.allclose(t[:2], torch.tensor([4.0, 1.0])), t  # from inside: the far root
+    assert abs(float(t[2]) - (5 - math.sqrt(1 - 0.999 ** 2))) < 1e-5 and int(k[3]) == -1
+    # a unit sphere 1e5 away seen from 1e5 + 10: the hit is within float32 rounding of the surface
+    far = _set([1e5, 0.0, 0.0], 1.0)
+    rays = Rays.make(torch.tensor([[1e5 + 10.0, 0.3, 0.0]]), torch.tensor([[-1.0, 0.0, 0.0]]))
+    t, k = far.intersect(rays, torch.full((1,), math.inf))
+    assert abs(float(t[0]) - (10 - math.sqrt(1 - 0.09))) < 2e-3
+
+
+@pytest.mark.parametrize("r,d", [(0.5, 2.0), (0.999, 1.0)])
+def test_cone_sampling_matches_its_pdf(r, d):
+    """Directions uniform in the subtended cone (χ² on a cap around it) for a large, a tiny and
+    an almost touching sphere; every sample lands on the sphere's visible side."""
+    c = torch.tensor([[0.0, 0.0, d]])
+    n = 300_000
+    x = torch.zeros(n, 3)
+
+    def sample(m):
+        s = sample_sphere(x[:m], c.expand(m, 3), torch.full((m,), r, dtype=torch.float64), torch.zeros(m, dtype=torch.bool),
+                          torch.ones(m, 3), torch.ones(m), torch.rand(m, 2), "solid_angle")
+        return s["wi"], s["pdf"] > 0
+
+    def pdf(w):
+        m = w.shape[0]
+        # the point where w meets the sphere (for the pdf's normal); misses have pdf 0
+        oc = -c.expand(m, 3).double()
+        b = -(oc * w.double()).sum(-1)
+        disc = b * b - ((oc * oc).sum(-1) - r * r)
+        t = b - disc.clamp_min(0).sqrt()
+        y = (w.double() * t[:, None]).float()
+        nrm = (y.double() - c.double()) / r
+        p = pdf_sphere(torch.zeros(m, 3), y, nrm.float(), c.expand(m, 3), torch.full((m,), r, dtype=torch.float64),
+                       torch.ones(m), "solid_angle")
+        return torch.where(disc > 0, p, torch.zeros_like(p))
+    sin_max = r / d
+    theta_max = math.asin(min(sin_max, 1.0))
+    res = chi2_sphere_test(sample, pdf, n=n, res_theta=16, res_phi=32, axis=[0, 0, 1],
+                           theta_max=theta_max * (1 + 1e-9), n_tests=3)  # the cap: the cone itself
+    assert res.passed, str(res)
+    s = sample_sphere(x, c.expand(n, 3), torch.full((n,), r, dtype=torch.float64), torch.zeros(n, dtype=torch.bool),
+                      torch.ones(n, 3), torch.ones(n), torch.rand(n, 2), "solid_angle")
+    assert (s["pdf"] > 0).all()  # the visible cap: no sample wasted on the back
+
+
+def test_cone_sampling_of_a_tiny_sphere():
+    """r / d = 1e-4: the cone is narrower than float32 resolves cos θ, so the test reads the
+    directions' transverse components instead: sin² θ / sin² θmax is uniform on [0, 1] (to
+    O(θmax²)) and φ uniform (Kolmogorov–Smirnov); every sample hits the sphere."""
+    from scipy import stats
+    r, d, n = 1e-3, 10.0, 200_000
+    s = sample_sphere(torch.zeros(n, 3), torch.tensor([[0.0, 0.0, d]]).expand(n, 3),
+                      torch.full((n,), r, dtype=torch.float64), torch.zeros(n, dtype=torch.bool), torch.ones(n, 3),
+                      torch.ones(n), torch.rand(n, 2, generator=torch.Generator().manual_seed(3)), "solid_angle")
+    w = s["wi"].double()
+    q = (w[:, 0] ** 2 + w[:, 1] ** 2) / (r / d) ** 2
+    assert stats.kstest(q.numpy(), "uniform").pvalue > 1e-3 and float(q.max()) <= 1 + 1e-3
+    phi = (torch.atan2(w[:, 1], w[:, 0]) / (2 * math.pi) + 0.5).numpy()
+    assert stats.kstest(phi, "uniform").pvalue > 1e-3
+    assert (s["pdf"] > 0).all() and torch.allclose(
+        s["pdf"].double(), torch.full((n,), (1 + math.sqrt(1 - 1e-8)) / (2 * math.pi * 1e-8), dtype=torch.float64), rtol=1e-5)
+    # the light points lie on the sphere
+    assert ((s["p"].double() - torch.tensor([0.0, 0.0, d], dtype=torch.float64)).norm(dim=-1) - r).abs().max() < 1e-5
+
+
+def _lit_point_scene(r, d, L=5.0):
+    """A diffuse patch at the origin facing +z, a sphere light of radius r at height d."""
+    cam = PerspectiveCamera(look_at([0, -0.5, 0.5], [0, 0, 0], [0, 0, 1]), 1.0, "x", 2, 2)
+    floor = Shape("floor", rectangle().transformed(scale(0.05)), "m")
+    light = Shape("light", AnalyticSphere(torch.tensor([0.0, 0.0, d], dtype=torch.float64), r), "m",
+                  torch.full((3,), L))
+    return Scene([floor, light], {"m": Lambertian(1.0)}, cam)
+
+
+@pytest.mark.parametrize("r,d", [(0.3, 1.0), (0.002, 1.0)])
+def test_irradiance_from_a_sphere_light(r, d):
+    """Radiance of a white diffuse point under a sphere light: L sin² θmax (E = π L sin² θmax),
+    by cone sampling and by area sampling (z-tests); the cone wastes no samples, so its variance
+    is lower."""
+    sc = _lit_point_scene(r, d)
+    want = 5.0 * (r / d) ** 2
+    var = {}
+    for mode in ("solid_angle", "area"):
+        res = render(sc, {"type": "direct", "estimator": {"direction": None, "light": mode, "heuristic": None}},
+                     spp=4096, seed=1)
+        m = float(res.image.double().mean())
+        se = math.sqrt(float(res.variance_of_mean().double().mean()) / 4)
+        # (+ 1e-4 of the value: the patch points the camera sees lie up to 0.006 off the axis)
+        assert abs(m - want) < 4 * se + 1e-4 * want, (mode, m, want, se)
+        var[mode] = float(res.variance_of_mean().double().mean())
+    assert var["solid_angle"] < 0.5 * var["area"], var
+
+
+def test_mis_with_a_sphere_light_agrees_with_bsdf_sampling():
+    sc = _lit_point_scene(0.3, 1.0)
+    want = 5.0 * 0.09
+    for est in ("mis", "mis_power", "bsdf"):
+        res = render(sc, {"type": "direct", "estimator": est}, spp=8192, seed=2)
+        m = float(res.image.double().mean())
+        se = math.sqrt(float(res.variance_of_mean().double().mean()) / 4)
+        assert abs(m - want) < 4 * se, (est, m, want, se)
+
+
+def test_furnace_inside_a_sphere():
+    """Inside a sphere (normals inwards) that emits Le and reflects with albedo a: L = Le / (1 - a)
+    for every path, with spawned rays leaving the analytic surface robustly; far from the origin too."""
+    for c in ([0.0, 0.0, 0.0], [3e4, -2e4, 1e4]):
+        ball = AnalyticSphere(torch.tensor(c, dtype=torch.float64), 1.0, flip=True)
+        cam = PerspectiveCamera(look_at(torch.tensor(c) + 0.1, torch.tensor(c) + torch.tensor([1.0, 0.5, 0.2]),
+                                        [0, 1, 0]), 60.0, "x", 4, 4)
+        sc = Scene([Shape("ball", ball, "w", torch.ones(3))], {"w": Lambertian(0.6)}, cam)
+        res = render(sc, {"type": "path", "estimator": "mis", "max_depth": -1, "rr_depth": 2}, spp=256, seed=3)
+        m = float(res.image.double().mean())
+        se = math.sqrt(float(res.variance_of_mean().double().mean()) / 16)
+        assert abs(m - 2.5) < 4.5 * se + 1e-3, (c, m, se)
+        assert res.invalid == 0
+
+
+def test_sphere_emits_on_its_normal_side_and_takes_similarities_only():
+    sc = _lit_point_scene(0.3, 1.0)
+    sc.shapes[1].mesh = sc.shapes[1].mesh.flipped()  # emits inwards: nothing reaches the floor
+    sc.prepare(force=True)
+    res = render(sc, {"type": "direct", "estimator": "mis"}, spp=64, seed=1)
+    assert float(res.image.abs().max()) == 0.0
+    s = AnalyticSphere(torch.zeros(3, dtype=torch.float64), 1.0)
+    t = s.transformed(translate([1, 2, 3]) @ rotate([0, 1, 0], 30) @ scale(2.0))
+    assert t.radius == pytest.approx(2.0) and torch.allclose(t.center, torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64))
+    from mcrender.errors import ParameterError
+    with pytest.raises(ParameterError, match="uniform scaling"):
+        s.transformed(scale([1.0, 2.0, 1.0]))
