@@ -41,12 +41,12 @@ def _compare(mi, xml, spp, seed, block):
     return z, rel
 
 
-def _compare_over_seeds(mi, xml, spp, seeds, block):
+def _compare_over_seeds(mi, xml, spp, seeds, block, params=None):
     """Block t-scores of mcrender vs Mitsuba, both over `seeds` renders: the variance of each
     block mean is taken across seeds, which holds for splatted films, whose neighbouring pixels
     are correlated (a sum of per-pixel variances would understate it)."""
-    H = W = None
-    sc, ms = load_mitsuba(xml), mi.load_file(str(xml))
+    params = params or {}
+    sc, ms = load_mitsuba(xml, params), mi.load_file(str(xml), **params)
     ours = torch.stack([render(sc, spp=spp, seed=100 + s).image.double() for s in range(seeds)])
     theirs = torch.as_tensor(np.stack([np.array(mi.render(ms, spp=spp, seed=s))[..., :3] for s in range(seeds)]),
                              dtype=torch.float64)
@@ -67,6 +67,16 @@ def test_cornell_box_matches_mitsuba_in_expectation(tmp_path):
     z, rel = _compare(mi, xml, spp=512, seed=11, block=8)
     assert z.abs().max() < 4.0, z
     assert rel.abs().max() < 0.01, rel
+
+
+def test_veach_mis_scene_in_the_gallerys_form_matches_mitsuba():
+    """tests/data/veach_mis.xml: OBJ plates with face normals, Beckmann roughness 0.005 .. 0.1,
+    three analytic sphere lights, a tent filter, path tracing to depth 3."""
+    mi = _mitsuba()
+    xml = ROOT / "tests" / "data" / "veach_mis.xml"
+    t = _compare_over_seeds(mi, xml, spp=16, seeds=8, block=8, params={"res_x": "48", "res_y": "32"})
+    # t with 2 x 7 degrees of freedom over 24 blocks x 3 channels
+    assert t.abs().max() < 6, t.abs().max()
 
 
 def test_textured_cornell_box_matches_mitsuba(tmp_path):
@@ -187,6 +197,20 @@ cases = {
     <bsdf type="roughconductor"><float name="alpha" value="0.2"/></bsdf></shape>
   <shape type="sphere"><point name="center" x="0.6" y="0" z="0.5"/><float name="radius" value="0.3"/>
     <bsdf type="dielectric"/></shape>'''),
+ # rough glass (both sides: a closed cube of it) under an environment and a point light
+ "roughdielectric": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.6"/></emitter>
+  <emitter type="point"><point name="position" x="0.5" y="2" z="1"/><rgb name="intensity" value="5"/></emitter>
+  <shape type="cube"><transform name="to_world"><scale value="0.4"/><rotate y="1" angle="30"/></transform>
+    <bsdf type="roughdielectric"><float name="alpha" value="0.15"/><float name="int_ior" value="1.5"/></bsdf></shape>''',
+    integ='<integrator type="path"><integer name="max_depth" value="6"/></integrator>'),
+ "roughdielectric_ggx": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.6"/></emitter>
+  <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
+    <bsdf type="roughdielectric"><string name="distribution" value="ggx"/><float name="alpha" value="0.3"/></bsdf></shape>''',
+    integ='<integrator type="path"><integer name="max_depth" value="6"/></integrator>'),
+ # a spot light: position and axis from to_world, Mitsuba's falloff between beam and cutoff
+ "spot": scene(extra='''<emitter type="spot"><transform name="to_world"><lookat origin="0.3, 2, 0.5" target="0, -0.5, 0"/></transform>
+    <rgb name="intensity" value="20"/><float name="cutoff_angle" value="25"/><float name="beam_width" value="12"/></emitter>
+  <shape type="cube"><transform name="to_world"><scale value="0.3"/></transform><bsdf type="diffuse"/></shape>'''),
  "glass_env": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
   <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
     <bsdf type="dielectric"><float name="int_ior" value="1.5"/><float name="ext_ior" value="1.0"/></bsdf></shape>''',
@@ -210,5 +234,5 @@ def test_conventions_match_mitsuba(tmp_path, name):
         assert t.abs().max() < 6, (name, t.abs().max())
         return
     z, _ = _compare(mi, xml, spp=256, seed=5, block=4)
-    # 72 blocks per case, 15 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
+    # 72 blocks per case, 18 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
     assert z.abs().max() < 4.5, (name, z.abs().max())

@@ -12,6 +12,7 @@ from .dielectric import SmoothDielectric, ThinDielectric, TwoSided  # noqa: F401
 from .lambertian import Lambertian  # noqa: F401
 from .phong import Phong  # noqa: F401
 from .plastic import Plastic, RoughPlastic  # noqa: F401
+from .roughdielectric import RoughDielectric  # noqa: F401
 from .table import BSDFTable  # noqa: F401
 
 

@@ -144,9 +144,9 @@ def sample_sphere(x: Tensor, c: Tensor, r: Tensor, flip: Tensor, radiance: Tenso
                   mode: str) -> dict:
     """A point on spheres (centre c (N, 3), radius r (N,)) seen from x (N, 3).
 
-    mode 'solid_angle': uniform in the cone the sphere subtends from x when x is outside
-    (pbrt's and Mitsuba's technique: every sample lands on the visible cap), uniform by area
-    from inside; 'area': uniform by area. Le is one-sided (the normal's side; flip: inwards).
+    mode 'solid_angle' or 'native': uniform in the cone the sphere subtends from x when x is
+    outside (pbrt's and Mitsuba's technique: every sample lands on the visible cap), uniform by
+    area from inside; 'area': uniform by area. Le is one-sided (the normal's side; flip: inwards).
     Returns the fields of a LightSample (without is_delta), float32 like x."""
     dt = x.dtype
     xd, cd, rd = x.detach().double(), c.detach().double(), r.double()
@@ -155,7 +155,7 @@ def sample_sphere(x: Tensor, c: Tensor, r: Tensor, flip: Tensor, radiance: Tenso
     dc = wc.norm(dim=-1)
     wc = wc / dc.clamp_min(1e-300)[:, None]
     outside = dc > rd * (1 + 1e-7)
-    cone = outside & (mode == "solid_angle")
+    cone = outside & (mode in ("solid_angle", "native"))
     # cone: 1 - cos θmax = (r/d)² / (1 + cos θmax), exact for tiny spheres far away
     s2 = (rd / dc.clamp_min(1e-300)) ** 2
     cos_max = (1 - s2).clamp_min(0).sqrt()
@@ -202,7 +202,7 @@ def pdf_sphere(x: Tensor, y: Tensor, n: Tensor, c: Tensor, r: Tensor, pmf: Tenso
     dvec = y.double() - xd
     d2 = (dvec * dvec).sum(-1)
     cos_y = -(n.double() * dvec).sum(-1) / d2.sqrt().clamp_min(1e-300)
-    cone = (dc > rd * (1 + 1e-7)) & (mode == "solid_angle")
+    cone = (dc > rd * (1 + 1e-7)) & (mode in ("solid_angle", "native"))
     p = torch.where(cone, pmf.double() / (2 * math.pi * one_minus.clamp_min(1e-300)),
                     pmf.double() / (4 * math.pi * rd * rd) * d2 / cos_y.abs().clamp_min(1e-300))
     return torch.where(cos_y > 0, p, 0.0).to(x.dtype)

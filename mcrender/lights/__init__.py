@@ -8,3 +8,4 @@ from .envmap import EnvironmentMap  # noqa: F401
 from .lightset import LightSet  # noqa: F401
 from .point import PointLight  # noqa: F401
 from .selection import SELECTION, LightSelector  # noqa: F401
+from .spot import SpotLight  # noqa: F401

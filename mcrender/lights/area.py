@@ -20,7 +20,10 @@ from ..sampling.warps import sample_uniform_triangle
 from .base import Emitter
 
 MIN_SOLID_ANGLE = 1e-6
-SAMPLING_MODES = ("area", "solid_angle")
+# how a point on an area light is sampled: 'area' (uniform by area, eq. 5), 'solid_angle' (by the
+# solid angle the element subtends: spherical triangles, sphere cones), 'native' (each kind its
+# own, as Mitsuba: triangles by area, analytic spheres by their cone)
+SAMPLING_MODES = ("area", "solid_angle", "native")
 
 
 @EMITTERS.register

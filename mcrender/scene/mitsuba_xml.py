@@ -1,14 +1,14 @@
-"""Import of the Mitsuba 3 XML subset most research scenes use.
+"""Import of the Mitsuba 3 XML subset research scenes use (the README's table lists it).
 
-Supported: scene, default/$param substitution, ref/id, integrator path|direct, sensor
-perspective (+ film hdrfilm with rfilter box|tent|gaussian|mitchell|lanczos, gaussian by
-default as in Mitsuba, sampler independent), shapes obj, ply, rectangle,
-cube, disk, sphere (disk and sphere are tessellated: Mitsuba's are analytic), bsdfs diffuse,
-roughconductor (beckmann, the default, or ggx; isotropic), conductor, dielectric, twosided, emitters area, point, constant; rgb,
-float, integer, boolean, string, point, vector and transform values. Everything else is an
-error naming the element, its line and the supported alternatives; nothing is silently ignored.
-Mitsuba's defaults apply where a value is absent. Area emitters are sampled by area, as
-Mitsuba's mesh emitters are (the expected image does not depend on it).
+Supported: scene, include, default/$param substitution, ref/id (BSDFs, textures), integrator
+path|direct, sensor perspective (+ film hdrfilm with rfilter box|tent|gaussian|mitchell|lanczos,
+gaussian by default as in Mitsuba, sampler independent); every shape, BSDF, texture and emitter
+of the registries (`mcrender plugins`) with their Mitsuba parameter names; rgb, float, integer,
+boolean, string, point, vector, transform and single-valued spectrum values. Everything else is
+an error naming the element, its file and line and the supported alternatives; nothing is
+silently ignored. Mitsuba's defaults apply where a value is absent. Emitters are sampled as
+Mitsuba samples them (light mode 'native'): meshes by area, analytic spheres by the cone they
+subtend (the expected image does not depend on it).
 """
 from __future__ import annotations
 
@@ -389,7 +389,7 @@ class MitsubaLoader:
     def path_integrator(props: dict) -> dict:
         """Mitsuba's `path`: MIS with the power heuristic, emitters sampled by area."""
         return {"type": "path", "max_depth": int(props.get("max_depth", -1)), "rr_depth": int(props.get("rr_depth", 5)),
-                "rr": "throughput", "estimator": {"preset": "mis_power", "light": "area"}}
+                "rr": "throughput", "estimator": {"preset": "mis_power", "light": "native"}}
 
     def integrator(self, node: Node) -> dict:
         t = self.plugin_type(node, "integrator")
@@ -397,7 +397,7 @@ class MitsubaLoader:
         if t == "path":
             return self.path_integrator(props)
         n = int(props.get("shading_samples", 1))
-        return {"type": "direct", "estimator": {"preset": "mis_power", "light": "area",
+        return {"type": "direct", "estimator": {"preset": "mis_power", "light": "native",
                                                 "n_light": int(props.get("emitter_samples", n)),
                                                 "n_dir": int(props.get("bsdf_samples", n))}}
 

@@ -101,15 +101,16 @@ def test_weight_eval_pdf_and_reciprocity(spec):
 @pytest.mark.parametrize("deg", [0.0, 45.0, 80.0])
 @pytest.mark.parametrize("spec", [s for _, s in SMOOTH], ids=[i for i, _ in SMOOTH])
 def test_energy_and_albedo(spec, deg):
-    """∫ f cos dwi <= 1, and equals albedo(wo): estimated independently by uniform sampling."""
+    """∫ f cos dwi <= 1, and equals albedo(wo): estimated independently by uniform sampling of
+    the sphere."""
     b = build_bsdf(spec)
     n = 400_000
     wo = wo_at(deg, n)
     u = torch.rand(n, 2)
-    z = u[:, 0]
+    z = 2 * u[:, 0] - 1  # the whole sphere: transmission counts too
     r = (1 - z * z).clamp_min(0).sqrt()
     wi = torch.stack([r * torch.cos(2 * math.pi * u[:, 1]), r * torch.sin(2 * math.pi * u[:, 1]), z], -1)
-    est = b.eval_local(wo, wi) * 2 * math.pi
+    est = b.eval_local(wo, wi) * 4 * math.pi
     if b.has_delta:  # smooth and delta lobes (plastic, blends): the albedo is E[sample weight]
         s = b.sample_local(wo, torch.rand(n), torch.rand(n, 2))
         est = est + torch.where(s.is_delta[:, None], s.weight, 0.0)
