@@ -37,7 +37,9 @@ class ShadingPoint:
 
     @staticmethod
     def make(si: Interaction, wo: Tensor, mat: Tensor, slot: Optional[Slot] = None) -> "ShadingPoint":
-        fr = Frame.from_normal(si.ns)
+        """The shading frame: z = ns; x along ∂p/∂u when the interaction carries it (anisotropic
+        BSDFs, Mitsuba's convention), else any tangent (isotropic BSDFs do not see it)."""
+        fr = Frame.from_normal(si.ns) if si.dpdu is None else Frame.from_normal_tangent(si.ns, si.dpdu)
         return ShadingPoint(si, wo, mat, fr, fr.to_local(wo), slot)
 
     def __len__(self) -> int:

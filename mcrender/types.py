@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Optional
 
 import torch
 from torch import Tensor
@@ -89,13 +90,13 @@ class Interaction:
     shape: Tensor
     valid: Tensor
     eps: Tensor
+    dpdu: Optional[Tensor] = None  # (N, 3) ∂p/∂u, where the scene's BSDFs need a tangent (anisotropy)
 
     def __len__(self) -> int:
         return self.p.shape[0]
 
     def index(self, idx) -> "Interaction":
-        return Interaction(*(getattr(self, f)[idx] for f in
-                             _FIELDS))
+        return Interaction(*(None if getattr(self, f) is None else getattr(self, f)[idx] for f in _FIELDS))
 
     def replace(self, **kw) -> "Interaction":
         return replace(self, **kw)
@@ -112,4 +113,4 @@ class Interaction:
                            torch.zeros(n, dtype=torch.bool, device=device), z.clone())
 
 
-_FIELDS = ("p", "ng", "ns", "uv", "t", "prim", "shape", "valid", "eps")
+_FIELDS = ("p", "ng", "ns", "uv", "t", "prim", "shape", "valid", "eps", "dpdu")

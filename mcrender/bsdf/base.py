@@ -112,6 +112,8 @@ class BSDF(Plugin):
         for p in self.parameters:
             if p.differentiable:
                 tex = self.textures.get(p.name)
+                if tex is None and getattr(self, p.name, None) is None:
+                    continue  # an optional parameter this material does not use (alpha_u of an isotropic one)
                 out += [p.name] if tex is None else [f"{p.name}.{k}" for k in tex.params()]
         return tuple(out)
 
@@ -122,6 +124,8 @@ class BSDF(Plugin):
         for p in self.parameters:
             if p.differentiable:
                 tex = self.textures.get(p.name)
+                if tex is None and getattr(self, p.name, None) is None:
+                    continue
                 if tex is None:
                     out[p.name] = getattr(self, p.name)
                 else:

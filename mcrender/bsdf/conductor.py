@@ -54,13 +54,19 @@ class _ConductorFresnel(BSDF):
 
 @BSDFS.register
 class RoughConductor(_ConductorFresnel):
-    """f = F(wi·h) D(h) G1(wo) G1(wi) / (4 cos θo cos θi); α in [1e-4, 1] (isotropic GGX or
-    Beckmann, Mitsuba's default), sampled by visible normals or by D(m) cos θm."""
+    """f = F(wi·h) D(h) G1(wo) G1(wi) / (4 cos θo cos θi); α in [1e-4, 1], isotropic or
+    anisotropic (alpha_u along ∂p/∂u, alpha_v across: the shading frame then follows the
+    surface's uv parameterisation, as in Mitsuba); GGX or Beckmann (Mitsuba's default), sampled
+    by visible normals or by D(m) cos θm."""
 
     name = "roughconductor"
     parameters = (
-        Param("alpha", "float", 0.1, 1e-4, 1.0, doc="roughness (isotropic)", differentiable=True,
-              texture=True),
+        Param("alpha", "float", None, 1e-4, 1.0, doc="roughness (isotropic; 0.1 unless alpha_u/alpha_v)",
+              differentiable=True, texture=True),
+        Param("alpha_u", "float", None, 1e-4, 1.0, doc="anisotropic roughness along ∂p/∂u (with alpha_v)",
+              differentiable=True, texture=True),
+        Param("alpha_v", "float", None, 1e-4, 1.0, doc="anisotropic roughness along ∂p/∂v (with alpha_u)",
+              differentiable=True, texture=True),
         Param("distribution", "str", "beckmann", choices=("beckmann", "ggx"),
               doc="microfacet distribution (Mitsuba's default: beckmann)"),
         Param("sample_visible", "bool", True, doc="visible-normal sampling (else D(m) cos θm)"),
@@ -69,14 +75,25 @@ class RoughConductor(_ConductorFresnel):
         ({"alpha": 0.3, "distribution": "ggx", "eta": [0.2, 0.92, 1.1], "k": [3.9, 2.45, 2.14]},
          {"alpha": 0.3, "distribution": "ggx", "sample_visible": False},
          {"alpha": 0.4, "distribution": "beckmann"},
-         {"alpha": 0.4, "distribution": "beckmann", "sample_visible": False})
+         {"alpha": 0.4, "distribution": "beckmann", "sample_visible": False},
+         {"alpha_u": 0.05, "alpha_v": 0.4, "distribution": "ggx"},
+         {"alpha_u": 0.3, "alpha_v": 0.08, "distribution": "beckmann"})
 
-    def __init__(self, alpha=0.1, eta=None, k=None, specular_reflectance=1.0, device="cpu",
-                 distribution="beckmann", sample_visible=True):
+    def __init__(self, alpha=None, eta=None, k=None, specular_reflectance=1.0, device="cpu",
+                 distribution="beckmann", sample_visible=True, alpha_u=None, alpha_v=None):
         self.mf = Microfacet(distribution, sample_visible, self.name)
         self.distribution, self.sample_visible = self.mf.distribution, self.mf.sample_visible
         self._d, self._g1, self._sample_m, self._pdf_m = self.mf.d, self.mf.g1, self.mf.sample, self.mf.pdf
-        self._init_params({"alpha": alpha}, device)
+        if (alpha_u is None) != (alpha_v is None):
+            raise ParameterError(f"{self.name}: anisotropic roughness needs both alpha_u and alpha_v")
+        if alpha_u is not None and alpha is not None:
+            raise ParameterError(f"{self.name}: give either alpha or alpha_u and alpha_v, not both")
+        self.anisotropic = alpha_u is not None
+        self.alpha = self.alpha_u = self.alpha_v = None
+        if self.anisotropic:
+            self._init_params({"alpha_u": alpha_u, "alpha_v": alpha_v}, device)
+        else:
+            self._init_params({"alpha": 0.1 if alpha is None else alpha}, device)
         self._init_fresnel(eta, k, specular_reflectance, device)
         self._table = None
 
@@ -84,7 +101,12 @@ class RoughConductor(_ConductorFresnel):
         self._table = None
 
     def _prepare_constants(self):
-        self.albedo_local(torch.tensor([[0.0, 0.0, 1.0]], device=self.alpha.device))  # the table
+        self.albedo_local(torch.tensor([[0.0, 0.0, 1.0]], device=self.specular_reflectance.device))  # the table
+
+    def _a(self, detach: bool = False):
+        """α, or the pair (α_u, α_v)."""
+        d = (lambda t: t.detach()) if detach else (lambda t: t)  # noqa: E731
+        return (d(self.alpha_u), d(self.alpha_v)) if self.anisotropic else d(self.alpha)
 
     @staticmethod
     def _half(wo, wi):
@@ -93,7 +115,7 @@ class RoughConductor(_ConductorFresnel):
         return ok, h / h.norm(dim=-1, keepdim=True).clamp_min(1e-30)
 
     def _eval(self, ok, h, wo, wi):
-        a = self.alpha
+        a = self._a()
         D = self._d(h, a)
         G = self._g1(wo, h, a) * self._g1(wi, h, a)
         F = self.fresnel((wi * h).sum(-1))
@@ -102,7 +124,7 @@ class RoughConductor(_ConductorFresnel):
 
     def _pdf(self, ok, h, wo):
         # p(wi) = p(h | wo) / (4 wo·h); visible normals: = G1(wo) D(h) / (4 cos θo)
-        p = self._pdf_m(wo, h, self.alpha.detach()) / (4 * (wo * h).sum(-1).clamp_min(1e-30))
+        p = self._pdf_m(wo, h, self._a(True)) / (4 * (wo * h).sum(-1).clamp_min(1e-30))
         return torch.where(ok, p, 0.0)
 
     def eval_local(self, wo, wi):
@@ -118,7 +140,7 @@ class RoughConductor(_ConductorFresnel):
         return self._eval(ok, h, wo, wi), self._pdf(ok, h, wo)
 
     def sample_local(self, wo, u1, u2):
-        a = self.alpha.detach()
+        a = self._a(True)
         up = torch.tensor([0.0, 0.0, 1.0], dtype=wo.dtype, device=wo.device)
         m = self._sample_m(torch.where(wo[:, 2:3] > 0, wo, up), u2, a)
         wi = 2 * (wo * m).sum(-1, keepdim=True) * m - wo
@@ -128,7 +150,7 @@ class RoughConductor(_ConductorFresnel):
     def albedo_local(self, wo):
         if self._table is None:
             self._table = tabulate_albedo(lambda w, u1, u2: self.sample_local(w, u1, u2).weight,
-                                          device=self.alpha.device)
+                                          device=self.specular_reflectance.device)
         return lookup(self._table, wo[:, 2])
 
 

@@ -43,6 +43,8 @@ class BSDFTable:
         self.delta_only = torch.tensor([b.has_delta and not b.has_smooth for b in self.bsdfs] or [False])
         # diffuse materials are merged: one evaluation with gathered reflectances, no masking
         self.all_diffuse = all(type(b) is Lambertian and not b.textures for b in self.bsdfs)
+        # anisotropic BSDFs orient their lobes along ∂p/∂u: only then do interactions carry it
+        self.needs_tangents = any(getattr(b, "anisotropic", False) for b in self.bsdfs)
 
     @property
     def kinds(self) -> list:

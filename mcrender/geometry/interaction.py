@@ -39,12 +39,30 @@ def _normalize(x: Tensor) -> Tensor:
     return x / x.norm(dim=-1, keepdim=True).clamp_min(1e-30)
 
 
-def surface_interaction(soup: TriangleSoup, rays: Rays, hits: Hits) -> Interaction:
+def triangle_dpdu(soup: TriangleSoup, prim: Tensor, v0: Tensor, v1: Tensor, v2: Tensor) -> Tensor:
+    """∂p/∂u of the triangles' uv parameterisation (N, 3), detached: from the texture
+    coordinates, or p1 - p0 where there are none or they are degenerate (uv = barycentrics, as
+    Mitsuba)."""
+    with torch.no_grad():
+        fallback = v1 - v0
+        if soup.uvs is None:
+            return fallback
+        t = soup.uvs[prim]
+        d02, d12 = t[:, 0] - t[:, 2], t[:, 1] - t[:, 2]
+        det = d02[:, 0] * d12[:, 1] - d02[:, 1] * d12[:, 0]
+        dp02, dp12 = v0 - v2, v1 - v2
+        dpdu = (d12[:, 1:2] * dp02 - d02[:, 1:2] * dp12) / torch.where(det == 0, torch.ones_like(det), det)[:, None]
+        ok = (det.abs() > 1e-20) & torch.isfinite(dpdu).all(-1)
+        return torch.where(ok[:, None], dpdu, fallback)
+
+
+def surface_interaction(soup: TriangleSoup, rays: Rays, hits: Hits, tangents: bool = False) -> Interaction:
     """Recompute the hit point differentiably (gradients flow to vertices and the ray).
 
     The hit triangle is fixed by `hits.prim` (a detached decision); (t, u, v) are re-evaluated
     with Möller–Trumbore so that p moves along the ray when vertices move.
-    Misses get valid = False and finite placeholder values.
+    Misses get valid = False and finite placeholder values. tangents: also ∂p/∂u (for
+    anisotropic BSDFs: their shading frame follows the surface's u direction).
     """
     valid = hits.valid
     prim = hits.prim.clamp_min(0)
@@ -70,7 +88,8 @@ def surface_interaction(soup: TriangleSoup, rays: Rays, hits: Hits) -> Interacti
         uv = torch.stack([u, v], -1)
     return Interaction(p=p, ng=ng, ns=ns, uv=uv, t=t, prim=hits.prim,
                        shape=torch.where(valid, soup.shape_id[prim], torch.full_like(prim, -1)),
-                       valid=valid, eps=error_bound(w, u, v, v0, v1, v2, ng))
+                       valid=valid, eps=error_bound(w, u, v, v0, v1, v2, ng),
+                       dpdu=triangle_dpdu(soup, prim, v0.detach(), v1.detach(), v2.detach()) if tangents else None)
 
 
 def offset_point(p: Tensor, ng: Tensor, eps: Tensor, w: Tensor) -> Tensor:

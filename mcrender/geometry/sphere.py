@@ -137,7 +137,10 @@ class SphereSet:
         theta = torch.acos(loc[:, 2].clamp(-1, 1))
         uv = torch.stack([phi / (2 * math.pi), theta / math.pi], -1)
         eps = EPS_K * U32 * (p.detach().abs().amax(-1) + r)
-        return p, ng, uv, eps, self.shape[kk]
+        # ∂p/∂u: along φ, (-y, x, 0) in the sphere's frame (its direction is what frames use)
+        loc_t = torch.stack([-loc[:, 1], loc[:, 0], torch.zeros_like(loc[:, 0])], -1)
+        dpdu = (loc_t[:, None, :] @ self.frame[kk].transpose(1, 2)).squeeze(1).detach()
+        return p, ng, uv, eps, self.shape[kk], dpdu
 
 
 def sample_sphere(x: Tensor, c: Tensor, r: Tensor, flip: Tensor, radiance: Tensor, pmf: Tensor, u: Tensor,

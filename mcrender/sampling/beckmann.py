@@ -1,7 +1,9 @@
-"""The Beckmann microfacet distribution, isotropic, local frame (z = normal): Mitsuba's default.
+"""The Beckmann microfacet distribution, local frame (z = normal): Mitsuba's default.
 
-D(m) = exp(-tan² θm / α²) / (π α² cos⁴ θm); Smith masking with the exact Beckmann Λ,
-G1(v) = 1 / (1 + Λ(a)), Λ(a) = (erf(a) - 1) / 2 + exp(-a²) / (2 a √π), a = 1 / (α tan θv)
+D(m) = exp(-(m_x²/αx² + m_y²/αy²) / m_z²) / (π αx αy m_z⁴); Smith masking with the exact
+Beckmann Λ, G1(v) = 1 / (1 + Λ(a)), Λ(a) = (erf(a) - 1) / 2 + exp(-a²) / (2 a √π),
+a = v_z / sqrt(αx² v_x² + αy² v_y²) (= 1 / (α tan θv) when isotropic); `alpha` is a number,
+an (N,) tensor or an anisotropic pair (αx, αy)
 (Mitsuba 3 uses a rational approximation of G1, within 0.35%, which does not match the density
 its visible-normal sampler draws from; here the sampler, the pdf and eval use the same G1).
 Visible normals are sampled by inverting the CDF of the visible slopes (Heitz and d'Eon 2014,
@@ -23,21 +25,27 @@ def _tan2(m: Tensor) -> Tensor:
     return (m[:, 0] ** 2 + m[:, 1] ** 2) / (m[:, 2] ** 2).clamp_min(1e-300)
 
 
+def _axy(alpha, device):
+    a = tuple(alpha) if isinstance(alpha, (tuple, list)) else (alpha, alpha)
+    return tuple(torch.as_tensor(x, device=device).double() for x in a)
+
+
 def beckmann_d(m: Tensor, alpha) -> Tensor:
-    """Normal distribution D(m), (N,). m: (N, 3) unit; alpha: scalar or (N,)."""
+    """Normal distribution D(m), (N,). m: (N, 3) unit; alpha: scalar, (N,) or (αx, αy)."""
     md = m.double()
-    a2 = torch.as_tensor(alpha, device=m.device).double() ** 2
+    ax, ay = _axy(alpha, m.device)
     cos2 = md[:, 2] ** 2
-    d = torch.exp(-_tan2(md) / a2) / (math.pi * a2 * cos2 * cos2).clamp_min(1e-300)
+    e = (md[:, 0] ** 2 / (ax * ax) + md[:, 1] ** 2 / (ay * ay)) / cos2.clamp_min(1e-300)
+    d = torch.exp(-e) / (math.pi * ax * ay * cos2 * cos2).clamp_min(1e-300)
     return torch.where(md[:, 2] > 0, d, torch.zeros_like(d)).to(m.dtype)
 
 
 def beckmann_lambda(v: Tensor, alpha) -> Tensor:
     """Smith's Λ(v) for Beckmann, (N,), float64."""
     vd = v.double()
-    al = torch.as_tensor(alpha, device=v.device).double()
-    xy = (vd[:, 0] ** 2 + vd[:, 1] ** 2).sqrt()
-    a = vd[:, 2].abs() / (al * xy).clamp_min(1e-300)        # 1 / (α tan θ)
+    ax, ay = _axy(alpha, v.device)
+    axy_len = (ax * ax * vd[:, 0] ** 2 + ay * ay * vd[:, 1] ** 2).sqrt()
+    a = vd[:, 2].abs() / axy_len.clamp_min(1e-300)        # 1 / (α tan θ)
     lam = (torch.erf(a) - 1) / 2 + torch.exp(-a * a) / (2 * a * math.sqrt(math.pi)).clamp_min(1e-300)
     return torch.where(a < 25, lam, torch.zeros_like(lam)).clamp_min(0)  # (a >= 25: Λ < 1e-270)
 
@@ -50,7 +58,12 @@ def beckmann_g1(v: Tensor, m: Tensor, alpha) -> Tensor:
 
 
 def beckmann_sample_normal(u: Tensor, alpha) -> Tensor:
-    """Plain normal sampling, p(m) = D(m) cos θm: tan² θ = -α² ln(1 - u0), φ = 2π u1."""
+    """Plain normal sampling, p(m) = D(m) cos θm: tan² θ = -α² ln(1 - u0), φ = 2π u1
+    (anisotropic: the visible normals seen from the normal, whose density is D(m) cos θm)."""
+    if isinstance(alpha, (tuple, list)):
+        z = torch.zeros(u.shape[0], 3, dtype=u.dtype, device=u.device)
+        z[:, 2] = 1
+        return beckmann_sample_visible(z, u, alpha)
     ud = u.double()
     al = torch.as_tensor(alpha, device=u.device).double()
     t2 = -al * al * torch.log1p(-ud[:, 0])
@@ -98,8 +111,8 @@ def beckmann_sample_visible(v: Tensor, u: Tensor, alpha) -> Tensor:
     """Visible-normal sampling for v (N, 3) with v_z > 0 (stretch, sample, unstretch)."""
     dt = v.dtype
     vd, ud = v.double(), u.double()
-    al = torch.as_tensor(alpha, device=v.device).double()
-    vs = torch.stack([al * vd[:, 0], al * vd[:, 1], vd[:, 2]], -1)
+    ax, ay = _axy(alpha, v.device)
+    vs = torch.stack([ax * vd[:, 0], ay * vd[:, 1], vd[:, 2]], -1)
     vs = vs / vs.norm(dim=-1, keepdim=True).clamp_min(1e-300)
     xy = (vs[:, 0] ** 2 + vs[:, 1] ** 2).sqrt()
     theta = torch.atan2(xy, vs[:, 2])
@@ -107,8 +120,8 @@ def beckmann_sample_visible(v: Tensor, u: Tensor, alpha) -> Tensor:
     sin_p = torch.where(xy > 0, vs[:, 1] / xy.clamp_min(1e-300), torch.zeros_like(xy))
     sx, sy = _visible_slopes(theta, ud)
     # rotate into the view's azimuth, then unstretch
-    tx = (cos_p * sx - sin_p * sy) * al
-    ty = (sin_p * sx + cos_p * sy) * al
+    tx = (cos_p * sx - sin_p * sy) * ax
+    ty = (sin_p * sx + cos_p * sy) * ay
     m = torch.stack([-tx, -ty, torch.ones_like(tx)], -1)
     return (m / m.norm(dim=-1, keepdim=True)).to(dt)
 

@@ -33,6 +33,17 @@ class Frame:
         s, t = coordinate_system(n)
         return Frame(s, t, n)
 
+    @staticmethod
+    def from_normal_tangent(n: Tensor, dpdu: Tensor) -> "Frame":
+        """z = n, x = dpdu made orthogonal to n (Gram–Schmidt); any tangent where dpdu is
+        (nearly) parallel to n or missing."""
+        s = dpdu.to(n.dtype) - n * (n * dpdu.to(n.dtype)).sum(-1, keepdim=True)
+        ln = s.norm(dim=-1, keepdim=True)
+        s0, _ = coordinate_system(n)
+        ok = (ln > 1e-12 * dpdu.norm(dim=-1, keepdim=True).clamp_min(1e-30)) & torch.isfinite(ln)
+        s = torch.where(ok, s / ln.clamp_min(1e-30), s0)
+        return Frame(s, torch.cross(n, s, dim=-1), n)
+
     def to_local(self, w: Tensor) -> Tensor:
         return torch.stack([(w * self.s).sum(-1), (w * self.t).sum(-1), (w * self.n).sum(-1)], -1)
 

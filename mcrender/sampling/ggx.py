@@ -1,7 +1,8 @@
-"""The GGX (Trowbridge–Reitz) microfacet distribution, isotropic, local frame (z = normal).
+"""The GGX (Trowbridge–Reitz) microfacet distribution, local frame (z = normal).
 
-D(m) = 1 / (π α² (m_x²/α² + m_y²/α² + m_z²)²), Smith masking
-G1(v) = 2 / (1 + sqrt(1 + α² tan² θv)). Visible normals are sampled as in Heitz (2018),
+D(m) = 1 / (π αx αy (m_x²/αx² + m_y²/αy² + m_z²)²), Smith masking
+G1(v) = 2 / (1 + sqrt(1 + (αx² v_x² + αy² v_y²) / v_z²)). `alpha` is a number or (N,) tensor
+(isotropic), or a pair (αx, αy) along the shading frame's tangent and bitangent (anisotropic). Visible normals are sampled as in Heitz (2018),
 "Sampling the GGX Distribution of Visible Normals", p(m | v) = G1(v) max(0, v·m) D(m) / v_z.
 Written so that α down to 1e-4 stays finite in float32.
 """
@@ -13,20 +14,25 @@ import torch
 from torch import Tensor
 
 
+def axy(alpha):
+    """(αx, αy) of an isotropic alpha or an anisotropic pair."""
+    return tuple(alpha) if isinstance(alpha, (tuple, list)) else (alpha, alpha)
+
+
 def ggx_d(m: Tensor, alpha: Tensor) -> Tensor:
-    """Normal distribution D(m), (N,). m: (N, 3) unit; alpha: scalar or (N,)."""
-    a2 = alpha * alpha
-    k = (m[:, 0] ** 2 + m[:, 1] ** 2) / a2 + m[:, 2] ** 2
-    d = 1.0 / (math.pi * a2 * k * k).clamp_min(1e-30)
+    """Normal distribution D(m), (N,). m: (N, 3) unit; alpha: scalar, (N,) or (αx, αy)."""
+    ax, ay = axy(alpha)
+    k = m[:, 0] ** 2 / (ax * ax) + m[:, 1] ** 2 / (ay * ay) + m[:, 2] ** 2
+    d = 1.0 / (math.pi * ax * ay * k * k).clamp_min(1e-30)
     return torch.where(m[:, 2] > 0, d, torch.zeros_like(d))
 
 
 def ggx_g1(v: Tensor, m: Tensor, alpha: Tensor) -> Tensor:
     """Smith's monodirectional masking G1(v, m), (N,)."""
     z2 = v[:, 2] ** 2
-    xy2 = (v[:, 0] ** 2 + v[:, 1] ** 2)
-    # 1 + α² tan²θ = (z² + α² (x² + y²)) / z²
-    root = ((z2 + alpha * alpha * xy2) / z2.clamp_min(1e-30)).sqrt()
+    ax, ay = axy(alpha)
+    # 1 + α² tan²θ = (z² + αx² x² + αy² y²) / z²
+    root = ((z2 + ax * ax * v[:, 0] ** 2 + ay * ay * v[:, 1] ** 2) / z2.clamp_min(1e-30)).sqrt()
     g = 2.0 / (1.0 + root)
     # v and m must lie on the same side of the macro and the micro surface
     ok = ((v * m).sum(-1) * v[:, 2]) > 0
@@ -34,7 +40,12 @@ def ggx_g1(v: Tensor, m: Tensor, alpha: Tensor) -> Tensor:
 
 
 def ggx_sample_normal(u: Tensor, alpha: Tensor) -> Tensor:
-    """Plain normal sampling, p(m) = D(m) cos θm."""
+    """Plain normal sampling, p(m) = D(m) cos θm (anisotropic: the visible normals seen from
+    the normal itself, whose density is D(m) cos θm)."""
+    if isinstance(alpha, (tuple, list)):
+        z = torch.zeros(u.shape[0], 3, dtype=u.dtype, device=u.device)
+        z[:, 2] = 1
+        return ggx_sample_visible(z, u, alpha)
     phi = 2 * math.pi * u[:, 1]
     # tan² θ = α² u / (1 - u)
     t2 = alpha * alpha * u[:, 0] / (1 - u[:, 0]).clamp_min(1e-12)
@@ -55,8 +66,8 @@ def ggx_sample_visible(v: Tensor, u: Tensor, alpha: Tensor) -> Tensor:
     """
     dt = v.dtype
     v, u = v.double(), u.double()
-    alpha = torch.as_tensor(alpha, device=v.device).double()
-    vh = torch.stack([alpha * v[:, 0], alpha * v[:, 1], v[:, 2]], -1)
+    ax, ay = (torch.as_tensor(a, device=v.device).double() for a in axy(alpha))
+    vh = torch.stack([ax * v[:, 0], ay * v[:, 1], v[:, 2]], -1)
     vh = vh / vh.norm(dim=-1, keepdim=True).clamp_min(1e-300)
     lensq = vh[:, 0] ** 2 + vh[:, 1] ** 2
     inv_len = torch.where(lensq > 0, lensq.clamp_min(1e-300).rsqrt(), torch.zeros_like(lensq))
@@ -73,7 +84,7 @@ def ggx_sample_visible(v: Tensor, u: Tensor, alpha: Tensor) -> Tensor:
     # 1 - p1² - p2² = (1 - r²) + (rs - p2)(rs + p2), with rs - p2 = (1 - s)(rs - c)
     p3 = ((1 - u[:, 0]) + one_minus_s * (rs - c) * (rs + p2)).clamp_min(0).sqrt()
     nh = p1[:, None] * t1 + p2[:, None] * t2 + p3[:, None] * vh
-    m = torch.stack([alpha * nh[:, 0], alpha * nh[:, 1], nh[:, 2].clamp_min(1e-300)], -1)
+    m = torch.stack([ax * nh[:, 0], ay * nh[:, 1], nh[:, 2].clamp_min(1e-300)], -1)
     return (m / m.norm(dim=-1, keepdim=True)).to(dt)
 
 

@@ -382,6 +382,9 @@ class MitsubaLoader:
             if s.bsdf == "__default__" and "__default__" not in bsdfs:
                 from ..bsdf import Lambertian
                 bsdfs["__default__"] = Lambertian(0.5)  # Mitsuba's default BSDF
+        est = integrator.get("estimator", {})
+        if est.get("light") == "native" and not any(s.analytic and s.emitter is not None for s in shapes):
+            integrator = {**integrator, "estimator": {**est, "light": "area"}}  # meshes only: the same thing
         return Scene(shapes, bsdfs, camera, points, env, integrator=integrator, spp=spp,
                      source=str(self.path), device=self.device)
 

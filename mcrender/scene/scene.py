@@ -239,21 +239,23 @@ class Scene:
 
     def interaction(self, rays: Rays, hits: Hits) -> Interaction:
         if self.spheres is None:
-            return surface_interaction(self.soup, rays, hits)
+            return surface_interaction(self.soup, rays, hits, self.bsdf_table.needs_tangents)
         F = self.spheres.offset
         on_sphere = hits.prim >= F
         if len(self.soup):
             tri_hits = Hits(hits.t, torch.where(on_sphere, torch.full_like(hits.prim, -1), hits.prim), hits.u, hits.v)
-            si = surface_interaction(self.soup, rays, tri_hits)
+            si = surface_interaction(self.soup, rays, tri_hits, self.bsdf_table.needs_tangents)
         else:
             si = Interaction.miss(len(rays), rays.o.device, rays.o.dtype)
         k = torch.where(on_sphere, hits.prim - F, torch.full_like(hits.prim, -1))
-        p, ng, uv, eps, shape = self.spheres.interaction(rays, hits.t, k)
+        p, ng, uv, eps, shape, dpdu = self.spheres.interaction(rays, hits.t, k)
         m, m1 = on_sphere[:, None], on_sphere
         return Interaction(p=torch.where(m, p, si.p), ng=torch.where(m, ng, si.ng), ns=torch.where(m, ng, si.ns),
                            uv=torch.where(m, uv, si.uv), t=torch.where(m1, hits.t.to(si.t.dtype), si.t),
                            prim=hits.prim, shape=torch.where(m1, shape, si.shape), valid=si.valid | m1,
-                           eps=torch.where(m1, eps, si.eps))
+                           eps=torch.where(m1, eps, si.eps),
+                           dpdu=None if not self.bsdf_table.needs_tangents else
+                           torch.where(m, dpdu, si.dpdu if si.dpdu is not None else dpdu))
 
     def trace(self, rays: Rays) -> Interaction:
         threads.adapt()

@@ -37,3 +37,31 @@ def test_values_against_scalar_formulas():
     lam = (math.erf(a) - 1) / 2 + math.exp(-a * a) / (2 * a * math.sqrt(math.pi))
     assert float(beckmann_d(m, alpha)) == pytest.approx(d, rel=1e-12)
     assert float(beckmann_g1(v, m, alpha)) == pytest.approx(1 / (1 + lam), rel=1e-12)
+
+
+def test_anisotropic_frames_follow_dpdu_only_where_needed():
+    """An anisotropic material makes interactions carry ∂p/∂u and the shading frame's x follow
+    it (Gram–Schmidt against the normal); a scene of isotropic materials builds no tangents."""
+    from mcrender.bsdf import build_bsdf
+    from mcrender.camera import PerspectiveCamera, look_at
+    from mcrender.sampling.frame import Frame
+    from mcrender.scene import Scene, Shape
+    from mcrender.scene.shapes import rectangle
+    from mcrender.shading import ShadingPoint
+    from mcrender.types import Rays
+    n = torch.nn.functional.normalize(torch.randn(100, 3, generator=torch.Generator().manual_seed(1)), dim=-1)
+    t = torch.randn(100, 3, generator=torch.Generator().manual_seed(2))
+    f = Frame.from_normal_tangent(n, t)
+    assert torch.allclose((f.s * f.n).sum(-1), torch.zeros(100), atol=1e-6)
+    assert torch.allclose(torch.linalg.cross(f.s, f.t, dim=-1), f.n, atol=1e-5)
+    assert ((f.s * t).sum(-1) > 0).all()
+    cam = PerspectiveCamera(look_at([0, 0, 3], [0, 0, 0], [0, 1, 0]), 30, "x", 4, 4)
+    rays = Rays.make(torch.tensor([[0.2, 0.1, 3.0]]), torch.tensor([[0.0, 0.0, -1.0]]))
+    for spec, tangents in (({"type": "roughconductor", "alpha_u": 0.1, "alpha_v": 0.3}, True),
+                           ({"type": "roughconductor", "alpha": 0.1}, False)):
+        sc = Scene([Shape("r", rectangle(), "m")], {"m": build_bsdf(spec)}, cam)
+        si = sc.trace(rays)
+        assert (si.dpdu is not None) == tangents
+        if tangents:  # the rectangle's u runs along +x
+            sp = ShadingPoint.make(si, -rays.d, sc.material(si))
+            assert torch.allclose(sp.frame.s, torch.tensor([[1.0, 0.0, 0.0]]), atol=1e-6)
