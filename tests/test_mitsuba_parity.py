@@ -219,6 +219,17 @@ cases = {
     <bsdf type="roughconductor"><string name="distribution" value="ggx"/><float name="alpha_u" value="0.03"/><float name="alpha_v" value="0.4"/></bsdf></shape>
   <shape type="sphere"><point name="center" x="0.5" y="0.1" z="0"/><float name="radius" value="0.4"/>
     <bsdf type="roughconductor"><float name="alpha_u" value="0.35"/><float name="alpha_v" value="0.05"/></bsdf></shape>'''),
+ # opacity: a half-transparent plate and a checkerboard cut-out above the floor (shadow rays
+ # stop at masked surfaces in both renderers; light through them comes by the null paths)
+ "mask": scene(extra='''<emitter type="point"><point name="position" x="0.3" y="2.5" z="0.5"/><rgb name="intensity" value="10"/></emitter>
+  <emitter type="constant"><rgb name="radiance" value="0.3"/></emitter>
+  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-80"/><scale value="0.5"/><translate x="-0.5" y="0.3"/></transform>
+    <bsdf type="mask"><float name="opacity" value="0.4"/><bsdf type="diffuse"><rgb name="reflectance" value="0.2, 0.6, 0.3"/></bsdf></bsdf></shape>
+  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-60"/><scale value="0.5"/><translate x="0.5" y="0.2"/></transform>
+    <bsdf type="mask"><texture type="checkerboard" name="opacity"><float name="color0" value="1"/><float name="color1" value="0"/>
+      <transform name="to_uv"><scale value="4"/></transform></texture>
+      <bsdf type="twosided"><bsdf type="diffuse"><rgb name="reflectance" value="0.8, 0.4, 0.2"/></bsdf></bsdf></bsdf></shape>''',
+    integ='<integrator type="path"><integer name="max_depth" value="5"/></integrator>'),
  "glass_env": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
   <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
     <bsdf type="dielectric"><float name="int_ior" value="1.5"/><float name="ext_ior" value="1.0"/></bsdf></shape>''',
@@ -242,5 +253,5 @@ def test_conventions_match_mitsuba(tmp_path, name):
         assert t.abs().max() < 6, (name, t.abs().max())
         return
     z, _ = _compare(mi, xml, spp=256, seed=5, block=4)
-    # 72 blocks per case, 19 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
+    # 72 blocks per case, 20 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
     assert z.abs().max() < 4.5, (name, z.abs().max())

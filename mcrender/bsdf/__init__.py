@@ -6,7 +6,7 @@ from __future__ import annotations
 from ..errors import ConfigError
 from ..registry import BSDFS
 from .base import BSDF, BSDFSample  # noqa: F401
-from .blend import BlendBSDF  # noqa: F401
+from .blend import BlendBSDF, MaskBSDF, NullBSDF  # noqa: F401
 from .conductor import RoughConductor, SmoothConductor  # noqa: F401
 from .dielectric import SmoothDielectric, ThinDielectric, TwoSided  # noqa: F401
 from .lambertian import Lambertian  # noqa: F401

@@ -125,3 +125,85 @@ class BlendBSDF(BSDF):
     def albedo_local(self, wo):
         w = self._col().detach()
         return (1 - w) * self.parts[0].albedo_local(wo) + w * self.parts[1].albedo_local(wo)
+
+
+@BSDFS.register
+class NullBSDF(BSDF):
+    """Passes light straight through (Mitsuba's `null`): a delta transmission wi = -wo of
+    weight 1 (the ray continues as if the surface were not there; the crossing counts as a
+    bounce, as in Mitsuba)."""
+
+    name = "null"
+    has_delta, has_smooth = True, False
+    parameters = ()
+
+    def eval_local(self, wo, wi):
+        return wo.new_zeros(wo.shape[0], 3)
+
+    def pdf_local(self, wo, wi):
+        return wo.new_zeros(wo.shape[0])
+
+    def sample_local(self, wo, u1, u2):
+        n = wo.shape[0]
+        ok = wo[:, 2] != 0
+        return BSDFSample(-wo, ok[:, None].to(wo.dtype).expand(n, 3), ok.to(wo.dtype),
+                          torch.ones(n, dtype=torch.bool, device=wo.device), torch.ones_like(wo[:, 0]))
+
+    def delta_direction_local(self, wo, s):
+        return -wo
+
+    def albedo_local(self, wo):
+        return torch.ones(wo.shape[0], 3, dtype=wo.dtype, device=wo.device)
+
+
+@BSDFS.register
+class MaskBSDF(BlendBSDF):
+    """Opacity (Mitsuba's `mask`): the nested material with probability `opacity`, else the
+    surface is passed through (`null`). Shadow rays are blocked by masked surfaces, as in
+    Mitsuba: light behind a mask arrives by the paths that pass through it (BSDF sampling),
+    which stays unbiased; a cut-out leaf is a textured opacity of 0 and 1."""
+
+    name = "mask"
+    parameters = (
+        Param("opacity", "float", 0.5, 0.0, 1.0, doc="probability of the nested material", differentiable=True,
+              texture=True),
+        Param("bsdf", "bsdf", doc="the nested material"),
+    )
+    examples = ({"opacity": 0.4, "bsdf": {"type": "diffuse", "reflectance": 0.7}},)
+
+    def __init__(self, bsdf: BSDF, opacity=0.5, device="cpu"):
+        self.parts = (NullBSDF(), bsdf)
+        self._init_params({"opacity": opacity}, device)
+        self.has_delta, self.has_smooth = True, bsdf.has_smooth
+
+    @classmethod
+    def from_params(cls, p):
+        from . import build_bsdf
+        return cls(build_bsdf(p["bsdf"]), p["opacity"])
+
+    # the blend's weight is the opacity
+    @property
+    def weight(self):
+        return self.opacity
+
+    @weight.setter
+    def weight(self, v):
+        self.opacity = v
+
+    @property
+    def param_names(self):
+        base = tuple(f"opacity.{k}" for k in self.textures["opacity"].params()) if "opacity" in self.textures \
+            else ("opacity",)
+        return base + tuple(f"bsdf.{k}" for k in self.parts[1].param_names)
+
+    def params(self):
+        out = {f"opacity.{k}": v for k, v in self.textures["opacity"].params().items()} if "opacity" in self.textures \
+            else {"opacity": self.opacity}
+        out.update({f"bsdf.{k}": v for k, v in self.parts[1].params().items()})
+        return out
+
+    def set_param(self, key, value):
+        if key.startswith("bsdf."):
+            self.parts[1].set_param(key[5:], value)
+            return
+        BSDF.set_param(self, key, value)

@@ -99,3 +99,22 @@ def test_weight_gradients_through_the_lobe_choice():
     h = 1e-3
     a = lambda r: float(build_bsdf({"type": "plastic", "diffuse_reflectance": r}).albedo_local(wo[:1])[0, 0])  # noqa: E731
     assert abs(float(g[0]) - (a(0.5 + h) - a(0.5 - h)) / (2 * h)) < 0.01, g
+
+
+def test_mask_passes_one_minus_opacity_of_the_background():
+    """A black plate of opacity 0.3 in front of a uniform sky of radiance 1: the camera sees
+    1 - 0.3 through it (the null lobe weighs 1; a 1% error fails the z-test)."""
+    import math
+
+    from mcrender.camera import PerspectiveCamera, look_at
+    from mcrender.lights import ConstantEnvironment
+    from mcrender.render import render
+    from mcrender.scene import Scene, Shape
+    from mcrender.scene.shapes import rectangle
+    cam = PerspectiveCamera(look_at([0, 0, 3], [0, 0, 0], [0, 1, 0]), 10, "x", 8, 8)
+    b = build_bsdf({"type": "mask", "opacity": 0.3, "bsdf": {"type": "diffuse", "reflectance": 0.0}})
+    sc = Scene([Shape("plate", rectangle(), "m")], {"m": b}, cam, environment=ConstantEnvironment(1.0))
+    r = render(sc, {"type": "path", "max_depth": 4}, spp=2048, seed=1)
+    m = float(r.image.double().mean())
+    se = math.sqrt(float(r.variance_of_mean().double().mean()) / 64)
+    assert abs(m - 0.7) < 4 * se and 4 * se < 0.007, (m, se)
