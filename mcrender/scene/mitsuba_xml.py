@@ -356,6 +356,10 @@ class MitsubaLoader:
                 tex = self.texture(c)
                 if "id" in c.attrib:
                     self.ids[self.attr(c, "id")] = tex
+            elif c.tag == "shape" and self.attr(c, "type", required=True) == "shapegroup":
+                self.shapegroup(c, bsdfs)
+            elif c.tag == "shape" and self.attr(c, "type") == "instance":
+                shapes.extend(self.instance(c))
             elif c.tag == "shape":
                 shapes.append(self.shape(c, bsdfs))
             elif c.tag == "emitter":
@@ -438,13 +442,50 @@ class MitsubaLoader:
             raise self.err(str(exc), node) from None
         return cam, spp
 
+    def shapegroup(self, node: Node, bsdfs: dict) -> None:
+        """<shape type="shapegroup" id="..."> of shapes, placed by <shape type="instance">s."""
+        i = self.attr(node, "id", required=True)
+        group = []
+        for c in node.children:
+            if c.tag != "shape" or self.attr(c, "type", required=True) in ("shapegroup", "instance"):
+                raise self.err(f"a shapegroup holds shapes only (no <{c.tag}>, no nested groups or instances)", c)
+            group.append(self.shape(c, bsdfs))
+        if not group:
+            raise self.err(f"shapegroup '{i}' is empty", node)
+        self.ids[i] = ("shapegroup", group)
+
+    def instance(self, node: Node) -> list:
+        """Copies of a shapegroup's shapes under the instance's to_world (instancing by copy:
+        the same image as Mitsuba's instances, with the memory of the copies)."""
+        refs = [c for c in node.children if c.tag == "ref"]
+        others = [c for c in node.children if c.tag not in ("ref", "transform")]
+        if len(refs) != 1 or others:
+            raise self.err("an instance takes one <ref id=\"...\"/> to a shapegroup and a to_world", node)
+        i = self.attr(refs[0], "id", required=True)
+        g = self.ids.get(i)
+        if not (isinstance(g, tuple) and g[0] == "shapegroup"):
+            raise self.err(f"<ref id=\"{i}\"> does not name a shapegroup defined before it", refs[0])
+        m = torch.eye(4, dtype=torch.float64)
+        for c in node.children:
+            if c.tag == "transform":
+                if self.attr(c, "name", required=True) != "to_world":
+                    raise self.err("an instance takes only the transform 'to_world'", c)
+                m = self.transform(c)
+        name = self.attr(node, "id") or f"instance_{node.line}"
+        out = []
+        for s in g[1]:
+            mesh = s.mesh.transformed(m) if s.analytic else s.mesh.to(dtype=torch.float64).transformed(m)
+            mesh.name = f"{name}.{s.name}"
+            out.append(Shape(f"{name}.{s.name}", mesh, s.bsdf, s.emitter))
+        return out
+
     def shape(self, node: Node, bsdfs: dict) -> Shape:
         t = self.plugin_type(node, "shape")
         props, nested = self.properties(node, "shape", t, allow_children=("bsdf", "emitter"))
         name = self.attr(node, "id") or f"{t}_{node.line}"
         where = self.where(node)
         own = {k: v for k, v in props.items() if k not in REGISTERED["shape"][1]}
-        mesh = make_shape_mesh(t, own, self.dir, where, f"shape '{name}'")
+        mesh = make_shape_mesh(t, own, (node.file or self.path).parent, where, f"shape '{name}'")
         bsdf_name, radiance = "__default__", None
         for c in nested:
             if c.tag == "emitter":

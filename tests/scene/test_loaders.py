@@ -229,3 +229,28 @@ def test_xml_include_spectrum_and_named_metals(tmp_path):
       <bsdf type="conductor"><string name="material" value="Kryptonite"/></bsdf></scene>""")
     with pytest.raises(ConfigError, match="unknown material 'Kryptonite'"):
         load_scene(main)
+
+
+def test_xml_shapegroups_and_instances(tmp_path):
+    """Instances place copies of a shapegroup's shapes by their to_world; a ref to anything else,
+    or an emitter-less group used before it is defined, is an error naming the line."""
+    p = tmp_path / "inst.xml"
+    p.write_text("""<scene version="3.0.0">
+      <sensor type="perspective"><float name="fov" value="40"/><film type="hdrfilm"><integer name="width" value="4"/>
+        <integer name="height" value="4"/></film></sensor>
+      <shape type="shapegroup" id="pair">
+        <shape type="cube"><transform name="to_world"><scale value="0.5"/></transform></shape>
+        <shape type="sphere"><float name="radius" value="0.25"/><point name="center" x="1" y="0" z="0"/></shape>
+      </shape>
+      <shape type="instance"><ref id="pair"/><transform name="to_world"><translate x="10"/></transform></shape>
+      <shape type="instance" id="b"><ref id="pair"/><transform name="to_world"><scale value="2"/></transform></shape>
+    </scene>""")
+    sc = load_scene(p)
+    assert len(sc.shapes) == 4 and sc.num_triangles == 24
+    cubes = [s for s in sc.shapes if not s.analytic]
+    assert torch.allclose(cubes[0].mesh.vertices.double().amin(0), torch.tensor([9.5, -0.5, -0.5], dtype=torch.float64))
+    spheres = [s for s in sc.shapes if s.analytic]
+    assert spheres[1].mesh.radius == pytest.approx(0.5) and spheres[1].name.startswith("b.")
+    p.write_text(p.read_text().replace('<ref id="pair"/><transform name="to_world"><translate', '<ref id="nope"/><transform name="to_world"><translate'))
+    with pytest.raises(ConfigError, match=r"inst.xml:8.*nope"):
+        load_scene(p)
