@@ -150,3 +150,34 @@ def test_gradients_with_respect_to_texels(tmp_path):
             dn = float(render(sc, spp=8, seed=3).image.mean())
             fd = (up - dn) / (2 * h)
             assert abs(fd) > 0.01 and abs(float(g[y, x, c]) - fd) < 1e-4 + 1e-3 * abs(fd), ((y, x, c), float(g[y, x, c]), fd)
+
+
+def test_textured_area_light_agrees_between_techniques(tmp_path):
+    """A checkerboard-textured rectangle light over a diffuse floor: light sampling (the texture
+    looked up at the sampled point's uv) and BSDF sampling (looked up at the hit) agree."""
+    import math
+
+    from mcrender.render import render
+    from mcrender.scene import load_scene
+    p = tmp_path / "tl.yaml"
+    p.write_text("""camera: {fov: 50, width: 8, height: 8, to_world: {look_at: {origin: [0, 2, 2], target: [0, 0, 0], up: [0, 1, 0]}}}
+materials: {m: {type: diffuse, reflectance: 0.8}}
+shapes:
+  - {type: rectangle, material: m, transform: {rotate: {axis: [1, 0, 0], angle: -90}}}
+  - {type: rectangle, material: m, transform: [{scale: 0.5}, {rotate: {axis: [1, 0, 0], angle: 90}}, {translate: [0, 1, 0]}],
+     emitter: {radiance: {type: checkerboard, color0: [8, 4, 2], color1: 0.0}}}
+integrator: {type: direct}
+""")
+    sc = load_scene(p)
+    assert "light.radiance.color0" in sc.params or any(k.endswith("radiance.color0") for k in sc.params)
+    est = lambda **kw: {"type": "direct", "estimator": kw}  # noqa: E731
+    a = render(sc, est(direction=None, light="area", heuristic=None), spp=512, seed=1)
+    b = render(sc, est(direction="bsdf", light=None, heuristic=None), spp=2048, seed=2)
+    ma, mb = float(a.image.double().mean()), float(b.image.double().mean())
+    se = math.sqrt(float(a.variance_of_mean().double().mean() + b.variance_of_mean().double().mean()) / 64)
+    assert ma > 0.05 and abs(ma - mb) < 4 * se, (ma, mb, se)
+    # half the light's texels are black: a constant of the texture's mean would be brighter where
+    # the floor sees the black squares; the per-point texture is what both techniques see
+    p.write_text(p.read_text().replace("shapes:\n  - {type: rectangle, material: m,", "shapes:\n  - {type: sphere, radius: 0.1, material: m, emitter: {radiance: {type: checkerboard}}}\n  - {type: rectangle, material: m,"))
+    with pytest.raises(McRenderError, match="textured emitter must be a mesh"):
+        load_scene(p)

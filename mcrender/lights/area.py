@@ -28,19 +28,36 @@ SAMPLING_MODES = ("area", "solid_angle", "native")
 
 @EMITTERS.register
 class AreaEmitter(Emitter):
-    """Constant radiance on the front side of a shape's triangles."""
+    """Radiance on the front side of a shape's triangles: constant, or a texture looked up at
+    the point's uv (sampled by area or solid angle as a constant one: unbiased, not
+    importance-sampled by the texture)."""
 
     name = "area"
-    parameters = (Param("radiance", "rgb", 1.0, 0.0, None, doc="emitted radiance", differentiable=True),)
+    parameters = (Param("radiance", "rgb", 1.0, 0.0, None, doc="emitted radiance", differentiable=True,
+                        texture=True),)
 
-    def __init__(self, shape: int, radiance, name: str = "area"):
+    def __init__(self, shape: int, radiance, name: str = "area", base_dir=None):
+        from ..textures import is_texture_spec, make_texture
         self.shape = shape  # shape id in the triangle soup
         self.id = name
-        self.radiance = self.param("radiance").tensor(radiance, f"emitter '{name}'")
+        self.texture = None
+        if is_texture_spec(radiance):
+            from ..bsdf.base import check_texture_range
+            self.texture = make_texture(radiance, key=f"emitter '{name}'.radiance",
+                                        base_dir=base_dir if isinstance(radiance, dict) and radiance.get("type") == "bitmap" else None)
+            check_texture_range(self.texture, self.param("radiance"), f"emitter '{name}'")
+            self.radiance = self.texture.mean_as("rgb")  # for light selection by power
+        else:
+            self.radiance = self.param("radiance").tensor(radiance, f"emitter '{name}'")
 
     @classmethod
-    def from_params(cls, p, shape: int = -1, id: str = "area"):
-        return cls(shape, p["radiance"], id)
+    def from_params(cls, p, shape: int = -1, id: str = "area", base_dir=None):
+        return cls(shape, p["radiance"], id, base_dir)
+
+    @property
+    def emission(self):
+        """What a shape stores: the radiance tensor, or the texture."""
+        return self.texture if self.texture is not None else self.radiance
 
     def power_of(self, area: float) -> float:
         return area * math.pi * float(self.radiance.detach().mean())
@@ -58,6 +75,8 @@ def sample_triangles(x: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, radiance: Te
     """A point on each chosen triangle seen from x (N, 3), by area or by solid angle.
 
     radiance: (N, 3) of the triangle's emitter; pmf: (N,) probability of having chosen it.
+    radiance may also be a function of the sampled barycentrics (b0 (N,), b (N, 2)) -> (N, 3)
+    (textured emitters).
     Returns the fields of a LightSample (without is_delta)."""
     A, ny = triangle_frame(v0, v1, v2)
     use_sa = torch.zeros_like(pmf, dtype=torch.bool)
@@ -75,6 +94,8 @@ def sample_triangles(x: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, radiance: Te
     # the light point is re-expressed on the (differentiable) triangle at fixed barycentrics, so
     # both techniques are differentiable in area measure: the geometry moves with x and the vertices
     b0 = 1 - b[:, 0] - b[:, 1]
+    if callable(radiance):
+        radiance = radiance(b0.detach(), b.detach())
     y = b0[:, None] * v0 + b[:, 0:1] * v1 + b[:, 1:2] * v2
     d = y - x
     dist = d.norm(dim=-1).clamp_min(1e-30)

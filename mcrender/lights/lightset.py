@@ -75,8 +75,17 @@ class LightSet:
         em = torch.where(si.valid, self.selector.tri_emitter[prim], torch.full_like(prim, -1))
         front = (si.ng * wo).sum(-1) > 0
         ok = (em >= 0) & front
-        L = self.radiance_table()[em.clamp_min(0)]
+        L = self._textured(self.radiance_table()[em.clamp_min(0)], em, si.uv)
         return torch.where(ok[:, None], L, out)
+
+    def _textured(self, L: Tensor, em: Tensor, uv: Tensor) -> Tensor:
+        """L with the rows of textured emitters replaced by their texture at uv."""
+        for k, e in enumerate(self.area):
+            if e.texture is not None:
+                rows = (em == k).nonzero()[:, 0]
+                if rows.numel():
+                    L = L.index_put((rows,), e.texture.eval_as(uv[rows], "rgb").to(L.dtype))
+        return L
 
     def environment(self, d: Tensor) -> Tensor:
         """Radiance of escaped rays, (N, 3)."""
@@ -90,7 +99,18 @@ class LightSet:
         return s.v0[t], s.v1[t], s.v2[t]
 
     def _sample_tris(self, x, t, pmf, u, mode):
-        radiance = self.radiance_table()[self.selector.tri_emitter[t]]
+        em = self.selector.tri_emitter[t]
+        radiance = self.radiance_table()[em]
+        if any(e.texture is not None for e in self.area):
+            table, soup = radiance, self.soup
+
+            def radiance(b0, b):  # at the sampled point's uv (barycentrics where the mesh has none)
+                if soup.uvs is None:
+                    uv = b
+                else:
+                    tuv = soup.uvs[t]
+                    uv = b0[:, None] * tuv[:, 0] + b[:, 0:1] * tuv[:, 1] + b[:, 1:2] * tuv[:, 2]
+                return self._textured(table, em, uv)
         return sample_triangles(x, *self._tri(t), radiance, pmf, u, mode)
 
     def sample_li(self, si: Interaction, u_sel: Tensor, u: Tensor, mode: Optional[str] = None) -> LightSample:

@@ -229,7 +229,8 @@ class MitsubaLoader:
                 if name not in allowed:
                     raise self.err(f"{kind} '{ptype}' has no parameter '{name}'; supported: "
                                    f"{', '.join(sorted(allowed)) or 'none'}", c)
-                if kind != "bsdf" or not BSDFS[ptype].param(name).texture:
+                reg = {"bsdf": BSDFS, "emitter": EMITTERS}.get(kind)
+                if reg is None or not reg[ptype].param(name).texture:
                     raise self.err(f"{kind} '{ptype}': '{name}' cannot be a texture", c)
                 props[name] = self.texture(c)
             elif c.tag in allow_children or c.tag == "ref":
@@ -492,7 +493,7 @@ class MitsubaLoader:
                 if self.attr(c, "type", required=True) != "area":
                     raise self.err(f"emitter '{self.attr(c, 'type')}' cannot be attached to a shape; use 'area'", c)
                 _, em = self.emitter(c, id=name)
-                radiance = em.radiance
+                radiance = em.emission
             else:
                 b = self.resolve_bsdf(c)
                 key = self.attr(c, "id") if c.tag == "ref" else None

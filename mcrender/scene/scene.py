@@ -40,8 +40,10 @@ class Shape:
     def params(self) -> dict:
         """Differentiable parameters: vertex positions (meshes) and, for emitters, the radiance."""
         out = {} if self.analytic else {"vertices": self.mesh.vertices}
-        if self.emitter is not None:
+        if torch.is_tensor(self.emitter):
             out["radiance"] = self.emitter
+        elif self.emitter is not None:  # a texture's tensors
+            out.update({f"radiance.{k}": v for k, v in self.emitter.params().items()})
         return out
 
     def set_param(self, key: str, value: Tensor) -> None:
@@ -51,6 +53,8 @@ class Shape:
             if value.shape != self.mesh.vertices.shape:
                 raise ParameterError(f"shape '{self.name}': vertices must keep shape {tuple(self.mesh.vertices.shape)}")
             self.mesh.vertices = value
+        elif key.startswith("radiance."):
+            self.emitter.set_param(key[len("radiance."):], value)
         else:
             self.emitter = value
 
@@ -70,6 +74,10 @@ class Scene:
             if s.bsdf not in bsdfs:
                 raise McRenderError(f"{source}: shape '{s.name}' refers to unknown material '{s.bsdf}' "
                                     f"(known: {', '.join(bsdfs) or 'none'})")
+        for s in self.shapes:
+            if s.analytic and s.emitter is not None and not torch.is_tensor(s.emitter):
+                raise McRenderError(f"{source}: shape '{s.name}': a textured emitter must be a mesh (analytic "
+                                    "spheres emit a constant radiance)")
         self.bsdfs = {k: b.to(self.device) for k, b in bsdfs.items()}
         self.bsdf_table = BSDFTable([self.bsdfs[k] for k in self.bsdf_names])
         self.shape_material = torch.tensor([self.bsdf_names.index(s.bsdf) for s in self.shapes],
@@ -211,7 +219,8 @@ class Scene:
             k = j = 0
             for s in self.shapes:
                 if s.emitter is not None and not s.analytic:
-                    self.lights.area[k].radiance = s.emitter
+                    if torch.is_tensor(s.emitter):
+                        self.lights.area[k].radiance = s.emitter
                     k += 1
                 elif s.emitter is not None:
                     self.lights.sphere_emitters[j] = (*self.lights.sphere_emitters[j][:1], s.emitter,

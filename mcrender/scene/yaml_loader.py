@@ -229,7 +229,8 @@ def load_yaml_scene(path, device="cpu") -> Scene:
         radiance = None
         if "emitter" in sp:
             em = ctx.mapping(sp["emitter"], f"{key}.emitter")
-            radiance = EMITTERS.build("area", em, path, f"{key}.emitter", shape=i, id=name).radiance
+            radiance = EMITTERS.build("area", em, path, f"{key}.emitter", shape=i, id=name,
+                                      base_dir=path.parent).emission
         shapes.append(Shape(name, mesh, mat, radiance))
 
     points, env = [], None
