@@ -231,9 +231,9 @@ cases = {
       <bsdf type="twosided"><bsdf type="diffuse"><rgb name="reflectance" value="0.8, 0.4, 0.2"/></bsdf></bsdf></bsdf></shape>''',
     integ='<integrator type="path"><integer name="max_depth" value="5"/></integrator>'),
  # a textured area light (checkerboard radiance), seen directly and lighting the floor
- "textured_emitter": scene(extra='''<shape type="rectangle"><transform name="to_world"><rotate x="1" angle="60"/><scale value="0.6"/><translate y="0.8" z="-0.3"/></transform>
+ "textured_emitter": scene(extra='''<shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-30"/><scale value="0.6"/><translate y="0.6" z="-0.6"/></transform>
     <emitter type="area"><texture type="checkerboard" name="radiance"><rgb name="color0" value="1, 0.8, 0.5"/><rgb name="color1" value="0.1"/>
-      <transform name="to_uv"><scale value="2"/></transform></texture></emitter></shape>'''),
+      </texture></emitter></shape>'''),
  "glass_env": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
   <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
     <bsdf type="dielectric"><float name="int_ior" value="1.5"/><float name="ext_ior" value="1.0"/></bsdf></shape>''',

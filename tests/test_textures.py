@@ -165,7 +165,7 @@ materials: {m: {type: diffuse, reflectance: 0.8}}
 shapes:
   - {type: rectangle, material: m, transform: {rotate: {axis: [1, 0, 0], angle: -90}}}
   - {type: rectangle, material: m, transform: [{scale: 0.5}, {rotate: {axis: [1, 0, 0], angle: 90}}, {translate: [0, 1, 0]}],
-     emitter: {radiance: {type: checkerboard, color0: [8, 4, 2], color1: 0.0}}}
+     emitter: {radiance: {type: checkerboard, color0: [8, 4, 2], color1: 0.0, to_uv: [[1, 0, 0], [0, 0.25, 0], [0, 0, 1]]}}}
 integrator: {type: direct}
 """)
     sc = load_scene(p)
@@ -173,11 +173,12 @@ integrator: {type: direct}
     est = lambda **kw: {"type": "direct", "estimator": kw}  # noqa: E731
     a = render(sc, est(direction=None, light="area", heuristic=None), spp=512, seed=1)
     b = render(sc, est(direction="bsdf", light=None, heuristic=None), spp=2048, seed=2)
-    ma, mb = float(a.image.double().mean()), float(b.image.double().mean())
-    se = math.sqrt(float(a.variance_of_mean().double().mean() + b.variance_of_mean().double().mean()) / 64)
-    assert ma > 0.05 and abs(ma - mb) < 4 * se, (ma, mb, se)
-    # half the light's texels are black: a constant of the texture's mean would be brighter where
-    # the floor sees the black squares; the per-point texture is what both techniques see
+    # the light's left half is bright, its right half black (u > 1/2): compare 2 x 2 blocks
+    blk = lambda t: t.double().reshape(4, 2, 4, 2, 3).mean((1, 3))  # noqa: E731
+    z = (blk(a.image) - blk(b.image)) / ((blk(a.variance_of_mean()) + blk(b.variance_of_mean())) / 4).sqrt().clamp_min(1e-9)
+    assert float(a.image.mean()) > 0.05 and z.abs().max() < 4.5, z.abs().max()
+    assert blk(a.image)[:, :2].mean() > 1.5 * blk(a.image)[:, 2:].mean() or \
+        blk(a.image)[:, 2:].mean() > 1.5 * blk(a.image)[:, :2].mean()  # the floor sees the bright half
     p.write_text(p.read_text().replace("shapes:\n  - {type: rectangle, material: m,", "shapes:\n  - {type: sphere, radius: 0.1, material: m, emitter: {radiance: {type: checkerboard}}}\n  - {type: rectangle, material: m,"))
     with pytest.raises(McRenderError, match="textured emitter must be a mesh"):
         load_scene(p)
