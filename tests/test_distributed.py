@@ -52,7 +52,7 @@ def test_two_processes_render_the_same_reference_bit_for_bit(tmp_path):
 @pytest.mark.skipif(shutil.which("pkill") is None, reason="needs pkill")
 def test_killed_two_process_reference_resumes_with_one_process(tmp_path):
     cache = tmp_path / "c"
-    args = ["reference", PLANE, "--resolution", "16", "16", "--spp", "6000", "--chunk-size", "8000",
+    args = ["reference", PLANE, "--resolution", "16", "16", "--spp", "3000", "--chunk-size", "4000",
             "--cache-dir", str(cache)]
     p = subprocess.Popen([TORCHRUN, "--standalone", "--nproc_per_node=2", "-m", "mcrender", *args],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)

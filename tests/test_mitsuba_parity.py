@@ -234,6 +234,11 @@ cases = {
  "textured_emitter": scene(extra='''<shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-30"/><scale value="0.6"/><translate y="0.6" z="-0.6"/></transform>
     <emitter type="area"><texture type="checkerboard" name="radiance"><rgb name="color0" value="1, 0.8, 0.5"/><rgb name="color1" value="0.1"/>
       </texture></emitter></shape>'''),
+ "anisotropic_glass": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.6"/></emitter>
+  <emitter type="point"><point name="position" x="0.5" y="2" z="1"/><rgb name="intensity" value="5"/></emitter>
+  <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
+    <bsdf type="roughdielectric"><float name="alpha_u" value="0.05"/><float name="alpha_v" value="0.35"/></bsdf></shape>''',
+    integ='<integrator type="path"><integer name="max_depth" value="6"/></integrator>'),
  "glass_env": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
   <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
     <bsdf type="dielectric"><float name="int_ior" value="1.5"/><float name="ext_ior" value="1.0"/></bsdf></shape>''',
@@ -257,5 +262,5 @@ def test_conventions_match_mitsuba(tmp_path, name):
         assert t.abs().max() < 6, (name, t.abs().max())
         return
     z, _ = _compare(mi, xml, spp=256, seed=5, block=4)
-    # 72 blocks per case, 21 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
+    # 72 blocks per case, 22 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
     assert z.abs().max() < 4.5, (name, z.abs().max())

@@ -155,7 +155,6 @@ def test_gradients_with_respect_to_texels(tmp_path):
 def test_textured_area_light_agrees_between_techniques(tmp_path):
     """A checkerboard-textured rectangle light over a diffuse floor: light sampling (the texture
     looked up at the sampled point's uv) and BSDF sampling (looked up at the hit) agree."""
-    import math
 
     from mcrender.render import render
     from mcrender.scene import load_scene

@@ -13,7 +13,8 @@ radiance mode). Sampling: a microfacet normal for wo (turned up) by visible norm
 D(m) cos θm), reflection with probability F(wo·m), refraction otherwise; the density is the
 normal's times F or 1 - F times the Jacobian, 1 / (4 |wi·m|) or η_e² |wi·m| / (wo·m + η_e wi·m)².
 Weights are eval / pdf (re-evaluated, detached pdf), so gradients reach the reflectances.
-α and the IORs are plain numbers (not differentiable) here.
+α (or α_u, α_v: anisotropic along ∂p/∂u, as roughconductor) and the IORs are plain numbers
+(not differentiable) here.
 """
 from __future__ import annotations
 
@@ -34,7 +35,9 @@ class RoughDielectric(BSDF):
     name = "roughdielectric"
     has_delta = False
     parameters = (
-        Param("alpha", "float", 0.1, 1e-4, 1.0, doc="roughness (isotropic)"),
+        Param("alpha", "float", None, 1e-4, 1.0, doc="roughness (isotropic; 0.1 unless alpha_u/alpha_v)"),
+        Param("alpha_u", "float", None, 1e-4, 1.0, doc="anisotropic roughness along ∂p/∂u (with alpha_v)"),
+        Param("alpha_v", "float", None, 1e-4, 1.0, doc="anisotropic roughness along ∂p/∂v (with alpha_u)"),
         Param("distribution", "str", "beckmann", choices=("beckmann", "ggx"),
               doc="microfacet distribution (Mitsuba's default: beckmann)"),
         Param("sample_visible", "bool", True, doc="visible-normal sampling (else D(m) cos θm)"),
@@ -43,11 +46,18 @@ class RoughDielectric(BSDF):
         Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
         Param("specular_transmittance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
     )
-    examples = ({"alpha": 0.3, "distribution": "ggx", "int_ior": 1.5, "ext_ior": 1.0},)
+    examples = ({"alpha": 0.3, "distribution": "ggx", "int_ior": 1.5, "ext_ior": 1.0},
+                {"alpha_u": 0.1, "alpha_v": 0.4, "int_ior": 1.33, "ext_ior": 1.0})
 
-    def __init__(self, alpha=0.1, distribution="beckmann", sample_visible=True, int_ior=1.5046, ext_ior=1.000277,
-                 specular_reflectance=1.0, specular_transmittance=1.0, device="cpu"):
-        self.alpha = float(alpha)
+    def __init__(self, alpha=None, distribution="beckmann", sample_visible=True, int_ior=1.5046, ext_ior=1.000277,
+                 specular_reflectance=1.0, specular_transmittance=1.0, device="cpu", alpha_u=None, alpha_v=None):
+        from ..errors import ParameterError
+        if (alpha_u is None) != (alpha_v is None):
+            raise ParameterError(f"{self.name}: anisotropic roughness needs both alpha_u and alpha_v")
+        if alpha_u is not None and alpha is not None:
+            raise ParameterError(f"{self.name}: give either alpha or alpha_u and alpha_v, not both")
+        self.anisotropic = alpha_u is not None
+        self.alpha = (float(alpha_u), float(alpha_v)) if self.anisotropic else float(0.1 if alpha is None else alpha)
         self.mf = Microfacet(distribution, sample_visible, self.name)
         self.int_ior, self.ext_ior = float(ior_value(int_ior)), float(ior_value(ext_ior))
         self.eta = self.int_ior / self.ext_ior
@@ -56,6 +66,9 @@ class RoughDielectric(BSDF):
         self._tables = None
 
     def _a(self, x):
+        """α (a tensor), or the pair (α_u, α_v) along the shading frame's tangent and bitangent."""
+        if self.anisotropic:
+            return tuple(torch.tensor(a, dtype=x.dtype, device=x.device) for a in self.alpha)
         return torch.tensor(self.alpha, dtype=x.dtype, device=x.device)
 
     # -- the shared geometry of eval and pdf -----------------------------------------------------
@@ -102,7 +115,7 @@ class RoughDielectric(BSDF):
 
     def sample_local(self, wo, u1, u2):
         s = torch.where(wo[:, 2:3] < 0, -1.0, 1.0)
-        m = self.mf.sample(wo * s, u2, torch.tensor(self.alpha, dtype=torch.float64)).to(wo.dtype)
+        m = self.mf.sample(wo * s, u2, self._a(wo.double())).to(wo.dtype)
         om = (wo * m).sum(-1)
         F, cos_t, eta_ti = fresnel_dielectric(om, self.eta)
         refl = u1 < F

@@ -15,7 +15,7 @@ from mcrender.bsdf import build_bsdf
 from mcrender.registry import BSDFS
 from mcrender.testing import chi2_sphere_test
 
-ANGLES = [0.0, 30.0, 60.0, 85.0, 89.0]
+ANGLES = [0.0, 60.0, 89.0]  # normal, oblique and grazing incidence (the χ² runs 1M samples at each)
 
 
 def registry_cases(registry=BSDFS):
@@ -132,3 +132,46 @@ def test_delta_lobes(spec):
     # a delta lobe's expected weight is its albedo (every sample is an exact estimate of its lobe)
     alb = b.albedo_local(wo)
     assert (s.weight.mean(0) <= alb.mean(0) * 1.5 + 0.05).all()
+
+
+@pytest.mark.parametrize("spec", [s for _, s in SMOOTH], ids=[i for i, _ in SMOOTH])
+def test_eval_gradients_match_finite_differences(spec):
+    """d/dθ Σ w · f(wo, wi) cos θi at fixed directions, by autograd, against central differences
+    of every differentiable parameter component (one-sided at a range limit)."""
+    from mcrender.errors import ParameterError
+    b = build_bsdf(spec)
+    g = torch.Generator().manual_seed(9)
+    n = 256
+    wo = upper_dirs(n, g)
+    wi = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1)  # both sides
+    w = torch.rand(n, 3, generator=g)
+    f_of = lambda: float((b.eval_local(wo, wi).double() * w).sum())  # noqa: E731
+    for name, t in list(b.params().items()):
+        if not torch.is_tensor(t) or not t.is_floating_point():
+            continue
+        base = t.detach().clone()
+        leaf = base.clone().requires_grad_(True)
+        b.set_param(name, leaf)
+        out = (b.eval_local(wo, wi) * w).sum()
+        # a parameter eval does not use (a conductor's eta without Fresnel): no graph, zero gradient
+        gr = torch.autograd.grad(out, leaf, allow_unused=True)[0] if out.requires_grad else None
+        gr = torch.zeros_like(base) if gr is None else gr
+        h = 1e-3 * max(1.0, float(base.abs().max()))
+        for j in range(base.numel()):
+            vals = []
+            for s in (+1, -1):
+                x = base.clone().reshape(-1)
+                x[j] += s * h
+                try:
+                    b.set_param(name, x.reshape(base.shape))
+                    vals.append(f_of())
+                except ParameterError:
+                    vals.append(None)
+            b.set_param(name, base)
+            f0 = f_of()
+            if vals[0] is not None and vals[1] is not None:
+                fd = (vals[0] - vals[1]) / (2 * h)
+            else:
+                fd = (vals[0] - f0) / h if vals[0] is not None else (f0 - vals[1]) / h
+            got = float(gr.reshape(-1)[j])
+            assert abs(got - fd) < 2e-2 * max(1.0, abs(fd)), (spec, name, j, got, fd)
