@@ -132,6 +132,29 @@ def test_environment_map_matches_mitsuba(tmp_path):
     assert z.abs().max() < 4.5, z.abs().max()
 
 
+def test_normal_map_matches_mitsuba(tmp_path):
+    """A diffuse and a rough metal plate under a normal map of tilted stripes (raw texels), lit
+    by a point light and an environment: the perturbed frame, its tangent along ∂p/∂u, and the
+    same-side test."""
+    mi = _mitsuba()
+    from PIL import Image
+    x = (np.arange(16) + 0.5) / 16
+    n = np.zeros((8, 16, 3))
+    n[..., 0], n[..., 1], n[..., 2] = 0.6 * np.sin(2 * np.pi * 2 * x)[None, :], 0.25, 1.0
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    Image.fromarray(((n + 1) / 2 * 255).round().astype(np.uint8)).save(tmp_path / "nmap.png")
+    tex = '''<texture type="bitmap" name="normalmap"><string name="filename" value="nmap.png"/><boolean name="raw" value="true"/></texture>'''
+    xml = tmp_path / "nm.xml"
+    xml.write_text(scene(extra=f'''<emitter type="point"><point name="position" x="0.5" y="2" z="1.5"/><rgb name="intensity" value="8"/></emitter>
+      <emitter type="constant"><rgb name="radiance" value="0.2"/></emitter>
+      <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-60"/><scale value="0.6"/><translate x="-0.6"/></transform>
+        <bsdf type="normalmap">{tex}<bsdf type="diffuse"><rgb name="reflectance" value="0.7, 0.5, 0.3"/></bsdf></bsdf></shape>
+      <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-50"/><rotate y="1" angle="20"/><scale value="0.6"/><translate x="0.6"/></transform>
+        <bsdf type="normalmap">{tex}<bsdf type="roughconductor"><float name="alpha" value="0.15"/></bsdf></bsdf></shape>'''))
+    z, rel = _compare(mi, xml, spp=256, seed=9, block=4)
+    assert z.abs().max() < 4.5, z.abs().max()
+
+
 # Small scenes that exercise one convention each: fov axes on non-square films, GGX with complex
 # IOR under a point light, a glass sphere (analytic in both) under an
 # environment, Mitsuba's `direct` with emitter/bsdf sample counts and a twosided BSDF.

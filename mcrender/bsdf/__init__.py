@@ -10,6 +10,7 @@ from .blend import BlendBSDF, MaskBSDF, NullBSDF  # noqa: F401
 from .conductor import RoughConductor, SmoothConductor  # noqa: F401
 from .dielectric import SmoothDielectric, ThinDielectric, TwoSided  # noqa: F401
 from .lambertian import Lambertian  # noqa: F401
+from .normalmap import NormalMap  # noqa: F401
 from .phong import Phong  # noqa: F401
 from .plastic import Plastic, RoughPlastic  # noqa: F401
 from .roughdielectric import RoughDielectric  # noqa: F401

@@ -105,6 +105,13 @@ class BSDF(Plugin):
     def _prepare_constants(self) -> None:
         """Build what a bound copy shares with this BSDF (tables from the mean parameters)."""
 
+    @property
+    def needs_tangents(self) -> bool:
+        """Whether the shading frame's tangent must follow ∂p/∂u (anisotropy, normal maps),
+        here or in a nested material."""
+        kids = [getattr(self, "inner", None)] + list(getattr(self, "parts", ()))
+        return bool(getattr(self, "anisotropic", False)) or any(k.needs_tangents for k in kids if k is not None)
+
     # -- parameters ------------------------------------------------------------------
     @property
     def param_names(self) -> tuple:

@@ -44,7 +44,7 @@ class BSDFTable:
         # diffuse materials are merged: one evaluation with gathered reflectances, no masking
         self.all_diffuse = all(type(b) is Lambertian and not b.textures for b in self.bsdfs)
         # anisotropic BSDFs orient their lobes along ∂p/∂u: only then do interactions carry it
-        self.needs_tangents = any(getattr(b, "anisotropic", False) for b in self.bsdfs)
+        self.needs_tangents = any(b.needs_tangents for b in self.bsdfs)
 
     @property
     def kinds(self) -> list:

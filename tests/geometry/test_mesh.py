@@ -69,3 +69,12 @@ def test_glb_scene_transforms_are_applied(tmp_path):
     scene.export(p)
     m = load_mesh(p)
     assert abs(float(m.vertices[:, 0].mean()) - 5.0) < 1e-5
+
+
+def test_obj_with_several_objects_and_groups_loads_every_triangle(tmp_path):
+    p = tmp_path / "multi.obj"
+    p.write_text("o first\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\ng second_group\nv 0 0 1\nv 1 0 1\nv 0 1 1\nv 1 1 1\n"
+                 "f 4 5 6\nf 5 7 6\n")
+    from mcrender.geometry.mesh import load_mesh
+    m = load_mesh(p)
+    assert m.num_faces == 3 and m.vertices.shape == (7, 3)
