@@ -30,7 +30,10 @@ class NormalMap(BSDF):
                   Param("flip_invalid_normals", "bool", True, doc="mirror normals the viewer sees from behind"),
                   Param("use_shadowing_function", "bool", True, doc="Estevez et al.'s bump-terminator term"),
                   Param("bsdf", "bsdf", doc="the nested material"))
-    examples = ()  # its contract is the nested material's (tests/bsdf/test_normalmap.py)
+    examples = ()
+    # it perturbs the shading point's frame, so it has no local-frame methods: the registry's
+    # local contract skips it, tests/bsdf/test_normalmap.py checks it (χ², eval / pdf, MIS)
+    local_contract = False
     anisotropic = True  # needs the tangent frame (∂p/∂u)
 
     def __init__(self, inner: BSDF, normalmap, flip_invalid_normals=True, use_shadowing_function=True, device="cpu"):

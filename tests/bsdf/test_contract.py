@@ -22,6 +22,8 @@ def registry_cases(registry=BSDFS):
     """[(id, spec)] for every registered BSDF and example."""
     out = []
     for name, cls in registry.items():
+        if not getattr(cls, "local_contract", True):  # works on shading points only (own tests)
+            continue
         for k, ex in enumerate(cls.examples or ({},)):
             out.append((f"{name}-{k}", {"type": name, **ex}))
     return out
