@@ -77,7 +77,10 @@ class Accumulator:
         >>> img = acc.mean(64, 64)    # (64, 64, 3) float32
     """
 
-    WEIGHTED = ("wsum", "w2sum", "w2L", "w2L2", "pairA", "pairB")  # the weighted film's extra sums
+    # the weighted film's extra sums, packed so that a chunk adds them in two index_adds:
+    # wmom (P, 11) = [Σw, Σw L² (3), Σw², Σw² L (3), Σw² L² (3)] (only Σw without moments),
+    # pairs (P, K, 4) = [A_jk (3), B_jk] per footprint slot k
+    WEIGHTED = ("wmom", "pairs")
 
     def __init__(self, n_pixels: int, device="cpu", moments: bool = False, film: Optional[FilmSpec] = None):
         self.n_pixels = n_pixels
@@ -88,15 +91,23 @@ class Accumulator:
         self.count = z()
         self.weighted = film is not None
         if self.weighted:
-            self.wsum = z()
-            self.w2sum, self.w2L, self.w2L2 = (z(), z(3), z(3)) if moments else (None, None, None)
             K = (2 * film.rfilter.footprint() + 1) ** 2
-            self.pairA, self.pairB = (z(K, 3), z(K)) if moments else (None, None)
+            self.wmom = z(11) if moments else z(1)
+            self.pairs = z(K, 4) if moments else None
+            self._views()
         self.samples = 0
         self.invalid = 0
         self.unslotted = 0  # sampler draws outside its pattern (see mcrender.samplers.base)
         self.discarded: Dict[str, int] = {}
         self.rays_per_depth: List[int] = []
+
+    def _views(self) -> None:
+        """The weighted film's named sums as views of its packed buffers."""
+        m = self.wmom
+        self.wsum = m[:, 0]
+        if m.shape[1] > 1:
+            self.sum2, self.w2sum, self.w2L, self.w2L2 = m[:, 1:4], m[:, 4], m[:, 5:8], m[:, 8:11]
+            self.pairA, self.pairB = self.pairs[..., :3], self.pairs[..., 3]
 
     def add(self, chunk: ChunkResult) -> None:
         L = chunk.L.to(torch.float64)
@@ -116,18 +127,17 @@ class Accumulator:
     def _add_weighted(self, chunk: ChunkResult, L: Tensor) -> None:
         tgt, w, i, slot = self.film.targets(chunk)
         Li = L[i]
-        self.sum = self.sum.index_add(0, tgt, w[:, None] * Li)
-        self.wsum.index_add_(0, tgt, w)
-        if self.sum2 is not None:
-            Ld = Li.detach()
-            w2 = w * w
-            self.sum2.index_add_(0, tgt, w[:, None] * Ld * Ld)
-            self.w2sum.index_add_(0, tgt, w2)
-            self.w2L.index_add_(0, tgt, w2[:, None] * Ld)
-            self.w2L2.index_add_(0, tgt, w2[:, None] * Ld * Ld)
-            K = self.pairB.shape[1]
-            self.pairA.view(-1, 3).index_add_(0, tgt * K + slot, w[:, None] * Ld)
-            self.pairB.view(-1).index_add_(0, tgt * K + slot, w)
+        wc = w[:, None]
+        self.sum = self.sum.index_add(0, tgt, wc * Li)  # (carries the graph when L does)
+        if self.pairs is None:
+            self.wmom.index_add_(0, tgt, wc)
+            return
+        Ld = Li.detach()
+        w2 = wc * wc
+        L2 = Ld * Ld
+        self.wmom.index_add_(0, tgt, torch.cat([wc, wc * L2, w2, w2 * Ld, w2 * L2], 1))
+        K = self.pairs.shape[1]
+        self.pairs.view(-1, 4).index_add_(0, tgt * K + slot, torch.cat([wc * Ld, wc], 1))
 
     def _add_stats(self, discarded: dict, per: list) -> None:
         for cause, k in discarded.items():
@@ -146,6 +156,7 @@ class Accumulator:
                 a = getattr(self, k)
                 if a is not None:
                     setattr(self, k, a + getattr(other, k).to(a.device))
+            self._views()
         self.samples += other.samples
         self.invalid += other.invalid
         self.unslotted += other.unslotted
@@ -224,6 +235,7 @@ class Accumulator:
             acc.weighted = True
             for k, v in st["weighted"].items():
                 setattr(acc, k, None if v is None else v.to(device))
+            acc._views()
         acc.samples, acc.invalid = st["samples"], st["invalid"]
         acc.unslotted = st.get("unslotted", 0)
         acc.discarded, acc.rays_per_depth = dict(st["discarded"]), list(st["rays_per_depth"])
