@@ -262,6 +262,11 @@ cases = {
   <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
     <bsdf type="roughdielectric"><float name="alpha_u" value="0.05"/><float name="alpha_v" value="0.35"/></bsdf></shape>''',
     integ='<integrator type="path"><integer name="max_depth" value="6"/></integrator>'),
+ # texture coordinates of the analytic sphere (φ, θ in its own frame), rotated by to_world
+ "textured_sphere": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
+  <shape type="sphere"><transform name="to_world"><rotate x="1" angle="-70"/><rotate y="1" angle="30"/><scale value="0.6"/><translate y="0.2"/></transform>
+    <bsdf type="diffuse"><texture type="checkerboard" name="reflectance"><rgb name="color0" value="0.9, 0.6, 0.2"/><rgb name="color1" value="0.1, 0.2, 0.6"/>
+      <transform name="to_uv"><scale x="4" y="2"/></transform></texture></bsdf></shape>'''),
  "glass_env": scene(extra='''<emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
   <shape type="sphere"><point name="center" x="0" y="0.2" z="0"/><float name="radius" value="0.6"/>
     <bsdf type="dielectric"><float name="int_ior" value="1.5"/><float name="ext_ior" value="1.0"/></bsdf></shape>''',
@@ -285,5 +290,5 @@ def test_conventions_match_mitsuba(tmp_path, name):
         assert t.abs().max() < 6, (name, t.abs().max())
         return
     z, _ = _compare(mi, xml, spp=256, seed=5, block=4)
-    # 72 blocks per case, 22 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
+    # 72 blocks per case, 23 cases: |z| < 4.5 keeps the family-wise false alarm rate tiny
     assert z.abs().max() < 4.5, (name, z.abs().max())
