@@ -181,3 +181,25 @@ integrator: {type: direct}
     p.write_text(p.read_text().replace("shapes:\n  - {type: rectangle, material: m,", "shapes:\n  - {type: sphere, radius: 0.1, material: m, emitter: {radiance: {type: checkerboard}}}\n  - {type: rectangle, material: m,"))
     with pytest.raises(McRenderError, match="textured emitter must be a mesh"):
         load_scene(p)
+
+
+def test_review_cases(tmp_path):
+    """A textured blend weight exposes its texels; a normal map cannot hide inside a local-frame
+    wrapper; 16-bit grey PNGs keep their range; an XML <ref name=...> to a BSDF stays a BSDF."""
+    b = build_bsdf({"type": "blendbsdf", "weight": {"type": "checkerboard", "color0": 0.2, "color1": 0.8},
+                    "bsdf_0": {"type": "diffuse"}, "bsdf_1": {"type": "conductor"}})
+    assert "weight.color0" in b.params() and "weight" not in b.params()
+    with pytest.raises(McRenderError, match="outermost"):
+        build_bsdf({"type": "twosided", "bsdf": {"type": "normalmap", "normalmap": {"type": "checkerboard"},
+                                                 "bsdf": {"type": "diffuse"}}})
+    Image.fromarray(np.array([[0, 32768, 65535]], dtype=np.uint16)).save(tmp_path / "h.png")
+    t = make_texture({"type": "bitmap", "filename": "h.png", "raw": True}, base_dir=tmp_path)
+    assert torch.allclose(t.data[0, :, 0], torch.tensor([0.0, 32768 / 65535, 1.0]), atol=1e-6)
+    from mcrender.scene import load_scene
+    p = tmp_path / "r.xml"
+    p.write_text("""<scene version="3.0.0"><sensor type="perspective"><float name="fov" value="40"/>
+      <film type="hdrfilm"><integer name="width" value="4"/><integer name="height" value="4"/></film></sensor>
+      <bsdf type="diffuse" id="mat"><rgb name="reflectance" value="0.3"/></bsdf>
+      <shape type="rectangle"><ref name="bsdf" id="mat"/></shape></scene>""")
+    sc = load_scene(p)
+    assert sc.shapes[0].bsdf == "mat"

@@ -16,6 +16,15 @@ from ..registry import BSDFS, Param
 from .base import BSDF, BSDFSample
 
 
+def refuse_world_space_inner(inner: BSDF, owner: str) -> None:
+    """Materials that work on the shading point's frame (normalmap) cannot be nested inside a
+    local-frame wrapper: put the wrapper inside them instead."""
+    if not getattr(inner, "local_contract", True):
+        from ..errors import ParameterError
+        raise ParameterError(f"{owner}: a nested '{inner.name}' must be the outermost material "
+                             f"(put the {owner} inside the {inner.name} instead)")
+
+
 @BSDFS.register
 class BlendBSDF(BSDF):
     """f = (1 - weight) · bsdf_0 + weight · bsdf_1."""
@@ -31,6 +40,8 @@ class BlendBSDF(BSDF):
                  "bsdf_1": {"type": "roughconductor", "alpha": 0.2, "distribution": "ggx"}},)
 
     def __init__(self, bsdf_0: BSDF, bsdf_1: BSDF, weight=0.5, device="cpu"):
+        for b in (bsdf_0, bsdf_1):
+            refuse_world_space_inner(b, self.name)
         self.parts = (bsdf_0, bsdf_1)
         self._init_params({"weight": weight}, device)
         self.has_delta = bsdf_0.has_delta or bsdf_1.has_delta
@@ -44,10 +55,11 @@ class BlendBSDF(BSDF):
     # -- parameters: the blend's weight and the nested ones, prefixed --------------------------
     @property
     def param_names(self):
-        return ("weight",) + tuple(f"bsdf_{i}.{k}" for i, b in enumerate(self.parts) for k in b.param_names)
+        return BSDF.param_names.fget(self) + tuple(f"bsdf_{i}.{k}" for i, b in enumerate(self.parts)
+                                                   for k in b.param_names)
 
     def params(self):
-        out = {"weight": self.weight}
+        out = BSDF.params(self)  # the weight, or its texture's tensors ('weight.data')
         for i, b in enumerate(self.parts):
             out.update({f"bsdf_{i}.{k}": v for k, v in b.params().items()})
         return out
@@ -172,6 +184,7 @@ class MaskBSDF(BlendBSDF):
     examples = ({"opacity": 0.4, "bsdf": {"type": "diffuse", "reflectance": 0.7}},)
 
     def __init__(self, bsdf: BSDF, opacity=0.5, device="cpu"):
+        refuse_world_space_inner(bsdf, self.name)
         self.parts = (NullBSDF(), bsdf)
         self._init_params({"opacity": opacity}, device)
         self.has_delta, self.has_smooth = True, bsdf.has_smooth

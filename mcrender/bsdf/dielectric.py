@@ -98,6 +98,8 @@ class TwoSided(BSDF):
                 {"bsdf": {"type": "roughconductor", "alpha": 0.5}})
 
     def __init__(self, inner: BSDF):
+        from .blend import refuse_world_space_inner
+        refuse_world_space_inner(inner, self.name)
         self.inner = inner
         self.has_delta, self.has_smooth = inner.has_delta, inner.has_smooth
 

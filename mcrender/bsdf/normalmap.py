@@ -112,12 +112,27 @@ class NormalMap(BSDF):
         return torch.where(ok[:, None], f, 0.0), torch.where(ok, p, 0.0)
 
     def sample(self, sp, u1, u2) -> BSDFSample:
+        """The nested material sampled in the perturbed frame. With gradients wanted, smooth
+        samples are re-weighted as eval / stopgrad(pdf) in the attached frame (so the normal map
+        and the shading normal get their derivatives, as BSDF.sample does), and delta
+        directions are re-derived in it."""
         fr = self._frame(sp)
+        inner = self.inner.at(sp)
         wo_p = fr.to_local(sp.wo)
-        s = self.inner.at(sp).sample_local(wo_p, u1, u2)
+        s = inner.sample_local(wo_p.detach(), u1, u2)
         wi = Frame(fr.s.detach(), fr.t.detach(), fr.n.detach()).to_world(s.wi).detach()
         ok = (s.pdf > 0) & self._same_side(sp, wi, s.wi)
-        weight = s.weight * self._shadowing(sp.to_local(wi))[:, None] if self.shadowing else s.weight
+        shadow = (lambda w: self._shadowing(sp.to_local(w))[:, None]) if self.shadowing else (lambda w: 1.0)  # noqa: E731
+        weight = s.weight * shadow(wi)
+        if torch.is_grad_enabled() and self._needs_grad(sp):
+            smooth = ok & ~s.is_delta
+            f, _ = self.eval_pdf(sp, wi)
+            weight = torch.where(smooth[:, None], f / torch.where(smooth, s.pdf, torch.ones_like(s.pdf))[:, None].detach(),
+                                 weight)
+            wl = inner.delta_direction_local(wo_p, s) if self.has_delta else None
+            if wl is not None:
+                wi = torch.where(s.is_delta[:, None], fr.to_world(wl), wi)
+                weight = torch.where(s.is_delta[:, None], inner.sample_local(wo_p, u1, u2).weight * shadow(wi), weight)
         return BSDFSample(wi, torch.where(ok[:, None], weight, 0.0), torch.where(ok, s.pdf, 0.0),
                           s.is_delta, s.eta)
 

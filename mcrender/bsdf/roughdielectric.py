@@ -134,13 +134,14 @@ class RoughDielectric(BSDF):
 
     # -- albedo (both sides) -------------------------------------------------------------------------
     def _prepare_constants(self):
-        self.albedo_local(torch.tensor([[0.0, 0.0, 1.0]]))
+        self.albedo_local(torch.tensor([[0.0, 0.0, 1.0]], device=self.specular_reflectance.device))
 
     def albedo_local(self, wo):
         if self._tables is None:
-            flip = torch.tensor([1.0, 1.0, -1.0])
-            out = tabulate_albedo(lambda w, a, b: self.sample_local(w, a, b).weight)
-            inside = tabulate_albedo(lambda w, a, b: self.sample_local(w * flip, a, b).weight)
+            dev = self.specular_reflectance.device
+            flip = torch.tensor([1.0, 1.0, -1.0], device=dev)
+            out = tabulate_albedo(lambda w, a, b: self.sample_local(w, a, b).weight, device=dev)
+            inside = tabulate_albedo(lambda w, a, b: self.sample_local(w * flip, a, b).weight, device=dev)
             self._tables = (out, inside)
         out, inside = (t.to(wo.device) for t in self._tables)
         return torch.where((wo[:, 2] >= 0)[:, None], lookup(out, wo[:, 2]), lookup(inside, -wo[:, 2]))

@@ -224,7 +224,7 @@ class MitsubaLoader:
                     raise self.err(f"{kind} '{ptype}' has no parameter '{name}'; supported: "
                                    f"{', '.join(sorted(allowed)) or 'none'}", c)
                 props[name] = self.spectrum(c)
-            elif c.tag == "texture" or (c.tag == "ref" and "name" in c.attrib):
+            elif c.tag == "texture" or (c.tag == "ref" and "name" in c.attrib and self._is_texture_ref(c)):
                 name = self.attr(c, "name", required=True)
                 if name not in allowed:
                     raise self.err(f"{kind} '{ptype}' has no parameter '{name}'; supported: "
@@ -267,6 +267,10 @@ class MitsubaLoader:
         for name, c in zip(slots, nested):
             props[name] = self.resolve_bsdf(c)
         return BSDFS.build(t, props, where, key)
+
+    def _is_texture_ref(self, node: Node) -> bool:
+        from ..textures import Texture
+        return isinstance(self.ids.get(node.attrib.get("id")), Texture)
 
     def texture(self, node: Node):
         """A <texture> (bitmap, checkerboard) or a <ref> to one defined before."""

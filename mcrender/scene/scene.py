@@ -182,7 +182,7 @@ class Scene:
         call so that each render (or each chunk of a chunked backward) gets a live graph.
         """
         key = self._key()
-        if not force and key == self._geom_key and self.intersector is not None:
+        if not force and key == self._geom_key and self.lights is not None:
             if self.differentiable_geometry and torch.is_grad_enabled():
                 self._soup = None
             self._refresh_lights()

@@ -29,8 +29,13 @@ def load_bitmap(path: Path, raw: bool) -> Tensor:
     from PIL import Image
     try:
         im = Image.open(path)
-        grey = im.mode in ("L", "I", "I;16", "F", "LA", "1")
-        a = np.asarray(im.convert("L" if grey else "RGB"), dtype=np.float32) / 255.0
+        if im.mode.startswith("I;16") or im.mode == "I":  # 16-bit grey: scaled, not clipped to 8 bits
+            a = np.asarray(im, dtype=np.float32) / 65535.0
+        elif im.mode == "F":
+            a = np.asarray(im, dtype=np.float32)
+        else:
+            grey = im.mode in ("L", "LA", "1")
+            a = np.asarray(im.convert("L" if grey else "RGB"), dtype=np.float32) / 255.0
     except Exception as exc:
         raise McRenderError(f"{path}: cannot read image ({exc})") from exc
     t = torch.from_numpy(a)

@@ -73,3 +73,26 @@ def test_light_and_bsdf_sampling_agree_on_a_normal_mapped_plane():
     ma, mc = float(a.image.double().mean()), float(c.image.double().mean())
     se = math.sqrt(float(a.variance_of_mean().double().mean() + c.variance_of_mean().double().mean()) / 64)
     assert abs(ma - mc) < 4 * se and ma > 0.3, (ma, mc, se)
+
+
+def test_sample_weights_carry_the_normal_maps_gradient():
+    """E[weight] of BSDF sampling, differentiated through the texels: autograd of the sample
+    weights (choices detached) against central differences of the albedo-like mean, with
+    common random numbers; a weight without the re-weighting would have no gradient."""
+    n = 100_000
+    wo = torch.nn.functional.normalize(torch.tensor([[0.5, 0.0, 0.8]]), dim=-1)
+    u1, u2 = torch.rand(n, generator=torch.Generator().manual_seed(3)), torch.rand(n, 2, generator=torch.Generator().manual_seed(4))
+
+    def mean_weight(c, grad=False):
+        b = _nm(c, {"type": "diffuse", "reflectance": 0.8})
+        if grad:
+            b.set_param("normalmap.data", b.params()["normalmap.data"].clone().requires_grad_(True))
+        s = b.sample(_sp(n, wo), u1, u2)
+        return s.weight[:, 0].mean(), b
+    m, b = mean_weight([0.7, 0.5, 0.9], grad=True)
+    g, = torch.autograd.grad(m, b.params()["normalmap.data"])
+    h = 1e-3
+    with torch.no_grad():
+        fd = (float(mean_weight([0.7 + h, 0.5, 0.9])[0]) - float(mean_weight([0.7 - h, 0.5, 0.9])[0])) / (2 * h)
+    got = float(g[..., 0].sum())
+    assert abs(fd) > 1e-3 and abs(got - fd) < 0.1 * abs(fd) + 2e-3, (got, fd)
