@@ -118,3 +118,23 @@ def test_mask_passes_one_minus_opacity_of_the_background():
     m = float(r.image.double().mean())
     se = math.sqrt(float(r.variance_of_mean().double().mean()) / 64)
     assert abs(m - 0.7) < 4 * se and 4 * se < 0.007, (m, se)
+
+
+def test_lossless_materials_in_a_white_furnace():
+    """A ball of a lossless material (thin glass, a mask over a two-sided perfect mirror, a blend
+    of that mirror and glass) under a sky of radiance 1 looks exactly 1: every path's weight is
+    1 (no Russian roulette)."""
+    from mcrender.camera import PerspectiveCamera, look_at
+    from mcrender.geometry.sphere import AnalyticSphere
+    from mcrender.lights import ConstantEnvironment
+    from mcrender.render import render
+    from mcrender.scene import Scene, Shape
+    cam = PerspectiveCamera(look_at([0, 0, 3], [0, 0, 0], [0, 1, 0]), 30, "x", 8, 8)
+    for spec in ({"type": "thindielectric"},
+                 {"type": "mask", "opacity": 0.6, "bsdf": {"type": "twosided", "bsdf": {"type": "conductor"}}},
+                 {"type": "blendbsdf", "weight": 0.3, "bsdf_0": {"type": "twosided", "bsdf": {"type": "conductor"}},
+                  "bsdf_1": {"type": "dielectric"}}):
+        ball = AnalyticSphere(torch.zeros(3, dtype=torch.float64), 1.0)
+        sc = Scene([Shape("ball", ball, "m")], {"m": build_bsdf(spec)}, cam, environment=ConstantEnvironment(1.0))
+        r = render(sc, {"type": "path", "max_depth": 64, "rr": "none"}, spp=16, seed=1)
+        assert (r.image - 1).abs().max() < 1e-4, (spec["type"], float((r.image - 1).abs().max()))
