@@ -100,6 +100,9 @@ def test_user_plugins_on_the_command_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "mcrender", "plugins", "--plugin", str(PLUGIN)],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0 and "diffuse_uniform" in r.stdout and "sqrt" in r.stdout, r.stderr
+    # every registry is filled in a fresh process: the listing names a built-in of each kind
+    for name in ("roughplastic", "envmap", "sphere", "sobol", "gaussian", "bitmap", "checkerboard"):
+        assert f"\n{name}:" in r.stdout, name
     r = subprocess.run([sys.executable, "-m", "mcrender", "render", str(PLAIN), "--estimator", "mis_sqrt"],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 2 and "mis_sqrt" in r.stderr and len(r.stderr.strip().splitlines()) == 1

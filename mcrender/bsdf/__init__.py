@@ -3,6 +3,7 @@
 Every BSDF class is registered in `mcrender.registry.BSDFS` under its Mitsuba name."""
 from __future__ import annotations
 
+from .. import textures  # noqa: F401  (registers the built-in textures, which BSDF parameters take)
 from ..errors import ConfigError
 from ..registry import BSDFS
 from .base import BSDF, BSDFSample  # noqa: F401

@@ -4,6 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from .. import filters, scene, textures  # noqa: F401  (register the built-in filters, shapes, textures)
 from ..errors import ConfigError
 from ..registry import ALL
 from .common import (
