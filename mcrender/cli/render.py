@@ -4,9 +4,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .. import filters, scene, textures  # noqa: F401  (register the built-in filters, shapes, textures)
+from .. import filters as _filters  # noqa: F401  (registers the built-in reconstruction filters)
+from .. import textures as _textures  # noqa: F401  (registers the built-in textures)
 from ..errors import ConfigError
 from ..registry import ALL
+from ..scene import build as _build  # noqa: F401  (registers the built-in shapes)
 from .common import (
     EXIT_INTERRUPTED,
     add_plugin_arg,
