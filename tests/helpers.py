@@ -71,3 +71,24 @@ def polygon_irradiance(x, n, verts, Le=1.0):
 def shading_points(scene, si, wo):
     """ShadingPoints of interactions si with outgoing directions wo (N, 3)."""
     return ShadingPoint.make(si, wo, scene.material(si))
+
+
+def variance_over_seeds(scene, integ, spp: int, seeds: int):
+    """Renders over `seeds` seeds: (images (S, H, W, 3), the mean variance layer, the empirical
+    variance of the pixel values over the seeds), float64."""
+    from mcrender.render import render
+    imgs, layers = [], []
+    for seed in range(seeds):
+        r = render(scene, integ, spp=spp, seed=seed)
+        imgs.append(r.image.double())
+        layers.append(r.variance_of_mean().double())
+    imgs = torch.stack(imgs)
+    return imgs, torch.stack(layers).mean(0), imgs.var(0)
+
+
+def layer_z(layer, emp, keep):
+    """z of the mean relative difference between a variance layer and the empirical variance,
+    over the pixels `keep` (flattened mask)."""
+    import math
+    d = ((layer - emp) / layer).flatten()[keep]
+    return float(d.mean()) / (float(d.std()) / math.sqrt(d.numel()))

@@ -13,7 +13,7 @@ from mcrender.filters import TABLE, make_filter, splat_targets
 from mcrender.integrators import LiStats
 from mcrender.render import render
 from mcrender.testing.chi2 import sidak_alpha
-from tests.helpers import cornell
+from tests.helpers import cornell, layer_z, variance_over_seeds
 
 NAMES = ("box", "tent", "gaussian", "mitchell", "lanczos")
 
@@ -112,22 +112,15 @@ def test_splatted_variance_layer_matches_the_variance_over_seeds():
     scene = cornell(8)
     scene.camera.rfilter = make_filter("gaussian")
     integ = {"type": "direct", "estimator": "mis_power"}
-    imgs, layers = [], []
-    for seed in range(30):
-        r = render(scene, integ, spp=8, seed=seed)
-        imgs.append(r.image.double())
-        layers.append(r.variance_of_mean().double())
-    emp, est = torch.stack(imgs).var(0), torch.stack(layers).mean(0)
+    imgs, est, emp = variance_over_seeds(scene, integ, 8, 30)
     keep = (est > 0).flatten()
-    d = ((est - emp) / est).flatten()[keep]
-    z = float(d.mean()) / (float(d.std()) / math.sqrt(d.numel()))
+    z = layer_z(est, emp, keep)
     assert abs(z) < 4, z
     # the box filter's formula (s² / spp over the pixel's own samples) on a splatted film is
     # off: each pixel averages correlated neighbours
     naive = torch.stack([(render(scene, integ, spp=8, seed=s).second_moment.double() - imgs[s] ** 2) / 7
                          for s in range(4)]).mean(0)
-    dn = ((naive - emp) / naive).flatten()[keep]
-    assert abs(float(dn.mean()) / (float(dn.std()) / math.sqrt(dn.numel()))) > 4
+    assert abs(layer_z(naive, emp, keep)) > 4
 
 
 def test_gradients_through_the_splat():

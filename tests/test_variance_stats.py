@@ -9,27 +9,16 @@ import torch
 from mcrender import metrics as M
 from mcrender.render import render
 from mcrender.study import run_study
-from tests.helpers import cornell
+from tests.helpers import cornell, layer_z, variance_over_seeds
 
 
 def test_variance_layer_matches_the_variance_over_seeds():
     """The per-pixel variance of the estimate (s²/spp, from one render, averaged over 40 renders)
     against the empirical variance of the pixel values over the 40 seeds: a z-test over pixels of
     the relative difference (each pixel's empirical variance has relative spread √(2/39))."""
-    scene = cornell(12)
-    integ = {"type": "direct", "estimator": "mis_power"}
-    imgs, layers = [], []
-    for seed in range(40):
-        r = render(scene, integ, spp=8, seed=seed)
-        imgs.append(r.image.double())
-        layers.append(r.variance_of_mean().double())
-    emp = torch.stack(imgs).var(0)                      # (H, W, 3) over seeds
-    est = torch.stack(layers).mean(0)
+    _, est, emp = variance_over_seeds(cornell(12), {"type": "direct", "estimator": "mis_power"}, 8, 40)
     keep = (est > 0).flatten()
-
-    def z(layer):
-        d = ((layer - emp) / layer).flatten()[keep]
-        return float(d.mean()) / (float(d.std()) / math.sqrt(d.numel()))
+    z = lambda layer: layer_z(layer, emp, keep)  # noqa: E731
     assert abs(z(est)) < 4, z(est)
     # the same test sees a layer that forgets Bessel's correction (-1/8 of the variance)
     assert abs(z(est * 7 / 8)) > 4, z(est * 7 / 8)

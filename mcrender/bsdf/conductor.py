@@ -83,7 +83,6 @@ class RoughConductor(_ConductorFresnel):
                  distribution="beckmann", sample_visible=True, alpha_u=None, alpha_v=None):
         self.mf = Microfacet(distribution, sample_visible, self.name)
         self.distribution, self.sample_visible = self.mf.distribution, self.mf.sample_visible
-        self._d, self._g1, self._sample_m, self._pdf_m = self.mf.d, self.mf.g1, self.mf.sample, self.mf.pdf
         if (alpha_u is None) != (alpha_v is None):
             raise ParameterError(f"{self.name}: anisotropic roughness needs both alpha_u and alpha_v")
         if alpha_u is not None and alpha is not None:
@@ -116,15 +115,15 @@ class RoughConductor(_ConductorFresnel):
 
     def _eval(self, ok, h, wo, wi):
         a = self._a()
-        D = self._d(h, a)
-        G = self._g1(wo, h, a) * self._g1(wi, h, a)
+        D = self.mf.d(h, a)
+        G = self.mf.g1(wo, h, a) * self.mf.g1(wi, h, a)
         F = self.fresnel((wi * h).sum(-1))
         val = F * (D * G / (4 * wo[:, 2].clamp_min(1e-30)))[:, None]
         return torch.where(ok[:, None], val, 0.0)
 
     def _pdf(self, ok, h, wo):
         # p(wi) = p(h | wo) / (4 wo·h); visible normals: = G1(wo) D(h) / (4 cos θo)
-        p = self._pdf_m(wo, h, self._a(True)) / (4 * (wo * h).sum(-1).clamp_min(1e-30))
+        p = self.mf.pdf(wo, h, self._a(True)) / (4 * (wo * h).sum(-1).clamp_min(1e-30))
         return torch.where(ok, p, 0.0)
 
     def eval_local(self, wo, wi):
@@ -142,7 +141,7 @@ class RoughConductor(_ConductorFresnel):
     def sample_local(self, wo, u1, u2):
         a = self._a(True)
         up = torch.tensor([0.0, 0.0, 1.0], dtype=wo.dtype, device=wo.device)
-        m = self._sample_m(torch.where(wo[:, 2:3] > 0, wo, up), u2, a)
+        m = self.mf.sample(torch.where(wo[:, 2:3] > 0, wo, up), u2, a)
         wi = 2 * (wo * m).sum(-1, keepdim=True) * m - wo
         wi = wi / wi.norm(dim=-1, keepdim=True).clamp_min(1e-30)
         return smooth_sample_result(self, wo, wi, (wo[:, 2] > 0) & (wi[:, 2] > 0))

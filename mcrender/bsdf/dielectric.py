@@ -24,6 +24,15 @@ IOR = {"vacuum": 1.0, "helium": 1.00004, "hydrogen": 1.00013, "air": 1.000277, "
        "amber": 1.55, "pet": 1.575, "diamond": 2.419}
 
 
+# the parameters of the smooth and the thin dielectric (Mitsuba's names and defaults)
+DIELECTRIC_PARAMS = (
+    Param("int_ior", "ior", "bk7", 1e-6, None, doc="interior IOR (number or name)", differentiable=True),
+    Param("ext_ior", "ior", "air", 1e-6, None, doc="exterior IOR (number or name)", differentiable=True),
+    Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
+    Param("specular_transmittance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
+)
+
+
 def ior_value(v):
     """A number, or one of Mitsuba's named indices of refraction."""
     if isinstance(v, str):
@@ -38,12 +47,7 @@ class SmoothDielectric(DeltaBSDF):
     """Smooth glass-like interface: Fresnel-weighted delta reflection and refraction."""
 
     name = "dielectric"
-    parameters = (
-        Param("int_ior", "ior", "bk7", 1e-6, None, doc="interior IOR (number or name)", differentiable=True),
-        Param("ext_ior", "ior", "air", 1e-6, None, doc="exterior IOR (number or name)", differentiable=True),
-        Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
-        Param("specular_transmittance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
-    )
+    parameters = DIELECTRIC_PARAMS
     examples = ({}, {"int_ior": 1.33, "ext_ior": 1.0})
 
     def __init__(self, int_ior=1.5046, ext_ior=1.000277, specular_reflectance=1.0,
@@ -169,12 +173,7 @@ class ThinDielectric(DeltaBSDF):
     form, R = F + (1 - F)² F / (1 - F²) = 2F / (1 + F), T = 1 - R; both sides alike."""
 
     name = "thindielectric"
-    parameters = (
-        Param("int_ior", "ior", "bk7", 1e-6, None, doc="interior IOR (number or name)", differentiable=True),
-        Param("ext_ior", "ior", "air", 1e-6, None, doc="exterior IOR (number or name)", differentiable=True),
-        Param("specular_reflectance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
-        Param("specular_transmittance", "rgb", 1.0, 0.0, 1.0, differentiable=True, texture=True),
-    )
+    parameters = DIELECTRIC_PARAMS
     examples = ({"int_ior": 1.8, "specular_transmittance": [0.9, 0.6, 0.3]},)
 
     def __init__(self, int_ior=1.5046, ext_ior=1.000277, specular_reflectance=1.0,

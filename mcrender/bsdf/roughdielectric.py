@@ -125,7 +125,7 @@ class RoughDielectric(BSDF):
         wi = wi / wi.norm(dim=-1, keepdim=True).clamp_min(1e-30)
         side_ok = torch.where(refl, wi[:, 2] * wo[:, 2] > 0, wi[:, 2] * wo[:, 2] < 0)
         f, pdf = self.eval_pdf_local(wo, wi)
-        valid = side_ok & (pdf > 0) & (wo[:, 2] != 0)
+        valid = side_ok & ~(pdf <= 0) & (wo[:, 2] != 0)  # a NaN pdf gives a NaN weight, which is counted
         weight = torch.where(valid[:, None], f / torch.where(valid, pdf, torch.ones_like(pdf))[:, None], 0.0)
         eta = torch.where(refl, torch.ones_like(om), 1 / eta_ti)
         n = wo.shape[0]

@@ -189,7 +189,8 @@ def sample_sphere(x: Tensor, c: Tensor, r: Tensor, flip: Tensor, radiance: Tenso
     pdf_cone = pmf.double() / (2 * math.pi * one_minus.clamp_min(1e-300))
     pdf_area = pmf.double() / (4 * math.pi * rd * rd) * dist * dist / cos_y.abs().clamp_min(1e-300)
     pdf = torch.where(cone, pdf_cone, pdf_area)
-    ok = (cos_y > 0) & (pdf > 0) & torch.isfinite(pdf)
+    # NaN passes these tests on purpose (as for triangles): it reaches the contribution and is counted
+    ok = ~(cos_y <= 0) & ~(pdf <= 0)
     weight = torch.where(ok[:, None], radiance.double() / pdf.clamp_min(1e-300)[:, None], 0.0)
     eps = EPS_K * U32 * (y.abs().amax(-1) + rd)
     return dict(wi=wi.to(dt), weight=weight.to(dt), pdf=torch.where(ok, pdf, 0.0).to(dt), dist=dist.to(dt),
