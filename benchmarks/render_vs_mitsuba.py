@@ -1,88 +1,206 @@
-"""mcrender against Mitsuba 3 on the same XML scene: speed, and the same expected image.
+"""mcrender against Mitsuba 3 on the same XML scenes: whole processes, steady-state throughput,
+error against one reference, and the time ratio at equal error.
 
-    DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM-19.so \
-        python benchmarks/render_vs_mitsuba.py [../shared/scenes/cornell_box.xml] [--spp 64]
+    DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM-19.so \\
+        python benchmarks/render_vs_mitsuba.py [--cases cornell,veach_light,veach_bsdf,veach_mis]
+            [--spp 64] [--reps 2] [--compile 0|1|both]
 
-Mitsuba is optional (pip install mitsuba; its LLVM variant needs libLLVM 19, else the scalar
-variant runs). Prints samples/s of both and their ratio, then compares the two images at
---compare-spp: 16x16-pixel block means, z-scores from mcrender's per-pixel variance and the
-spread of Mitsuba's seeds, and the relative difference of the image means.
+Cases: the shared Cornell box (path, max_depth 8, 256x256) and tests/data/veach_mis.xml at
+384x256 with Mitsuba's `direct` integrator as light sampling only (emitter_samples 1,
+bsdf_samples 0), BSDF sampling only (0, 1) and MIS (1, 1).
+
+Each run is a fresh process (`--worker`): import, load, a first render (for mcrender with
+MCRENDER_COMPILE as given: compiling or loading the fused stages; for Mitsuba: its LLVM JIT),
+then a second render of the same size (steady state). mcrender and Mitsuba runs alternate, so
+machine noise hits both alike. Whole-process time is the wall clock of the process. The error
+is the MSE of the steady-state image against one reference (Mitsuba at --ref-spp, cached under
+outputs/bench/); "equal-error ratio" = (t_mc MSE_mc) / (t_mi MSE_mi), the ratio of the times
+both need for the same MSE (MSE ∝ 1/time for unbiased estimators). Mitsuba is optional
+(pip install mitsuba; its LLVM variant needs libLLVM 19, else scalar_rgb runs, much slower).
 """
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
-import torch
-
-from mcrender.render import render
-from mcrender.scene import load_mitsuba
 
 ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "outputs" / "bench"
+CORNELL = ROOT.parent / "shared" / "scenes" / "cornell_box.xml"
+VEACH = ROOT / "tests" / "data" / "veach_mis.xml"
+DIRECT = '<integrator type="direct"><integer name="emitter_samples" value="{}"/>' \
+         '<integer name="bsdf_samples" value="{}"/></integrator>'
+CASES = {  # name: (xml, integrator replacement or None, xml parameters)
+    "cornell": (CORNELL, None, {}),
+    "veach_light": (VEACH, DIRECT.format(1, 0), {"res_x": "384", "res_y": "256"}),
+    "veach_bsdf": (VEACH, DIRECT.format(0, 1), {"res_x": "384", "res_y": "256"}),
+    "veach_mis": (VEACH, DIRECT.format(1, 1), {"res_x": "384", "res_y": "256"}),
+}
 
 
-def mitsuba_module():
-    try:
+def scene_file(case: str) -> Path:
+    """The case's XML (written next to a copy of its meshes when the integrator is replaced)."""
+    xml, integ, _ = CASES[case]
+    if integ is None:
+        return xml
+    d = OUT / "scenes"
+    d.mkdir(parents=True, exist_ok=True)
+    if (xml.parent / "veach").is_dir() and not (d / "veach").exists():
+        shutil.copytree(xml.parent / "veach", d / "veach")
+    text = re.sub(r"<integrator.*?</integrator>", integ, xml.read_text(), count=1, flags=re.S)
+    out = d / f"{case}.xml"
+    out.write_text(text)
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# worker: one process, one renderer
+# ------------------------------------------------------------------------------------------
+def worker(a):
+    t_start = time.perf_counter()
+    params = CASES[a.case][2]
+    path = str(scene_file(a.case))
+    if a.renderer == "mcrender":
+        import torch
+
+        from mcrender.render import render
+        from mcrender.scene import load_mitsuba
+        scene = load_mitsuba(path, params=params)
+        t0 = time.perf_counter()
+        r1 = render(scene, spp=a.spp, seed=1, progress=False)
+        t1 = time.perf_counter()
+        r2 = render(scene, spp=a.spp, seed=2, progress=False)
+        t2 = time.perf_counter()
+        img = r2.image.numpy()
+        info = {"compile": r1.compile, "threads": torch.get_num_threads(), "backend": scene.intersector.name}
+    else:
         import mitsuba as mi
+        for v in ("llvm_ad_rgb", "scalar_rgb"):
+            try:
+                mi.set_variant(v)
+                break
+            except Exception:
+                continue
+        scene = mi.load_file(path, **params)
+        t0 = time.perf_counter()
+        np.array(mi.render(scene, spp=a.spp, seed=1))
+        t1 = time.perf_counter()
+        img = np.array(mi.render(scene, spp=a.spp, seed=2))[..., :3]
+        t2 = time.perf_counter()
+        info = {"variant": mi.variant(), "version": mi.__version__}
+    np.save(a.image, img.astype(np.float32))
+    print(json.dumps({"first_s": t1 - t0, "steady_s": t2 - t1, "startup_s": t0 - t_start,
+                      "pixels": int(img.shape[0] * img.shape[1]), **info}))
+
+
+def run_worker(renderer: str, case: str, spp: int, image: Path, env=None) -> dict:
+    cmd = [sys.executable, __file__, "--worker", "--renderer", renderer, "--case", case, "--spp", str(spp),
+           "--image", str(image)]
+    t = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})})
+    wall = time.perf_counter() - t
+    if p.returncode:
+        raise RuntimeError(f"{renderer} {case} failed:\n{p.stderr[-3000:]}")
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    out["process_s"] = wall
+    return out
+
+
+def mitsuba_available() -> bool:
+    try:
+        import mitsuba  # noqa: F401
+        return True
     except ImportError:
-        return None, None
-    for v in ("llvm_ad_rgb", "scalar_rgb"):
-        try:
-            mi.set_variant(v)
-            return mi, v
-        except Exception:
-            continue
-    return None, None
+        return False
 
 
-def blocks(img, b=16):
+def reference(case: str, spp: int) -> np.ndarray:
+    OUT.mkdir(parents=True, exist_ok=True)
+    f = OUT / f"ref_{case}_{spp}.npy"
+    if not f.exists():
+        run_worker("mitsuba", case, spp, f)
+    return np.load(f)
+
+
+def block_z(img: np.ndarray, ref: np.ndarray, b: int = 16) -> float:
+    """Largest |z| of the 16x16-block means of img - ref (the spread of the differences inside
+    each block as their standard error: pixels taken as independent, which a tent filter's
+    correlated neighbours make optimistic). Same expected image: a few units at most."""
     H, W, _ = img.shape
-    return img[: H // b * b, : W // b * b].reshape(H // b, b, W // b, b, 3).mean((1, 3))
+    d = (img - ref)[: H // b * b, : W // b * b].reshape(H // b, b, W // b, b, 3)
+    m = d.mean((1, 3))
+    se = d.std((1, 3), ddof=1) / b
+    return float(np.abs(m / np.maximum(se, 1e-12)).max())
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("scene", nargs="?", default=str(ROOT.parent / "shared" / "scenes" / "cornell_box.xml"))
+    ap.add_argument("--cases", default="cornell,veach_light,veach_bsdf,veach_mis")
     ap.add_argument("--spp", type=int, default=64)
-    ap.add_argument("--compare-spp", type=int, default=256)
-    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--reps", type=int, default=2)
+    ap.add_argument("--compile", default="both", choices=("0", "1", "both"))
+    ap.add_argument("--ref-spp", type=int, default=4096)
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--renderer", default="mcrender", help=argparse.SUPPRESS)
+    ap.add_argument("--case", default="cornell", help=argparse.SUPPRESS)
+    ap.add_argument("--image", default="", help=argparse.SUPPRESS)
     a = ap.parse_args()
-    scene = load_mitsuba(a.scene)
-    W, H = scene.camera.width, scene.camera.height
-    render(scene, spp=1)  # warm-up
-    t = time.perf_counter()
-    render(scene, spp=a.spp, seed=0)
-    t_ours = time.perf_counter() - t
-    n = W * H * a.spp
-    print(f"scene {a.scene}: {W}x{H}, {a.spp} spp, integrator {scene.integrator}")
-    print(f"mcrender ({scene.intersector.name}, {torch.get_num_threads()} threads): {t_ours:.2f} s, "
-          f"{n / t_ours / 1e6:.3f} M samples/s")
-    mi, variant = mitsuba_module()
-    if mi is None:
-        print("Mitsuba 3 not installed: no comparison")
-        return
-    ms = mi.load_file(a.scene)
-    np.array(mi.render(ms, spp=1))  # compile / warm-up
-    t = time.perf_counter()
-    np.array(mi.render(ms, spp=a.spp, seed=1))
-    t_mi = time.perf_counter() - t
-    print(f"Mitsuba 3 {mi.__version__} ({variant}): {t_mi:.2f} s, {n / t_mi / 1e6:.3f} M samples/s")
-    print(f"time ratio mcrender / Mitsuba: {t_ours / t_mi:.1f}")
-    # same expected image?
-    res = render(scene, spp=a.compare_spp, seed=100, moments=True)
-    img, var = res.image.double(), res.variance_of_mean().double()
-    mis = np.stack([np.array(mi.render(ms, spp=a.compare_spp, seed=200 + s)) for s in range(a.seeds)])
-    mi_mean = torch.as_tensor(mis.mean(0), dtype=torch.float64)[..., :3]
-    mi_var = torch.as_tensor(mis.var(0, ddof=1) / a.seeds, dtype=torch.float64)[..., :3]
-    bo, bm = blocks(img), blocks(mi_mean)
-    bvar = blocks(var) / 256 + blocks(mi_var) / 256  # block mean of independent pixels
-    z = (bo - bm) / bvar.clamp_min(1e-20).sqrt()
-    rel = (img.mean((0, 1)) - mi_mean.mean((0, 1))) / mi_mean.mean((0, 1))
-    print(f"expected image: {z.numel()} block z-scores, max |z| = {float(z.abs().max()):.2f}, "
-          f"mean z = {float(z.mean()):.3f}; image mean relative difference per channel "
-          f"{[round(float(x), 5) for x in rel]} (mcrender {a.compare_spp} spp vs Mitsuba {a.seeds}x{a.compare_spp} spp)")
+    if a.worker:
+        return worker(a)
+    have_mi = mitsuba_available()
+    modes = ["0", "1"] if a.compile == "both" else [a.compile]
+    rows = []
+    for case in a.cases.split(","):
+        ref = reference(case, a.ref_spp) if have_mi else None
+        runs = {}
+        for rep in range(a.reps):  # alternate the renderers: noise hits both alike
+            for m in modes:
+                img = OUT / f"mc_{case}_{m}.npy"
+                r = run_worker("mcrender", case, a.spp, img, {"MCRENDER_COMPILE": m})
+                x = np.load(img)
+                r["mse"] = float(((x - ref) ** 2).mean()) if ref is not None else float("nan")
+                r["max_z"] = block_z(x, ref) if ref is not None else float("nan")
+                runs.setdefault(f"mcrender (compile {m})", []).append(r)
+            if have_mi:
+                img = OUT / f"mi_{case}.npy"
+                r = run_worker("mitsuba", case, a.spp, img)
+                x = np.load(img)
+                r["mse"], r["max_z"] = float(((x - ref) ** 2).mean()), block_z(x, ref)
+                runs.setdefault("mitsuba", []).append(r)
+        best = {k: {f: min(x[f] for x in v) for f in ("process_s", "first_s", "steady_s")} |
+                {"mse": float(np.mean([x["mse"] for x in v])), "max_z": max(x["max_z"] for x in v), "info": v[-1]} for k, v in runs.items()}
+        for k, b in best.items():
+            n = b["info"]["pixels"] * a.spp
+            row = {"case": case, "renderer": k, **{f: b[f] for f in ("process_s", "first_s", "steady_s", "mse", "max_z")},
+                   "Msps": n / b["steady_s"] / 1e6}
+            if "mitsuba" in best and k != "mitsuba":
+                m = best["mitsuba"]
+                row["process_ratio"] = b["process_s"] / m["process_s"]
+                row["steady_ratio"] = b["steady_s"] / m["steady_s"]
+                row["equal_error_ratio"] = b["steady_s"] * b["mse"] / (m["steady_s"] * m["mse"])
+            if k.startswith("mcrender"):
+                row["compile_s"] = b["info"]["compile"]["compile_s"]
+            rows.append(row)
+    print(f"\n{a.spp} spp, best of {a.reps} alternated runs; times in s; ratios mcrender / Mitsuba")
+    hdr = ("case", "renderer", "process_s", "first_s", "steady_s", "Msps", "mse", "max_z", "compile_s", "process_ratio",
+           "steady_ratio", "equal_error_ratio")
+    print("| " + " | ".join(hdr) + " |")
+    print("|" + "---|" * len(hdr))
+    for r in rows:
+        cells = []
+        for h in hdr:
+            v = r.get(h, "")
+            cells.append(f"{v:.3g}" if isinstance(v, float) else str(v))
+        print("| " + " | ".join(cells) + " |")
+    (OUT / "render_vs_mitsuba.json").write_text(json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":

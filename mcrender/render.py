@@ -19,7 +19,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from . import threads
+from . import fused, threads
 from .errors import ConfigError, McRenderError, NumericalError
 from .film import Accumulator, ChunkResult, FilmSpec, TailStats
 from .integrators import Integrator, LiStats, make_integrator
@@ -51,6 +51,7 @@ class RenderResult:
     variance: Optional[Tensor] = None  # (H, W, 3) variance of each pixel's estimate (see variance_of_mean)
     rfilter: dict = field(default_factory=dict)  # the reconstruction filter: {type, radius, ...}
     film: Optional[Accumulator] = field(default=None, repr=False)  # the film's sums (for gradients)
+    compile: dict = field(default_factory=dict)  # fused stages: {mode, active, compile_s, graphs, calls}
 
     @property
     def rays_per_sample(self) -> float:
@@ -217,13 +218,19 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     tails = TailStats(P * spp, scene.device)
     interrupted = False
     threads.start_render()
-    with ctx:
+    compiled = fused.decide(P * spp, _needs_graph(scene))
+    fused.reset_report()
+    threads.hold(compiled)
+    with ctx, fused.active(compiled):
         scene.prepare()
         try:
             for k in range(n_chunks):
                 render_chunks(scene, integ, spp, seed, chunk_size, [k], acc, bar, strict, tails, smp)
         except KeyboardInterrupt:  # keep the finished chunks: a long render never loses its work
             interrupted = True
+        finally:
+            threads.hold(False)
+        compile_report = fused.report()
     if scene.device.type == "cuda":
         torch.cuda.synchronize()
     dt = time.perf_counter() - t0
@@ -233,4 +240,4 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     return RenderResult(acc.mean(h, w), acc.second_moment(h, w), spp, dt, acc.samples, acc.invalid,
                         integ.describe(), seed, interrupted, acc.rays_per_depth, dict(acc.discarded),
                         tails.summary(), {**smp, "unslotted": acc.unslotted}, threads.report(),
-                        acc.variance_of_mean(h, w), cam.rfilter.describe(), acc)
+                        acc.variance_of_mean(h, w), cam.rfilter.describe(), acc, compile_report)

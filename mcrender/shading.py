@@ -12,7 +12,6 @@ its detached copy. Which materials are present (the dispatch groups) is computed
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from functools import cached_property
 from typing import Optional
 
 import torch
@@ -20,7 +19,13 @@ from torch import Tensor
 
 from .samplers.base import Slot
 from .sampling.frame import Frame
-from .types import Interaction
+from .types import Interaction, take
+
+
+def shading_frame(si: Interaction) -> Frame:
+    """The shading frame of interactions: z = ns; x along ∂p/∂u when si carries it
+    (anisotropic BSDFs, Mitsuba's convention), else any tangent (isotropic BSDFs do not see it)."""
+    return Frame.from_normal(si.ns) if si.dpdu is None else Frame.from_normal_tangent(si.ns, si.dpdu)
 
 
 @dataclass(frozen=True)
@@ -39,7 +44,7 @@ class ShadingPoint:
     def make(si: Interaction, wo: Tensor, mat: Tensor, slot: Optional[Slot] = None) -> "ShadingPoint":
         """The shading frame: z = ns; x along ∂p/∂u when the interaction carries it (anisotropic
         BSDFs, Mitsuba's convention), else any tangent (isotropic BSDFs do not see it)."""
-        fr = Frame.from_normal(si.ns) if si.dpdu is None else Frame.from_normal_tangent(si.ns, si.dpdu)
+        fr = shading_frame(si)
         return ShadingPoint(si, wo, mat, fr, fr.to_local(wo), slot)
 
     def __len__(self) -> int:
@@ -50,9 +55,10 @@ class ShadingPoint:
     def ns(self) -> Tensor:
         return self.si.ns
 
-    @cached_property
+    @property
     def frame_detached(self) -> Frame:
-        """The frame without its autograd graph: sampled directions are decisions."""
+        """The frame without its autograd graph: sampled directions are decisions (views, no
+        copies; not a cached_property, whose lock a fused stage cannot trace)."""
         f = self.frame
         return Frame(f.s.detach(), f.t.detach(), f.n.detach())
 
@@ -60,9 +66,8 @@ class ShadingPoint:
         return self.frame.to_local(w)
 
     def index(self, idx) -> "ShadingPoint":
-        f = self.frame
-        return ShadingPoint(self.si.index(idx), self.wo[idx], self.mat[idx],
-                            Frame(f.s[idx], f.t[idx], f.n[idx]), self.wo_local[idx],
+        return ShadingPoint(self.si.index(idx), take(self.wo, idx), take(self.mat, idx),
+                            self.frame.index(idx), take(self.wo_local, idx),
                             None if self.slot is None else self.slot.index(idx))
 
     def repeat(self, k: int) -> "ShadingPoint":

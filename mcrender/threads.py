@@ -74,7 +74,7 @@ def adapt(force: bool = False) -> int:
         if pol != "auto":
             torch.set_num_threads(pol)
     n = torch.get_num_threads()
-    if st["enabled"]:
+    if st["enabled"] and not st.get("held"):
         now = time.monotonic()
         if force or now - st["last"] >= CHECK_S:
             st["last"] = now
@@ -93,6 +93,22 @@ def start_render() -> None:
     thread count set for the load at its start."""
     n = adapt(force=True)
     _state.update(max=n, min=n, changes=0)
+
+
+def hold(on: bool) -> None:
+    """Use every core (the MCRENDER_THREADS count when fixed) without adapting (on), or adapt
+    again (off). A render whose stages run compiled holds it: torch.compile guards on the thread
+    count, and a change would recompile every stage (mcrender.fused)."""
+    if on:
+        adapt()  # (reads the policy once)
+        torch.set_num_threads(_state["cores"])
+        _state.update(max=_state["cores"], min=_state["cores"])
+    _state["held"] = bool(on)
+
+
+def quiet() -> bool:
+    """No other process is computing right now (so a held thread count costs no one)."""
+    return others_running() == 0
 
 
 def report() -> dict:

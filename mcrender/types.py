@@ -7,6 +7,8 @@ from typing import Optional
 import torch
 from torch import Tensor
 
+from .vecmath import take  # noqa: F401  (re-exported)
+
 
 @dataclass(frozen=True)
 class Rays:
@@ -33,7 +35,7 @@ class Rays:
         return self.o.shape[0]
 
     def index(self, idx) -> "Rays":
-        return Rays(self.o[idx], self.d[idx], self.tmin[idx], self.tmax[idx])
+        return Rays(take(self.o, idx), take(self.d, idx), take(self.tmin, idx), take(self.tmax, idx))
 
     def detach(self) -> "Rays":
         return Rays(self.o.detach(), self.d.detach(), self.tmin.detach(), self.tmax.detach())
@@ -57,7 +59,7 @@ class Hits:
         return self.prim >= 0
 
     def index(self, idx) -> "Hits":
-        return Hits(self.t[idx], self.prim[idx], self.u[idx], self.v[idx])
+        return Hits(take(self.t, idx), take(self.prim, idx), take(self.u, idx), take(self.v, idx))
 
     @staticmethod
     def cat(parts: "list[Hits]") -> "Hits":
@@ -96,7 +98,7 @@ class Interaction:
         return self.p.shape[0]
 
     def index(self, idx) -> "Interaction":
-        return Interaction(*(None if getattr(self, f) is None else getattr(self, f)[idx] for f in _FIELDS))
+        return Interaction(*(None if getattr(self, f) is None else take(getattr(self, f), idx) for f in _FIELDS))
 
     def replace(self, **kw) -> "Interaction":
         return replace(self, **kw)

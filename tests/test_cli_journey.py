@@ -1,5 +1,6 @@
 """The user's journey on the command line: every mistake is one line with exit code 2 before
 any work, Ctrl-C keeps the finished work (exit 130), outputs say what was actually done."""
+import os
 import signal
 import subprocess
 import sys
@@ -96,8 +97,9 @@ def test_version():
 
 
 def _interrupt(args, wait_for, timeout=120):
+    # (eager: a large render would otherwise compile its stages first, mcrender.fused)
     p = subprocess.Popen([sys.executable, "-m", "mcrender", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True, env={**os.environ, "MCRENDER_COMPILE": "0"})
     t0 = time.time()
     while not wait_for() and time.time() - t0 < timeout:
         time.sleep(0.2)

@@ -9,6 +9,7 @@ import torch
 
 from ..errors import ParameterError
 from ..registry import BSDFS, Param
+from ..vecmath import dot
 from .albedo_table import lookup, tabulate_albedo
 from .base import BSDF, BSDFSample, DeltaBSDF, reflect_local, smooth_sample_result
 from .fresnel import fresnel_conductor
@@ -117,13 +118,13 @@ class RoughConductor(_ConductorFresnel):
         a = self._a()
         D = self.mf.d(h, a)
         G = self.mf.g1(wo, h, a) * self.mf.g1(wi, h, a)
-        F = self.fresnel((wi * h).sum(-1))
+        F = self.fresnel(dot(wi, h))
         val = F * (D * G / (4 * wo[:, 2].clamp_min(1e-30)))[:, None]
         return torch.where(ok[:, None], val, 0.0)
 
     def _pdf(self, ok, h, wo):
         # p(wi) = p(h | wo) / (4 wo·h); visible normals: = G1(wo) D(h) / (4 cos θo)
-        p = self.mf.pdf(wo, h, self._a(True)) / (4 * (wo * h).sum(-1).clamp_min(1e-30))
+        p = self.mf.pdf(wo, h, self._a(True)) / (4 * dot(wo, h).clamp_min(1e-30))
         return torch.where(ok, p, 0.0)
 
     def eval_local(self, wo, wi):
@@ -142,7 +143,7 @@ class RoughConductor(_ConductorFresnel):
         a = self._a(True)
         up = torch.tensor([0.0, 0.0, 1.0], dtype=wo.dtype, device=wo.device)
         m = self.mf.sample(torch.where(wo[:, 2:3] > 0, wo, up), u2, a)
-        wi = 2 * (wo * m).sum(-1, keepdim=True) * m - wo
+        wi = 2 * dot(wo, m, keepdim=True) * m - wo
         wi = wi / wi.norm(dim=-1, keepdim=True).clamp_min(1e-30)
         return smooth_sample_result(self, wo, wi, (wo[:, 2] > 0) & (wi[:, 2] > 0))
 

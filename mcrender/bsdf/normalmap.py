@@ -17,6 +17,7 @@ import torch
 
 from ..registry import BSDFS, Param
 from ..sampling.frame import Frame
+from ..vecmath import dot
 from .base import BSDF, BSDFSample
 
 
@@ -77,7 +78,7 @@ class NormalMap(BSDF):
         c = c.expand(len(sp), 3) if c.dim() == 1 else c
         n = 2 * c.to(sp.wo.dtype) - 1
         if self.flip:
-            back = (sp.wo_local[:, 2] * (sp.wo_local * n).sum(-1)) <= 0
+            back = (sp.wo_local[:, 2] * dot(sp.wo_local, n)) <= 0
             n = torch.where(back[:, None], n * torch.tensor([-1.0, -1.0, 1.0], dtype=n.dtype, device=n.device), n)
         return torch.nn.functional.normalize(n, dim=-1)
 

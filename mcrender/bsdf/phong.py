@@ -13,6 +13,7 @@ from ..errors import ParameterError
 from ..registry import BSDFS, Param
 from ..sampling.frame import Frame
 from ..sampling.warps import sample_cosine_hemisphere, sample_power_cosine
+from ..vecmath import dot
 from .albedo_table import lookup, tabulate_albedo
 from .base import BSDF, reflect_local, smooth_sample_result
 
@@ -53,7 +54,7 @@ class Phong(BSDF):
         near the mirror direction r, where a lobe of exponent 1e5 lives)."""
         ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
         d = wi - reflect_local(wo)
-        return ok, (0.5 * (d * d).sum(-1)).clamp(0, 1)
+        return ok, (0.5 * dot(d, d)).clamp(0, 1)
 
     @staticmethod
     def _cos_pow(t, n):

@@ -28,6 +28,7 @@ import torch
 
 from ..registry import BSDFS, Param
 from ..sampling.warps import sample_cosine_hemisphere
+from ..vecmath import dot
 from .base import BSDF, BSDFSample, reflect_local
 from .dielectric import ior_value
 from .fresnel import fresnel_dielectric
@@ -188,7 +189,7 @@ class RoughPlastic(_Plastic):
         v = torch.stack([(1 - mu * mu).clamp_min(0).sqrt(), torch.zeros_like(mu), mu], -1).repeat_interleave(S, 0)
         a = torch.tensor(self.alpha, dtype=torch.float64)
         m = self.mf.sample(v, u.repeat(M, 1), a, visible=True).double()
-        c = (v * m).sum(-1)
+        c = dot(v, m)
         F, cos_t, eta_ti = fresnel_dielectric(c, torch.tensor(eta, dtype=torch.float64))
         wt = -eta_ti[:, None] * v + (eta_ti * c + cos_t)[:, None] * m  # refracted through m (cos_t < 0)
         wt = wt / wt.norm(dim=-1, keepdim=True).clamp_min(1e-300)
@@ -222,9 +223,9 @@ class RoughPlastic(_Plastic):
         a = torch.tensor(self.alpha, dtype=wo.dtype, device=wo.device)
         D = self.mf.d(h, a)
         G = self.mf.g1(wo, h, a) * self.mf.g1(wi, h, a)
-        F = fresnel_dielectric((wo * h).sum(-1).clamp_min(0), self.eta)[0]
+        F = fresnel_dielectric(dot(wo, h).clamp_min(0), self.eta)[0]
         val = self.specular_reflectance * (F * D * G / (4 * wo[:, 2].clamp_min(1e-30)))[:, None]
-        p = self.mf.pdf(wo, h, a) / (4 * (wo * h).sum(-1).clamp_min(1e-30))
+        p = self.mf.pdf(wo, h, a) / (4 * dot(wo, h).clamp_min(1e-30))
         return torch.where(ok[:, None], val, 0.0), torch.where(ok, p, 0.0)
 
     def eval_pdf_local(self, wo, wi):
@@ -248,7 +249,7 @@ class RoughPlastic(_Plastic):
         up = torch.tensor([0.0, 0.0, 1.0], dtype=wo.dtype, device=wo.device)
         v = torch.where(wo[:, 2:3] > 0, wo, up)
         m = self.mf.sample(v, u2, torch.tensor(self.alpha, dtype=torch.float64)).to(wo.dtype)
-        wr = 2 * (wo * m).sum(-1, keepdim=True) * m - wo
+        wr = 2 * dot(wo, m, keepdim=True) * m - wo
         wi = torch.where(spec[:, None], wr / wr.norm(dim=-1, keepdim=True).clamp_min(1e-30),
                          sample_cosine_hemisphere(u2))
         return smooth_sample_result(self, wo, wi, (wo[:, 2] > 0) & (wi[:, 2] > 0))

@@ -21,6 +21,7 @@ from __future__ import annotations
 import torch
 
 from ..registry import BSDFS, Param
+from ..vecmath import dot
 from .albedo_table import lookup, tabulate_albedo
 from .base import BSDF, BSDFSample
 from .dielectric import ior_value
@@ -87,7 +88,7 @@ class RoughDielectric(BSDF):
         reflect, eta_e, m = self._half(wo, wi)
         a = self._a(wo)
         cos_o = wo[:, 2]
-        om, im = (wo * m).sum(-1), (wi * m).sum(-1)
+        om, im = dot(wo, m), dot(wi, m)
         D = self.mf.d(m, a)
         G = self.mf.g1(wo, m, a) * self.mf.g1(wi, m, a)
         F = fresnel_dielectric(om, self.eta)[0]
@@ -116,7 +117,7 @@ class RoughDielectric(BSDF):
     def sample_local(self, wo, u1, u2):
         s = torch.where(wo[:, 2:3] < 0, -1.0, 1.0)
         m = self.mf.sample(wo * s, u2, self._a(wo.double())).to(wo.dtype)
-        om = (wo * m).sum(-1)
+        om = dot(wo, m)
         F, cos_t, eta_ti = fresnel_dielectric(om, self.eta)
         refl = u1 < F
         wr = 2 * om[:, None] * m - wo

@@ -12,6 +12,7 @@ import torch
 from torch import Tensor
 
 from ..shading import ShadingPoint
+from ..types import take
 from .base import BSDF, BSDFSample
 from .lambertian import Lambertian
 
@@ -55,7 +56,7 @@ class BSDFTable:
         """query(bsdf, sp_subset, *args_subset) -> tuple of tensors, over the groups present."""
         if self.all_diffuse and len(self.bsdfs) > 1:
             R = torch.stack([b.reflectance for b in self.bsdfs])
-            return query(_PerPointLambertian(R[sp.mat]), sp, *args)
+            return query(_PerPointLambertian(take(R, sp.mat)), sp, *args)
         groups = sp.groups(len(self.bsdfs))
         if groups[0][1] is None:
             return query(self.bsdfs[groups[0][0]], sp, *args)

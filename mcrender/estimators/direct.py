@@ -17,6 +17,7 @@ import torch
 from torch import Tensor
 
 from ..bsdf.base import BSDFSample
+from ..fused import fused
 from ..geometry.interaction import spawn_ray, spawn_ray_to
 from ..shading import ShadingPoint
 from ..types import Rays
@@ -40,7 +41,7 @@ def shadow_rays(sp: ShadingPoint, ls) -> Rays:
     si = sp.si
     finite = torch.isfinite(ls.dist)
     r = spawn_ray_to(si, torch.where(finite[:, None], ls.p, si.p + ls.wi), ls.n, ls.eps)
-    if bool(finite.all()):
+    if not torch.compiler.is_compiling() and bool(finite.all()):  # (fused: no host sync)
         return r
     r_inf = spawn_ray(si, ls.wi.detach())
     f = finite[:, None]
@@ -57,6 +58,19 @@ def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *
     """
     n = len(sp)
     u_choice, u_point = sampler.next_1d(n, "light_choice", sp.slot), sampler.next_2d(n, "light_point", sp.slot)
+    c, rays = light_sample_setup(scene, sp, u_choice, u_point, cfg, n_light, n_dir)
+    vis = ~scene.occluded(rays)
+    # a non-finite value is never zeroed here: it reaches the integrator, which counts it
+    return torch.where((vis | nonfinite(c))[:, None], c, 0.0)
+
+
+@fused
+def light_sample_setup(scene, sp: ShadingPoint, u_choice: Tensor, u_point: Tensor, cfg: EstimatorConfig,
+                       n_light: float = 1.0, n_dir: float = 0.0):
+    """The unshadowed contribution f cos Le / p_light · w_light (N, 3) of one light sample per
+    point (from the uniforms u_choice (N,), u_point (N, 2)) and its shadow rays; inactive
+    samples (pdf 0 or f 0) get an empty interval (tmax = -1: no intersector work, not
+    occluded) and contribution 0 (a fused stage, see mcrender.fused)."""
     ls = scene.lights.sample_li(sp.si, u_choice, u_point, mode=cfg.light)
     mis = cfg.uses_mis and n_dir > 0
     if mis:  # f at the (differentiable) light direction; the competing density is detached
@@ -64,17 +78,15 @@ def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *
     else:
         f = scene.bsdf_table.eval(sp, ls.wi)
     active = (ls.pdf > 0) & (f.detach().amax(-1) > 0)
-    # one batch of shadow rays for all points; inactive ones get an empty interval (no work)
     rays = shadow_rays(sp, ls)
     rays = Rays(rays.o, rays.d, rays.tmin, torch.where(active, rays.tmax, torch.full_like(rays.tmax, -1.0)))
-    vis = active & ~scene.occluded(rays)
     c = f * ls.weight
     if mis:
         w = mis_weight(pdf=ls.pdf, count=n_light, is_delta=ls.is_delta, other_pdfs=[p_dir],
                        other_counts=[n_dir], heuristic=cfg.heuristic, **cfg.mis_options)
         c = c * w[:, None]
-    # a non-finite value is never zeroed here: it reaches the integrator, which counts it
-    return torch.where((vis | nonfinite(c))[:, None], c, 0.0)
+    # (an inactive sample's NaN stays: the integrator counts it)
+    return torch.where((active | nonfinite(c))[:, None], c, 0.0), rays
 
 
 def emission_along(scene, sp: ShadingPoint, bs: BSDFSample, cfg: EstimatorConfig, *,

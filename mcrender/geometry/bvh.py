@@ -10,8 +10,6 @@ empties are compacted away, so late iterations only touch the few rays still tra
 """
 from __future__ import annotations
 
-import os
-
 import torch
 from torch import Tensor
 
@@ -56,7 +54,9 @@ def _pop_and_test(stack, stack_t, sp, ar, o, inv, tmin, tbest, child, cbox):
 
 
 def compile_default() -> bool:
-    return os.environ.get("MCRENDER_COMPILE", "0") not in ("", "0", "false", "False")
+    """MCRENDER_COMPILE=1 (mcrender.fused's 'on'): the threaded traversal through torch.compile."""
+    from ..fused import mode
+    return mode() == "on"
 
 
 class TorchBVH:

@@ -81,5 +81,13 @@ class EmbreeBackend:
         if len(rays) == 0:
             return torch.zeros(0, dtype=torch.bool, device=rays.o.device)
         o2, d, far, _ = self._arrays(rays)
-        res = _run(self._scene, o2, d, far, query="OCCLUDED")
-        return torch.as_tensor(np.asarray(res) >= 0).to(rays.o.device)
+        # rays with an empty interval (inactive shadow rays: tmax < tmin) are not sent at all
+        live = np.flatnonzero(far > 0)
+        if len(live) == len(far):
+            return torch.as_tensor(np.asarray(_run(self._scene, o2, d, far, query="OCCLUDED")) >= 0).to(rays.o.device)
+        occ = np.zeros(len(far), dtype=bool)
+        if len(live):
+            res = _run(self._scene, np.ascontiguousarray(o2[live]), np.ascontiguousarray(d[live]), far[live],
+                       query="OCCLUDED")
+            occ[live] = np.asarray(res) >= 0
+        return torch.as_tensor(occ).to(rays.o.device)

@@ -4,7 +4,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ..types import Hits, Interaction, Rays
+from ..types import Hits, Interaction, Rays, take
+from ..vecmath import dot
 from .mesh import TriangleSoup
 from .triangle import moller_trumbore
 
@@ -32,7 +33,7 @@ def error_bound(b0: Tensor, b1: Tensor, b2: Tensor, v0: Tensor, v1: Tensor, v2: 
     the point b0 v0 + b1 v1 + b2 v2, (N,), detached."""
     with torch.no_grad():
         abs_sum = (b0[:, None] * v0).abs() + (b1[:, None] * v1).abs() + (b2[:, None] * v2).abs()
-        return SAFETY * GAMMA7 * (n.abs() * abs_sum).sum(-1) + 1e-38
+        return SAFETY * GAMMA7 * dot(n.abs(), abs_sum) + 1e-38
 
 
 def _normalize(x: Tensor) -> Tensor:
@@ -66,7 +67,7 @@ def surface_interaction(soup: TriangleSoup, rays: Rays, hits: Hits, tangents: bo
     """
     valid = hits.valid
     prim = hits.prim.clamp_min(0)
-    v0, v1, v2 = soup.v0[prim], soup.v1[prim], soup.v2[prim]
+    v0, v1, v2 = take(soup.v0, prim), take(soup.v1, prim), take(soup.v2, prim)
     t, u, v = moller_trumbore(rays.o, rays.d, v0, v1, v2)
     t = torch.where(valid, t, torch.zeros_like(t))
     u = torch.where(valid, u, torch.zeros_like(u))
@@ -77,17 +78,17 @@ def surface_interaction(soup: TriangleSoup, rays: Rays, hits: Hits, tangents: bo
     ng = _normalize(ng_raw)
     ns = ng
     if soup.normals is not None:
-        n = soup.normals[prim]
+        n = take(soup.normals, prim)
         ni = w[:, None] * n[:, 0] + u[:, None] * n[:, 1] + v[:, None] * n[:, 2]
-        ok = soup.has_normals[prim] & (ni.norm(dim=-1) > 1e-12)
+        ok = take(soup.has_normals, prim) & (ni.norm(dim=-1) > 1e-12)
         ns = torch.where(ok[:, None], _normalize(ni), ng)
     if soup.uvs is not None:
-        tuv = soup.uvs[prim]
+        tuv = take(soup.uvs, prim)
         uv = w[:, None] * tuv[:, 0] + u[:, None] * tuv[:, 1] + v[:, None] * tuv[:, 2]
     else:
         uv = torch.stack([u, v], -1)
     return Interaction(p=p, ng=ng, ns=ns, uv=uv, t=t, prim=hits.prim,
-                       shape=torch.where(valid, soup.shape_id[prim], torch.full_like(prim, -1)),
+                       shape=torch.where(valid, take(soup.shape_id, prim), torch.full_like(prim, -1)),
                        valid=valid, eps=error_bound(w, u, v, v0, v1, v2, ng),
                        dpdu=triangle_dpdu(soup, prim, v0.detach(), v1.detach(), v2.detach()) if tangents else None)
 
@@ -96,7 +97,7 @@ def offset_point(p: Tensor, ng: Tensor, eps: Tensor, w: Tensor) -> Tensor:
     """Move p off its surface along ng by eps (its error bound), to the side that direction w
     points to, then one float further away in each component (so rounding the sum cannot pull
     the point back into the bound)."""
-    step = (torch.where((ng * w).sum(-1, keepdim=True) >= 0, 1.0, -1.0) * eps[:, None]) * ng.detach()
+    step = (torch.where(dot(ng, w, keepdim=True) >= 0, 1.0, -1.0) * eps[:, None]) * ng.detach()
     po = p + step
     with torch.no_grad():
         away = torch.nextafter(po, po + torch.sign(step) * float("inf")) - po
@@ -119,7 +120,7 @@ def spawn_ray_to(si: Interaction, y: Tensor, ny: Tensor | None = None, eps_y: Te
     o = offset_point(si.p, si.ng, si.eps, d)
     if ny is not None:
         if eps_y is None:
-            eps_y = SAFETY * GAMMA7 * (ny.abs() * y.detach().abs()).sum(-1) + 1e-38
+            eps_y = SAFETY * GAMMA7 * dot(ny.abs(), y.detach().abs()) + 1e-38
         y = offset_point(y, ny, eps_y, -d)
     d = y - o
     dist = d.norm(dim=-1)
@@ -127,7 +128,7 @@ def spawn_ray_to(si: Interaction, y: Tensor, ny: Tensor | None = None, eps_y: Te
     with torch.no_grad():
         margin = SHADOW_K * U32 * dist.detach()
         if ny is not None:  # (a zero normal: a point target, no surface to clear)
-            cos_y = (ny.detach() * d.detach()).sum(-1).abs()
+            cos_y = dot(ny.detach(), d.detach()).abs()
             surface = ny.detach().abs().amax(-1) > 0
             margin = torch.where(surface, margin / cos_y.clamp_min(1e-30), margin)
     # an edge-on target (cos θ_y -> 0) contributes nothing: its empty interval is harmless

@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from ..errors import ParameterError
+from ..vecmath import dot
 
 U32 = 2.0 ** -24
 EPS_K = 64.0  # ulps of |p| + r: the float32 rounding of the re-projected point, with margin
@@ -87,10 +88,10 @@ class SphereSet:
         r = self.radius[k0:k1]
         oc = o.double()[:, None, :] - c[None]                  # (N, s, 3)
         dd = d.double()[:, None, :]
-        b = -(oc * dd).sum(-1)                                  # distance along d to the closest point
+        b = -dot(oc, dd)                                  # distance along d to the closest point
         perp = oc + b[..., None] * dd
         disc = (r - perp.norm(dim=-1)) * (r + perp.norm(dim=-1))  # r² - |perp|², without cancellation
-        cc = (oc * oc).sum(-1) - r * r
+        cc = dot(oc, oc) - r * r
         sq = disc.clamp_min(0).sqrt()
         q = b + torch.where(b >= 0, sq, -sq)
         t0 = cc / torch.where(q == 0, torch.full_like(q, 1e-300), q)
@@ -185,7 +186,7 @@ def sample_sphere(x: Tensor, c: Tensor, r: Tensor, flip: Tensor, radiance: Tenso
     dvec = y - xd
     dist = dvec.norm(dim=-1).clamp_min(1e-300)
     wi = dvec / dist[:, None]
-    cos_y = -(n * wi).sum(-1)
+    cos_y = -dot(n, wi)
     pdf_cone = pmf.double() / (2 * math.pi * one_minus.clamp_min(1e-300))
     pdf_area = pmf.double() / (4 * math.pi * rd * rd) * dist * dist / cos_y.abs().clamp_min(1e-300)
     pdf = torch.where(cone, pdf_cone, pdf_area)
@@ -204,8 +205,8 @@ def pdf_sphere(x: Tensor, y: Tensor, n: Tensor, c: Tensor, r: Tensor, pmf: Tenso
     s2 = (rd / dc.clamp_min(1e-300)) ** 2
     one_minus = s2 / (1 + (1 - s2).clamp_min(0).sqrt())
     dvec = y.double() - xd
-    d2 = (dvec * dvec).sum(-1)
-    cos_y = -(n.double() * dvec).sum(-1) / d2.sqrt().clamp_min(1e-300)
+    d2 = dot(dvec, dvec)
+    cos_y = -dot(n.double(), dvec) / d2.sqrt().clamp_min(1e-300)
     cone = (dc > rd * (1 + 1e-7)) & (mode in ("solid_angle", "native"))
     p = torch.where(cone, pmf.double() / (2 * math.pi * one_minus.clamp_min(1e-300)),
                     pmf.double() / (4 * math.pi * rd * rd) * d2 / cos_y.abs().clamp_min(1e-300))

@@ -10,6 +10,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ..vecmath import dot
+
 
 def ray_shear(d: Tensor):
     """Per-ray axis permutation and shear constants of the watertight test.
@@ -100,12 +102,12 @@ def moller_trumbore(o: Tensor, d: Tensor, v0: Tensor, v1: Tensor, v2: Tensor):
     e1 = v1 - v0
     e2 = v2 - v0
     pv = torch.cross(d, e2, dim=-1)
-    det = (e1 * pv).sum(-1)
+    det = dot(e1, pv)
     det = torch.where(det.abs() < 1e-30, torch.full_like(det, 1e-30), det)
     inv = 1.0 / det
     tv = o - v0
-    u = (tv * pv).sum(-1) * inv
+    u = dot(tv, pv) * inv
     qv = torch.cross(tv, e1, dim=-1)
-    v = (d * qv).sum(-1) * inv
-    t = (e2 * qv).sum(-1) * inv
+    v = dot(d, qv) * inv
+    t = dot(e2, qv) * inv
     return t, u, v

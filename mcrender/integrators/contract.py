@@ -91,6 +91,12 @@ class LiStats:
         (M,), and return the mask (M,). In strict mode the first one raises, naming the pixel,
         the depth, the technique and the material."""
         bad = ~torch.isfinite(x).flatten(1).all(-1) if x.ndim > 1 else ~torch.isfinite(x)
+        return self.record(cause, depth, bad, owner, mat, technique, x)
+
+    def record(self, cause: str, depth: int, bad: Tensor, owner: Tensor, mat: Optional[Tensor] = None,
+               technique: str = "", x: Optional[Tensor] = None) -> Tensor:
+        """`check` with the mask of bad rows (M,) already computed (by a fused stage); x, the
+        values, only names the first bad one in strict mode."""
         self.count(cause, depth, bad.sum())
         if self.flagged is not None and owner.numel():
             self.flagged.index_add_(0, owner, bad.to(torch.int32))
@@ -105,7 +111,8 @@ class LiStats:
                 k = int(mat[i])
                 m = f", material '{self.material_names[k]}'" if k < len(self.material_names) else f", material {k}"
             t = f", technique {technique}" if technique else ""
-            raise NumericalError(f"non-finite {cause} at depth {depth}: {where}{t}{m} (value {x[i].tolist()})")
+            v = f" (value {x[i].tolist()})" if x is not None else ""
+            raise NumericalError(f"non-finite {cause} at depth {depth}: {where}{t}{m}{v}")
         return bad
 
     def finish(self) -> "LiStats":

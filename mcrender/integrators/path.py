@@ -10,16 +10,21 @@ sample: `n_light` light samples per vertex (counts n_light : 1 in the MIS weight
 """
 from __future__ import annotations
 
+from typing import NamedTuple, Optional
+
 import torch
+from torch import Tensor
 
 from ..errors import ConfigError
-from ..estimators.direct import light_contribution, mean_over
+from ..estimators.direct import light_contribution, mean_over, nonfinite
 from ..estimators.heuristics import mis_weight
-from ..estimators.techniques import sample_direction
+from ..estimators.techniques import sample_direction_from
+from ..fused import fused
 from ..geometry.interaction import spawn_ray
 from ..registry import INTEGRATORS, Param
 from ..samplers.base import Slot
-from ..shading import ShadingPoint
+from ..shading import ShadingPoint, shading_frame
+from ..types import Hits, Rays, take
 from .base import RR_RULES, Integrator, depth_param, estimator_param
 from .contract import LiStats
 from .roulette import roulette
@@ -60,7 +65,9 @@ class PathIntegrator(Integrator):
         against light sampling from the previous vertex), then at the new vertices adds
         next-event estimation, samples the continuation and plays Russian roulette. A
         non-finite value is counted by cause and depth and makes its camera sample NaN (the
-        render loop drops it); the path stops there.
+        render loop drops it); the path stops there. The tensor math between ray queries is
+        three stages (`_arrive`, `light_sample_setup`, `_continue`) that run fused under
+        mcrender.fused; random numbers are drawn here, outside them.
         """
         cfg = self.estimator
         direction = cfg.direction or "bsdf"            # technique of the continuation
@@ -69,7 +76,7 @@ class PathIntegrator(Integrator):
         one = mis and cfg.one_sample                   # one-sample MIS: one technique per vertex
         c_l = cfg.light_prob if one else float(cfg.n_light)       # light technique: count / prob.
         c_d = 1.0 - cfg.light_prob if one else 1.0                 # direction technique
-        mis_kw = cfg.mis_options
+        weigh = _EmissionWeight(nee, mis, one, c_l, c_d, cfg.light, cfg.heuristic, tuple(cfg.mis_options.items()))
         n = len(rays)
         dev, dt = rays.o.device, rays.o.dtype
         stats = (stats or LiStats()).begin(n, dev)
@@ -78,26 +85,16 @@ class PathIntegrator(Integrator):
         β = torch.ones(n, 3, device=dev, dtype=dt)     # path throughput f cos / p products
         η = torch.ones(n, device=dev, dtype=dt)        # relative IOR crossed (roulette's η²)
         idx = torch.arange(n, device=dev)              # camera sample of each live path
-        prev_p, prev_pdf = None, None                  # previous vertex and its direction pdf
-        prev_delta = torch.ones(n, dtype=torch.bool, device=dev)  # previous lobe was a delta
-        prev_dir = torch.ones(n, dtype=torch.bool, device=dev)    # ... and served as direction sample
+        # previous vertex: position, direction pdf, delta lobe?, direction technique chosen? The
+        # camera's pinhole counts as a delta: emission seen directly takes weight 1
+        prev = (torch.zeros_like(rays.o), torch.zeros_like(η), torch.ones_like(η, dtype=torch.bool), torch.ones_like(η, dtype=torch.bool))
+        rr_rule = self.rr if self.rr != "none" else None
         depth = 0
         while idx.numel():
             stats.rays_per_depth.append(idx.numel())
-            si = scene.trace(rays)
-            d = rays.d
-            # ---------------------- emission found by the previous direction sample --------------
-            Le = torch.where(si.valid[:, None], scene.lights.emitted(si, -d), scene.lights.environment(d))
-            if depth > 0 and nee:
-                if mis:
-                    p_light = scene.lights.pdf_li(prev_p, d, si, mode=cfg.light)
-                    w = mis_weight(pdf=prev_pdf, count=c_d, is_delta=prev_delta, other_pdfs=[p_light],
-                                   other_counts=[c_l], heuristic=cfg.heuristic, **mis_kw)
-                    if one:  # w_d / c_d where the direction technique was chosen; deltas always count
-                        w = torch.where(prev_delta, torch.ones_like(w), torch.where(prev_dir, w / c_d, 0.0))
-                else:  # light sampling alone: emission counts only behind delta lobes
-                    w = prev_delta.to(dt)
-                Le = Le * w[:, None]
+            # ---------------------- trace; emission found by the previous direction sample ------
+            hits = scene.intersect(rays)
+            si, Le, mat, frame, wo_local = _arrive(scene, rays, hits, prev, weigh)  # (fused)
             contrib = β * Le
             stats.check("emission", depth, contrib, idx, technique=direction)
             L.index_add_(0, idx, contrib)
@@ -112,9 +109,11 @@ class PathIntegrator(Integrator):
             k = keep.nonzero()[:, 0]
             if k.numel() == 0:
                 break
+            wo = -rays.d
             if k.numel() < keep.numel():
-                si, d, β, η, idx = si.index(k), d[k], β[k], η[k], idx[k]
-            sp = ShadingPoint.make(si, -d, scene.material(si), Slot.of(idx, depth))
+                si, wo, β, η, idx, mat = si.index(k), take(wo, k), take(β, k), take(η, k), take(idx, k), take(mat, k)
+                frame, wo_local = frame.index(k), take(wo_local, k)
+            sp = ShadingPoint(si, wo, mat, frame, wo_local, Slot.of(idx, depth))
             m = len(sp)
             # ---------------------- next-event estimation (eq. 15) ----------------------
             pick_dir = torch.ones(m, dtype=torch.bool, device=dev)
@@ -122,40 +121,110 @@ class PathIntegrator(Integrator):
                 pick_dir = sampler.next_1d(m, "technique", sp.slot) >= c_l
                 sub = (~pick_dir).nonzero()[:, 0]
                 c = light_contribution(scene, sp.index(sub), sampler, cfg, n_light=c_l, n_dir=c_d) / c_l
-                c = β[sub] * c
-                stats.check("light_sample", depth, c, idx[sub], sp.mat[sub], f"light ({cfg.light})")
-                L.index_add_(0, idx[sub], c)
+                c = take(β, sub) * c
+                stats.check("light_sample", depth, c, take(idx, sub), take(sp.mat, sub), f"light ({cfg.light})")
+                L.index_add_(0, take(idx, sub), c)
             elif nee:
                 nl = cfg.n_light
                 c = light_contribution(scene, sp.repeat(nl), sampler, cfg, n_light=nl, n_dir=1.0 if mis else 0.0)
                 c = β * mean_over(c, nl)
                 stats.check("light_sample", depth, c, idx, sp.mat, f"light ({cfg.light})")
                 L.index_add_(0, idx, c)
-            # ---------------------- Russian roulette by albedo: decided before sampling ----------
-            q = None                                   # survival probability (None: no roulette)
-            if self.rr == "albedo" and depth >= self.rr_depth:
-                q = scene.bsdf_table.albedo(sp).amax(-1).clamp(0, 1)
-            # ---------------------- sample the continuation ----------------------
-            bs = sample_direction(scene, sp, direction, sampler)
-            β = β * bs.weight
-            η = η * bs.eta
-            bad = stats.check("bsdf_weight", depth, β, idx, sp.mat, direction)
-            bad = bad | stats.check("bsdf_pdf", depth, torch.where(bad, 0.0, bs.pdf), idx, sp.mat, direction)
-            if self.rr == "throughput" and depth >= self.rr_depth:
-                q = (β.detach().amax(-1) * η * η).clamp(max=0.95)
-            if q is not None:  # (a throughput already counted as non-finite is not counted again)
-                bad = bad | stats.check("roulette", depth, torch.where(bad, 0.0, q), idx, sp.mat, self.rr)
-                β, survive = roulette(β, q, sampler.next_1d(m, "roulette", sp.slot))
-            else:
-                survive = torch.ones(m, dtype=torch.bool, device=dev)
+            # ---------------------- sample the continuation; roulette ----------------------
+            rr = rr_rule is not None and depth >= self.rr_depth    # roulette at this depth?
+            u_dir = sampler.next_1d(m, "lobe", sp.slot), sampler.next_2d(m, "direction", sp.slot)
+            # (without roulette: u = 0 survives q = 1; a tensor flag keeps one graph for all depths)
+            u_rr = sampler.next_1d(m, "roulette", sp.slot) if rr else torch.zeros_like(η)
+            bs, β, η, bad_w, bad_pdf, bad_q, survive, rays = _continue(
+                scene, sp, direction, u_dir, β, η, rr_rule, torch.tensor(rr, device=dev), u_rr)  # (fused)
+            stats.record("bsdf_weight", depth, bad_w, idx, sp.mat, direction, β)
+            stats.record("bsdf_pdf", depth, bad_pdf, idx, sp.mat, direction, bs.pdf)
+            bad = bad_w | bad_pdf
+            if rr:  # (a throughput already counted as non-finite is not counted again)
+                stats.record("roulette", depth, bad_q, idx, sp.mat, self.rr)
+                bad = bad | bad_q
             # a non-finite throughput or roulette probability ends the path and voids its sample
             L.index_add_(0, idx, torch.where(bad[:, None], nan3, 0.0))
-            survive = survive & (bs.pdf > 0) & (β.detach().amax(-1) > 0) & ~bad
             s = survive.nonzero()[:, 0]
-            rays = spawn_ray(si, bs.wi)
-            prev_p, prev_pdf, prev_delta, prev_dir = si.p, bs.pdf, bs.is_delta, pick_dir
+            prev = (si.p, bs.pdf, bs.is_delta, pick_dir)
             if s.numel() < survive.numel():
-                rays, β, η, idx = rays.index(s), β[s], η[s], idx[s]
-                prev_p, prev_pdf, prev_delta, prev_dir = prev_p[s], prev_pdf[s], prev_delta[s], prev_dir[s]
+                rays, β, η, idx = rays.index(s), take(β, s), take(η, s), take(idx, s)
+                prev = tuple(take(x, s) for x in prev)
             depth += 1
         return L, stats.finish()
+
+
+class _EmissionWeight(NamedTuple):
+    """How emission found by a direction sample is weighted (fixed per render)."""
+
+    nee: bool            # light sampling runs at the vertices
+    mis: bool            # ... and competes with direction sampling by MIS
+    one: bool            # one-sample MIS: one technique per vertex
+    c_l: float           # light technique: sample count (or selection probability)
+    c_d: float           # direction technique: count (or probability)
+    light: Optional[str]  # light sampling mode
+    heuristic: Optional[str]
+    mis_options: tuple   # (name, value) pairs of the heuristic's options
+
+
+@fused
+def _arrive(scene, rays: Rays, hits: Hits, prev, weigh: _EmissionWeight):
+    """The vertices the rays found and what they see (a fused stage).
+
+    prev: (p, pdf, is_delta, chosen) of the previous vertex: its position, the density of the
+    direction sampled there, whether that lobe was a delta (camera rays: yes) and whether the
+    direction technique was chosen (one-sample MIS). Returns the interaction si,
+    the emission Le (N, 3) MIS-weighted against light sampling from prev, the material index,
+    the shading frame and wo in it (built for every lane; the caller compacts).
+    """
+    si = scene.interaction(rays, hits)
+    d = rays.d
+    Le = torch.where(si.valid[:, None], scene.lights.emitted(si, -d), scene.lights.environment(d))
+    if weigh.nee:
+        prev_p, prev_pdf, prev_delta, prev_dir = prev
+        if weigh.mis:
+            p_light = scene.lights.pdf_li(prev_p, d, si, mode=weigh.light)
+            w = mis_weight(pdf=prev_pdf, count=weigh.c_d, is_delta=prev_delta, other_pdfs=[p_light],
+                           other_counts=[weigh.c_l], heuristic=weigh.heuristic, **dict(weigh.mis_options))
+            if weigh.one:  # w_d / c_d where the direction technique was chosen; deltas always count
+                w = torch.where(prev_delta, torch.ones_like(w), torch.where(prev_dir, w / weigh.c_d, 0.0))
+        else:  # light sampling alone: emission counts only behind delta lobes
+            w = prev_delta.to(Le.dtype)
+        Le = Le * w[:, None]
+    mat = scene.material(si)
+    frame = shading_frame(si)
+    return si, Le, mat, frame, frame.to_local(-d)
+
+
+@fused
+def _continue(scene, sp: ShadingPoint, direction: str, u_dir, β: Tensor, η: Tensor, rule: Optional[str],
+              rr: Tensor, u_rr: Tensor):
+    """Sample the continuation at each vertex and play Russian roulette (a fused stage).
+
+    u_dir: the lobe (N,) and direction (N, 2) uniforms; rule: the roulette rule ('albedo':
+    decided before sampling, 'throughput': after) or None; rr: 0-d bool, whether it applies at
+    this depth (else q = 1); u_rr: its uniforms (N,).
+    Returns the BSDF sample, the new throughput and IOR product, the masks of non-finite
+    weights, pdfs and roulette probabilities (each counted only where the previous ones were
+    finite), the survivors and the continuation rays."""
+    q = None                                   # survival probability (None: no roulette rule)
+    if rule == "albedo":
+        q = scene.bsdf_table.albedo(sp).amax(-1).clamp(0, 1)
+    bs = sample_direction_from(scene, sp, direction, *u_dir)
+    β = β * bs.weight
+    η = η * bs.eta
+    bad_w = nonfinite(β)
+    bad_pdf = ~bad_w & ~torch.isfinite(bs.pdf)
+    bad = bad_w | bad_pdf
+    if rule == "throughput":
+        q = (β.detach().amax(-1) * η * η).clamp(max=0.95)
+    if q is not None:
+        q = torch.where(rr, q, torch.ones_like(q))
+        bad_q = ~bad & ~torch.isfinite(q)
+        bad = bad | bad_q
+        β, survive = roulette(β, q, u_rr)
+    else:
+        bad_q = torch.zeros_like(bad)
+        survive = torch.ones_like(bad)
+    survive = survive & (bs.pdf > 0) & (β.detach().amax(-1) > 0) & ~bad
+    return bs, β, η, bad_w, bad_pdf, bad_q, survive, spawn_ray(sp.si, bs.wi)

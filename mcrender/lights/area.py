@@ -17,6 +17,7 @@ from ..geometry.interaction import error_bound
 from ..registry import EMITTERS, Param
 from ..sampling.spherical_triangle import sample_spherical_triangle, solid_angle
 from ..sampling.warps import sample_uniform_triangle
+from ..vecmath import dot
 from .base import Emitter
 
 MIN_SOLID_ANGLE = 1e-6
@@ -79,13 +80,14 @@ def sample_triangles(x: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, radiance: Te
     (textured emitters).
     Returns the fields of a LightSample (without is_delta)."""
     A, ny = triangle_frame(v0, v1, v2)
-    use_sa = torch.zeros_like(pmf, dtype=torch.bool)
+    use_sa, any_sa = None, False
     if mode == "solid_angle":
         omega = solid_angle(x.detach(), v0.detach(), v1.detach(), v2.detach())
         use_sa = omega > MIN_SOLID_ANGLE
+        # (a fused stage computes both samples: no host sync)
+        any_sa = torch.compiler.is_compiling() or bool(use_sa.any())
     # area sampling (eq. 5): barycentrics uniform on the triangle
     b = sample_uniform_triangle(u)
-    any_sa = bool(use_sa.any())
     if any_sa:
         w_sa, omega_sa = sample_spherical_triangle(x.detach(), v0.detach(), v1.detach(), v2.detach(), u)
         # the sampled direction meets the triangle at barycentrics b_sa (a detached decision)
@@ -100,7 +102,7 @@ def sample_triangles(x: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, radiance: Te
     d = y - x
     dist = d.norm(dim=-1).clamp_min(1e-30)
     wi = d / dist[:, None]
-    cos_y = -(ny * wi).sum(-1)
+    cos_y = -dot(ny, wi)
     # the area → solid angle Jacobian |x - y|² / cos θy (differentiable)
     jac = dist * dist / cos_y.clamp_min(1e-30)
     # area sampling: p_ω = p_A |x - y|² / cos θy, with p_A = pmf / A (differentiable: a Jacobian)
@@ -121,12 +123,12 @@ def barycentrics_along(x: Tensor, w: Tensor, v0: Tensor, v1: Tensor, v2: Tensor)
     """(b1, b2) (N, 2) of the point where the rays x + t w meet the triangles' planes."""
     e1, e2 = v1 - v0, v2 - v0
     p = torch.cross(w, e2, dim=-1)
-    det = (e1 * p).sum(-1)
+    det = dot(e1, p)
     det = torch.where(det.abs() < 1e-30, torch.full_like(det, 1e-30), det)
     s = x - v0
-    b1 = (s * p).sum(-1) / det
+    b1 = dot(s, p) / det
     q = torch.cross(s, e1, dim=-1)
-    b2 = (w * q).sum(-1) / det
+    b2 = dot(w, q) / det
     # a direction sampled inside the spherical triangle lands inside: clamp the round-off
     b1, b2 = b1.clamp(0, 1), b2.clamp(0, 1)
     over = (b1 + b2 - 1).clamp_min(0)
@@ -137,7 +139,7 @@ def pdf_triangles(x: Tensor, wi: Tensor, y: Tensor, v0: Tensor, v1: Tensor, v2: 
                   mode: str) -> Tensor:
     """Solid-angle density of `sample_triangles` producing the point y (seen from x along wi)."""
     A, ny = triangle_frame(v0, v1, v2)
-    cos_y = -(ny * wi).sum(-1)
+    cos_y = -dot(ny, wi)
     d2 = (y - x).pow(2).sum(-1)
     p = pmf / A.clamp_min(1e-30) * d2 / cos_y.clamp_min(1e-30)
     if mode == "solid_angle":

@@ -14,7 +14,8 @@ from torch import Tensor
 from ..errors import ParameterError
 from ..geometry.mesh import TriangleSoup
 from ..geometry.sphere import pdf_sphere, sample_sphere
-from ..types import Interaction
+from ..types import Interaction, take
+from ..vecmath import dot
 from .area import SAMPLING_MODES, AreaEmitter, pdf_triangles, sample_triangles
 from .base import LightSample
 from .environment import ConstantEnvironment
@@ -72,10 +73,10 @@ class LightSet:
         if not (self.area or self.sphere_emitters) or len(si) == 0:
             return out
         prim = si.prim.clamp_min(0)
-        em = torch.where(si.valid, self.selector.tri_emitter[prim], torch.full_like(prim, -1))
-        front = (si.ng * wo).sum(-1) > 0
+        em = torch.where(si.valid, take(self.selector.tri_emitter, prim), torch.full_like(prim, -1))
+        front = dot(si.ng, wo) > 0
         ok = (em >= 0) & front
-        L = self._textured(self.radiance_table()[em.clamp_min(0)], em, si.uv)
+        L = self._textured(take(self.radiance_table(), em.clamp_min(0)), em, si.uv)
         return torch.where(ok[:, None], L, out)
 
     def _textured(self, L: Tensor, em: Tensor, uv: Tensor) -> Tensor:
@@ -96,11 +97,11 @@ class LightSet:
     # -- sampling -----------------------------------------------------------------------
     def _tri(self, t):
         s = self.soup
-        return s.v0[t], s.v1[t], s.v2[t]
+        return take(s.v0, t), take(s.v1, t), take(s.v2, t)
 
     def _sample_tris(self, x, t, pmf, u, mode):
-        em = self.selector.tri_emitter[t]
-        radiance = self.radiance_table()[em]
+        em = take(self.selector.tri_emitter, t)
+        radiance = take(self.radiance_table(), em)
         if any(e.texture is not None for e in self.area):
             table, soup = radiance, self.soup
 
@@ -129,7 +130,7 @@ class LightSet:
         e, u = sel.sample(u_sel, u)
         pmf = sel.dist.pmf(e).to(dt)
         if not self.points and self.env is None and not self.sphere_emitters:  # only area lights: no split
-            out.update(self._sample_tris(si.p, sel.ref[e], pmf, u, mode))
+            out.update(self._sample_tris(si.p, take(sel.ref, e), pmf, u, mode))
             return self._record(out)
         kind = sel.kind[e]
 
@@ -184,10 +185,17 @@ class LightSet:
             if not (self.area or self.sphere_emitters):
                 return out
             prim = hit.prim.clamp_min(0)
-            elem = torch.where(hit.valid, self.selector.tri_to_elem[prim], torch.full_like(prim, -1))
+            elem = torch.where(hit.valid, take(self.selector.tri_to_elem, prim), torch.full_like(prim, -1))
             F = len(self.soup)
             xs = si if torch.is_tensor(si) else si.p
-            idx = ((elem >= 0) & (prim < F)).nonzero()[:, 0]
+            on_tri = (elem >= 0) & (prim < F)
+            if torch.compiler.is_compiling() and not self.sphere_emitters:
+                # a fused stage: every lane, masked (no data-dependent shapes, no host sync)
+                pmf = self.selector.dist.pmf(elem.clamp_min(0)).to(wi.dtype)
+                v0, v1, v2 = (v.detach() for v in self._tri(prim))
+                p = pdf_triangles(xs.detach(), wi, hit.p.detach(), v0, v1, v2, pmf, mode)
+                return torch.where(on_tri, p, out)
+            idx = on_tri.nonzero()[:, 0]
             if idx.numel():
                 pmf = self.selector.dist.pmf(elem[idx]).to(wi.dtype)
                 v0, v1, v2 = (v.detach() for v in self._tri(prim[idx]))

@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from ..registry import SAMPLERS, Plugin  # noqa: F401  (SAMPLERS: re-exported)
+from ..types import take
 
 # offset of each purpose inside a vertex's block of dimensions, and its arity
 PURPOSES = {"technique": (0, 1), "light_choice": (1, 1), "light_point": (2, 2), "lobe": (4, 1),
@@ -69,7 +70,7 @@ class Slot:
         return self.lane.shape[0]
 
     def index(self, idx) -> "Slot":
-        return Slot(self.lane[idx], self.copy[idx], self.depth)
+        return Slot(take(self.lane, idx), take(self.copy, idx), self.depth)
 
     def repeat(self, k: int) -> "Slot":
         """Each row k times in a row, copies numbered apart: copy -> copy·k + r, r < k."""

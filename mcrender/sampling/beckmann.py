@@ -18,6 +18,8 @@ import math
 import torch
 from torch import Tensor
 
+from ..vecmath import dot
+
 INV_SQRT_PI = 1.0 / math.sqrt(math.pi)
 
 
@@ -53,7 +55,7 @@ def beckmann_lambda(v: Tensor, alpha) -> Tensor:
 def beckmann_g1(v: Tensor, m: Tensor, alpha) -> Tensor:
     """Smith's monodirectional masking G1(v, m), (N,)."""
     g = (1.0 / (1.0 + beckmann_lambda(v, alpha))).to(v.dtype)
-    ok = ((v * m).sum(-1) * v[:, 2]) > 0
+    ok = (dot(v, m) * v[:, 2]) > 0
     return torch.where(ok & (v[:, 2] != 0), g, torch.zeros_like(g))
 
 
@@ -128,5 +130,5 @@ def beckmann_sample_visible(v: Tensor, u: Tensor, alpha) -> Tensor:
 
 def beckmann_pdf_visible(v: Tensor, m: Tensor, alpha) -> Tensor:
     """p(m | v) = G1(v, m) max(0, v·m) D(m) / v_z."""
-    vm = (v * m).sum(-1).clamp_min(0)
+    vm = dot(v, m).clamp_min(0)
     return beckmann_g1(v, m, alpha) * vm * beckmann_d(m, alpha) / v[:, 2].clamp_min(1e-30)

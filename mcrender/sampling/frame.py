@@ -6,6 +6,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ..vecmath import dot, take
+
 
 def coordinate_system(n: Tensor):
     """Two tangents s, t with (s, t, n) right-handed orthonormal; branchless (Duff et al. 2017).
@@ -37,15 +39,18 @@ class Frame:
     def from_normal_tangent(n: Tensor, dpdu: Tensor) -> "Frame":
         """z = n, x = dpdu made orthogonal to n (Gram–Schmidt); any tangent where dpdu is
         (nearly) parallel to n or missing."""
-        s = dpdu.to(n.dtype) - n * (n * dpdu.to(n.dtype)).sum(-1, keepdim=True)
+        s = dpdu.to(n.dtype) - n * dot(n, dpdu.to(n.dtype), keepdim=True)
         ln = s.norm(dim=-1, keepdim=True)
         s0, _ = coordinate_system(n)
         ok = (ln > 1e-12 * dpdu.norm(dim=-1, keepdim=True).clamp_min(1e-30)) & torch.isfinite(ln)
         s = torch.where(ok, s / ln.clamp_min(1e-30), s0)
         return Frame(s, torch.cross(n, s, dim=-1), n)
 
+    def index(self, idx) -> "Frame":
+        return Frame(take(self.s, idx), take(self.t, idx), take(self.n, idx))
+
     def to_local(self, w: Tensor) -> Tensor:
-        return torch.stack([(w * self.s).sum(-1), (w * self.t).sum(-1), (w * self.n).sum(-1)], -1)
+        return torch.stack([dot(w, self.s), dot(w, self.t), dot(w, self.n)], -1)
 
     def to_world(self, w: Tensor) -> Tensor:
         return w[:, 0:1] * self.s + w[:, 1:2] * self.t + w[:, 2:3] * self.n

@@ -13,6 +13,8 @@ import math
 import torch
 from torch import Tensor
 
+from ..vecmath import dot
+
 
 def axy(alpha):
     """(αx, αy) of an isotropic alpha or an anisotropic pair."""
@@ -35,7 +37,7 @@ def ggx_g1(v: Tensor, m: Tensor, alpha: Tensor) -> Tensor:
     root = ((z2 + ax * ax * v[:, 0] ** 2 + ay * ay * v[:, 1] ** 2) / z2.clamp_min(1e-30)).sqrt()
     g = 2.0 / (1.0 + root)
     # v and m must lie on the same side of the macro and the micro surface
-    ok = ((v * m).sum(-1) * v[:, 2]) > 0
+    ok = (dot(v, m) * v[:, 2]) > 0
     return torch.where(ok & (z2 > 0), g, torch.zeros_like(g))
 
 
@@ -91,5 +93,5 @@ def ggx_sample_visible(v: Tensor, u: Tensor, alpha: Tensor) -> Tensor:
 def ggx_pdf_visible(v: Tensor, m: Tensor, alpha: Tensor) -> Tensor:
     """p(m | v) = G1(v) max(0, v·m) D(m) / v_z."""
     vz = v[:, 2]
-    p = ggx_g1(v, m, alpha) * (v * m).sum(-1).clamp_min(0) * ggx_d(m, alpha) / vz.clamp_min(1e-30)
+    p = ggx_g1(v, m, alpha) * dot(v, m).clamp_min(0) * ggx_d(m, alpha) / vz.clamp_min(1e-30)
     return torch.where(vz > 0, p, torch.zeros_like(p))

@@ -23,9 +23,11 @@ import math
 import torch
 from torch import Tensor
 
+from ..vecmath import dot
+
 
 def _dot(a: Tensor, b: Tensor) -> Tensor:
-    return (a * b).sum(-1)
+    return dot(a, b)
 
 
 def _unit(x: Tensor) -> Tensor:

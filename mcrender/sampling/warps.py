@@ -10,6 +10,8 @@ import math
 import torch
 from torch import Tensor
 
+from ..vecmath import dot
+
 INV_PI = 1.0 / math.pi
 INV_2PI = 0.5 / math.pi
 INV_4PI = 0.25 / math.pi
@@ -60,7 +62,7 @@ def sample_concentric_disk(u: Tensor) -> Tensor:
 def sample_cosine_hemisphere(u: Tensor) -> Tensor:
     """Cosine-weighted hemisphere (Malley's method), p(w) = cos θ / π."""
     d = sample_concentric_disk(u)
-    z = _safe_sqrt(1 - (d * d).sum(-1))
+    z = _safe_sqrt(1 - dot(d, d))
     return torch.cat([d, z[:, None]], -1)
 
 

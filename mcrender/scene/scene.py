@@ -23,7 +23,7 @@ from ..geometry.intersector import make_intersector
 from ..geometry.mesh import Mesh, TriangleSoup
 from ..geometry.sphere import AnalyticSphere, SphereSet
 from ..lights import AreaEmitter, ConstantEnvironment, LightSet, PointLight
-from ..types import Hits, Interaction, Rays
+from ..types import Hits, Interaction, Rays, take
 
 
 @dataclass
@@ -272,7 +272,7 @@ class Scene:
 
     def material(self, si: Interaction) -> Tensor:
         """(N,) material index of each interaction (0 for misses)."""
-        return self.shape_material[si.shape.clamp_min(0)]
+        return take(self.shape_material, si.shape.clamp_min(0))
 
     @property
     def params(self):

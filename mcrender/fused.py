@@ -1,0 +1,127 @@
+"""Fused shading: the per-bounce tensor stages compiled with torch.compile (inductor).
+
+A bounce of the path tracer is three stages between the ray queries (see
+mcrender.integrators.path): *arrive* (the surface interaction, the emission found and its MIS
+weight, the shading point), *next-event setup* (light sample, f at its direction, MIS weight,
+shadow ray) and *continue* (BSDF sample, throughput, roulette probability, next ray). Each is
+one Python function over batched tensors; decorated with `@fused`, it runs as one inductor
+graph (C++/OpenMP on the CPU, Triton on the GPU) instead of ~50 whole-array eager ops. Random
+numbers are drawn outside the stages, so compiled and eager renders take the same decisions
+from the same seed.
+
+    MCRENDER_COMPILE=auto   (default) compile renders of at least AUTO_MIN_SAMPLES camera
+                            samples that need no gradient; smaller ones stay eager
+    MCRENDER_COMPILE=1      compile every render without gradients (and the torch BVH)
+    MCRENDER_COMPILE=0      never compile (the eager path, always correct and tested)
+
+Shapes are dynamic (`dynamic=True`): one graph serves every chunk size and depth. Inductor's
+on-disk cache (TORCHINDUCTOR_CACHE_DIR, default /tmp/torchinductor_<user>) makes a second
+process skip code generation; dynamo still re-traces the stages in each new process (that is
+the warm-start cost `report()` shows). Renders that need gradients always run eager: the
+backward pass is the tested eager one.
+
+    >>> from mcrender import fused
+    >>> with fused.active(True):
+    ...     res = render(scene, spp=64)
+    >>> res.compile      # {'mode': 'on', 'active': True, 'compile_s': 21.3, 'graphs': 4}
+"""
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+import time
+
+import torch
+
+from .errors import ConfigError
+
+# renders of at least this many camera samples compile under MCRENDER_COMPILE=auto: below it,
+# dynamo's re-tracing in each new process (~5 s warm) costs more than fusion saves
+AUTO_MIN_SAMPLES = 1 << 22
+_ON, _OFF = ("1", "on", "true", "yes"), ("0", "off", "false", "no")
+_state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0}
+
+
+def mode() -> str:
+    """'auto', 'on' or 'off', from MCRENDER_COMPILE."""
+    v = os.environ.get("MCRENDER_COMPILE", "auto").strip().lower()
+    if v in ("", "auto"):
+        return "auto"
+    if v in _ON:
+        return "on"
+    if v in _OFF:
+        return "off"
+    raise ConfigError(f"MCRENDER_COMPILE must be auto, 1/on or 0/off, got {v!r}")
+
+
+def decide(n_samples: int, needs_grad: bool) -> bool:
+    """Whether a render of n_samples camera samples runs its stages compiled (decided once per
+    render, before any work)."""
+    m = mode()
+    if needs_grad or m == "off":
+        return False
+    if m == "on":
+        return True
+    # auto: large renders on a quiet machine (a compiled render holds every core, see
+    # mcrender.threads.hold; on a shared one the eager path steps aside instead)
+    from .threads import quiet
+    return n_samples >= AUTO_MIN_SAMPLES and quiet()
+
+
+@contextlib.contextmanager
+def active(on: bool):
+    """Run the @fused stages compiled (on) or eager inside the block."""
+    prev = _state["active"]
+    _state["active"] = bool(on)
+    try:
+        yield
+    finally:
+        _state["active"] = prev
+
+
+def is_active() -> bool:
+    return _state["active"]
+
+
+def _graphs() -> int:
+    from torch._dynamo.utils import counters
+    return int(counters["stats"]["unique_graphs"])
+
+
+def fused(fn):
+    """Decorator: run fn through torch.compile(dynamic=True) while `active`, else eagerly.
+
+    The time of calls during which dynamo compiled a new graph is added to `report()`'s
+    compile_s (tracing, code generation or cache loading, and that call's own work)."""
+    compiled = {}
+
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        if not _state["active"] or torch.is_grad_enabled():
+            return fn(*args, **kwargs)
+        if "fn" not in compiled:
+            # cpp.dynamic_threads: kernels read the thread count at run time (mcrender.threads
+            # changes it on a shared machine)
+            compiled["fn"] = torch.compile(fn, dynamic=True, options={"cpp.dynamic_threads": True})
+        g0, t0 = _graphs(), time.perf_counter()
+        out = compiled["fn"](*args, **kwargs)
+        _state["calls"] += 1
+        if _graphs() != g0:
+            _state["graphs"] += _graphs() - g0
+            _state["compile_s"] += time.perf_counter() - t0
+        return out
+
+    run.eager = fn
+    return run
+
+
+def reset_report() -> None:
+    _state.update(compile_s=0.0, graphs=0, calls=0)
+
+
+def report() -> dict:
+    """What the last renders compiled: mode, whether stages ran compiled, the seconds spent in
+    calls that compiled (or loaded) a graph, the graphs made and compiled calls."""
+    return {"mode": mode(), "active": _state["active"], "compile_s": round(_state["compile_s"], 3),
+            "graphs": _state["graphs"], "calls": _state["calls"]}

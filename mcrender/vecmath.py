@@ -1,0 +1,36 @@
+"""Row-wise vector operations on (N, 3) batches, written for the CPU kernels torch has.
+
+Advanced indexing and reductions over a last dimension of size 3 take TensorIterator's slow
+paths on the CPU; these forms do the same arithmetic several times faster (see
+benchmarks/render_vs_mitsuba.py for what they buy in a render).
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def take(x: Tensor, idx) -> Tensor:
+    """Rows idx of x: x[idx] for a 1-D integer index tensor, as index_select (a plain row copy,
+    4-8x faster than advanced indexing on the CPU; differentiable the same way).
+
+    Example:
+        >>> take(torch.eye(3), torch.tensor([2, 0]))
+        tensor([[0., 0., 1.],
+                [1., 0., 0.]])
+    """
+    if torch.is_tensor(idx) and idx.ndim == 1 and idx.dtype in (torch.int64, torch.int32):
+        return x.index_select(0, idx)
+    return x[idx]
+
+
+def dot(a: Tensor, b: Tensor, keepdim: bool = False) -> Tensor:
+    """Row-wise dot product of (N, C) batches: (N,), or (N, 1) with keepdim ((a * b).sum(-1),
+    2-3x faster on the CPU; differentiable).
+
+    Example:
+        >>> dot(torch.tensor([[1., 2., 3.]]), torch.tensor([[1., 0., 1.]]))
+        tensor([4.])
+    """
+    r = torch.linalg.vecdot(a, b)
+    return r.unsqueeze(-1) if keepdim else r

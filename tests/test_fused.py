@@ -1,0 +1,113 @@
+"""mcrender.fused: the switch, the per-render decision, and compiled stages that give the eager
+image (same seed, same decisions) in few graphs that are not recompiled per chunk or depth."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mcrender import fused, threads
+from mcrender.errors import ConfigError
+from mcrender.geometry import embree
+from mcrender.render import render
+from mcrender.scene import load_mitsuba
+from mcrender.types import Rays
+
+CORNELL = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "cornell_box.xml"
+
+
+@pytest.mark.parametrize("value, expected", [("", "auto"), ("auto", "auto"), ("1", "on"), ("on", "on"),
+                                             ("0", "off"), ("false", "off")])
+def test_mode_from_environment(monkeypatch, value, expected):
+    monkeypatch.setenv("MCRENDER_COMPILE", value)
+    assert fused.mode() == expected
+
+
+def test_bad_mode_names_the_variable(monkeypatch):
+    monkeypatch.setenv("MCRENDER_COMPILE", "sometimes")
+    with pytest.raises(ConfigError, match="MCRENDER_COMPILE"):
+        fused.mode()
+
+
+def test_decision(monkeypatch):
+    monkeypatch.setenv("MCRENDER_COMPILE", "on")
+    assert fused.decide(10, needs_grad=False) and not fused.decide(10, needs_grad=True)
+    monkeypatch.setenv("MCRENDER_COMPILE", "off")
+    assert not fused.decide(1 << 30, needs_grad=False)
+    monkeypatch.setenv("MCRENDER_COMPILE", "auto")
+    assert not fused.decide(fused.AUTO_MIN_SAMPLES - 1, needs_grad=False)
+    monkeypatch.setattr(threads, "quiet", lambda: True)
+    assert fused.decide(fused.AUTO_MIN_SAMPLES, needs_grad=False)
+    monkeypatch.setattr(threads, "quiet", lambda: False)  # a shared machine: the eager path adapts
+    assert not fused.decide(fused.AUTO_MIN_SAMPLES, needs_grad=False)
+
+
+def test_stage_runs_eager_when_inactive_or_with_grad():
+    calls = []
+
+    @fused.fused
+    def stage(x):
+        calls.append(torch.compiler.is_compiling())
+        return x + 1
+
+    stage(torch.ones(3))
+    with fused.active(True), torch.enable_grad():
+        stage(torch.ones(3))
+    assert calls == [False, False] and stage.eager is not None
+
+
+def _small_cornell():
+    scene = load_mitsuba(str(CORNELL))
+    scene.camera.set_resolution(24, 24)
+    return scene
+
+
+def test_compiled_render_equals_eager(monkeypatch):
+    """Path tracing with MIS and roulette from depth 2: the fused stages (3 graphs) give the eager
+    image to float tolerance with the same discarded counts; a second render with another chunk
+    size and more depths compiles nothing new."""
+    scene = _small_cornell()
+    integ = {"type": "path", "max_depth": 6, "rr_depth": 2}
+    monkeypatch.setenv("MCRENDER_COMPILE", "0")
+    ref = render(scene, integ, spp=4, seed=3, chunk_size=1024)
+    assert ref.compile["active"] is False
+    monkeypatch.setenv("MCRENDER_COMPILE", "1")
+    try:
+        res = render(scene, integ, spp=4, seed=3, chunk_size=1024)
+    except Exception as exc:  # no C++ compiler for inductor on this machine
+        if "compile" in type(exc).__name__.lower() or "inductor" in str(type(exc)).lower():
+            pytest.skip(f"torch.compile unavailable: {type(exc).__name__}")
+        raise
+    assert res.compile["active"] and 1 <= res.compile["graphs"] <= 3, res.compile
+    np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
+    assert res.discarded == ref.discarded and res.rays_per_depth == ref.rays_per_depth
+    again = render(scene, {**integ, "max_depth": 8}, spp=3, seed=4, chunk_size=700)
+    assert again.compile["active"] and again.compile["graphs"] == 0, again.compile
+
+
+def test_compiled_render_holds_every_core(monkeypatch):
+    monkeypatch.setenv("MCRENDER_THREADS", "auto")
+    threads._state["enabled"] = None
+    threads.hold(True)
+    try:
+        assert torch.get_num_threads() == threads._state["cores"]
+        assert threads.adapt(force=True) == threads._state["cores"]  # no adapting while held
+    finally:
+        threads.hold(False)
+
+
+@pytest.mark.skipif(not embree.available(), reason="embreex not installed")
+def test_embree_skips_empty_shadow_rays(monkeypatch):
+    """Rays with an empty interval are not sent to Embree, and are not occluded."""
+    v0, v1, v2 = torch.tensor([[-1., -1, 1]]), torch.tensor([[1., -1, 1]]), torch.tensor([[0., 1, 1]])
+    be = embree.EmbreeBackend(v0, v1, v2)
+    sent = []
+    orig = embree._run
+    monkeypatch.setattr(embree, "_run", lambda s, o, d, far, **kw: sent.append(len(o)) or orig(s, o, d, far, **kw))
+    o = torch.zeros(4, 3)
+    d = torch.tensor([[0., 0, 1]]).expand(4, 3)
+    rays = Rays.make(o, d, tmax=torch.tensor([5.0, -1.0, 5.0, -1.0]))
+    assert be.occluded(rays).tolist() == [True, False, True, False]
+    assert sent == [2]
