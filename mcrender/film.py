@@ -126,7 +126,7 @@ class Accumulator:
 
     def _add_weighted(self, chunk: ChunkResult, L: Tensor) -> None:
         tgt, w, i, slot = self.film.targets(chunk)
-        Li = L[i]
+        Li = L.index_select(0, i)
         wc = w[:, None]
         self.sum = self.sum.index_add(0, tgt, wc * Li)  # (carries the graph when L does)
         if self.pairs is None:

@@ -214,7 +214,6 @@ def splat_targets(rfilter: ReconstructionFilter, pos: Tensor, width: int, height
     wy = rfilter.eval(pos[:, 1:].double() - (iy.double() + 0.5)) * ((iy >= 0) & (iy < height))
     w = (wy[:, :, None] * wx[:, None, :]).reshape(pos.shape[0], -1)  # (N, (2k+1)^2)
     pix = (iy.clamp(0, height - 1)[:, :, None] * width + ix.clamp(0, width - 1)[:, None, :]).reshape(w.shape)
-    keep = w != 0
-    sample = torch.arange(pos.shape[0], device=pos.device)[:, None].expand_as(w)
-    slot = torch.arange(w.shape[1], device=pos.device)[None, :].expand_as(w)
-    return pix[keep], w[keep], sample[keep], slot[keep]
+    nz = (w != 0).flatten().nonzero()[:, 0]      # one boolean mask, then plain row gathers
+    K = w.shape[1]
+    return pix.flatten().index_select(0, nz), w.flatten().index_select(0, nz), nz // K, nz % K

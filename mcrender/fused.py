@@ -10,7 +10,7 @@ numbers are drawn outside the stages, so compiled and eager renders take the sam
 from the same seed.
 
     MCRENDER_COMPILE=auto   (default) compile renders of at least AUTO_MIN_SAMPLES camera
-                            samples that need no gradient; smaller ones stay eager
+                            samples that need no gradient, on a quiet machine; others eager
     MCRENDER_COMPILE=1      compile every render without gradients (and the torch BVH)
     MCRENDER_COMPILE=0      never compile (the eager path, always correct and tested)
 
@@ -20,10 +20,12 @@ process skip code generation; dynamo still re-traces the stages in each new proc
 the warm-start cost `report()` shows). Renders that need gradients always run eager: the
 backward pass is the tested eager one.
 
-    >>> from mcrender import fused
-    >>> with fused.active(True):
-    ...     res = render(scene, spp=64)
-    >>> res.compile      # {'mode': 'on', 'active': True, 'compile_s': 21.3, 'graphs': 4}
+    $ MCRENDER_COMPILE=1 python my_study.py          # every render (without gradients) compiled
+    >>> res = render(scene, spp=64)
+    >>> res.compile      # {'mode': 'on', 'active': True, 'compile_s': 21.3, 'graphs': 3, 'calls': 22}
+
+`render()` decides per render (`decide`); `active(on)` runs the stages of research code that
+calls an integrator's Li directly compiled or eager.
 """
 from __future__ import annotations
 
@@ -36,9 +38,12 @@ import torch
 
 from .errors import ConfigError
 
-# renders of at least this many camera samples compile under MCRENDER_COMPILE=auto: below it,
-# dynamo's re-tracing in each new process (~5 s warm) costs more than fusion saves
-AUTO_MIN_SAMPLES = 1 << 22
+# renders of at least this many camera samples compile under MCRENDER_COMPILE=auto. Measured
+# (benchmarks/render_vs_mitsuba.py, 2-core CPU): the Cornell path tracer saves ~1.5 µs per
+# sample compiled, and compiling costs ~12 s in a new process with a warm disk cache (dynamo
+# re-traces the stages) and ~50 s on a fresh machine: 2^25 samples (e.g. 1024² at 32 spp) pay
+# for even the cold compile
+AUTO_MIN_SAMPLES = 1 << 25
 _ON, _OFF = ("1", "on", "true", "yes"), ("0", "off", "false", "no")
 _state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0}
 

@@ -52,15 +52,18 @@ class EmbreeBackend:
 
     @staticmethod
     def _arrays(rays: Rays):
-        o = rays.o.detach().cpu().numpy().astype(np.float32)
-        d = rays.d.detach().cpu().numpy().astype(np.float32)
-        tmin = rays.tmin.detach().cpu().numpy().astype(np.float32)
-        tmax = rays.tmax.detach().cpu().numpy().astype(np.float32)
-        # embreex has no per-ray tnear: start rays at tmin and shorten tmax accordingly
+        f32 = lambda x: np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32)  # noqa: E731  (no copy if float32)
+        o, d, tmin, tmax = f32(rays.o), f32(rays.d), f32(rays.tmin), f32(rays.tmax)
+        # embreex has no per-ray tnear: start rays at tmin and shorten tmax accordingly (spawned
+        # rays start at 0: nothing to shift)
+        if len(tmin) and float(tmin.max()) <= 0:
+            shift = np.zeros_like(tmin)
+            far = np.where(np.isfinite(tmax), tmax, np.float32(3e38)).astype(np.float32)
+            return o, d, far, shift
         shift = np.where(tmin > 0, tmin, 0).astype(np.float32)
         o2 = np.ascontiguousarray(o + d * shift[:, None])
         far = np.where(np.isfinite(tmax), tmax - shift, np.float32(3e38)).astype(np.float32)
-        return o2, np.ascontiguousarray(d), far, shift
+        return o2, d, far, shift
 
     def intersect(self, rays: Rays) -> Hits:
         dev, dt = rays.o.device, rays.o.dtype

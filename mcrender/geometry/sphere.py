@@ -19,7 +19,7 @@ import torch
 from torch import Tensor
 
 from ..errors import ParameterError
-from ..vecmath import dot
+from ..vecmath import dot, take
 
 U32 = 2.0 ** -24
 EPS_K = 64.0  # ulps of |p| + r: the float32 rounding of the re-projected point, with margin
@@ -110,15 +110,43 @@ class SphereSet:
         tmin = rays.tmin.double()[:, None]
         for k0 in range(0, self.n, self.CHUNK):
             k1 = min(self.n, k0 + self.CHUNK)
-            lo, hi = self._roots(rays.o, rays.d, k0, k1)
-            t = torch.where(lo > tmin, lo, torch.where(hi > tmin, hi, torch.nan))
-            t = torch.where(t < lim[:, None], t, torch.nan)
+            rows = self._candidates(rays.o, rays.d, k0, k1)  # the float64 roots only where a hit can be
+            if rows is not None and rows.numel() == 0:
+                continue
+            o, d = (rays.o, rays.d) if rows is None else (take(rays.o, rows), take(rays.d, rows))
+            lo, hi = self._roots(o, d, k0, k1)
+            tmin_r, lim_r = (tmin, lim) if rows is None else (take(tmin, rows), take(lim, rows))
+            t = torch.where(lo > tmin_r, lo, torch.where(hi > tmin_r, hi, torch.nan))
+            t = torch.where(t < lim_r[:, None], t, torch.nan)
             t = torch.nan_to_num(t, nan=math.inf)
             tm, j = t.min(1)
-            better = tm < best
-            best = torch.where(better, tm, best)
-            kbest = torch.where(better, j + k0, kbest)
+            if rows is None:
+                better = tm < best
+                best = torch.where(better, tm, best)
+                kbest = torch.where(better, j + k0, kbest)
+            else:
+                better = tm < take(best, rows)
+                best = best.index_put((rows,), torch.where(better, tm, take(best, rows)))
+                kbest = kbest.index_put((rows,), torch.where(better, j + k0, take(kbest, rows)))
         return best.float(), kbest
+
+    def _candidates(self, o: Tensor, d: Tensor, k0: int, k1: int):
+        """Rows whose ray can meet one of spheres k0..k1 (None: most rows can, test them all).
+
+        A float32 bound: the ray's distance to the centre |oc + b d| (b = -oc·d) exceeds the
+        radius by more than its rounding error (a few ulps of |oc|, plus the deviation of |d|
+        from 1) only on rays that miss; those skip the float64 roots."""
+        with torch.no_grad():
+            c = self.center[k0:k1]
+            r = self.radius[k0:k1].float()
+            oc = o.detach()[:, None, :] - c[None]                     # (N, s, 3)
+            dd = d.detach()[:, None, :]
+            b = -dot(oc, dd)
+            perp = (oc + b[..., None] * dd).norm(dim=-1)
+            margin = 1e-4 * (oc.norm(dim=-1) + r) + 1e-30
+            near = (perp <= r + margin).any(1) | ~torch.isfinite(perp).all(1)
+            rows = near.nonzero()[:, 0]
+        return None if rows.numel() > 0.5 * o.shape[0] else rows
 
     def occluded(self, rays) -> Tensor:
         t, k = self.intersect(rays, rays.tmax)

@@ -409,9 +409,17 @@ class MitsubaLoader:
         if t == "path":
             return self.path_integrator(props)
         n = int(props.get("shading_samples", 1))
-        return {"type": "direct", "estimator": {"preset": "mis_power", "light": "native",
-                                                "n_light": int(props.get("emitter_samples", n)),
-                                                "n_dir": int(props.get("bsdf_samples", n))}}
+        n_light, n_dir = int(props.get("emitter_samples", n)), int(props.get("bsdf_samples", n))
+        if n_light < 0 or n_dir < 0 or n_light + n_dir == 0:
+            raise ConfigError(f"integrator 'direct': emitter_samples = {n_light} and bsdf_samples = {n_dir}: "
+                              "give counts >= 0, not both 0", self.path)
+        if n_dir == 0:  # emitter sampling alone (Mitsuba: the one technique takes weight 1)
+            est = {"preset": "light", "light": "native", "n_light": n_light}
+        elif n_light == 0:  # BSDF sampling alone
+            est = {"preset": "bsdf", "n_dir": n_dir}
+        else:
+            est = {"preset": "mis_power", "light": "native", "n_light": n_light, "n_dir": n_dir}
+        return {"type": "direct", "estimator": est}
 
     def sensor(self, node: Node):
         t = self.plugin_type(node, "sensor")

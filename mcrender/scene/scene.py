@@ -257,7 +257,13 @@ class Scene:
         else:
             si = Interaction.miss(len(rays), rays.o.device, rays.o.dtype)
         k = torch.where(on_sphere, hits.prim - F, torch.full_like(hits.prim, -1))
-        p, ng, uv, eps, shape, dpdu = self.spheres.interaction(rays, hits.t, k)
+        rows = None if torch.compiler.is_compiling() else on_sphere.nonzero()[:, 0]
+        if rows is not None and rows.numel() < 0.5 * len(rays):  # the sphere hits alone, scattered
+            sub = self.spheres.interaction(rays.index(rows), take(hits.t, rows), take(k, rows))
+            base = (si.p, si.ng, si.uv, si.eps, si.shape, si.dpdu if si.dpdu is not None else torch.zeros_like(si.p))
+            p, ng, uv, eps, shape, dpdu = (b.index_put((rows,), v.to(b.dtype)) for b, v in zip(base, sub))
+        else:
+            p, ng, uv, eps, shape, dpdu = self.spheres.interaction(rays, hits.t, k)
         m, m1 = on_sphere[:, None], on_sphere
         return Interaction(p=torch.where(m, p, si.p), ng=torch.where(m, ng, si.ng), ns=torch.where(m, ng, si.ns),
                            uv=torch.where(m, uv, si.uv), t=torch.where(m1, hits.t.to(si.t.dtype), si.t),
@@ -321,4 +327,17 @@ class Scene:
             "spp": self.spp,
             "sampler": self.sampler,
             "render_frame_origin": self.origin.tolist(),
+            "shading_stages": self._stages(),
         }
+
+    def _stages(self) -> str:
+        """How the per-bounce stages run for a render of this scene at its spp (mcrender.fused)."""
+        from .. import fused
+        m = fused.mode()
+        if m == "off":
+            return "eager (MCRENDER_COMPILE=0)"
+        if m == "on":
+            return "compiled (MCRENDER_COMPILE=1; renders with gradients run eager)"
+        n = (self.camera.width * self.camera.height * int(self.spp or 1)) if self.camera is not None else 0
+        which = "compiled on a quiet machine" if n >= fused.AUTO_MIN_SAMPLES else "eager"
+        return f"auto: {which} at {self.spp} spp ({n} samples; compiled from {fused.AUTO_MIN_SAMPLES})"

@@ -254,3 +254,28 @@ def test_xml_shapegroups_and_instances(tmp_path):
     p.write_text(p.read_text().replace('<ref id="pair"/><transform name="to_world"><translate', '<ref id="nope"/><transform name="to_world"><translate'))
     with pytest.raises(ConfigError, match=r"inst.xml:8.*nope"):
         load_scene(p)
+
+
+@pytest.mark.parametrize("m, n, preset", [(1, 0, "light"), (0, 1, "bsdf"), (2, 3, "mis_power"), (0, 0, None)])
+def test_mitsuba_direct_integrator_sample_counts(tmp_path, m, n, preset):
+    """Mitsuba's direct with emitter_samples m, bsdf_samples n: one technique alone where the other
+    count is 0 (it renders), MIS with both counts otherwise; both 0 is refused at load."""
+    xml = f"""<scene version="3.0.0">
+      <integrator type="direct"><integer name="emitter_samples" value="{m}"/>
+        <integer name="bsdf_samples" value="{n}"/></integrator>
+      <sensor type="perspective"><float name="fov" value="45"/><film type="hdrfilm"><integer name="width" value="4"/>
+        <integer name="height" value="4"/><rfilter type="box"/></film></sensor>
+      <shape type="rectangle"><transform name="to_world"><translate z="-3"/></transform>
+        <emitter type="area"><rgb name="radiance" value="1"/></emitter></shape>
+    </scene>"""
+    p = tmp_path / "direct.xml"
+    p.write_text(xml)
+    if preset is None:
+        with pytest.raises(ConfigError, match="direct.xml.*emitter_samples = 0 and bsdf_samples = 0"):
+            load_mitsuba(p)
+        return
+    sc = load_mitsuba(p)
+    est = sc.integrator["estimator"]
+    assert est["preset"] == preset
+    assert est.get("n_light", 0 if preset == "bsdf" else 1) == m and est.get("n_dir", 0 if preset == "light" else 1) == n
+    render(sc, spp=1, progress=False)
