@@ -75,9 +75,9 @@ def worker(a):
         from mcrender.scene import load_mitsuba
         scene = load_mitsuba(path, params=params)
         t0 = time.perf_counter()
-        r1 = render(scene, spp=a.spp, seed=1, progress=False)
+        r1 = render(scene, spp=a.spp, seed=a.seed, progress=False)
         t1 = time.perf_counter()
-        r2 = render(scene, spp=a.spp, seed=2, progress=False)
+        r2 = render(scene, spp=a.spp, seed=a.seed + 1, progress=False)
         t2 = time.perf_counter()
         img = r2.image.numpy()
         info = {"compile": r1.compile, "threads": torch.get_num_threads(), "backend": scene.intersector.name}
@@ -91,9 +91,9 @@ def worker(a):
                 continue
         scene = mi.load_file(path, **params)
         t0 = time.perf_counter()
-        np.array(mi.render(scene, spp=a.spp, seed=1))
+        np.array(mi.render(scene, spp=a.spp, seed=a.seed))
         t1 = time.perf_counter()
-        img = np.array(mi.render(scene, spp=a.spp, seed=2))[..., :3]
+        img = np.array(mi.render(scene, spp=a.spp, seed=a.seed + 1))[..., :3]
         t2 = time.perf_counter()
         info = {"variant": mi.variant(), "version": mi.__version__}
     np.save(a.image, img.astype(np.float32))
@@ -101,9 +101,9 @@ def worker(a):
                       "pixels": int(img.shape[0] * img.shape[1]), **info}))
 
 
-def run_worker(renderer: str, case: str, spp: int, image: Path, env=None) -> dict:
+def run_worker(renderer: str, case: str, spp: int, image: Path, env=None, seed: int = 1) -> dict:
     cmd = [sys.executable, __file__, "--worker", "--renderer", renderer, "--case", case, "--spp", str(spp),
-           "--image", str(image)]
+           "--image", str(image), "--seed", str(seed)]
     t = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})})
     wall = time.perf_counter() - t
@@ -124,9 +124,9 @@ def mitsuba_available() -> bool:
 
 def reference(case: str, spp: int) -> np.ndarray:
     OUT.mkdir(parents=True, exist_ok=True)
-    f = OUT / f"ref_{case}_{spp}.npy"
-    if not f.exists():
-        run_worker("mitsuba", case, spp, f)
+    f = OUT / f"ref_{case}_{spp}_s1000.npy"
+    if not f.exists():  # (its own seeds: an image sharing the renders' random numbers would flatter them)
+        run_worker("mitsuba", case, spp, f, seed=1000)
     return np.load(f)
 
 
@@ -141,6 +141,13 @@ def block_z(img: np.ndarray, ref: np.ndarray, b: int = 16) -> float:
     return float(np.abs(m / np.maximum(se, 1e-12)).max())
 
 
+def mse_robust(img: np.ndarray, ref: np.ndarray) -> float:
+    """MSE without the 0.1% worst pixels (as the studies' mse_robust): fireflies of a small bright
+    light dominate a single image's MSE."""
+    e = np.sort(((img - ref) ** 2).mean(-1).ravel())
+    return float(e[: len(e) - max(1, len(e) // 1000)].mean())
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", default="cornell,veach_light,veach_bsdf,veach_mis")
@@ -152,6 +159,7 @@ def main():
     ap.add_argument("--renderer", default="mcrender", help=argparse.SUPPRESS)
     ap.add_argument("--case", default="cornell", help=argparse.SUPPRESS)
     ap.add_argument("--image", default="", help=argparse.SUPPRESS)
+    ap.add_argument("--seed", type=int, default=1, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker:
         return worker(a)
@@ -168,18 +176,22 @@ def main():
                 x = np.load(img)
                 r["mse"] = float(((x - ref) ** 2).mean()) if ref is not None else float("nan")
                 r["max_z"] = block_z(x, ref) if ref is not None else float("nan")
+                r["mse_robust"] = mse_robust(x, ref) if ref is not None else float("nan")
                 runs.setdefault(f"mcrender (compile {m})", []).append(r)
             if have_mi:
                 img = OUT / f"mi_{case}.npy"
                 r = run_worker("mitsuba", case, a.spp, img)
                 x = np.load(img)
-                r["mse"], r["max_z"] = float(((x - ref) ** 2).mean()), block_z(x, ref)
+                r["mse"] = float(((x - ref) ** 2).mean())
+                r["max_z"], r["mse_robust"] = block_z(x, ref), mse_robust(x, ref)
                 runs.setdefault("mitsuba", []).append(r)
         best = {k: {f: min(x[f] for x in v) for f in ("process_s", "first_s", "steady_s")} |
-                {"mse": float(np.mean([x["mse"] for x in v])), "max_z": max(x["max_z"] for x in v), "info": v[-1]} for k, v in runs.items()}
+                {"mse": float(np.mean([x["mse"] for x in v])), "max_z": max(x["max_z"] for x in v),
+                 "mse_robust": float(np.mean([x["mse_robust"] for x in v])), "info": v[-1]} for k, v in runs.items()}
         for k, b in best.items():
             n = b["info"]["pixels"] * a.spp
-            row = {"case": case, "renderer": k, **{f: b[f] for f in ("process_s", "first_s", "steady_s", "mse", "max_z")},
+            fields = ("process_s", "first_s", "steady_s", "mse", "mse_robust", "max_z")
+            row = {"case": case, "renderer": k, **{f: b[f] for f in fields},
                    "Msps": n / b["steady_s"] / 1e6}
             if "mitsuba" in best and k != "mitsuba":
                 m = best["mitsuba"]
@@ -190,8 +202,8 @@ def main():
                 row["compile_s"] = b["info"]["compile"]["compile_s"]
             rows.append(row)
     print(f"\n{a.spp} spp, best of {a.reps} alternated runs; times in s; ratios mcrender / Mitsuba")
-    hdr = ("case", "renderer", "process_s", "first_s", "steady_s", "Msps", "mse", "max_z", "compile_s", "process_ratio",
-           "steady_ratio", "equal_error_ratio")
+    hdr = ("case", "renderer", "process_s", "first_s", "steady_s", "Msps", "mse", "mse_robust", "max_z", "compile_s",
+           "process_ratio", "steady_ratio", "equal_error_ratio")
     print("| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
     for r in rows:

@@ -130,7 +130,8 @@ def main():
     rows = []
     for n in ([80, 5120, 327680] if a.quick else [80, 1280, 20480, 327680, 1310720]):
         p, nt = sphere_obj(n)
-        xml = variant(f"tris_{nt}", f'<shape type="obj"><string name="filename" value="{p}"/><ref id="white"/></shape>', res=128)
+        obj = f'<shape type="obj"><string name="filename" value="{p}"/><ref id="white"/></shape>'
+        xml = variant(f"tris_{nt}", obj, res=128)
         row = [nt + 32]
         for backend in ("embree", "torch"):
             dt, build, _ = timed_render(xml, spp, backend)
