@@ -34,7 +34,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "outputs" / "bench"
-CORNELL = ROOT.parent / "shared" / "scenes" / "cornell_box.xml"
+CORNELL = ROOT / "tests" / "data" / "cornell_box.xml"  # (the shared Cornell box, same file)
 VEACH = ROOT / "tests" / "data" / "veach_mis.xml"
 DIRECT = '<integrator type="direct"><integer name="emitter_samples" value="{}"/>' \
          '<integer name="bsdf_samples" value="{}"/></integrator>'

@@ -24,7 +24,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "outputs" / "bench" / "scale"
-CORNELL = ROOT.parent / "shared" / "scenes" / "cornell_box.xml"
+CORNELL = ROOT / "tests" / "data" / "cornell_box.xml"  # (the shared Cornell box, same file)
 
 
 def write_obj(path: Path, v: np.ndarray, f: np.ndarray):

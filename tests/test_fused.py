@@ -15,7 +15,7 @@ from mcrender.render import render
 from mcrender.scene import load_mitsuba
 from mcrender.types import Rays
 
-CORNELL = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "cornell_box.xml"
+CORNELL = Path(__file__).resolve().parent / "data" / "cornell_box.xml"
 
 
 @pytest.mark.parametrize("value, expected", [("", "auto"), ("auto", "auto"), ("1", "on"), ("on", "on"),
