@@ -379,12 +379,14 @@ def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log, ref_noise):
     rows, images = [], {}
     for pt in points:
         spp = pt[1] if pt[0] == "spp" else pt[2]
-        per_seed, depth_rays, discarded, disturbed = [], [], {}, 0
+        per_seed, depth_rays, discarded, disturbed, compiling = [], [], {}, 0, 0
         for seed in range(seeds):
             res, rays = _render_timed(scene, integ, spp, seed, chunk, smp)
             th = res.threads or {}
             if th.get("changes") or (th.get("min") or 0) < (th.get("cores") or 0):
                 disturbed += 1  # other processes took cores during this render (mcrender.threads)
+            if (res.compile or {}).get("compile_s"):
+                compiling += 1  # this render compiled (or loaded) fused stages: its time includes that
             m = M.compute(res.image, ref, metric_names)
             for rn, (y0, y1, x0, x1) in regions.items():
                 m[f"mse[{rn}]"] = float(M.mse(res.image[y0:y1, x0:x1], ref[y0:y1, x0:x1]))
@@ -402,6 +404,11 @@ def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log, ref_noise):
                "sampler": sampler_spec(smp if smp is not None else scene.sampler)["type"]}
         row["rays_per_depth"] = " ".join(f"{r:.3g}" for r in depth_rays)
         row["timing_disturbed"] = disturbed  # seeds whose render shared the CPU with other work
+        row["timing_compiled"] = compiling  # seeds whose render time includes compiling (mcrender.fused)
+        if compiling:
+            log(f"warning: {label} at {spp} spp: {compiling} of {seeds} renders include compiling their shading "
+                "stages (MCRENDER_COMPILE): their times are not comparable; set MCRENDER_COMPILE=0 or 1 and "
+                "warm up first")
         if disturbed:
             log(f"warning: {label} at {spp} spp: {disturbed} of {seeds} renders shared the CPU with other "
                 "processes (threads were reduced): their times, and the efficiency, are not comparable")

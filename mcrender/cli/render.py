@@ -32,7 +32,7 @@ def render_metadata(args, scene, res, requested_spp) -> dict:
             "samples": res.samples, "seed": args.seed, "seconds": res.seconds, "integrator": res.integrator,
             "device": str(scene.device), "mcrender_version": __version__, "invalid_samples": res.invalid,
             "discarded": res.discarded, "interrupted": res.interrupted, "tails": res.tails,
-            "sampler": res.sampler,
+            "sampler": res.sampler, "compile": res.compile, "threads": res.threads,
             "layers": {"variance": "per-pixel variance of the pixel estimate, s^2 / spp (unbiased sample "
                                    "variance of the pixel's samples; for stratified and Sobol samples it "
                                    "is what independent samples would give)",
@@ -66,6 +66,9 @@ def cmd_render(args):
     done = meta["spp"]
     print(f"rendered {scene.camera.width}x{scene.camera.height} at {done:g} spp (seed {args.seed}, "
           f"{res.sampler['type']} sampler, {scene.device}) in {res.seconds:.2f} s ({res.samples / max(res.seconds, 1e-9) / 1e6:.3f} M samples/s)")
+    if res.compile.get("active"):
+        print(f"shading stages compiled (MCRENDER_COMPILE={res.compile['mode']}): {res.compile['graphs']} new graphs, "
+              f"{res.compile['compile_s']:.1f} s of the render spent compiling or loading them")
     if res.invalid:
         print(f"warning: {res.invalid} non-finite samples were dropped")
     for cause, k in res.discarded.items():
