@@ -220,10 +220,10 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     threads.start_render()
     compiled = fused.decide(P * spp, _needs_graph(scene))
     fused.reset_report()
-    threads.hold(compiled)
     with ctx, fused.active(compiled):
-        scene.prepare()
         try:
+            threads.hold(compiled)
+            scene.prepare()
             for k in range(n_chunks):
                 render_chunks(scene, integ, spp, seed, chunk_size, [k], acc, bar, strict, tails, smp)
         except KeyboardInterrupt:  # keep the finished chunks: a long render never loses its work

@@ -99,10 +99,15 @@ def hold(on: bool) -> None:
     """Use every core (the MCRENDER_THREADS count when fixed) without adapting (on), or adapt
     again (off). A render whose stages run compiled holds it: torch.compile guards on the thread
     count, and a change would recompile every stage (mcrender.fused)."""
-    if on:
+    if on and not _state.get("held"):
         adapt()  # (reads the policy once)
-        torch.set_num_threads(_state["cores"])
-        _state.update(max=_state["cores"], min=_state["cores"])
+        _state["before_hold"] = torch.get_num_threads()
+        if _state["enabled"]:  # (a fixed MCRENDER_THREADS, or no /proc: the count is left as it is)
+            torch.set_num_threads(_state["cores"])
+        n = torch.get_num_threads()
+        _state.update(max=n, min=n)
+    elif not on and _state.get("held"):
+        torch.set_num_threads(_state.pop("before_hold"))
     _state["held"] = bool(on)
 
 

@@ -32,5 +32,8 @@ def dot(a: Tensor, b: Tensor, keepdim: bool = False) -> Tensor:
         >>> dot(torch.tensor([[1., 2., 3.]]), torch.tensor([[1., 0., 1.]]))
         tensor([4.])
     """
+    if a.dtype != b.dtype:  # (vecdot does not promote; (a * b).sum(-1) did)
+        t = torch.result_type(a, b)
+        a, b = a.to(t), b.to(t)
     r = torch.linalg.vecdot(a, b)
     return r.unsqueeze(-1) if keepdim else r

@@ -87,15 +87,23 @@ def test_compiled_render_equals_eager(monkeypatch):
     assert again.compile["active"] and again.compile["graphs"] == 0, again.compile
 
 
-def test_compiled_render_holds_every_core(monkeypatch):
+def test_compiled_render_holds_every_core_then_gives_them_back(monkeypatch):
     monkeypatch.setenv("MCRENDER_THREADS", "auto")
     threads._state["enabled"] = None
-    threads.hold(True)
+    before = torch.get_num_threads()
+    threads.adapt()
+    if not threads._state["enabled"]:
+        pytest.skip("no /proc/loadavg: the thread count is never adapted here")
+    torch.set_num_threads(1)
     try:
+        threads.hold(True)
         assert torch.get_num_threads() == threads._state["cores"]
         assert threads.adapt(force=True) == threads._state["cores"]  # no adapting while held
+        threads.hold(False)
+        assert torch.get_num_threads() == 1  # the count from before the hold
     finally:
         threads.hold(False)
+        torch.set_num_threads(before)
 
 
 @pytest.mark.skipif(not embree.available(), reason="embreex not installed")
@@ -111,3 +119,22 @@ def test_embree_skips_empty_shadow_rays(monkeypatch):
     rays = Rays.make(o, d, tmax=torch.tensor([5.0, -1.0, 5.0, -1.0]))
     assert be.occluded(rays).tolist() == [True, False, True, False]
     assert sent == [2]
+
+
+def test_compiled_equals_eager_with_a_sphere_and_albedo_roulette(monkeypatch, tmp_path):
+    """A non-emitting analytic sphere in the Cornell box (sphere hits have prim >= the triangle
+    count, which the masked light pdf must not read) and roulette by albedo: compiled == eager."""
+    xml = CORNELL.read_text().replace("</scene>", '''<shape type="sphere"><point name="center" x="0.3" y="-0.5" z="0.3"/>
+        <float name="radius" value="0.25"/><bsdf type="diffuse"><rgb name="reflectance" value="0.6"/></bsdf></shape></scene>''')
+    p = tmp_path / "sphere.xml"
+    p.write_text(xml)
+    scene = load_mitsuba(str(p))
+    scene.camera.set_resolution(16, 16)
+    integ = {"type": "path", "max_depth": 5, "rr_depth": 2, "rr": "albedo"}
+    monkeypatch.setenv("MCRENDER_COMPILE", "0")
+    ref = render(scene, integ, spp=2, seed=5)
+    monkeypatch.setenv("MCRENDER_COMPILE", "1")
+    res = render(scene, integ, spp=2, seed=5)
+    assert res.compile["active"]
+    np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
+    assert res.discarded == ref.discarded

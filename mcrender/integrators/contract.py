@@ -35,6 +35,8 @@ class SceneLike(Protocol):
     """The scene queries of the estimators and integrators.
 
     trace(rays) -> Interaction (differentiable, valid = hit); occluded(rays) -> (N,) bool;
+    optionally intersect(rays) -> Hits and interaction(rays, hits) -> Interaction, trace's two
+    halves (the path tracer then fuses the second into its `_arrive` stage);
     material(si) -> (N,) material index; bsdf_table: BSDFTable (eval / pdf / eval_pdf / sample /
     albedo over ShadingPoints); lights: LightSet (sample_li, pdf_li, emitted, environment, empty).
     """

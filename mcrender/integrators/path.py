@@ -24,7 +24,7 @@ from ..geometry.interaction import spawn_ray
 from ..registry import INTEGRATORS, Param
 from ..samplers.base import Slot
 from ..shading import ShadingPoint, shading_frame
-from ..types import Hits, Rays, take
+from ..types import Interaction, Rays, take
 from .base import RR_RULES, Integrator, depth_param, estimator_param
 from .contract import LiStats
 from .roulette import roulette
@@ -85,16 +85,18 @@ class PathIntegrator(Integrator):
         β = torch.ones(n, 3, device=dev, dtype=dt)     # path throughput f cos / p products
         η = torch.ones(n, device=dev, dtype=dt)        # relative IOR crossed (roulette's η²)
         idx = torch.arange(n, device=dev)              # camera sample of each live path
-        # previous vertex: position, direction pdf, delta lobe?, direction technique chosen? The
-        # camera's pinhole counts as a delta: emission seen directly takes weight 1
+        # previous vertex: position, direction pdf, delta lobe?, direction technique chosen?
+        # (placeholders for camera rays, whose emission takes weight 1: see _arrive's `first`)
         prev = (torch.zeros_like(rays.o), torch.zeros_like(η), torch.ones_like(η, dtype=torch.bool), torch.ones_like(η, dtype=torch.bool))
+        staged = hasattr(scene, "intersect") and hasattr(scene, "interaction")  # else SceneLike.trace
         rr_rule = self.rr if self.rr != "none" else None
         depth = 0
         while idx.numel():
             stats.rays_per_depth.append(idx.numel())
             # ---------------------- trace; emission found by the previous direction sample ------
-            hits = scene.intersect(rays)
-            si, Le, mat, frame, wo_local = _arrive(scene, rays, hits, prev, weigh)  # (fused)
+            hits = scene.intersect(rays) if staged else scene.trace(rays)
+            first = torch.tensor(depth == 0)  # (a CPU scalar: reading it is no device sync)
+            si, Le, mat, frame, wo_local = _arrive(scene, rays, hits, prev, first, weigh)  # (fused)
             contrib = β * Le
             stats.check("emission", depth, contrib, idx, technique=direction)
             L.index_add_(0, idx, contrib)
@@ -135,8 +137,11 @@ class PathIntegrator(Integrator):
             u_dir = sampler.next_1d(m, "lobe", sp.slot), sampler.next_2d(m, "direction", sp.slot)
             # (without roulette: u = 0 survives q = 1; a tensor flag keeps one graph for all depths)
             u_rr = sampler.next_1d(m, "roulette", sp.slot) if rr else torch.zeros_like(η)
+            # the throughput rule runs at every depth with q = 1 before rr_depth (one graph); the
+            # albedo rule only where it applies (a BSDF need not know its albedo otherwise)
+            rule = rr_rule if rr or rr_rule == "throughput" else None
             bs, β, η, bad_w, bad_pdf, bad_q, survive, rays = _continue(
-                scene, sp, direction, u_dir, β, η, rr_rule, torch.tensor(rr, device=dev), u_rr)  # (fused)
+                scene, sp, direction, u_dir, β, η, rule, torch.tensor(rr), u_rr)  # (fused)
             stats.record("bsdf_weight", depth, bad_w, idx, sp.mat, direction, β)
             stats.record("bsdf_pdf", depth, bad_pdf, idx, sp.mat, direction, bs.pdf)
             bad = bad_w | bad_pdf
@@ -168,19 +173,22 @@ class _EmissionWeight(NamedTuple):
 
 
 @fused
-def _arrive(scene, rays: Rays, hits: Hits, prev, weigh: _EmissionWeight):
+def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight):
     """The vertices the rays found and what they see (a fused stage).
 
     prev: (p, pdf, is_delta, chosen) of the previous vertex: its position, the density of the
     direction sampled there, whether that lobe was a delta (camera rays: yes) and whether the
-    direction technique was chosen (one-sample MIS). Returns the interaction si,
+    direction technique was chosen (one-sample MIS); first: 0-d bool, camera rays (their
+    emission takes weight 1; compiled, the weight is formed and replaced, one graph for all
+    depths). hits: Hits, or the Interaction of a scene that only offers `trace`. Returns the
+    interaction si,
     the emission Le (N, 3) MIS-weighted against light sampling from prev, the material index,
     the shading frame and wo in it (built for every lane; the caller compacts).
     """
-    si = scene.interaction(rays, hits)
+    si = hits if isinstance(hits, Interaction) else scene.interaction(rays, hits)
     d = rays.d
     Le = torch.where(si.valid[:, None], scene.lights.emitted(si, -d), scene.lights.environment(d))
-    if weigh.nee:
+    if weigh.nee and (torch.compiler.is_compiling() or not bool(first)):
         prev_p, prev_pdf, prev_delta, prev_dir = prev
         if weigh.mis:
             p_light = scene.lights.pdf_li(prev_p, d, si, mode=weigh.light)
@@ -190,6 +198,7 @@ def _arrive(scene, rays: Rays, hits: Hits, prev, weigh: _EmissionWeight):
                 w = torch.where(prev_delta, torch.ones_like(w), torch.where(prev_dir, w / weigh.c_d, 0.0))
         else:  # light sampling alone: emission counts only behind delta lobes
             w = prev_delta.to(Le.dtype)
+        w = torch.where(first, torch.ones_like(w), w)
         Le = Le * w[:, None]
     mat = scene.material(si)
     frame = shading_frame(si)

@@ -192,7 +192,8 @@ class LightSet:
             if torch.compiler.is_compiling() and not self.sphere_emitters:
                 # a fused stage: every lane, masked (no data-dependent shapes, no host sync)
                 pmf = self.selector.dist.pmf(elem.clamp_min(0)).to(wi.dtype)
-                v0, v1, v2 = (v.detach() for v in self._tri(prim))
+                pt = torch.where(on_tri, prim, torch.zeros_like(prim))  # (sphere hits: prim >= F)
+                v0, v1, v2 = (v.detach() for v in self._tri(pt))
                 p = pdf_triangles(xs.detach(), wi, hit.p.detach(), v0, v1, v2, pmf, mode)
                 return torch.where(on_tri, p, out)
             idx = on_tri.nonzero()[:, 0]

@@ -229,6 +229,7 @@ class Scene:
 
     # -- queries used by estimators ----------------------------------------------------------
     def intersect(self, rays: Rays) -> Hits:
+        threads.adapt()  # a shared machine: see mcrender.threads
         h = self.intersector.intersect(rays) if self.intersector is not None else \
             Hits.empty(len(rays), rays.o.device, rays.o.dtype)
         if self.spheres is None:
