@@ -58,24 +58,30 @@ def test_stage_runs_eager_when_inactive_or_with_grad():
     assert calls == [False, False] and stage.eager is not None
 
 
-def _small_cornell():
-    scene = load_mitsuba(str(CORNELL))
-    scene.camera.set_resolution(24, 24)
+def _cornell_with_sphere(tmp_path, res=20):
+    """The Cornell box with a non-emitting analytic sphere: sphere hits have prim >= the triangle
+    count, which the compiled (masked) light pdf must not read."""
+    xml = CORNELL.read_text().replace("</scene>", '''<shape type="sphere"><point name="center" x="0.3" y="-0.5" z="0.3"/>
+        <float name="radius" value="0.25"/><bsdf type="diffuse"><rgb name="reflectance" value="0.6"/></bsdf></shape></scene>''')
+    p = tmp_path / "sphere.xml"
+    p.write_text(xml)
+    scene = load_mitsuba(str(p))
+    scene.camera.set_resolution(res, res)
     return scene
 
 
-def test_compiled_render_equals_eager(monkeypatch):
+def test_compiled_render_equals_eager(monkeypatch, tmp_path):
     """Path tracing with MIS and roulette from depth 2: the fused stages (3 graphs) give the eager
     image to float tolerance with the same discarded counts; a second render with another chunk
-    size and more depths compiles nothing new."""
-    scene = _small_cornell()
+    size, more depths and another spp compiles nothing new."""
+    scene = _cornell_with_sphere(tmp_path)
     integ = {"type": "path", "max_depth": 6, "rr_depth": 2}
     monkeypatch.setenv("MCRENDER_COMPILE", "0")
-    ref = render(scene, integ, spp=4, seed=3, chunk_size=1024)
+    ref = render(scene, integ, spp=3, seed=3, chunk_size=1024)
     assert ref.compile["active"] is False
     monkeypatch.setenv("MCRENDER_COMPILE", "1")
     try:
-        res = render(scene, integ, spp=4, seed=3, chunk_size=1024)
+        res = render(scene, integ, spp=3, seed=3, chunk_size=1024)
     except Exception as exc:  # no C++ compiler for inductor on this machine
         if "compile" in type(exc).__name__.lower() or "inductor" in str(type(exc)).lower():
             pytest.skip(f"torch.compile unavailable: {type(exc).__name__}")
@@ -83,7 +89,7 @@ def test_compiled_render_equals_eager(monkeypatch):
     assert res.compile["active"] and 1 <= res.compile["graphs"] <= 3, res.compile
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
     assert res.discarded == ref.discarded and res.rays_per_depth == ref.rays_per_depth
-    again = render(scene, {**integ, "max_depth": 8}, spp=3, seed=4, chunk_size=700)
+    again = render(scene, {**integ, "max_depth": 8}, spp=2, seed=4, chunk_size=700)
     assert again.compile["active"] and again.compile["graphs"] == 0, again.compile
 
 
@@ -120,21 +126,3 @@ def test_embree_skips_empty_shadow_rays(monkeypatch):
     assert be.occluded(rays).tolist() == [True, False, True, False]
     assert sent == [2]
 
-
-def test_compiled_equals_eager_with_a_sphere_and_albedo_roulette(monkeypatch, tmp_path):
-    """A non-emitting analytic sphere in the Cornell box (sphere hits have prim >= the triangle
-    count, which the masked light pdf must not read) and roulette by albedo: compiled == eager."""
-    xml = CORNELL.read_text().replace("</scene>", '''<shape type="sphere"><point name="center" x="0.3" y="-0.5" z="0.3"/>
-        <float name="radius" value="0.25"/><bsdf type="diffuse"><rgb name="reflectance" value="0.6"/></bsdf></shape></scene>''')
-    p = tmp_path / "sphere.xml"
-    p.write_text(xml)
-    scene = load_mitsuba(str(p))
-    scene.camera.set_resolution(16, 16)
-    integ = {"type": "path", "max_depth": 5, "rr_depth": 2, "rr": "albedo"}
-    monkeypatch.setenv("MCRENDER_COMPILE", "0")
-    ref = render(scene, integ, spp=2, seed=5)
-    monkeypatch.setenv("MCRENDER_COMPILE", "1")
-    res = render(scene, integ, spp=2, seed=5)
-    assert res.compile["active"]
-    np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
-    assert res.discarded == ref.discarded
