@@ -33,6 +33,7 @@ import contextlib
 import functools
 import os
 import time
+import warnings
 
 import torch
 
@@ -45,7 +46,24 @@ from .errors import ConfigError
 # for even the cold compile
 AUTO_MIN_SAMPLES = 1 << 25
 _ON, _OFF = ("1", "on", "true", "yes"), ("0", "off", "false", "no")
-_state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0}
+_state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None}
+
+
+def _compile_errors() -> tuple:
+    """The exceptions with which torch.compile says it cannot compile here (no C++ compiler,
+    no Triton, a backend failure) -- not errors raised by the stage's own code."""
+    errs = []
+    try:
+        from torch._dynamo.exc import BackendCompilerFailed
+        errs.append(BackendCompilerFailed)
+    except ImportError:
+        pass
+    try:
+        from torch._inductor.exc import InductorError
+        errs.append(InductorError)
+    except ImportError:
+        pass
+    return tuple(errs)
 
 
 def mode() -> str:
@@ -64,7 +82,7 @@ def decide(n_samples: int, needs_grad: bool) -> bool:
     """Whether a render of n_samples camera samples runs its stages compiled (decided once per
     render, before any work)."""
     m = mode()
-    if needs_grad or m == "off":
+    if needs_grad or m == "off" or _state["unavailable"] is not None:
         return False
     if m == "on":
         return True
@@ -110,7 +128,19 @@ def fused(fn):
             # changes it on a shared machine)
             compiled["fn"] = torch.compile(fn, dynamic=True, options={"cpp.dynamic_threads": True})
         g0, t0 = _graphs(), time.perf_counter()
-        out = compiled["fn"](*args, **kwargs)
+        try:
+            out = compiled["fn"](*args, **kwargs)
+        except _compile_errors() as exc:
+            reason = f"{type(exc).__name__}: {str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ''}"
+            if mode() == "on":
+                raise ConfigError(f"MCRENDER_COMPILE=1 but torch.compile cannot compile here ({reason}); "
+                                  "install a C++ compiler (CPU) or Triton (GPU), or set MCRENDER_COMPILE=0") from exc
+            # auto: say so once, and run eager from now on (the report keeps the reason)
+            _state["unavailable"] = reason
+            _state["active"] = False
+            warnings.warn(f"mcrender: torch.compile is unavailable ({reason}); the shading stages run eager",
+                          RuntimeWarning, stacklevel=2)
+            return fn(*args, **kwargs)
         _state["calls"] += 1
         if _graphs() != g0:
             _state["graphs"] += _graphs() - g0
@@ -128,5 +158,8 @@ def reset_report() -> None:
 def report() -> dict:
     """What the last renders compiled: mode, whether stages ran compiled, the seconds spent in
     calls that compiled (or loaded) a graph, the graphs made and compiled calls."""
-    return {"mode": mode(), "active": _state["active"], "compile_s": round(_state["compile_s"], 3),
-            "graphs": _state["graphs"], "calls": _state["calls"]}
+    out = {"mode": mode(), "active": _state["active"], "compile_s": round(_state["compile_s"], 3),
+           "graphs": _state["graphs"], "calls": _state["calls"]}
+    if _state["unavailable"] is not None:
+        out["unavailable"] = _state["unavailable"]  # why auto fell back to eager
+    return out

@@ -82,9 +82,9 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path):
     monkeypatch.setenv("MCRENDER_COMPILE", "1")
     try:
         res = render(scene, integ, spp=3, seed=3, chunk_size=1024)
-    except Exception as exc:  # no C++ compiler for inductor on this machine
-        if "compile" in type(exc).__name__.lower() or "inductor" in str(type(exc)).lower():
-            pytest.skip(f"torch.compile unavailable: {type(exc).__name__}")
+    except ConfigError as exc:  # no C++ compiler for inductor on this machine
+        if "cannot compile here" in str(exc):
+            pytest.skip(str(exc))
         raise
     assert res.compile["active"] and 1 <= res.compile["graphs"] <= 3, res.compile
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
@@ -126,3 +126,31 @@ def test_embree_skips_empty_shadow_rays(monkeypatch):
     assert be.occluded(rays).tolist() == [True, False, True, False]
     assert sent == [2]
 
+
+
+def test_without_a_compiler_auto_falls_back_to_eager_and_says_so(monkeypatch):
+    """torch.compile failing for want of a compiler: auto warns once, runs eager and reports why;
+    MCRENDER_COMPILE=1 is an error naming the variable."""
+    from torch._dynamo.exc import BackendCompilerFailed
+
+    def broken_compile(fn, **kw):
+        def run(*a, **k):
+            raise BackendCompilerFailed(lambda *x: None, RuntimeError("no C++ compiler"), None)
+        return run
+
+    monkeypatch.setattr(torch, "compile", broken_compile)
+    monkeypatch.setitem(fused._state, "unavailable", None)
+
+    @fused.fused
+    def stage(x):
+        return x * 2
+
+    monkeypatch.setenv("MCRENDER_COMPILE", "1")
+    with fused.active(True), torch.no_grad(), pytest.raises(ConfigError, match="MCRENDER_COMPILE=1"):
+        stage(torch.ones(2))
+    monkeypatch.setenv("MCRENDER_COMPILE", "auto")
+    with fused.active(True), torch.no_grad(), pytest.warns(RuntimeWarning, match="unavailable"):
+        assert stage(torch.ones(2)).tolist() == [2.0, 2.0]
+    assert "BackendCompilerFailed" in fused.report()["unavailable"]
+    monkeypatch.setattr(threads, "quiet", lambda: True)
+    assert not fused.decide(1 << 40, needs_grad=False)  # auto stays eager from then on
