@@ -198,7 +198,7 @@ def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight
                 w = torch.where(prev_delta, torch.ones_like(w), torch.where(prev_dir, w / weigh.c_d, 0.0))
         else:  # light sampling alone: emission counts only behind delta lobes
             w = prev_delta.to(Le.dtype)
-        w = torch.where(first, torch.ones_like(w), w)
+        w = torch.where(first.to(w.device, non_blocking=True), torch.ones_like(w), w)
         Le = Le * w[:, None]
     mat = scene.material(si)
     frame = shading_frame(si)
@@ -228,7 +228,7 @@ def _continue(scene, sp: ShadingPoint, direction: str, u_dir, β: Tensor, η: Te
     if rule == "throughput":
         q = (β.detach().amax(-1) * η * η).clamp(max=0.95)
     if q is not None:
-        q = torch.where(rr, q, torch.ones_like(q))
+        q = torch.where(rr.to(q.device, non_blocking=True), q, torch.ones_like(q))
         bad_q = ~bad & ~torch.isfinite(q)
         bad = bad | bad_q
         β, survive = roulette(β, q, u_rr)
