@@ -112,6 +112,17 @@ def _graphs() -> int:
     return int(counters["stats"]["unique_graphs"])
 
 
+def _rows(args) -> int:
+    """The batch size of a stage call: the length of its first batched argument (a tensor, Rays,
+    ShadingPoint ...; the scene and tuples of options do not count)."""
+    for a in args:
+        if torch.is_tensor(a) and a.ndim > 0:
+            return a.shape[0]
+        if hasattr(a, "__dataclass_fields__") and hasattr(a, "__len__"):
+            return len(a)
+    return 1 << 30
+
+
 def fused(fn):
     """Decorator: run fn through torch.compile(dynamic=True) while `active`, else eagerly.
 
@@ -121,7 +132,9 @@ def fused(fn):
 
     @functools.wraps(fn)
     def run(*args, **kwargs):
-        if not _state["active"] or torch.is_grad_enabled():
+        if not _state["active"] or torch.is_grad_enabled() or _rows(args) < 2:
+            # (batches of 0 or 1 rows run eager: dynamo specializes those sizes, and a late
+            # chunk or the last live path would otherwise compile a graph of its own)
             return fn(*args, **kwargs)
         if "fn" not in compiled:
             # cpp.dynamic_threads: kernels read the thread count at run time (mcrender.threads

@@ -61,8 +61,9 @@ def test_stage_runs_eager_when_inactive_or_with_grad():
 def _cornell_with_sphere(tmp_path, res=20):
     """The Cornell box with a non-emitting analytic sphere: sphere hits have prim >= the triangle
     count, which the compiled (masked) light pdf must not read."""
-    xml = CORNELL.read_text().replace("</scene>", '''<shape type="sphere"><point name="center" x="0.3" y="-0.5" z="0.3"/>
-        <float name="radius" value="0.25"/><bsdf type="diffuse"><rgb name="reflectance" value="0.6"/></bsdf></shape></scene>''')
+    sphere = ('<shape type="sphere"><point name="center" x="0.3" y="-0.5" z="0.3"/><float name="radius" value="0.25"/>'
+              '<bsdf type="diffuse"><rgb name="reflectance" value="0.6"/></bsdf></shape></scene>')
+    xml = CORNELL.read_text().replace("</scene>", sphere)
     p = tmp_path / "sphere.xml"
     p.write_text(xml)
     scene = load_mitsuba(str(p))
@@ -154,3 +155,17 @@ def test_without_a_compiler_auto_falls_back_to_eager_and_says_so(monkeypatch):
     assert "BackendCompilerFailed" in fused.report()["unavailable"]
     monkeypatch.setattr(threads, "quiet", lambda: True)
     assert not fused.decide(1 << 40, needs_grad=False)  # auto stays eager from then on
+
+
+def test_batches_of_one_row_run_eager(monkeypatch):
+    """dynamo specializes sizes 0 and 1: such batches (a late chunk's last live path) stay eager
+    instead of compiling a graph of their own."""
+    monkeypatch.setattr(torch, "compile", lambda *a, **k: pytest.fail("compiled a one-row batch"))
+
+    @fused.fused
+    def stage(x):
+        return x.o + 1 if isinstance(x, Rays) else x + 1
+
+    with fused.active(True), torch.no_grad():
+        assert stage(torch.ones(1, 3)).shape == (1, 3) and stage(torch.ones(0, 3)).shape == (0, 3)
+        assert stage(Rays.make(torch.zeros(1, 3), torch.ones(1, 3))).shape == (1, 3)
