@@ -103,10 +103,6 @@ def active(on: bool):
         _state["active"] = prev
 
 
-def is_active() -> bool:
-    return _state["active"]
-
-
 def _graphs() -> int:
     from torch._dynamo.utils import counters
     return int(counters["stats"]["unique_graphs"])
@@ -160,7 +156,6 @@ def fused(fn):
             _state["compile_s"] += time.perf_counter() - t0
         return out
 
-    run.eager = fn
     return run
 
 

@@ -55,7 +55,7 @@ def test_stage_runs_eager_when_inactive_or_with_grad():
     stage(torch.ones(3))
     with fused.active(True), torch.enable_grad():
         stage(torch.ones(3))
-    assert calls == [False, False] and stage.eager is not None
+    assert calls == [False, False]
 
 
 def _cornell_with_sphere(tmp_path, res=20):

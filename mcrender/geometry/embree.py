@@ -86,11 +86,10 @@ class EmbreeBackend:
         o2, d, far, _ = self._arrays(rays)
         # rays with an empty interval (inactive shadow rays: tmax < tmin) are not sent at all
         live = np.flatnonzero(far > 0)
-        if len(live) == len(far):
-            return torch.as_tensor(np.asarray(_run(self._scene, o2, d, far, query="OCCLUDED")) >= 0).to(rays.o.device)
         occ = np.zeros(len(far), dtype=bool)
         if len(live):
-            res = _run(self._scene, np.ascontiguousarray(o2[live]), np.ascontiguousarray(d[live]), far[live],
+            rows = slice(None) if len(live) == len(far) else live  # (all live: views, no copies)
+            res = _run(self._scene, np.ascontiguousarray(o2[rows]), np.ascontiguousarray(d[rows]), far[rows],
                        query="OCCLUDED")
-            occ[live] = np.asarray(res) >= 0
+            occ[rows] = np.asarray(res) >= 0
         return torch.as_tensor(occ).to(rays.o.device)

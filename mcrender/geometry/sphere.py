@@ -120,22 +120,19 @@ class SphereSet:
             t = torch.where(t < lim_r[:, None], t, torch.nan)
             t = torch.nan_to_num(t, nan=math.inf)
             tm, j = t.min(1)
-            if rows is None:
-                better = tm < best
-                best = torch.where(better, tm, best)
-                kbest = torch.where(better, j + k0, kbest)
-            else:
-                better = tm < take(best, rows)
-                best = best.index_put((rows,), torch.where(better, tm, take(best, rows)))
-                kbest = kbest.index_put((rows,), torch.where(better, j + k0, take(kbest, rows)))
+            cur_t, cur_k = (best, kbest) if rows is None else (take(best, rows), take(kbest, rows))
+            better = tm < cur_t
+            new_t, new_k = torch.where(better, tm, cur_t), torch.where(better, j + k0, cur_k)
+            best, kbest = (new_t, new_k) if rows is None else \
+                (best.index_put((rows,), new_t), kbest.index_put((rows,), new_k))
         return best.float(), kbest
 
     def _candidates(self, o: Tensor, d: Tensor, k0: int, k1: int):
         """Rows whose ray can meet one of spheres k0..k1 (None: most rows can, test them all).
 
-        A float32 bound: the ray's distance to the centre |oc + b d| (b = -oc·d) exceeds the
-        radius by more than its rounding error (a few ulps of |oc|, plus the deviation of |d|
-        from 1) only on rays that miss; those skip the float64 roots."""
+        A float32 bound for unit directions (as `_roots` assumes): the ray's distance to the
+        centre |oc + b d| (b = -oc·d) exceeds the radius by more than 1e-4 |oc| (~1000 ulps of
+        its rounding error) only on rays that miss; those skip the float64 roots."""
         with torch.no_grad():
             c = self.center[k0:k1]
             r = self.radius[k0:k1].float()

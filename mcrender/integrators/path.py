@@ -87,7 +87,8 @@ class PathIntegrator(Integrator):
         idx = torch.arange(n, device=dev)              # camera sample of each live path
         # previous vertex: position, direction pdf, delta lobe?, direction technique chosen?
         # (placeholders for camera rays, whose emission takes weight 1: see _arrive's `first`)
-        prev = (torch.zeros_like(rays.o), torch.zeros_like(η), torch.ones_like(η, dtype=torch.bool), torch.ones_like(η, dtype=torch.bool))
+        yes = torch.ones_like(η, dtype=torch.bool)
+        prev = (torch.zeros_like(rays.o), torch.zeros_like(η), yes, yes)
         staged = hasattr(scene, "intersect") and hasattr(scene, "interaction")  # else SceneLike.trace
         rr_rule = self.rr if self.rr != "none" else None
         depth = 0
@@ -181,9 +182,8 @@ def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight
     direction technique was chosen (one-sample MIS); first: 0-d bool, camera rays (their
     emission takes weight 1; compiled, the weight is formed and replaced, one graph for all
     depths). hits: Hits, or the Interaction of a scene that only offers `trace`. Returns the
-    interaction si,
-    the emission Le (N, 3) MIS-weighted against light sampling from prev, the material index,
-    the shading frame and wo in it (built for every lane; the caller compacts).
+    interaction si, the emission Le (N, 3) MIS-weighted against light sampling from prev, the
+    material index, the shading frame and wo in it (built for every lane; the caller compacts).
     """
     si = hits if isinstance(hits, Interaction) else scene.interaction(rays, hits)
     d = rays.d
