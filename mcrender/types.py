@@ -47,24 +47,29 @@ class Hits:
 
     t: (N,) distance (inf on a miss), prim: (N,) int64 triangle index (-1 on a miss),
     u, v: (N,) barycentrics of vertices 1 and 2 (p = (1-u-v) v0 + u v1 + v v2).
+    t, u, v are None in the hits of a query for the primitive alone (`Scene.intersect` with
+    distances=False: the interaction recomputes them from the triangle, differentiably).
     """
 
-    t: Tensor
+    t: Optional[Tensor]
     prim: Tensor
-    u: Tensor
-    v: Tensor
+    u: Optional[Tensor]
+    v: Optional[Tensor]
 
     @property
     def valid(self) -> Tensor:
         return self.prim >= 0
 
     def index(self, idx) -> "Hits":
-        return Hits(take(self.t, idx), take(self.prim, idx), take(self.u, idx), take(self.v, idx))
+        return Hits(*(None if x is None else take(x, idx) for x in (self.t, self.prim, self.u, self.v)))
 
     @staticmethod
     def cat(parts: "list[Hits]") -> "Hits":
         """Hits of consecutive ray batches, in order."""
-        return Hits(*(torch.cat([getattr(h, f) for h in parts]) for f in ("t", "prim", "u", "v")))
+        def cat(f):
+            xs = [getattr(h, f) for h in parts]
+            return None if any(x is None for x in xs) else torch.cat(xs)
+        return Hits(*(cat(f) for f in ("t", "prim", "u", "v")))
 
     @staticmethod
     def empty(n: int, device, dtype=torch.float32) -> "Hits":

@@ -80,6 +80,16 @@ class EmbreeBackend:
         v = torch.as_tensor(res["v"].astype(np.float32))
         return Hits(t.to(dev, dt), prim.to(dev), u.to(dev, dt), v.to(dev, dt))
 
+    def closest_prim(self, rays: Rays) -> Tensor:
+        """Index of the triangle each ray hits first (N,) int64, -1 on a miss: the closest-hit
+        query without distances and barycentrics (embreex then returns one array, not seven:
+        about twice the rays per second with two threads)."""
+        if len(rays) == 0:
+            return torch.zeros(0, dtype=torch.long, device=rays.o.device)
+        o2, d, far, _ = self._arrays(rays)
+        prim = _run(self._scene, o2, d, far, query="INTERSECT", output=0)
+        return torch.as_tensor(prim.astype(np.int64)).to(rays.o.device)
+
     def occluded(self, rays: Rays) -> Tensor:
         if len(rays) == 0:
             return torch.zeros(0, dtype=torch.bool, device=rays.o.device)

@@ -95,7 +95,7 @@ class PathIntegrator(Integrator):
         while idx.numel():
             stats.rays_per_depth.append(idx.numel())
             # ---------------------- trace; emission found by the previous direction sample ------
-            hits = scene.intersect(rays) if staged else scene.trace(rays)
+            hits = scene.intersect(rays, distances=False) if staged else scene.trace(rays)
             first = torch.tensor(depth == 0)  # (a CPU scalar: reading it is no device sync)
             si, Le, mat, frame, wo_local = _arrive(scene, rays, hits, prev, first, weigh)  # (fused)
             contrib = β * Le

@@ -228,8 +228,13 @@ class Scene:
                     j += 1
 
     # -- queries used by estimators ----------------------------------------------------------
-    def intersect(self, rays: Rays) -> Hits:
+    def intersect(self, rays: Rays, distances: bool = True) -> Hits:
+        """Closest hits of the rays. distances=False: the caller needs the primitive alone (it
+        recomputes t, u, v with `interaction`); a backend that can skip them (Embree) then
+        returns Hits with t, u, v None. Spheres need the triangle distance, so they keep it."""
         threads.adapt()  # a shared machine: see mcrender.threads
+        if not distances and self.spheres is None and hasattr(self.intersector, "closest_prim"):
+            return Hits(None, self.intersector.closest_prim(rays), None, None)
         h = self.intersector.intersect(rays) if self.intersector is not None else \
             Hits.empty(len(rays), rays.o.device, rays.o.dtype)
         if self.spheres is None:
@@ -275,7 +280,7 @@ class Scene:
 
     def trace(self, rays: Rays) -> Interaction:
         threads.adapt()
-        return self.interaction(rays, self.intersect(rays))
+        return self.interaction(rays, self.intersect(rays, distances=False))
 
     def material(self, si: Interaction) -> Tensor:
         """(N,) material index of each interaction (0 for misses)."""

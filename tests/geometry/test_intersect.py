@@ -216,6 +216,24 @@ def test_embree_agrees_with_torch():
     assert (eb.occluded(short) == make_intersector(soup.v0, soup.v1, soup.v2, "torch").occluded(short)).float().mean() > 0.9999
 
 
+@pytest.mark.skipif(not embree.available(), reason="embreex not installed")
+def test_embree_closest_prim_is_the_full_querys_prim():
+    """The prim-only closest-hit query (what the integrators ask for) finds the same triangles
+    as the full one, rays with a tmin included; a scene with spheres keeps the distances."""
+    from mcrender.scene import load_mitsuba
+    soup = soup_of(trimesh.creation.icosphere(4))
+    eb = make_intersector(soup.v0, soup.v1, soup.v2, "embree")
+    rays = random_rays(20000)
+    late = Rays(rays.o, rays.d, torch.rand(20000) * 3, torch.full((20000,), float("inf")))
+    for r in (rays, late):
+        full, prim = eb.intersect(r).prim, eb.closest_prim(r)
+        assert prim.dtype == torch.long and torch.equal(full, prim)
+    assert (prim >= 0).sum() > 1000 and (prim < 0).sum() > 500
+    scene = load_mitsuba("tests/data/cornell_box.xml")
+    h = scene.intersect(rays, distances=False)
+    assert h.t is None and torch.equal(h.prim, scene.intersect(rays).prim)
+
+
 def test_hit_position_gradient_matches_finite_differences():
     torch.set_default_dtype(torch.float64)
     try:
