@@ -9,16 +9,21 @@ graph (C++/OpenMP on the CPU, Triton on the GPU) instead of ~50 whole-array eage
 numbers are drawn outside the stages, so compiled and eager renders take the same decisions
 from the same seed.
 
-    MCRENDER_COMPILE=auto   (default) compile renders of at least AUTO_MIN_SAMPLES camera
-                            samples that need no gradient, on a quiet machine; others eager
+    MCRENDER_COMPILE=auto   (default) compile renders that need no gradient when packages of
+                            their stages are on disk already (a scene rendered compiled
+                            before), or when they have at least AUTO_MIN_SAMPLES camera samples
+                            on a quiet machine (worth building them); others eager
     MCRENDER_COMPILE=1      compile every render without gradients (and the torch BVH)
+    MCRENDER_COMPILE=jit    compile with torch.compile only (no ahead-of-time packages)
     MCRENDER_COMPILE=0      never compile (the eager path, always correct and tested)
 
-Shapes are dynamic (`dynamic=True`): one graph serves every chunk size and depth. Inductor's
-on-disk cache (TORCHINDUCTOR_CACHE_DIR, default /tmp/torchinductor_<user>) makes a second
-process skip code generation; dynamo still re-traces the stages in each new process (that is
-the warm-start cost `report()` shows). Renders that need gradients always run eager: the
-backward pass is the tested eager one.
+Compiled, a stage runs from an ahead-of-time package (mcrender.aot: torch.export and
+AOTInductor, batch size dynamic, cached on disk per scene content and code): built once, loaded
+by a later process in milliseconds. A stage that cannot be exported runs through
+torch.compile(dynamic=True) instead (one graph for every chunk size and depth; dynamo re-traces
+it in each new process, inductor's disk cache skips only code generation); `report()` names
+the reason. Renders that need gradients always run eager: the backward pass is the tested
+eager one.
 
     $ MCRENDER_COMPILE=1 python my_study.py          # every render (without gradients) compiled
     >>> res = render(scene, spp=64)
@@ -46,7 +51,10 @@ from .errors import ConfigError
 # for even the cold compile
 AUTO_MIN_SAMPLES = 1 << 25
 _ON, _OFF = ("1", "on", "true", "yes"), ("0", "off", "false", "no")
-_state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None}
+_state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None,
+          "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "scene_keys": {}}
+_packages: dict = {}   # stage key -> loaded aot.Package (this process)
+_failed: dict = {}     # stage key -> why it could not be exported or compiled ahead of time
 
 
 def _compile_errors() -> tuple:
@@ -67,40 +75,129 @@ def _compile_errors() -> tuple:
 
 
 def mode() -> str:
-    """'auto', 'on' or 'off', from MCRENDER_COMPILE."""
+    """'auto', 'on', 'jit' or 'off', from MCRENDER_COMPILE."""
     v = os.environ.get("MCRENDER_COMPILE", "auto").strip().lower()
     if v in ("", "auto"):
         return "auto"
     if v in _ON:
         return "on"
+    if v == "jit":
+        return "jit"
     if v in _OFF:
         return "off"
-    raise ConfigError(f"MCRENDER_COMPILE must be auto, 1/on or 0/off, got {v!r}")
+    raise ConfigError(f"MCRENDER_COMPILE must be auto, 1/on, jit or 0/off, got {v!r}")
 
 
-def decide(n_samples: int, needs_grad: bool) -> bool:
+def decide(n_samples: int, needs_grad: bool, warm: bool = False) -> bool:
     """Whether a render of n_samples camera samples runs its stages compiled (decided once per
-    render, before any work)."""
+    render, before any work). warm: packages of this render's stages are on disk (`is_warm`)."""
     m = mode()
     if needs_grad or m == "off" or _state["unavailable"] is not None:
         return False
-    if m == "on":
+    if m in ("on", "jit"):
         return True
-    # auto: large renders on a quiet machine (a compiled render holds every core, see
-    # mcrender.threads.hold; on a shared one the eager path steps aside instead)
+    # auto: loading packages costs milliseconds; building them pays off for large renders on
+    # a quiet machine (on a shared one the eager path steps aside instead)
     from .threads import quiet
-    return n_samples >= AUTO_MIN_SAMPLES and quiet()
+    return warm or (n_samples >= AUTO_MIN_SAMPLES and quiet())
+
+
+def holds_threads() -> bool:
+    """Whether a compiled render must keep one thread count: torch.compile's graphs guard on
+    it (a change re-traces them); ahead-of-time packages read it at run time."""
+    return mode() == "jit" or bool(_failed)
+
+
+def _render_what(integrator) -> str:
+    return repr(sorted(integrator.describe().items(), key=lambda kv: kv[0]))
+
+
+def is_warm(scene, integrator) -> bool:
+    """Whether an earlier compiled render of this scene (same content, same code) with this
+    integrator left packages of all its stages on disk."""
+    if mode() != "auto" or os.environ.get("MCRENDER_AOT_DIR") == "":
+        return False
+    from . import aot
+    try:
+        return aot.render_key(aot.scene_key(scene), _render_what(integrator)).exists()
+    except Exception:  # (a scene the fingerprint cannot walk: no packages for it either)
+        return False
+
+
+def note_render(scene, integrator) -> None:
+    """After a compiled render: mark its setting warm when every stage ran from a package."""
+    if not _state["active"] or _state["aot_calls"] == 0 or _state["calls"] != _state["aot_calls"]:
+        return
+    from . import aot
+    try:
+        p = aot.render_key(_scene_key(scene), _render_what(integrator))
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.touch()
+    except OSError:
+        pass
 
 
 @contextlib.contextmanager
 def active(on: bool):
     """Run the @fused stages compiled (on) or eager inside the block."""
-    prev = _state["active"]
-    _state["active"] = bool(on)
+    prev, keys, took = _state["active"], _state["scene_keys"], _state.get("took_hold", False)
+    _state["active"], _state["scene_keys"], _state["took_hold"] = bool(on), {}, False
     try:
         yield
     finally:
-        _state["active"] = prev
+        if _state["took_hold"]:  # (a torch.compile stage held the thread count for this block)
+            from . import threads
+            threads.hold(False)
+        _state["active"], _state["scene_keys"], _state["took_hold"] = prev, keys, took
+
+
+def _scene_key(scene) -> str:
+    hit = _state["scene_keys"].get(id(scene))
+    if hit is None or hit[0] is not scene:
+        from . import aot
+        hit = _state["scene_keys"][id(scene)] = (scene, aot.scene_key(scene))
+    return hit[1]
+
+
+def _package(fn, args, kwargs):
+    """The ahead-of-time package of fn for these arguments (loaded or built), with the flat
+    argument leaves; (None, None) where the stage cannot be compiled ahead of time.
+
+    A first argument that is not data (tensors, dataclasses and containers of them) is the
+    stage's context, the scene: it is baked into the package and its content enters the key."""
+    from . import aot
+    ctx, rest = (args[0], args[1:]) if args and not aot.is_data(args[0]) else (None, args)
+    text, spec, leaves, batched = aot.args_key((rest, kwargs), _rows(args))
+    if not leaves:
+        return None, None
+    key = aot.stage_key(fn, _scene_key(ctx), text, leaves[0].device)
+    pkg = _packages.get(key)
+    if pkg is not None:
+        return pkg, leaves
+    if key in _failed:
+        return None, None
+    t0 = time.perf_counter()
+    try:
+        if ctx is None:
+            def call(_, a, k):
+                return fn(*a, **k)
+        else:
+            def call(c, a, k):
+                return fn(c, *a, **k)
+        call.__qualname__ = fn.__qualname__  # (the stage's name, for messages)
+        pkg, built = aot.obtain(key, call, ctx, spec, leaves, batched)
+        _state["built" if built else "loaded"] += 1
+    except Exception as exc:  # export or AOTInductor cannot take this stage: torch.compile will
+        reason = f"{fn.__qualname__}: {type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0][:200]}"
+        _failed[key] = reason
+        _state["fallback"][fn.__qualname__] = reason
+        warnings.warn(f"mcrender: no ahead-of-time package for {reason}; this stage runs through "
+                      "torch.compile", RuntimeWarning, stacklevel=3)
+        return None, None
+    finally:
+        _state["compile_s"] += time.perf_counter() - t0
+    _packages[key] = pkg
+    return pkg, leaves
 
 
 def _graphs() -> int:
@@ -132,6 +229,16 @@ def fused(fn):
             # (batches of 0 or 1 rows run eager: dynamo specializes those sizes, and a late
             # chunk or the last live path would otherwise compile a graph of its own)
             return fn(*args, **kwargs)
+        if mode() != "jit":
+            pkg, leaves = _package(fn, args, kwargs)
+            if pkg is not None:
+                _state["calls"] += 1
+                _state["aot_calls"] += 1
+                return pkg(leaves)
+        from . import threads
+        if not threads._state.get("held"):  # a torch.compile graph guards on the thread count
+            threads.hold(True)
+            _state["took_hold"] = True
         if "fn" not in compiled:
             # cpp.dynamic_threads: kernels read the thread count at run time (mcrender.threads
             # changes it on a shared machine)
@@ -160,14 +267,19 @@ def fused(fn):
 
 
 def reset_report() -> None:
-    _state.update(compile_s=0.0, graphs=0, calls=0)
+    _state.update(compile_s=0.0, graphs=0, calls=0, built=0, loaded=0, aot_calls=0, fallback={})
 
 
 def report() -> dict:
-    """What the last renders compiled: mode, whether stages ran compiled, the seconds spent in
-    calls that compiled (or loaded) a graph, the graphs made and compiled calls."""
+    """What the last renders compiled: mode, whether stages ran compiled, the seconds spent
+    building or loading packages and in calls that compiled a torch.compile graph, the
+    packages built and loaded, the graphs made, the compiled calls (of them from packages:
+    aot_calls) and, where a stage could not be compiled ahead of time, why (`aot_fallback`)."""
     out = {"mode": mode(), "active": _state["active"], "compile_s": round(_state["compile_s"], 3),
-           "graphs": _state["graphs"], "calls": _state["calls"]}
+           "packages_built": _state["built"], "packages_loaded": _state["loaded"],
+           "graphs": _state["graphs"], "calls": _state["calls"], "aot_calls": _state["aot_calls"]}
+    if _state["fallback"]:
+        out["aot_fallback"] = dict(_state["fallback"])  # stage -> why it has no package
     if _state["unavailable"] is not None:
         out["unavailable"] = _state["unavailable"]  # why auto fell back to eager
     return out

@@ -218,18 +218,21 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     tails = TailStats(P * spp, scene.device)
     interrupted = False
     threads.start_render()
-    compiled = fused.decide(P * spp, _needs_graph(scene))
+    scene.prepare()
+    needs_grad = _needs_graph(scene)
+    compiled = fused.decide(P * spp, needs_grad, warm=not needs_grad and fused.is_warm(scene, integ))
     fused.reset_report()
     with ctx, fused.active(compiled):
         try:
-            threads.hold(compiled)
-            scene.prepare()
+            threads.hold(compiled and fused.holds_threads())
             for k in range(n_chunks):
                 render_chunks(scene, integ, spp, seed, chunk_size, [k], acc, bar, strict, tails, smp)
         except KeyboardInterrupt:  # keep the finished chunks: a long render never loses its work
             interrupted = True
         finally:
             threads.hold(False)
+        if not interrupted:
+            fused.note_render(scene, integ)
         compile_report = fused.report()
     if scene.device.type == "cuda":
         torch.cuda.synchronize()

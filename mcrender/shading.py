@@ -50,6 +50,12 @@ class ShadingPoint:
     def __len__(self) -> int:
         return self.wo.shape[0]
 
+    @property
+    def rows(self):
+        """The batch size: len(), but symbolic under torch.export (len() must return an int,
+        which would fix the size; see mcrender.aot)."""
+        return self.wo.shape[0]
+
     # -- views ---------------------------------------------------------------------------------
     @property
     def ns(self) -> Tensor:

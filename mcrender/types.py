@@ -34,6 +34,12 @@ class Rays:
     def __len__(self) -> int:
         return self.o.shape[0]
 
+    @property
+    def rows(self):
+        """The batch size: len(), but symbolic under torch.export (len() must return an int,
+        which would fix the size; see mcrender.aot)."""
+        return self.o.shape[0]
+
     def index(self, idx) -> "Rays":
         return Rays(take(self.o, idx), take(self.d, idx), take(self.tmin, idx), take(self.tmax, idx))
 
@@ -100,6 +106,12 @@ class Interaction:
     dpdu: Optional[Tensor] = None  # (N, 3) ∂p/∂u, where the scene's BSDFs need a tangent (anisotropy)
 
     def __len__(self) -> int:
+        return self.p.shape[0]
+
+    @property
+    def rows(self):
+        """The batch size: len(), but symbolic under torch.export (len() must return an int,
+        which would fix the size; see mcrender.aot)."""
         return self.p.shape[0]
 
     def index(self, idx) -> "Interaction":

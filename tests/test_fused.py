@@ -2,6 +2,10 @@
 image (same seed, same decisions) in few graphs that are not recompiled per chunk or depth."""
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,8 +22,14 @@ from mcrender.types import Rays
 CORNELL = Path(__file__).resolve().parent / "data" / "cornell_box.xml"
 
 
+@pytest.fixture(scope="module")
+def aot_dir(tmp_path_factory):
+    """One package directory for this module's compiled renders (built once, then loaded)."""
+    return tmp_path_factory.mktemp("aot")
+
+
 @pytest.mark.parametrize("value, expected", [("", "auto"), ("auto", "auto"), ("1", "on"), ("on", "on"),
-                                             ("0", "off"), ("false", "off")])
+                                             ("jit", "jit"), ("0", "off"), ("false", "off")])
 def test_mode_from_environment(monkeypatch, value, expected):
     monkeypatch.setenv("MCRENDER_COMPILE", value)
     assert fused.mode() == expected
@@ -42,6 +52,8 @@ def test_decision(monkeypatch):
     assert fused.decide(fused.AUTO_MIN_SAMPLES, needs_grad=False)
     monkeypatch.setattr(threads, "quiet", lambda: False)  # a shared machine: the eager path adapts
     assert not fused.decide(fused.AUTO_MIN_SAMPLES, needs_grad=False)
+    # packages on disk already: loading them costs milliseconds, so any render compiles
+    assert fused.decide(10, needs_grad=False, warm=True) and not fused.decide(10, needs_grad=True, warm=True)
 
 
 def test_stage_runs_eager_when_inactive_or_with_grad():
@@ -60,9 +72,11 @@ def test_stage_runs_eager_when_inactive_or_with_grad():
 
 def _cornell_with_sphere(tmp_path, res=20):
     """The Cornell box with a non-emitting analytic sphere: sphere hits have prim >= the triangle
-    count, which the compiled (masked) light pdf must not read."""
+    count, which the compiled (masked) light pdf must not read; its rough metal makes two BSDF
+    kinds, which compiled stages evaluate on every lane and select per lane."""
     sphere = ('<shape type="sphere"><point name="center" x="0.3" y="-0.5" z="0.3"/><float name="radius" value="0.25"/>'
-              '<bsdf type="diffuse"><rgb name="reflectance" value="0.6"/></bsdf></shape></scene>')
+              '<bsdf type="roughconductor"><string name="distribution" value="ggx"/><float name="alpha" value="0.3"/>'
+              '</bsdf></shape></scene>')
     xml = CORNELL.read_text().replace("</scene>", sphere)
     p = tmp_path / "sphere.xml"
     p.write_text(xml)
@@ -71,27 +85,104 @@ def _cornell_with_sphere(tmp_path, res=20):
     return scene
 
 
-def test_compiled_render_equals_eager(monkeypatch, tmp_path):
-    """Path tracing with MIS and roulette from depth 2: the fused stages (3 graphs) give the eager
-    image to float tolerance with the same discarded counts; a second render with another chunk
-    size, more depths and another spp compiles nothing new."""
-    scene = _cornell_with_sphere(tmp_path)
-    integ = {"type": "path", "max_depth": 6, "rr_depth": 2}
-    monkeypatch.setenv("MCRENDER_COMPILE", "0")
-    ref = render(scene, integ, spp=3, seed=3, chunk_size=1024)
-    assert ref.compile["active"] is False
-    monkeypatch.setenv("MCRENDER_COMPILE", "1")
+def _compiled(render_call):
     try:
-        res = render(scene, integ, spp=3, seed=3, chunk_size=1024)
+        return render_call()
     except ConfigError as exc:  # no C++ compiler for inductor on this machine
         if "cannot compile here" in str(exc):
             pytest.skip(str(exc))
         raise
-    assert res.compile["active"] and 1 <= res.compile["graphs"] <= 3, res.compile
+
+
+INTEG = {"type": "path", "max_depth": 6, "rr_depth": 2}
+
+
+def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
+    """Path tracing with MIS and roulette from depth 2: the stages, built into three ahead-of-time
+    packages, give the eager image to float tolerance with the same discarded counts; a second
+    render with another chunk size, more depths and another spp builds nothing new; another
+    process loads the packages (auto then compiles even this small render) and gives the same
+    image."""
+    scene = _cornell_with_sphere(tmp_path)
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(aot_dir))
+    monkeypatch.setenv("MCRENDER_COMPILE", "0")
+    ref = render(scene, INTEG, spp=3, seed=3, chunk_size=1024)
+    assert ref.compile["active"] is False
+    monkeypatch.setenv("MCRENDER_COMPILE", "1")
+    res = _compiled(lambda: render(scene, INTEG, spp=3, seed=3, chunk_size=1024))
+    c = res.compile
+    assert c["active"] and c["packages_built"] + c["packages_loaded"] == 3 and c["graphs"] == 0, c
+    assert c["aot_calls"] == c["calls"] > 0 and "aot_fallback" not in c, c
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
     assert res.discarded == ref.discarded and res.rays_per_depth == ref.rays_per_depth
-    again = render(scene, {**integ, "max_depth": 8}, spp=2, seed=4, chunk_size=700)
-    assert again.compile["active"] and again.compile["graphs"] == 0, again.compile
+    again = render(scene, {**INTEG, "max_depth": 8}, spp=2, seed=4, chunk_size=700)
+    assert again.compile["active"] and again.compile["packages_built"] == 0 == again.compile["graphs"], again.compile
+    np.save(tmp_path / "compiled.npy", res.image.numpy())
+    code = (f"import json, numpy as np; from mcrender.render import render; from mcrender.scene import load_mitsuba\n"
+            f"s = load_mitsuba({str(tmp_path / 'sphere.xml')!r}); s.camera.set_resolution(20, 20)\n"
+            f"r = render(s, {INTEG!r}, spp=3, seed=3, chunk_size=1024)\n"
+            f"np.save({str(tmp_path / 'loaded.npy')!r}, r.image.numpy()); print(json.dumps(r.compile))")
+    env = {**os.environ, "MCRENDER_COMPILE": "auto", "MCRENDER_AOT_DIR": str(aot_dir), "MCRENDER_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    loaded = json.loads(out.stdout.strip().splitlines()[-1])
+    assert loaded["active"] and loaded["packages_loaded"] == 3 and loaded["packages_built"] == 0, loaded
+    assert loaded["compile_s"] < 2.0, loaded  # (loading: milliseconds; a re-trace would take seconds)
+    np.testing.assert_array_equal(np.load(tmp_path / "loaded.npy"), np.load(tmp_path / "compiled.npy"))
+
+
+def test_stage_that_cannot_be_exported_runs_through_torch_compile(monkeypatch, tmp_path, aot_dir):
+    """A stage without a package (here: _continue, made to fail) is reported and runs through
+    torch.compile: one graph, the eager image, and no new graph for other chunk sizes and depths."""
+    from mcrender import aot
+    scene = _cornell_with_sphere(tmp_path, res=12)
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(aot_dir))
+    monkeypatch.setenv("MCRENDER_COMPILE", "0")
+    ref = render(scene, INTEG, spp=2, seed=5, chunk_size=200)
+    orig = aot.obtain
+
+    def obtain(key, call, ctx, spec, leaves, batched):
+        if call.__qualname__ == "_continue":
+            raise RuntimeError("cannot export this stage")
+        return orig(key, call, ctx, spec, leaves, batched)
+
+    monkeypatch.setattr(aot, "obtain", obtain)
+    monkeypatch.setattr(fused, "_packages", {})
+    monkeypatch.setattr(fused, "_failed", {})
+    monkeypatch.setenv("MCRENDER_COMPILE", "1")
+    with pytest.warns(RuntimeWarning, match="no ahead-of-time package"):
+        res = _compiled(lambda: render(scene, INTEG, spp=2, seed=5, chunk_size=200))
+    c = res.compile
+    assert c["graphs"] == 1 and 0 < c["aot_calls"] < c["calls"] and "_continue" in c["aot_fallback"], c
+    assert fused.holds_threads()  # (a torch.compile graph guards on the thread count)
+    np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
+    assert res.discarded == ref.discarded
+    again = render(scene, {**INTEG, "max_depth": 8}, spp=1, seed=6, chunk_size=150)
+    assert again.compile["graphs"] == 0, again.compile
+
+
+def test_package_key_follows_scene_content_and_code(tmp_path):
+    """A package bakes in the scene: the key changes with a material's albedo (1%) and with the
+    source of a module whose class the scene holds, and not between two loads of one file."""
+    from mcrender import aot
+    a, b = load_mitsuba(str(CORNELL)), load_mitsuba(str(CORNELL))
+    a.prepare(), b.prepare()
+    assert aot.scene_key(a) == aot.scene_key(b)
+    name, bsdf = next(iter(b.bsdfs.items()))
+    refl = next(v for v in vars(bsdf).values() if torch.is_tensor(v) and v.dtype.is_floating_point)
+    with torch.no_grad():
+        refl.mul_(1.01)
+    assert aot.scene_key(a) != aot.scene_key(b)
+    mod = tmp_path / "mcr_plugin_probe.py"
+    mod.write_text("class Probe:\n    k = 1\n")
+    sys.path.insert(0, str(tmp_path))
+    try:
+        import mcr_plugin_probe
+        a.probe = mcr_plugin_probe.Probe()
+        k1 = aot.scene_key(a)
+        mod.write_text("class Probe:\n    k = 2  # edited\n")
+        assert aot.scene_key(a) != k1
+    finally:
+        sys.path.remove(str(tmp_path))
 
 
 def test_compiled_render_holds_every_core_then_gives_them_back(monkeypatch):
@@ -139,8 +230,15 @@ def test_without_a_compiler_auto_falls_back_to_eager_and_says_so(monkeypatch):
             raise BackendCompilerFailed(lambda *x: None, RuntimeError("no C++ compiler"), None)
         return run
 
+    from mcrender import aot
+
+    def no_package(*a, **k):
+        raise RuntimeError("no C++ compiler")
+
     monkeypatch.setattr(torch, "compile", broken_compile)
+    monkeypatch.setattr(aot, "obtain", no_package)  # (ahead-of-time packages need the compiler too)
     monkeypatch.setitem(fused._state, "unavailable", None)
+    monkeypatch.setattr(fused, "_failed", {})
 
     @fused.fused
     def stage(x):
@@ -150,6 +248,7 @@ def test_without_a_compiler_auto_falls_back_to_eager_and_says_so(monkeypatch):
     with fused.active(True), torch.no_grad(), pytest.raises(ConfigError, match="MCRENDER_COMPILE=1"):
         stage(torch.ones(2))
     monkeypatch.setenv("MCRENDER_COMPILE", "auto")
+    monkeypatch.setattr(fused, "_failed", {})
     with fused.active(True), torch.no_grad(), pytest.warns(RuntimeWarning, match="unavailable"):
         assert stage(torch.ones(2)).tolist() == [2.0, 2.0]
     assert "BackendCompilerFailed" in fused.report()["unavailable"]

@@ -75,7 +75,7 @@ class NormalMap(BSDF):
     def _normal(self, sp):
         """The perturbed normal in the unperturbed shading frame, (N, 3) unit."""
         c = self.at(sp).normalmap
-        c = c.expand(len(sp), 3) if c.dim() == 1 else c
+        c = c.expand(sp.rows, 3) if c.dim() == 1 else c
         n = 2 * c.to(sp.wo.dtype) - 1
         if self.flip:
             back = (sp.wo_local[:, 2] * dot(sp.wo_local, n)) <= 0

@@ -2,7 +2,8 @@
 
 Only the materials present in the batch are evaluated (`ShadingPoint.groups`, computed once per
 vertex); a batch of one material skips masking; several diffuse materials are merged into one
-evaluation with a gathered reflectance.
+evaluation with a gathered reflectance. Compiled (mcrender.fused), a scene of up to MASKED_MAX
+materials evaluates each on every lane and selects per lane: no data-dependent grouping.
 """
 from __future__ import annotations
 
@@ -15,6 +16,10 @@ from ..shading import ShadingPoint
 from ..types import take
 from .base import BSDF, BSDFSample
 from .lambertian import Lambertian
+
+# compiled stages evaluate up to this many materials on every lane (beyond it, the grouped eager
+# dispatch: its graph breaks cost less than evaluating every material everywhere)
+MASKED_MAX = 8
 
 
 class _PerPointLambertian(Lambertian):
@@ -57,34 +62,48 @@ class BSDFTable:
         if self.all_diffuse and len(self.bsdfs) > 1:
             R = torch.stack([b.reflectance for b in self.bsdfs])
             return query(_PerPointLambertian(take(R, sp.mat)), sp, *args)
+        if torch.compiler.is_compiling() and 1 < len(self.bsdfs) <= MASKED_MAX:
+            # compiled (mcrender.fused): grouping is data-dependent (a host sync, a graph break);
+            # each of the scene's materials runs on every lane inside the fused kernel instead,
+            # and each lane keeps its own material's values (the others' are discarded by where,
+            # NaNs included)
+            out = None
+            for k, b in enumerate(self.bsdfs):
+                vals = query(b, sp, *args)
+                if out is None:
+                    out = list(vals)
+                    continue
+                m = sp.mat == k
+                out = [torch.where(m.view((-1,) + (1,) * (v.dim() - 1)), v, o) for o, v in zip(out, vals)]
+            return tuple(out)
         groups = sp.groups(len(self.bsdfs))
         if groups[0][1] is None:
             return query(self.bsdfs[groups[0][0]], sp, *args)
         parts = [(idx, query(self.bsdfs[k], sp.index(idx), *(a[idx] for a in args))) for k, idx in groups]
-        return tuple(_scatter(parts, len(sp)))
+        return tuple(_scatter(parts, sp.rows))
 
     def eval(self, sp: ShadingPoint, wi: Tensor) -> Tensor:
-        if len(sp) == 0:
+        if sp.rows == 0:
             return wi.new_zeros(0, 3)
         return self._apply(sp, lambda b, s, w: (b.eval(s, w),), wi)[0]
 
     def pdf(self, sp: ShadingPoint, wi: Tensor) -> Tensor:
-        if len(sp) == 0:
+        if sp.rows == 0:
             return wi.new_zeros(0)
         return self._apply(sp, lambda b, s, w: (b.pdf(s, w),), wi)[0]
 
     def eval_pdf(self, sp: ShadingPoint, wi: Tensor):
-        if len(sp) == 0:
+        if sp.rows == 0:
             return wi.new_zeros(0, 3), wi.new_zeros(0)
         return self._apply(sp, lambda b, s, w: b.eval_pdf(s, w), wi)
 
     def albedo(self, sp: ShadingPoint) -> Tensor:
-        if len(sp) == 0:
+        if sp.rows == 0:
             return sp.wo.new_zeros(0, 3)
         return self._apply(sp, lambda b, s: (b.albedo(s),))[0]
 
     def sample(self, sp: ShadingPoint, u1: Tensor, u2: Tensor) -> BSDFSample:
-        if len(sp) == 0:
+        if sp.rows == 0:
             return BSDFSample.empty(sp.wo)
 
         def q(b, s, a, c):

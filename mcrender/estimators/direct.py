@@ -56,7 +56,7 @@ def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *
     n_light, n_dir: the counts (or one-sample probabilities) of the light and direction
     techniques in the MIS weight; n_dir = 0: no direction technique competes (weight 1).
     """
-    n = len(sp)
+    n = sp.rows
     u_choice, u_point = sampler.next_1d(n, "light_choice", sp.slot), sampler.next_2d(n, "light_point", sp.slot)
     c, rays = light_sample_setup(scene, sp, u_choice, u_point, cfg, n_light, n_dir)
     vis = ~scene.occluded(rays)
@@ -118,7 +118,7 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
         >>> L = estimate_direct(scene, sp, Sampler(0), "mis_balance")
     """
     cfg = estimator_config(cfg)
-    n = len(sp)
+    n = sp.rows
     out = sp.wo.new_zeros(n, 3)
     if n == 0:
         return out
@@ -145,7 +145,7 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
 
 def _one_sample(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig) -> Tensor:
     """One-sample MIS: technique k with probability c_k; estimate w_k f / (c_k p_k)."""
-    n = len(sp)
+    n = sp.rows
     cl = cfg.light_prob
     pick_light = sampler.next_1d(n, "technique", sp.slot) < cl
     out = sp.wo.new_zeros(n, 3)

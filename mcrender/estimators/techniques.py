@@ -37,14 +37,14 @@ def sample_direction(scene, sp: ShadingPoint, kind: str, sampler,
 
     purposes: the sampler dimensions of the lobe choice and the direction (the distribution
     integrator's branches draw from their own, see mcrender.samplers.base)."""
-    n = len(sp)
+    n = sp.rows
     u1, u2 = sampler.next_1d(n, purposes[0], sp.slot), sampler.next_2d(n, purposes[1], sp.slot)
     return sample_direction_from(scene, sp, kind, u1, u2)
 
 
 def sample_direction_from(scene, sp: ShadingPoint, kind: str, u1: Tensor, u2: Tensor) -> BSDFSample:
     """`sample_direction` from given uniforms: u1 (N,) the lobe choice, u2 (N, 2) the direction."""
-    n = len(sp)
+    n = sp.rows
     table = scene.bsdf_table
     if kind == "bsdf":
         return table.sample(sp, u1, u2)

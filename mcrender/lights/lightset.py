@@ -70,7 +70,7 @@ class LightSet:
     def emitted(self, si: Interaction, wo: Tensor) -> Tensor:
         """Le(si, wo) for surface hits, (N, 3) (0 off emitters and on their back side)."""
         out = wo.new_zeros(wo.shape[0], 3)
-        if not (self.area or self.sphere_emitters) or len(si) == 0:
+        if not (self.area or self.sphere_emitters) or si.p.shape[0] == 0:
             return out
         prim = si.prim.clamp_min(0)
         em = torch.where(si.valid, take(self.selector.tri_emitter, prim), torch.full_like(prim, -1))
@@ -117,7 +117,7 @@ class LightSet:
     def sample_li(self, si: Interaction, u_sel: Tensor, u: Tensor, mode: Optional[str] = None) -> LightSample:
         """Sample a direction towards a light from the points si (detached geometry choices)."""
         mode = mode or self.mode
-        n = len(si)
+        n = si.rows
         dev, dt = si.p.device, si.p.dtype
         out = dict(wi=torch.zeros(n, 3, dtype=dt, device=dev), weight=torch.zeros(n, 3, dtype=dt, device=dev),
                    pdf=torch.zeros(n, dtype=dt, device=dev), dist=torch.zeros(n, dtype=dt, device=dev),

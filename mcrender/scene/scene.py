@@ -60,6 +60,9 @@ class Shape:
 
 
 class Scene:
+    # (ids of the geometry tensors: bookkeeping of this process, not content; see mcrender.aot)
+    _fingerprint_skip = ("_geom_key",)
+
     def __init__(self, shapes: List[Shape], bsdfs: Dict[str, BSDF], camera: Optional[PerspectiveCamera] = None,
                  point_lights: List[PointLight] = (), environment: Optional[ConstantEnvironment] = None,
                  backend: str = "auto", light_selection: str = "uniform",
@@ -261,7 +264,7 @@ class Scene:
             tri_hits = Hits(hits.t, torch.where(on_sphere, torch.full_like(hits.prim, -1), hits.prim), hits.u, hits.v)
             si = surface_interaction(self.soup, rays, tri_hits, self.bsdf_table.needs_tangents)
         else:
-            si = Interaction.miss(len(rays), rays.o.device, rays.o.dtype)
+            si = Interaction.miss(rays.rows, rays.o.device, rays.o.dtype)
         k = torch.where(on_sphere, hits.prim - F, torch.full_like(hits.prim, -1))
         rows = None if torch.compiler.is_compiling() else on_sphere.nonzero()[:, 0]
         if rows is not None and rows.numel() < 0.5 * len(rays):  # the sphere hits alone, scattered

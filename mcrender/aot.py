@@ -1,0 +1,373 @@
+"""Ahead-of-time packages of the fused stages (torch.export + AOTInductor), cached on disk.
+
+torch.compile re-traces a stage with dynamo in every new process: ~11 s for the path tracer's
+three stages even with inductor's disk cache warm, longer than many whole renders. A package is
+the stage exported once (`torch.export`, batch size dynamic) and compiled by AOTInductor into a
+shared library; a later process loads it in milliseconds and calls it with plain tensors.
+
+A trace bakes in everything that is not a tensor argument: the scene's tensors (as constants)
+and Python settings, the stage's code and the code it calls, the non-tensor arguments. So a
+package's key hashes all of them (`stage_key`):
+
+- the stage (module and name), the source of every mcrender module and of every other module
+  whose classes the scene holds (a research plugin that is edited gets a new package);
+- the scene's content (`fingerprint`): every tensor's dtype, shape and values, every Python
+  setting reachable from it (a study that changes an albedo gets a new package);
+- the arguments' structure: which leaves are tensors (dtype, trailing shape, batched or not)
+  and the values of the others (technique names, flags, MIS options);
+- torch's version and the device.
+
+Packages live in MCRENDER_AOT_DIR (default ~/.cache/mcrender/aot), one `<key>.pt2` (the
+library) and one `<key>.out` (the structure of the outputs) each, written atomically. A stage
+that cannot be exported (a data-dependent Python branch, an operator AOTInductor lacks) is
+reported and runs through torch.compile instead (see mcrender.fused).
+
+The stages' contract for this: arguments are tensors, dataclasses / (named) tuples / lists /
+dicts of them, and plain Python values; the scene comes first; a `Slot` (the sampler's address
+of each row) does not enter a stage (random numbers are drawn outside), so it is passed as None.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import io
+import os
+import pickle
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+from types import FunctionType, ModuleType
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+
+FORMAT = 1  # bump when the package layout or the flattening changes
+
+
+def cache_dir() -> Path:
+    d = os.environ.get("MCRENDER_AOT_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "mcrender", "aot")
+    return Path(d)
+
+
+# ------------------------------------------------------------------------------------------
+# flattening: stage arguments and results <-> (spec, tensor leaves)
+# ------------------------------------------------------------------------------------------
+def _skipped(x) -> bool:
+    from .samplers.base import Slot
+    return isinstance(x, Slot)
+
+
+def flatten(x, leaves: list):
+    """The structure of x with its tensors appended to `leaves` (in order). Specs are tuples:
+    ('T',) a tensor leaf, ('C', value) a plain value, ('NT'|'DC', type, children) named tuples
+    and dataclasses, ('L'|'U', children) lists and tuples, ('D', keys, children) dicts."""
+    if torch.is_tensor(x):
+        leaves.append(x)
+        return ("T",)
+    if x is None or isinstance(x, (bool, int, float, str)) or _skipped(x):
+        return ("C", None if _skipped(x) else x)
+    if isinstance(x, tuple) and hasattr(x, "_fields"):
+        return ("NT", type(x), tuple(flatten(v, leaves) for v in x))
+    if isinstance(x, (tuple, list)):
+        return ("U" if isinstance(x, tuple) else "L", tuple(flatten(v, leaves) for v in x))
+    if isinstance(x, dict):
+        return ("D", tuple(x.keys()), tuple(flatten(v, leaves) for v in x.values()))
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return ("DC", type(x), tuple((f.name, flatten(getattr(x, f.name), leaves)) for f in dataclasses.fields(x)))
+    raise TypeError(f"a fused stage's argument or result of type {type(x).__qualname__} cannot be flattened")
+
+
+def unflatten(spec, leaves):
+    """Inverse of `flatten` (leaves: an iterator over the tensors)."""
+    tag = spec[0]
+    if tag == "T":
+        return next(leaves)
+    if tag == "C":
+        return spec[1]
+    if tag == "NT":
+        return spec[1](*(unflatten(s, leaves) for s in spec[2]))
+    if tag == "DC":
+        obj = object.__new__(spec[1])  # (frozen dataclasses: set the fields directly)
+        for name, s in spec[2]:
+            object.__setattr__(obj, name, unflatten(s, leaves))
+        return obj
+    if tag in ("U", "L"):
+        items = [unflatten(s, leaves) for s in spec[1]]
+        return tuple(items) if tag == "U" else items
+    if tag == "D":
+        return dict(zip(spec[1], (unflatten(s, leaves) for s in spec[2])))
+    raise ValueError(f"bad spec tag {tag!r}")
+
+
+def is_data(x) -> bool:
+    """Whether x flattens into tensors and plain values (else it is a stage's context)."""
+    try:
+        flatten(x, [])
+        return True
+    except TypeError:
+        return False
+
+
+def _spec_text(spec) -> str:
+    """A deterministic text of a spec (types by their qualified names)."""
+    def txt(s):
+        tag = s[0]
+        if tag == "T":
+            return "T"
+        if tag == "C":
+            return f"C{type(s[1]).__name__}:{s[1]!r}"
+        if tag in ("NT", "DC"):
+            t = s[1]
+            kids = s[2] if tag == "NT" else tuple(f"{n}={txt(c)}" for n, c in s[2])
+            kids = tuple(txt(c) for c in kids) if tag == "NT" else kids
+            return f"{tag}<{t.__module__}.{t.__qualname__}>(" + ",".join(kids) + ")"
+        if tag in ("U", "L"):
+            return tag + "(" + ",".join(txt(c) for c in s[1]) + ")"
+        return "D(" + ",".join(f"{k!r}:{txt(c)}" for k, c in zip(s[1], s[2])) + ")"
+    return txt(spec)
+
+
+# ------------------------------------------------------------------------------------------
+# keys: code, scene content, arguments
+# ------------------------------------------------------------------------------------------
+_file_hashes: dict = {}
+
+
+def _file_hash(path: str) -> str:
+    st = os.stat(path)
+    k = (path, st.st_mtime_ns, st.st_size)
+    if k not in _file_hashes:
+        _file_hashes[k] = hashlib.blake2b(Path(path).read_bytes(), digest_size=16).hexdigest()
+    return _file_hashes[k]
+
+
+def code_hash(modules=()) -> str:
+    """Hash of mcrender's sources, of the given other modules' files, and of torch's version."""
+    root = Path(__file__).resolve().parent
+    h = hashlib.blake2b(digest_size=16)
+    h.update(f"{FORMAT}|{torch.__version__}|{sys.version_info[:2]}".encode())
+    for p in sorted(root.rglob("*.py")):
+        h.update(f"{p.relative_to(root)}:{_file_hash(str(p))}".encode())
+    for name in sorted(set(modules)):
+        mod = sys.modules.get(name)
+        f = getattr(mod, "__file__", None)
+        if f and not Path(f).resolve().is_relative_to(root) and os.path.exists(f):
+            h.update(f"{name}:{_file_hash(f)}".encode())
+    return h.hexdigest()
+
+
+def fingerprint(obj, trace: Optional[list] = None) -> tuple[str, set]:
+    """(hash of everything a trace could bake in from obj, the modules of the classes met).
+
+    Walks obj's attributes, containers and tensors: tensors by dtype, shape and bytes, plain
+    values by repr, classes and functions by name; objects of C extensions (the Embree scene)
+    by their type. Shared and cyclic references are hashed once. A class names attributes that
+    hold process-specific bookkeeping (ids, caches keyed by them) in `_fingerprint_skip`. trace: a list that receives
+    what is hashed, in order (to find what differs between two fingerprints)."""
+    h = hashlib.blake2b(digest_size=16)
+    seen: dict = {}
+    modules: set = set()
+
+    def put(b: bytes):
+        h.update(b)
+        if trace is not None:
+            trace.append(b[:200])
+
+    def name_of(t):
+        modules.add(getattr(t, "__module__", "") or "")
+        return f"{getattr(t, '__module__', '')}.{getattr(t, '__qualname__', repr(t))}"
+
+    def walk(x):
+        if x is None or isinstance(x, (bool, int, float, complex, str, bytes)):
+            put(f"{type(x).__name__}:{x!r};".encode())
+            return
+        i = id(x)
+        if i in seen:
+            put(f"ref{seen[i]};".encode())
+            return
+        seen[i] = len(seen)
+        if torch.is_tensor(x):
+            t = x.detach()
+            put(f"T{t.dtype}{tuple(t.shape)}{t.device.type};".encode())
+            if t.numel():
+                put(t.cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+            return
+        if isinstance(x, np.ndarray):
+            put(f"A{x.dtype}{x.shape};".encode())
+            put(np.ascontiguousarray(x).tobytes())
+            return
+        if isinstance(x, (type, FunctionType, ModuleType)) or callable(x) and not hasattr(x, "__dict__"):
+            put(f"N{name_of(x) if not isinstance(x, ModuleType) else x.__name__};".encode())
+            return
+        if isinstance(x, (list, tuple)):
+            put(f"{type(x).__name__}[{len(x)}];".encode())
+            for v in x:
+                walk(v)
+            return
+        if isinstance(x, (set, frozenset)):
+            put(f"set[{len(x)}];".encode())
+            for v in sorted(x, key=repr):
+                walk(v)
+            return
+        if isinstance(x, dict):
+            put(f"dict[{len(x)}];".encode())
+            for k, v in x.items():
+                walk(k)
+                walk(v)
+            return
+        put(f"O{name_of(type(x))};".encode())
+        state = getattr(x, "__dict__", None)
+        skip = getattr(type(x), "_fingerprint_skip", ())
+        if state is not None:
+            for k in state:
+                if k in skip:
+                    continue
+                put(f".{k}=".encode())
+                walk(state[k])
+        for k in getattr(type(x), "__slots__", ()):
+            if hasattr(x, k):
+                put(f".{k}=".encode())
+                walk(getattr(x, k))
+
+    walk(obj)
+    return h.hexdigest(), modules
+
+
+def args_key(args, n: int) -> tuple[str, object, list, list]:
+    """(key text, spec, leaves, batched flags) of a stage's arguments (after the scene); n: the
+    batch size (leaves whose first dimension is n are batched: dynamic in the package)."""
+    leaves: list = []
+    spec = flatten(tuple(args), leaves)
+    batched = [t.ndim > 0 and t.shape[0] == n for t in leaves]
+    meta = ";".join(f"{t.dtype}{'B' if b else tuple(t.shape[:1])}{tuple(t.shape[1:])}{t.device.type}"
+                    for t, b in zip(leaves, batched))
+    return _spec_text(spec) + "|" + meta, spec, leaves, batched
+
+
+# ------------------------------------------------------------------------------------------
+# packages
+# ------------------------------------------------------------------------------------------
+class Package:
+    """A loaded stage: call it with the flattened argument leaves, get the stage's result."""
+
+    def __init__(self, runner, out_spec):
+        self.runner, self.out_spec = runner, out_spec
+
+    def __call__(self, leaves):
+        # (contiguous: the library was compiled for the strides of the example inputs)
+        out = self.runner([t.contiguous() for t in leaves])
+        return unflatten(self.out_spec, iter(out))
+
+
+def _paths(key: str) -> tuple[Path, Path]:
+    d = cache_dir()
+    return d / f"{key}.pt2", d / f"{key}.out"
+
+
+def load(key: str, device: torch.device) -> Optional[Package]:
+    """The package of `key` from disk, or None. (The loader is called directly: torch's
+    `aoti_load_package` first probes the CPU's vector ISAs by compiling and loading test
+    libraries in subprocesses, ~2 s per process, only to compare them with the package's
+    metadata; the machine's ISA is part of our key instead, see `machine`.)"""
+    lib, out = _paths(key)
+    if not (lib.exists() and out.exists()):
+        return None
+    with open(out, "rb") as f:
+        out_spec = pickle.load(f)
+    index = device.index if device.type == "cuda" and device.index is not None else -1
+    loader = torch._C._aoti.AOTIModelPackageLoader(str(lib), "model", False, 1, index)
+    return Package(loader.boxed_run, out_spec)
+
+
+def obtain(key: str, call: Callable, ctx, spec, leaves: list, batched: list):
+    """(the package of `key`, whether it was built now): loaded from disk, else built from
+    call(ctx, args, kwargs)."""
+    pkg = load(key, leaves[0].device)
+    if pkg is not None:
+        return pkg, False
+    return build(key, call, ctx, spec, leaves, batched), True
+
+
+def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> Package:
+    """Export fn(scene, *args) with a dynamic batch size, compile it with AOTInductor, store
+    it under `key` and load it."""
+    result_spec: dict = {}
+
+    class Stage(torch.nn.Module):
+        def forward(self, *ts):
+            args = unflatten(spec, iter(ts))
+            out_leaves: list = []
+            result_spec["spec"] = flatten(fn(scene, *args), out_leaves)
+            return tuple(out_leaves)
+
+    n = torch.export.Dim("n", min=2)
+    dyn = tuple({0: n} if b else None for b in batched)
+    # (distinct copies: export takes one tensor passed twice -- the path tracer's placeholder
+    # flags at depth 0 -- for one input, and the package would read one for the other after)
+    example = tuple(t.detach().clone(memory_format=torch.contiguous_format) for t in leaves)
+    lib, out = _paths(key)
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(suffix=".pt2", dir=lib.parent)
+    os.close(fd)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # (torch's own deprecations, not ours)
+            # (a failing export prints its partial graph to stderr; the caller reports the error)
+            with contextlib.redirect_stderr(io.StringIO()):
+                ep = torch.export.export(Stage(), example, dynamic_shapes=(dyn,), strict=False)
+            torch._inductor.aoti_compile_and_package(ep, package_path=tmp,
+                                                     inductor_configs={"cpp.dynamic_threads": True})
+        fd, tmp_out = tempfile.mkstemp(suffix=".out", dir=lib.parent)
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(result_spec["spec"], f)
+        os.replace(tmp_out, out)
+        os.replace(tmp, lib)  # (the library last: a package is complete once it exists)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return load(key, leaves[0].device)
+
+
+_machine: dict = {}
+
+
+def machine(device: torch.device) -> str:
+    """What a compiled library depends on besides its code: the CPU's architecture and
+    instruction-set flags (a library built with AVX-512 must not load where it is missing), or
+    the GPU's name and compute capability."""
+    if device.type not in _machine:
+        import platform
+        text = f"{platform.machine()}|{platform.system()}"
+        if device.type == "cuda":
+            i = device.index or 0
+            text += f"|{torch.cuda.get_device_name(i)}|{torch.cuda.get_device_capability(i)}|{torch.version.cuda}"
+        else:
+            try:
+                with open("/proc/cpuinfo") as f:
+                    flags = next((ln for ln in f if ln.startswith(("flags", "Features"))), "")
+                text += "|" + " ".join(sorted(flags.split(":", 1)[-1].split()))
+            except OSError:
+                text += "|" + platform.processor()
+        _machine[device.type] = text
+    return _machine[device.type]
+
+
+def scene_key(scene) -> str:
+    """The scene's content and the code that can touch it (see the module docstring)."""
+    content, modules = fingerprint(scene)
+    return hashlib.blake2b(f"{content}|{code_hash(modules)}".encode(), digest_size=16).hexdigest()
+
+
+def stage_key(fn: Callable, scene_key: str, args_text: str, device: torch.device) -> str:
+    """The key of one stage's package for one scene and one argument structure."""
+    h = hashlib.blake2b(digest_size=20)
+    h.update(f"{fn.__module__}.{fn.__qualname__}|{scene_key}|{machine(device)}|{args_text}".encode())
+    return h.hexdigest()
+
+
+def render_key(scene_key: str, what: str) -> Path:
+    """The marker file of a render setting (scene, integrator) whose stages all have packages."""
+    return cache_dir() / "renders" / hashlib.blake2b(f"{scene_key}|{what}".encode(), digest_size=16).hexdigest()
