@@ -3,15 +3,17 @@ error against one reference, and the time ratio at equal error.
 
     DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM-19.so \\
         python benchmarks/render_vs_mitsuba.py [--cases cornell,veach_light,veach_bsdf,veach_mis]
-            [--spp 64] [--reps 2] [--compile 0|1|both]
+            [--spp 64] [--reps 2] [--compile 0,1[,jit]]
 
 Cases: the shared Cornell box (path, max_depth 8, 256x256) and tests/data/veach_mis.xml at
 384x256 with Mitsuba's `direct` integrator as light sampling only (emitter_samples 1,
 bsdf_samples 0), BSDF sampling only (0, 1) and MIS (1, 1).
 
 Each run is a fresh process (`--worker`): import, load, a first render (for mcrender with
-MCRENDER_COMPILE as given: compiling or loading the fused stages; for Mitsuba: its LLVM JIT),
-then a second render of the same size (steady state). mcrender and Mitsuba runs alternate, so
+MCRENDER_COMPILE as given: for 1, loading the fused stages' ahead-of-time packages, which an
+untimed warm-up process per case builds first (its build time is reported as warmup_build_s);
+for jit, torch.compile's re-trace; for Mitsuba: its LLVM JIT), then a second render of the same
+size (steady state). mcrender and Mitsuba runs alternate, so
 machine noise hits both alike. Whole-process time is the wall clock of the process. The error
 is the MSE of the steady-state image against one reference (Mitsuba at --ref-spp, cached under
 outputs/bench/); "equal-error ratio" = (t_mc MSE_mc) / (t_mi MSE_mi), the ratio of the times
@@ -153,7 +155,8 @@ def main():
     ap.add_argument("--cases", default="cornell,veach_light,veach_bsdf,veach_mis")
     ap.add_argument("--spp", type=int, default=64)
     ap.add_argument("--reps", type=int, default=2)
-    ap.add_argument("--compile", default="both", choices=("0", "1", "both"))
+    ap.add_argument("--compile", default="0,1",
+                    help="MCRENDER_COMPILE values to time, comma-separated (0, 1 = ahead-of-time packages, jit)")
     ap.add_argument("--ref-spp", type=int, default=4096)
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--renderer", default="mcrender", help=argparse.SUPPRESS)
@@ -164,11 +167,17 @@ def main():
     if a.worker:
         return worker(a)
     have_mi = mitsuba_available()
-    modes = ["0", "1"] if a.compile == "both" else [a.compile]
+    modes = [m.strip() for m in a.compile.split(",")]
+    aot_dir = OUT / "aot"  # (packages of the compiled stages: built by the warm-up, loaded after)
+    os.environ["MCRENDER_AOT_DIR"] = str(aot_dir)
     rows = []
     for case in a.cases.split(","):
         ref = reference(case, a.ref_spp) if have_mi else None
         runs = {}
+        build = {}
+        if "1" in modes:  # warm-up: builds the packages this case needs (once per scene and code)
+            w = run_worker("mcrender", case, 1, OUT / f"mc_{case}_warmup.npy", {"MCRENDER_COMPILE": "1"})
+            build = w["compile"]
         for rep in range(a.reps):  # alternate the renderers: noise hits both alike
             for m in modes:
                 img = OUT / f"mc_{case}_{m}.npy"
@@ -200,10 +209,12 @@ def main():
                 row["equal_error_ratio"] = b["steady_s"] * b["mse"] / (m["steady_s"] * m["mse"])
             if k.startswith("mcrender"):
                 row["compile_s"] = b["info"]["compile"]["compile_s"]
+                if k == "mcrender (compile 1)" and build:
+                    row["warmup_build_s"] = build["compile_s"] if build.get("packages_built") else 0.0
             rows.append(row)
     print(f"\n{a.spp} spp, best of {a.reps} alternated runs; times in s; ratios mcrender / Mitsuba")
     hdr = ("case", "renderer", "process_s", "first_s", "steady_s", "Msps", "mse", "mse_robust", "max_z", "compile_s",
-           "process_ratio", "steady_ratio", "equal_error_ratio")
+           "warmup_build_s", "process_ratio", "steady_ratio", "equal_error_ratio")
     print("| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
     for r in rows:

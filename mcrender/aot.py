@@ -159,8 +159,9 @@ def code_hash(modules=()) -> str:
     return h.hexdigest()
 
 
-def fingerprint(obj, trace: Optional[list] = None) -> tuple[str, set]:
-    """(hash of everything a trace could bake in from obj, the modules of the classes met).
+def fingerprint(obj, trace: Optional[list] = None) -> tuple[str, str, set]:
+    """(hash of everything a trace could bake in from obj, the same without the tensors'
+    values -- its structure --, the modules of the classes met).
 
     Walks obj's attributes, containers and tensors: tensors by dtype, shape and bytes, plain
     values by repr, classes and functions by name; objects of C extensions (the Embree scene)
@@ -168,11 +169,14 @@ def fingerprint(obj, trace: Optional[list] = None) -> tuple[str, set]:
     hold process-specific bookkeeping (ids, caches keyed by them) in `_fingerprint_skip`. trace: a list that receives
     what is hashed, in order (to find what differs between two fingerprints)."""
     h = hashlib.blake2b(digest_size=16)
+    hs = hashlib.blake2b(digest_size=16)  # (structure: all but tensor and array values)
     seen: dict = {}
     modules: set = set()
 
-    def put(b: bytes):
+    def put(b: bytes, value: bool = False):
         h.update(b)
+        if not value:
+            hs.update(b)
         if trace is not None:
             trace.append(b[:200])
 
@@ -193,11 +197,11 @@ def fingerprint(obj, trace: Optional[list] = None) -> tuple[str, set]:
             t = x.detach()
             put(f"T{t.dtype}{tuple(t.shape)}{t.device.type};".encode())
             if t.numel():
-                put(t.cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+                put(t.cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes(), value=True)
             return
         if isinstance(x, np.ndarray):
             put(f"A{x.dtype}{x.shape};".encode())
-            put(np.ascontiguousarray(x).tobytes())
+            put(np.ascontiguousarray(x).tobytes(), value=True)
             return
         if isinstance(x, (type, FunctionType, ModuleType)) or callable(x) and not hasattr(x, "__dict__"):
             put(f"N{name_of(x) if not isinstance(x, ModuleType) else x.__name__};".encode())
@@ -233,7 +237,7 @@ def fingerprint(obj, trace: Optional[list] = None) -> tuple[str, set]:
                 walk(getattr(x, k))
 
     walk(obj)
-    return h.hexdigest(), modules
+    return h.hexdigest(), hs.hexdigest(), modules
 
 
 def args_key(args, n: int) -> tuple[str, object, list, list]:
@@ -265,6 +269,12 @@ class Package:
 def _paths(key: str) -> tuple[Path, Path]:
     d = cache_dir()
     return d / f"{key}.pt2", d / f"{key}.out"
+
+
+def exists(key: str) -> bool:
+    """Whether the package of `key` is on disk."""
+    lib, out = _paths(key)
+    return lib.exists() and out.exists()
 
 
 def load(key: str, device: torch.device) -> Optional[Package]:
@@ -355,10 +365,17 @@ def machine(device: torch.device) -> str:
     return _machine[device.type]
 
 
+def scene_keys(scene) -> tuple[str, str]:
+    """(the scene's content and the code that can touch it, see the module docstring; the same
+    with the structure of the scene in place of its content)."""
+    content, structure, modules = fingerprint(scene)
+    code = code_hash(modules)
+    return tuple(hashlib.blake2b(f"{k}|{code}".encode(), digest_size=16).hexdigest() for k in (content, structure))
+
+
 def scene_key(scene) -> str:
     """The scene's content and the code that can touch it (see the module docstring)."""
-    content, modules = fingerprint(scene)
-    return hashlib.blake2b(f"{content}|{code_hash(modules)}".encode(), digest_size=16).hexdigest()
+    return scene_keys(scene)[0]
 
 
 def stage_key(fn: Callable, scene_key: str, args_text: str, device: torch.device) -> str:

@@ -39,6 +39,7 @@ import functools
 import os
 import time
 import warnings
+from typing import Optional
 
 import torch
 
@@ -52,9 +53,10 @@ from .errors import ConfigError
 AUTO_MIN_SAMPLES = 1 << 25
 _ON, _OFF = ("1", "on", "true", "yes"), ("0", "off", "false", "no")
 _state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None,
-          "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "scene_keys": {}}
+          "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "swept": 0, "scene_keys": {}}
 _packages: dict = {}   # stage key -> loaded aot.Package (this process)
 _failed: dict = {}     # stage key -> why it could not be exported or compiled ahead of time
+_built_shapes: set = set()  # structure keys of the packages this process built
 
 
 def _compile_errors() -> tuple:
@@ -75,7 +77,9 @@ def _compile_errors() -> tuple:
 
 
 def mode() -> str:
-    """'auto', 'on', 'jit' or 'off', from MCRENDER_COMPILE."""
+    """'auto', 'on', 'jit' or 'off', from MCRENDER_COMPILE (or `pinned`)."""
+    if _state.get("pinned"):
+        return _state["pinned"]
     v = os.environ.get("MCRENDER_COMPILE", "auto").strip().lower()
     if v in ("", "auto"):
         return "auto"
@@ -115,7 +119,7 @@ def _render_what(integrator) -> str:
 def is_warm(scene, integrator) -> bool:
     """Whether an earlier compiled render of this scene (same content, same code) with this
     integrator left packages of all its stages on disk."""
-    if mode() != "auto" or os.environ.get("MCRENDER_AOT_DIR") == "":
+    if mode() != "auto":
         return False
     from . import aot
     try:
@@ -138,6 +142,17 @@ def note_render(scene, integrator) -> None:
 
 
 @contextlib.contextmanager
+def pinned(m: Optional[str]):
+    """Use mode m ('auto', 'on', 'jit', 'off'; None: MCRENDER_COMPILE's) inside the block."""
+    prev = _state.get("pinned")
+    _state["pinned"] = m
+    try:
+        yield
+    finally:
+        _state["pinned"] = prev
+
+
+@contextlib.contextmanager
 def active(on: bool):
     """Run the @fused stages compiled (on) or eager inside the block."""
     prev, keys, took = _state["active"], _state["scene_keys"], _state.get("took_hold", False)
@@ -151,12 +166,17 @@ def active(on: bool):
         _state["active"], _state["scene_keys"], _state["took_hold"] = prev, keys, took
 
 
-def _scene_key(scene) -> str:
+def _scene_keys(scene) -> tuple[str, str]:
+    """(content key, structure key) of the scene, hashed once per `active` block."""
     hit = _state["scene_keys"].get(id(scene))
     if hit is None or hit[0] is not scene:
         from . import aot
-        hit = _state["scene_keys"][id(scene)] = (scene, aot.scene_key(scene))
+        hit = _state["scene_keys"][id(scene)] = (scene, aot.scene_keys(scene))
     return hit[1]
+
+
+def _scene_key(scene) -> str:
+    return _scene_keys(scene)[0]
 
 
 def _package(fn, args, kwargs):
@@ -170,11 +190,20 @@ def _package(fn, args, kwargs):
     text, spec, leaves, batched = aot.args_key((rest, kwargs), _rows(args))
     if not leaves:
         return None, None
-    key = aot.stage_key(fn, _scene_key(ctx), text, leaves[0].device)
+    content, structure = _scene_keys(ctx)
+    key = aot.stage_key(fn, content, text, leaves[0].device)
     pkg = _packages.get(key)
     if pkg is not None:
         return pkg, leaves
     if key in _failed:
+        return None, None
+    # a package bakes the scene's tensor values in: where this process built one for the same
+    # structure already, the values changed (a parameter sweep); torch.compile takes tensor
+    # values as inputs and does not re-trace for them, so it runs the stage instead of a build
+    # per value (packages already on disk are still loaded)
+    shape_key = aot.stage_key(fn, structure, text, leaves[0].device)
+    if shape_key in _built_shapes and not aot.exists(key):
+        _state["swept"] += 1
         return None, None
     t0 = time.perf_counter()
     try:
@@ -187,6 +216,8 @@ def _package(fn, args, kwargs):
         call.__qualname__ = fn.__qualname__  # (the stage's name, for messages)
         pkg, built = aot.obtain(key, call, ctx, spec, leaves, batched)
         _state["built" if built else "loaded"] += 1
+        if built:
+            _built_shapes.add(shape_key)
     except Exception as exc:  # export or AOTInductor cannot take this stage: torch.compile will
         reason = f"{fn.__qualname__}: {type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0][:200]}"
         _failed[key] = reason
@@ -267,7 +298,7 @@ def fused(fn):
 
 
 def reset_report() -> None:
-    _state.update(compile_s=0.0, graphs=0, calls=0, built=0, loaded=0, aot_calls=0, fallback={})
+    _state.update(compile_s=0.0, graphs=0, calls=0, built=0, loaded=0, aot_calls=0, fallback={}, swept=0)
 
 
 def report() -> dict:
@@ -280,6 +311,8 @@ def report() -> dict:
            "graphs": _state["graphs"], "calls": _state["calls"], "aot_calls": _state["aot_calls"]}
     if _state["fallback"]:
         out["aot_fallback"] = dict(_state["fallback"])  # stage -> why it has no package
+    if _state["swept"]:
+        out["aot_swept"] = _state["swept"]  # stage calls of a changed scene run by torch.compile
     if _state["unavailable"] is not None:
         out["unavailable"] = _state["unavailable"]  # why auto fell back to eager
     return out

@@ -45,6 +45,7 @@ from typing import List, Optional
 
 import torch
 
+from . import fused
 from . import metrics as M
 from .distributed import all_gather, barrier, world
 from .errors import ConfigError, McRenderError, read_yaml
@@ -229,7 +230,11 @@ def _scene(cfg):
 
 
 def _render_timed(scene, integ, spp, seed, chunk, sampler=None):
-    res = render(scene, integ, spp=spp, seed=seed, chunk_size=chunk, sampler=sampler, moments=False)
+    # a study compares run times: under MCRENDER_COMPILE=auto some of its renders would run
+    # compiled (packages on disk, large renders) and others eager, so they all run eager unless
+    # MCRENDER_COMPILE says otherwise
+    with fused.pinned("off" if fused.mode() == "auto" else None):
+        res = render(scene, integ, spp=spp, seed=seed, chunk_size=chunk, sampler=sampler, moments=False)
     return res, (sum(res.rays_per_depth) if res.rays_per_depth else None)
 
 
@@ -385,8 +390,9 @@ def _run_cell(cfg, cell, scene, ref, metric_names, chunk, log, ref_noise):
             th = res.threads or {}
             if th.get("changes") or (th.get("min") or 0) < (th.get("cores") or 0):
                 disturbed += 1  # other processes took cores during this render (mcrender.threads)
-            if (res.compile or {}).get("compile_s"):
-                compiling += 1  # this render compiled (or loaded) fused stages: its time includes that
+            c = res.compile or {}
+            if c.get("graphs") or c.get("packages_built"):
+                compiling += 1  # this render compiled fused stages: its time includes that
             m = M.compute(res.image, ref, metric_names)
             for rn, (y0, y1, x0, x1) in regions.items():
                 m[f"mse[{rn}]"] = float(M.mse(res.image[y0:y1, x0:x1], ref[y0:y1, x0:x1]))

@@ -167,6 +167,9 @@ def test_package_key_follows_scene_content_and_code(tmp_path):
     a, b = load_mitsuba(str(CORNELL)), load_mitsuba(str(CORNELL))
     a.prepare(), b.prepare()
     assert aot.scene_key(a) == aot.scene_key(b)
+    b.camera.set_resolution(7, 5)  # (the camera is read outside the stages: same packages)
+    b.spp = 3
+    assert aot.scene_key(a) == aot.scene_key(b)
     name, bsdf = next(iter(b.bsdfs.items()))
     refl = next(v for v in vars(bsdf).values() if torch.is_tensor(v) and v.dtype.is_floating_point)
     with torch.no_grad():
@@ -268,3 +271,59 @@ def test_batches_of_one_row_run_eager(monkeypatch):
     with fused.active(True), torch.no_grad():
         assert stage(torch.ones(1, 3)).shape == (1, 3) and stage(torch.ones(0, 3)).shape == (0, 3)
         assert stage(Rays.make(torch.zeros(1, 3), torch.ones(1, 3))).shape == (1, 3)
+
+
+class _Context:
+    """A stage context (not data: baked into the package) holding one tensor value."""
+
+    def __init__(self, k: float):
+        self.k = torch.tensor(k)
+
+
+@fused.fused
+def _scaled(ctx, x):
+    return x * ctx.k + 1
+
+
+def test_changed_context_values_get_no_stale_package(monkeypatch, tmp_path):
+    """A package bakes its context's tensors in: after a change of value the stage must see the
+    new value. Within a process whose package of that structure was built already (a parameter
+    sweep), the stage runs through torch.compile instead of a build per value; a package on disk
+    for the new value is loaded."""
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
+    monkeypatch.setenv("MCRENDER_COMPILE", "1")
+    for name, v in (("_packages", {}), ("_failed", {}), ("_built_shapes", set())):
+        monkeypatch.setattr(fused, name, v)
+    ctx, x = _Context(2.0), torch.arange(6.0).reshape(3, 2)
+    fused.reset_report()
+    with fused.active(True), torch.no_grad():
+        assert torch.equal(_compiled(lambda: _scaled(ctx, x)), x * 2 + 1)
+    assert fused.report()["packages_built"] == 1
+    ctx.k.fill_(3.0)
+    with fused.active(True), torch.no_grad():
+        assert torch.equal(_scaled(ctx, x), x * 3 + 1)
+    r = fused.report()
+    assert r["packages_built"] == 1 and r["aot_swept"] == 1 and r["graphs"] == 1, r
+    monkeypatch.setattr(fused, "_packages", {})  # (another process: the k = 2 package loads)
+    monkeypatch.setattr(fused, "_built_shapes", set())
+    ctx.k.fill_(2.0)
+    fused.reset_report()
+    with fused.active(True), torch.no_grad():
+        assert torch.equal(_scaled(ctx, x + 1), (x + 1) * 2 + 1)
+    assert fused.report()["packages_loaded"] == 1
+
+
+def test_study_renders_all_run_eager_under_auto(monkeypatch):
+    """A study compares run times: under auto its renders must not run partly compiled (a warm
+    setting) and partly eager, so they all run eager; outside a study auto compiles warm ones."""
+    from mcrender import study
+    monkeypatch.setenv("MCRENDER_COMPILE", "auto")
+    monkeypatch.setattr(fused, "is_warm", lambda scene, integ: True)
+    seen = []
+    monkeypatch.setattr(study, "render", lambda *a, **k: seen.append(fused.decide(10, False, warm=True)) or _Res())
+    study._render_timed(None, None, 1, 0, 1)
+    assert seen == [False] and fused.mode() == "auto" and fused.decide(10, False, warm=True)
+
+
+class _Res:
+    rays_per_depth = [1]

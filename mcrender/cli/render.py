@@ -67,8 +67,12 @@ def cmd_render(args):
     print(f"rendered {scene.camera.width}x{scene.camera.height} at {done:g} spp (seed {args.seed}, "
           f"{res.sampler['type']} sampler, {scene.device}) in {res.seconds:.2f} s ({res.samples / max(res.seconds, 1e-9) / 1e6:.3f} M samples/s)")
     if res.compile.get("active"):
-        print(f"shading stages compiled (MCRENDER_COMPILE={res.compile['mode']}): {res.compile['graphs']} new graphs, "
-              f"{res.compile['compile_s']:.1f} s of the render spent compiling or loading them")
+        c = res.compile
+        print(f"shading stages compiled (MCRENDER_COMPILE={c['mode']}): {c.get('packages_loaded', 0)} packages "
+              f"loaded, {c.get('packages_built', 0)} built, {c['graphs']} torch.compile graphs; "
+              f"{c['compile_s']:.1f} s of the render spent building or loading them")
+        for stage, why in (c.get("aot_fallback") or {}).items():
+            print(f"  {stage}: no ahead-of-time package ({why}); ran through torch.compile")
     if res.invalid:
         print(f"warning: {res.invalid} non-finite samples were dropped")
     for cause, k in res.discarded.items():

@@ -59,9 +59,21 @@ class Shape:
             self.emitter = value
 
 
+def _integrator_of(spec):
+    from ..integrators import make_integrator
+    try:
+        return make_integrator(spec)
+    except Exception:
+        return None
+
+
 class Scene:
-    # (ids of the geometry tensors: bookkeeping of this process, not content; see mcrender.aot)
-    _fingerprint_skip = ("_geom_key",)
+    # what a compiled stage's package may not bake in (mcrender.aot): the ids of the geometry
+    # tensors (bookkeeping of this process, not content), and what only the render loop reads,
+    # outside the fused stages -- the camera and film, the sample count, the sampler, the
+    # integrator settings (they reach the stages as arguments) and the file name -- so another
+    # resolution, spp or output loads the same packages
+    _fingerprint_skip = ("_geom_key", "camera", "spp", "sampler", "integrator", "source")
 
     def __init__(self, shapes: List[Shape], bsdfs: Dict[str, BSDF], camera: Optional[PerspectiveCamera] = None,
                  point_lights: List[PointLight] = (), environment: Optional[ConstantEnvironment] = None,
@@ -345,8 +357,12 @@ class Scene:
         m = fused.mode()
         if m == "off":
             return "eager (MCRENDER_COMPILE=0)"
-        if m == "on":
-            return "compiled (MCRENDER_COMPILE=1; renders with gradients run eager)"
+        if m in ("on", "jit"):
+            how = "ahead-of-time packages" if m == "on" else "torch.compile"
+            return f"compiled (MCRENDER_COMPILE={'1' if m == 'on' else 'jit'}: {how}; renders with gradients run eager)"
         n = (self.camera.width * self.camera.height * int(self.spp or 1)) if self.camera is not None else 0
-        which = "compiled on a quiet machine" if n >= fused.AUTO_MIN_SAMPLES else "eager"
-        return f"auto: {which} at {self.spp} spp ({n} samples; compiled from {fused.AUTO_MIN_SAMPLES})"
+        warm = self.integrator is not None and fused.is_warm(self, _integrator_of(self.integrator))
+        which = ("compiled: packages of its stages are on disk" if warm else
+                 "compiled on a quiet machine (builds packages)" if n >= fused.AUTO_MIN_SAMPLES else "eager")
+        return (f"auto: {which} at {self.spp} spp ({n} samples; without packages compiled from "
+                f"{fused.AUTO_MIN_SAMPLES})")
