@@ -56,6 +56,13 @@ def cause_key(cause: str, depth: int) -> str:
     return f"{cause}@{depth}"
 
 
+def maybe_any(mask: Tensor) -> bool:
+    """Whether mask may hold a True: read on the CPU (no device to wait for: a whole-batch
+    scatter of zeros costs more than the test), always True on an accelerator (reading it
+    would be a host-device sync inside the bounce loop)."""
+    return mask.device.type != "cpu" or bool(mask.any())
+
+
 @dataclass
 class LiStats:
     """Statistics of one Li call.
@@ -100,7 +107,7 @@ class LiStats:
         """`check` with the mask of bad rows (M,) already computed (by a fused stage); x, the
         values, only names the first bad one in strict mode."""
         self.count(cause, depth, bad.sum())
-        if self.flagged is not None and owner.numel():
+        if self.flagged is not None and owner.numel() and maybe_any(bad):
             self.flagged.index_add_(0, owner, bad.to(torch.int32))
         if self.strict and bool(bad.any()):
             i = int(bad.nonzero()[0, 0])

@@ -26,7 +26,7 @@ from ..samplers.base import Slot
 from ..shading import ShadingPoint, shading_frame
 from ..types import Interaction, Rays, take
 from .base import RR_RULES, Integrator, depth_param, estimator_param
-from .contract import LiStats
+from .contract import LiStats, maybe_any
 from .roulette import roulette
 
 
@@ -150,7 +150,8 @@ class PathIntegrator(Integrator):
                 stats.record("roulette", depth, bad_q, idx, sp.mat, self.rr)
                 bad = bad | bad_q
             # a non-finite throughput or roulette probability ends the path and voids its sample
-            L.index_add_(0, idx, torch.where(bad[:, None], nan3, 0.0))
+            if maybe_any(bad):
+                L.index_add_(0, idx, torch.where(bad[:, None], nan3, 0.0))
             s = survive.nonzero()[:, 0]
             prev = (si.p, bs.pdf, bs.is_delta, pick_dir)
             if s.numel() < survive.numel():
