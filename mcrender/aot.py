@@ -159,6 +159,15 @@ def code_hash(modules=()) -> str:
     return h.hexdigest()
 
 
+def _tensor_digest(x: torch.Tensor) -> bytes:
+    """Digest of a tensor's bytes. (Not remembered between renders: a change through `.data`
+    or a shared numpy view bumps no version counter, and a stale digest would load a package
+    with the old values; hashing costs ~0.1 s per 100 MB.)"""
+    t = x.detach()
+    return hashlib.blake2b(t.cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes(),
+                           digest_size=16).digest()
+
+
 def fingerprint(obj, trace: Optional[list] = None) -> tuple[str, str, set]:
     """(hash of everything a trace could bake in from obj, the same without the tensors'
     values -- its structure --, the modules of the classes met).
@@ -194,10 +203,9 @@ def fingerprint(obj, trace: Optional[list] = None) -> tuple[str, str, set]:
             return
         seen[i] = len(seen)
         if torch.is_tensor(x):
-            t = x.detach()
-            put(f"T{t.dtype}{tuple(t.shape)}{t.device.type};".encode())
-            if t.numel():
-                put(t.cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes(), value=True)
+            put(f"T{x.dtype}{tuple(x.shape)}{x.device.type};".encode())
+            if x.numel():
+                put(_tensor_digest(x), value=True)
             return
         if isinstance(x, np.ndarray):
             put(f"A{x.dtype}{x.shape};".encode())

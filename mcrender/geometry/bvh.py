@@ -54,9 +54,9 @@ def _pop_and_test(stack, stack_t, sp, ar, o, inv, tmin, tbest, child, cbox):
 
 
 def compile_default() -> bool:
-    """MCRENDER_COMPILE=1 (mcrender.fused's 'on'): the threaded traversal through torch.compile."""
+    """MCRENDER_COMPILE=1 or jit (mcrender.fused): the threaded traversal through torch.compile."""
     from ..fused import mode
-    return mode() == "on"
+    return mode() in ("on", "jit")
 
 
 class TorchBVH:
