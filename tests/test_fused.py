@@ -327,3 +327,24 @@ def test_study_renders_all_run_eager_under_auto(monkeypatch):
 
 class _Res:
     rays_per_depth = [1]
+
+
+VEACH = CORNELL.parent / "veach_mis.xml"
+
+
+def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
+    """The Veach scene: sphere lights and an environment (two light kinds: their split by kind
+    is data-dependent eager) and several materials. Compiled, the direct integrator's light
+    stage samples every kind on every lane and keeps each lane's own: it gets a package and
+    gives the eager image, with the same discarded counts."""
+    scene = load_mitsuba(str(VEACH), params={"res_x": "24", "res_y": "16"})
+    integ = {"type": "direct", "estimator": "mis"}
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(aot_dir))
+    monkeypatch.setenv("MCRENDER_COMPILE", "0")
+    ref = render(scene, integ, spp=4, seed=7, chunk_size=500)
+    monkeypatch.setenv("MCRENDER_COMPILE", "1")
+    res = _compiled(lambda: render(scene, integ, spp=4, seed=7, chunk_size=500))
+    c = res.compile
+    assert c["aot_calls"] == c["calls"] > 0 and "aot_fallback" not in c and c["graphs"] == 0, c
+    np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
+    assert res.discarded == ref.discarded

@@ -61,6 +61,7 @@ class LightSet:
         """Recompute the selection tables (call after emitter geometry or radiance changed)."""
         self.selector = LightSelector(self.soup, self.area, self.points, self.env, self.selection,
                                       self.scene_radius, self.spheres, self.sphere_emitters)
+        self._first_ref = self._firsts()
 
     # -- emission ---------------------------------------------------------------------
     def radiance_table(self) -> Tensor:
@@ -132,6 +133,8 @@ class LightSet:
         if not self.points and self.env is None and not self.sphere_emitters:  # only area lights: no split
             out.update(self._sample_tris(si.p, take(sel.ref, e), pmf, u, mode))
             return self._record(out)
+        if torch.compiler.is_compiling() and (not self.points or self._stacked):
+            return self._record(self._sample_every_kind(si, e, u, pmf, mode, out))
         kind = sel.kind[e]
 
         def put(idx, vals):
@@ -164,6 +167,50 @@ class LightSet:
             rad = self.radiance_table()[sel.tri_emitter[S.offset + k]]
             put(sph, sample_sphere(si.p[sph], S.center[k], S.radius[k], S.flip[k], rad, pmf[sph], u[sph], mode))
         return self._record(out)
+
+    def _sample_every_kind(self, si: Interaction, e: Tensor, u: Tensor, pmf: Tensor, mode, out: dict) -> dict:
+        """sample_li's split by light kind without data-dependent sizes (compiled stages,
+        mcrender.fused): each kind present in the scene samples every lane, from one of its own
+        lights where the lane chose another kind, and each lane keeps its own kind's sample (the
+        others are discarded by where, NaNs included)."""
+        sel = self.selector
+        kind, ref = take(sel.kind, e), take(sel.ref, e)
+
+        def keep(mask, vals):
+            for k, v in vals.items():
+                v = v.to(out[k].dtype)
+                out[k] = torch.where(mask.view((-1,) + (1,) * (v.dim() - 1)), v, out[k])
+
+        def own(k: int):  # lanes of kind k, and its lights' references with its first one elsewhere
+            m = kind == k
+            return m, torch.where(m, ref, self._first_ref[k])
+
+        if KIND_TRI in self._first_ref:
+            m, t = own(KIND_TRI)
+            keep(m, self._sample_tris(si.p, t, pmf, u, mode))
+        if KIND_POINT in self._first_ref:
+            m, j = own(KIND_POINT)
+            pos = torch.stack([p.position for p in self.points]).to(si.p)
+            inten = torch.stack([p.intensity for p in self.points]).to(si.p)
+            keep(m, sample_points(si.p, take(pos, j), take(inten, j), pmf))
+        if KIND_ENV in self._first_ref:
+            keep(kind == KIND_ENV, self.env.sample(u, pmf))
+        if KIND_SPHERE in self._first_ref:
+            m, k = own(KIND_SPHERE)
+            S = self.spheres
+            rad = take(self.radiance_table(), take(sel.tri_emitter, S.offset + k))
+            keep(m, sample_sphere(si.p, take(S.center, k), take(S.radius, k), take(S.flip, k), rad, pmf, u, mode))
+        return out
+
+    def _firsts(self) -> dict:
+        """{light kind: the reference (triangle, point or sphere index) of its first element} of
+        the kinds present, 0-d tensors (for `_sample_every_kind`; built with the selector)."""
+        sel, firsts = self.selector, {}
+        for k in (KIND_TRI, KIND_POINT, KIND_ENV, KIND_SPHERE):
+            rows = (sel.kind == k).nonzero()[:, 0]
+            if rows.numel():
+                firsts[k] = sel.ref[rows[0]]
+        return firsts
 
     @staticmethod
     def _record(o: dict) -> LightSample:
