@@ -190,7 +190,8 @@ def fingerprint(obj, trace: Optional[list] = None) -> tuple[str, str, set]:
             trace.append(b[:200])
 
     def name_of(t):
-        modules.add(getattr(t, "__module__", "") or "")
+        for c in (t.__mro__ if isinstance(t, type) else (t,)):  # (base classes' code counts too)
+            modules.add(getattr(c, "__module__", "") or "")
         return f"{getattr(t, '__module__', '')}.{getattr(t, '__qualname__', repr(t))}"
 
     def walk(x):
@@ -356,7 +357,8 @@ def machine(device: torch.device) -> str:
     """What a compiled library depends on besides its code: the CPU's architecture and
     instruction-set flags (a library built with AVX-512 must not load where it is missing), or
     the GPU's name and compute capability."""
-    if device.type not in _machine:
+    dev_key = (device.type, device.index or 0) if device.type == "cuda" else device.type
+    if dev_key not in _machine:
         import platform
         text = f"{platform.machine()}|{platform.system()}"
         if device.type == "cuda":
@@ -369,15 +371,28 @@ def machine(device: torch.device) -> str:
                 text += "|" + " ".join(sorted(flags.split(":", 1)[-1].split()))
             except OSError:
                 text += "|" + platform.processor()
-        _machine[device.type] = text
-    return _machine[device.type]
+        _machine[dev_key] = text
+    return _machine[dev_key]
 
 
-def scene_keys(scene) -> tuple[str, str]:
+def _registered_modules() -> set:
+    """The modules of every registered plugin (BSDFs, emitters, heuristics ...): a stage finds
+    some of them by name at trace time (a research heuristic), so their code enters the key."""
+    from . import registry
+    mods = set()
+    for reg in vars(registry).values():
+        if isinstance(reg, registry.Registry):
+            for _, obj in reg.items():
+                for c in (obj.__mro__ if isinstance(obj, type) else (obj,)):
+                    mods.add(getattr(c, "__module__", "") or "")
+    return mods
+
+
+def scene_keys(scene, stage_modules=()) -> tuple[str, str]:
     """(the scene's content and the code that can touch it, see the module docstring; the same
     with the structure of the scene in place of its content)."""
     content, structure, modules = fingerprint(scene)
-    code = code_hash(modules)
+    code = code_hash(modules | _registered_modules() | set(stage_modules))
     return tuple(hashlib.blake2b(f"{k}|{code}".encode(), digest_size=16).hexdigest() for k in (content, structure))
 
 

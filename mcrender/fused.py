@@ -53,10 +53,11 @@ from .errors import ConfigError
 AUTO_MIN_SAMPLES = 1 << 25
 _ON, _OFF = ("1", "on", "true", "yes"), ("0", "off", "false", "no")
 _state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None,
-          "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "swept": 0, "scene_keys": {}}
+          "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "swept": 0, "scene_keys": None}
 _packages: dict = {}   # stage key -> loaded aot.Package (this process)
 _failed: dict = {}     # stage key -> why it could not be exported or compiled ahead of time
 _built_shapes: set = set()  # structure keys of the packages this process built
+_warmed: set = set()   # (stage, argument text, id(context)) whose first call ran eager
 
 
 def _compile_errors() -> tuple:
@@ -153,10 +154,12 @@ def pinned(m: Optional[str]):
 
 
 @contextlib.contextmanager
-def active(on: bool):
-    """Run the @fused stages compiled (on) or eager inside the block."""
+def active(on: bool, fixed_scene: bool = False):
+    """Run the @fused stages compiled (on) or eager inside the block. fixed_scene: the scene
+    does not change inside the block (a render): its package keys are hashed once, not at every
+    stage call (research code that changes the scene between calls must leave it False)."""
     prev, keys, took = _state["active"], _state["scene_keys"], _state.get("took_hold", False)
-    _state["active"], _state["scene_keys"], _state["took_hold"] = bool(on), {}, False
+    _state["active"], _state["scene_keys"], _state["took_hold"] = bool(on), ({} if fixed_scene else None), False
     try:
         yield
     finally:
@@ -168,10 +171,13 @@ def active(on: bool):
 
 def _scene_keys(scene) -> tuple[str, str]:
     """(content key, structure key) of the scene, hashed once per `active` block."""
-    hit = _state["scene_keys"].get(id(scene))
+    from . import aot
+    cache = _state["scene_keys"]
+    if cache is None:  # (the scene may change between calls: hash it each time)
+        return aot.scene_keys(scene)
+    hit = cache.get(id(scene))
     if hit is None or hit[0] is not scene:
-        from . import aot
-        hit = _state["scene_keys"][id(scene)] = (scene, aot.scene_keys(scene))
+        hit = cache[id(scene)] = (scene, aot.scene_keys(scene))
     return hit[1]
 
 
@@ -187,10 +193,22 @@ def _package(fn, args, kwargs):
     stage's context, the scene: it is baked into the package and its content enters the key."""
     from . import aot
     ctx, rest = (args[0], args[1:]) if args and not aot.is_data(args[0]) else (None, args)
-    text, spec, leaves, batched = aot.args_key((rest, kwargs), _rows(args))
-    if not leaves:
-        return None, None
-    content, structure = _scene_keys(ctx)
+    try:
+        text, spec, leaves, batched = aot.args_key((rest, kwargs), _rows(args))
+        if not leaves:
+            return None, None
+        # the first call of this stage with these arguments for this context runs eager: what
+        # the stage builds lazily (albedo tables, constants of textured BSDFs) then exists as
+        # real tensors before a trace would bake fakes of them
+        first = (fn, text, id(ctx))
+        if first not in _warmed:
+            _warmed.add(first)
+            if _state["scene_keys"] is not None:
+                _state["scene_keys"].pop(id(ctx), None)
+            return None, "eager"
+        content, structure = _scene_keys(ctx)
+    except Exception as exc:  # (arguments or a context the keys cannot take: no package)
+        return _no_package(fn, None, exc)
     key = aot.stage_key(fn, content, text, leaves[0].device)
     pkg = _packages.get(key)
     if pkg is not None:
@@ -219,16 +237,22 @@ def _package(fn, args, kwargs):
         if built:
             _built_shapes.add(shape_key)
     except Exception as exc:  # export or AOTInductor cannot take this stage: torch.compile will
-        reason = f"{fn.__qualname__}: {type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0][:200]}"
-        _failed[key] = reason
-        _state["fallback"][fn.__qualname__] = reason
-        warnings.warn(f"mcrender: no ahead-of-time package for {reason}; this stage runs through "
-                      "torch.compile", RuntimeWarning, stacklevel=3)
-        return None, None
+        return _no_package(fn, key, exc)
     finally:
         _state["compile_s"] += time.perf_counter() - t0
     _packages[key] = pkg
     return pkg, leaves
+
+
+def _no_package(fn, key, exc):
+    """Record and report why fn has no package (it runs through torch.compile); (None, None)."""
+    reason = f"{fn.__qualname__}: {type(exc).__name__}: {(str(exc).strip().splitlines() or [''])[0][:200]}"
+    if key is not None:
+        _failed[key] = reason
+    _state["fallback"][fn.__qualname__] = reason
+    warnings.warn(f"mcrender: no ahead-of-time package for {reason}; this stage runs through "
+                  "torch.compile", RuntimeWarning, stacklevel=4)
+    return None, None
 
 
 def _graphs() -> int:
@@ -262,6 +286,8 @@ def fused(fn):
             return fn(*args, **kwargs)
         if mode() != "jit":
             pkg, leaves = _package(fn, args, kwargs)
+            if leaves == "eager":  # (see _package: a first call, run eager)
+                return fn(*args, **kwargs)
             if pkg is not None:
                 _state["calls"] += 1
                 _state["aot_calls"] += 1

@@ -222,7 +222,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     needs_grad = _needs_graph(scene)
     compiled = fused.decide(P * spp, needs_grad, warm=not needs_grad and fused.is_warm(scene, integ))
     fused.reset_report()
-    with ctx, fused.active(compiled):
+    with ctx, fused.active(compiled, fixed_scene=True):
         try:
             threads.hold(compiled and fused.holds_threads())
             for k in range(n_chunks):

@@ -36,6 +36,7 @@ maps), and summary tables on stdout.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import json
@@ -233,7 +234,7 @@ def _render_timed(scene, integ, spp, seed, chunk, sampler=None):
     # a study compares run times: under MCRENDER_COMPILE=auto some of its renders would run
     # compiled (packages on disk, large renders) and others eager, so they all run eager unless
     # MCRENDER_COMPILE says otherwise
-    with fused.pinned("off" if fused.mode() == "auto" else None):
+    with fused.pinned("off") if fused.mode() == "auto" else contextlib.nullcontext():
         res = render(scene, integ, spp=spp, seed=seed, chunk_size=chunk, sampler=sampler, moments=False)
     return res, (sum(res.rays_per_depth) if res.rays_per_depth else None)
 

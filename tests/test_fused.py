@@ -247,8 +247,10 @@ def test_without_a_compiler_auto_falls_back_to_eager_and_says_so(monkeypatch):
     def stage(x):
         return x * 2
 
+    monkeypatch.setattr(fused, "_warmed", set())
     monkeypatch.setenv("MCRENDER_COMPILE", "1")
     with fused.active(True), torch.no_grad(), pytest.raises(ConfigError, match="MCRENDER_COMPILE=1"):
+        stage(torch.ones(2))  # (a stage's first call runs eager: see fused._package)
         stage(torch.ones(2))
     monkeypatch.setenv("MCRENDER_COMPILE", "auto")
     monkeypatch.setattr(fused, "_failed", {})
@@ -292,11 +294,13 @@ def test_changed_context_values_get_no_stale_package(monkeypatch, tmp_path):
     for the new value is loaded."""
     monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
     monkeypatch.setenv("MCRENDER_COMPILE", "1")
-    for name, v in (("_packages", {}), ("_failed", {}), ("_built_shapes", set())):
+    for name, v in (("_packages", {}), ("_failed", {}), ("_built_shapes", set()), ("_warmed", set())):
         monkeypatch.setattr(fused, name, v)
     ctx, x = _Context(2.0), torch.arange(6.0).reshape(3, 2)
     fused.reset_report()
     with fused.active(True), torch.no_grad():
+        assert torch.equal(_scaled(ctx, x), x * 2 + 1)  # (a first call runs eager)
+        assert fused.report()["packages_built"] == 0
         assert torch.equal(_compiled(lambda: _scaled(ctx, x)), x * 2 + 1)
     assert fused.report()["packages_built"] == 1
     ctx.k.fill_(3.0)
@@ -346,5 +350,22 @@ def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
     res = _compiled(lambda: render(scene, integ, spp=4, seed=7, chunk_size=500))
     c = res.compile
     assert c["aot_calls"] == c["calls"] > 0 and "aot_fallback" not in c and c["graphs"] == 0, c
+    np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
+    assert res.discarded == ref.discarded
+
+
+def test_albedo_roulette_builds_its_lazy_tables_before_export(monkeypatch, tmp_path, aot_dir):
+    """Albedo roulette reads the rough metal's albedo table, built lazily at its first use: a
+    stage's first call runs eager, so the table exists as real values before export traces the
+    stage (a table built inside the trace would be a fake tensor). Same image as eager."""
+    scene = _cornell_with_sphere(tmp_path, res=12)
+    integ = {"type": "path", "max_depth": 5, "rr": "albedo", "rr_depth": 1}
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(aot_dir))
+    monkeypatch.setenv("MCRENDER_COMPILE", "1")
+    res = _compiled(lambda: render(scene, integ, spp=2, seed=8, chunk_size=300))
+    c = res.compile
+    assert c["aot_calls"] == c["calls"] > 0 and "aot_fallback" not in c, c
+    monkeypatch.setenv("MCRENDER_COMPILE", "0")
+    ref = render(scene, integ, spp=2, seed=8, chunk_size=300)
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
     assert res.discarded == ref.discarded

@@ -65,6 +65,10 @@ def check_texture_range(tex, p, owner: str) -> None:
 class BSDF(Plugin):
     """Base class. Subclasses set `name`, `parameters` and implement the *_local methods."""
 
+    # lazily built tables, derived from the (hashed) parameters: not part of a compiled stage's
+    # package key (mcrender.aot), so a scene hashes the same before and after they exist
+    _fingerprint_skip = ("_table", "_tables", "_alb")
+
     has_delta = False   # some lobe is a Dirac delta
     has_smooth = True   # some lobe has a density (can be hit by light sampling)
     name = "bsdf"

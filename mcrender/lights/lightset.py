@@ -206,6 +206,8 @@ class LightSet:
         """{light kind: the reference (triangle, point or sphere index) of its first element} of
         the kinds present, 0-d tensors (for `_sample_every_kind`; built with the selector)."""
         sel, firsts = self.selector, {}
+        if sel.n_elements == 0:  # (no lights: nothing is sampled)
+            return firsts
         for k in (KIND_TRI, KIND_POINT, KIND_ENV, KIND_SPHERE):
             rows = (sel.kind == k).nonzero()[:, 0]
             if rows.numel():
