@@ -38,7 +38,7 @@ import sys
 import tempfile
 import warnings
 from pathlib import Path
-from types import FunctionType, ModuleType
+from types import CodeType, FunctionType, ModuleType
 from typing import Callable, Optional
 
 import numpy as np
@@ -375,24 +375,29 @@ def machine(device: torch.device) -> str:
     return _machine[dev_key]
 
 
-def _registered_modules() -> set:
-    """The modules of every registered plugin (BSDFs, emitters, heuristics ...): a stage finds
-    some of them by name at trace time (a research heuristic), so their code enters the key."""
+def _named_plugin_files(args_text: str) -> str:
+    """Hashes of the files of the registered plugins whose names the arguments hold: a stage
+    finds some by name at trace time (a research MIS heuristic), so their code enters the key.
+    (Only those named: the registries of two processes differ by what each imported.)"""
     from . import registry
-    mods = set()
+    out = []
     for reg in vars(registry).values():
         if isinstance(reg, registry.Registry):
-            for _, obj in reg.items():
+            for name, obj in reg.items():
+                if repr(name) not in args_text:
+                    continue
                 for c in (obj.__mro__ if isinstance(obj, type) else (obj,)):
-                    mods.add(getattr(c, "__module__", "") or "")
-    return mods
+                    f = getattr(sys.modules.get(getattr(c, "__module__", "") or ""), "__file__", None)
+                    if f and os.path.exists(f):
+                        out.append(f"{reg.kind}:{name}:{_file_hash(f)}")
+    return "|".join(sorted(set(out)))
 
 
-def scene_keys(scene, stage_modules=()) -> tuple[str, str]:
+def scene_keys(scene) -> tuple[str, str]:
     """(the scene's content and the code that can touch it, see the module docstring; the same
     with the structure of the scene in place of its content)."""
     content, structure, modules = fingerprint(scene)
-    code = code_hash(modules | _registered_modules() | set(stage_modules))
+    code = code_hash(modules)
     return tuple(hashlib.blake2b(f"{k}|{code}".encode(), digest_size=16).hexdigest() for k in (content, structure))
 
 
@@ -405,7 +410,24 @@ def stage_key(fn: Callable, scene_key: str, args_text: str, device: torch.device
     """The key of one stage's package for one scene and one argument structure."""
     h = hashlib.blake2b(digest_size=20)
     h.update(f"{fn.__module__}.{fn.__qualname__}|{scene_key}|{machine(device)}|{args_text}".encode())
+    h.update(_named_plugin_files(args_text).encode())
+    # the stage's own code (a research stage outside mcrender; a notebook's has no file)
+    mod = sys.modules.get(fn.__module__)
+    f = getattr(mod, "__file__", None)
+    h.update((_file_hash(f) if f and os.path.exists(f) else "").encode())
+    code = getattr(fn, "__code__", None)
+    if code is not None:
+        h.update(_code_digest(code))
     return h.hexdigest()
+
+
+def _code_digest(code: CodeType) -> bytes:
+    """Bytecode, names and constants of a code object, nested ones by their own digest (a code
+    object's repr holds its address, which differs between processes)."""
+    parts = [code.co_code, repr(code.co_names).encode()]
+    for c in code.co_consts:
+        parts.append(_code_digest(c) if isinstance(c, CodeType) else repr(c).encode())
+    return hashlib.blake2b(b"|".join(parts), digest_size=16).digest()
 
 
 def render_key(scene_key: str, what: str) -> Path:
