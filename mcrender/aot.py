@@ -168,15 +168,14 @@ def _tensor_digest(x: torch.Tensor) -> bytes:
                            digest_size=16).digest()
 
 
-def fingerprint(obj, trace: Optional[list] = None) -> tuple[str, str, set]:
+def fingerprint(obj) -> tuple[str, str, set]:
     """(hash of everything a trace could bake in from obj, the same without the tensors'
     values -- its structure --, the modules of the classes met).
 
     Walks obj's attributes, containers and tensors: tensors by dtype, shape and bytes, plain
     values by repr, classes and functions by name; objects of C extensions (the Embree scene)
     by their type. Shared and cyclic references are hashed once. A class names attributes that
-    hold process-specific bookkeeping (ids, caches keyed by them) in `_fingerprint_skip`. trace: a list that receives
-    what is hashed, in order (to find what differs between two fingerprints)."""
+    hold process-specific bookkeeping (ids, caches keyed by them) in `_fingerprint_skip`."""
     h = hashlib.blake2b(digest_size=16)
     hs = hashlib.blake2b(digest_size=16)  # (structure: all but tensor and array values)
     seen: dict = {}
@@ -186,8 +185,6 @@ def fingerprint(obj, trace: Optional[list] = None) -> tuple[str, str, set]:
         h.update(b)
         if not value:
             hs.update(b)
-        if trace is not None:
-            trace.append(b[:200])
 
     def name_of(t):
         for c in (t.__mro__ if isinstance(t, type) else (t,)):  # (base classes' code counts too)

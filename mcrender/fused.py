@@ -181,6 +181,19 @@ def _scene_keys(scene) -> tuple[str, str]:
     return hit[1]
 
 
+_stage_keys: dict = {}  # (stage, scene key, argument text, device) -> package key (this process)
+
+
+def _stage_key(fn, scene_key: str, text: str, device) -> str:
+    """aot.stage_key, computed once per process for each stage, scene and argument structure
+    (it hashes the stage's code and named plugins' files: not work for every bounce)."""
+    k = (fn, scene_key, text, str(device))
+    if k not in _stage_keys:
+        from . import aot
+        _stage_keys[k] = aot.stage_key(fn, scene_key, text, device)
+    return _stage_keys[k]
+
+
 def _scene_key(scene) -> str:
     return _scene_keys(scene)[0]
 
@@ -209,7 +222,7 @@ def _package(fn, args, kwargs):
         content, structure = _scene_keys(ctx)
     except Exception as exc:  # (arguments or a context the keys cannot take: no package)
         return _no_package(fn, None, exc)
-    key = aot.stage_key(fn, content, text, leaves[0].device)
+    key = _stage_key(fn, content, text, leaves[0].device)
     pkg = _packages.get(key)
     if pkg is not None:
         return pkg, leaves
@@ -219,7 +232,7 @@ def _package(fn, args, kwargs):
     # structure already, the values changed (a parameter sweep); torch.compile takes tensor
     # values as inputs and does not re-trace for them, so it runs the stage instead of a build
     # per value (packages already on disk are still loaded)
-    shape_key = aot.stage_key(fn, structure, text, leaves[0].device)
+    shape_key = _stage_key(fn, structure, text, leaves[0].device)
     if shape_key in _built_shapes and not aot.exists(key):
         _state["swept"] += 1
         return None, None
