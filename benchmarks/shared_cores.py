@@ -5,7 +5,10 @@ OMP_WAIT_POLICY=PASSIVE with a fixed 2), it times a render alone (median of 3) a
 identical renders started together, and prints each one's render time and the pair/alone
 ratio. Times are the renders' own (`in ... s` of the summary line), without process start-up.
 
-    python benchmarks/shared_cores.py [--res 128] [--spp 32]
+    python benchmarks/shared_cores.py [--res 128] [--spp 32] [--compile 1]
+
+--compile 1 runs every render with MCRENDER_COMPILE=1, loading the fused stages' ahead-of-time
+packages, which one untimed render builds first (in outputs/bench/aot_shared).
 """
 from __future__ import annotations
 
@@ -25,13 +28,18 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--res", type=int, default=128)
     ap.add_argument("--spp", type=int, default=32)
+    ap.add_argument("--compile", default=None, help="MCRENDER_COMPILE for every render (default: unset, auto)")
     a = ap.parse_args()
+    base = {}
+    if a.compile is not None:
+        aot = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "outputs", "bench", "aot_shared")
+        base = {"MCRENDER_COMPILE": a.compile, "MCRENDER_AOT_DIR": aot}
     out = tempfile.mkdtemp()
     cmd = [sys.executable, "-m", "mcrender", "render", "configs/scenes/cornell_box.yaml", "--resolution",
            str(a.res), str(a.res), "--spp", str(a.spp)]
 
     def start(env, k):
-        e = {**os.environ, **env}
+        e = {**os.environ, **base, **env}
         for key in ("MCRENDER_THREADS", "OMP_WAIT_POLICY"):
             if key not in env:
                 e.pop(key, None)
@@ -41,7 +49,10 @@ def main():
         text = p.communicate()[0]
         return float(re.search(r" in ([0-9.]+) s", text).group(1))
 
-    print(f"Cornell box {a.res}x{a.res}, {a.spp} spp, path; {os.cpu_count()} CPUs")
+    if base:  # build (or load) the packages once, untimed
+        print(f"warm-up render (MCRENDER_COMPILE={a.compile}): {seconds(start({}, 0)):.2f} s")
+    print(f"Cornell box {a.res}x{a.res}, {a.spp} spp, path; {os.cpu_count()} CPUs"
+          + (f"; MCRENDER_COMPILE={a.compile}" if base else ""))
     print(f"{'policy':34s} {'alone s':>8s} {'pair s (each)':>16s} {'pair / alone':>13s}")
     for name, env in POLICIES.items():
         alone = statistics.median(seconds(start(env, 0)) for _ in range(3))

@@ -18,7 +18,9 @@ package's key hashes all of them (`stage_key`):
 - torch's version and the device.
 
 Packages live in MCRENDER_AOT_DIR (default ~/.cache/mcrender/aot), one `<key>.pt2` (the
-library) and one `<key>.out` (the structure of the outputs) each, written atomically. A stage
+library) and one `<key>.out` (the structure of the outputs) each, written atomically. The
+directory is kept under MCRENDER_AOT_MAX_MB (default 2048 MB; a package is ~2 MB): after each
+build the least recently used packages go (`prune`; `mcrender cache` shows and clears it). A stage
 that cannot be exported (a data-dependent Python branch, an operator AOTInductor lacks) is
 reported and runs through torch.compile instead (see mcrender.fused).
 
@@ -263,8 +265,8 @@ def args_key(args, n: int) -> tuple[str, object, list, list]:
 class Package:
     """A loaded stage: call it with the flattened argument leaves, get the stage's result."""
 
-    def __init__(self, runner, out_spec):
-        self.runner, self.out_spec = runner, out_spec
+    def __init__(self, runner, out_spec, key: str = ""):
+        self.runner, self.out_spec, self.key = runner, out_spec, key
 
     def __call__(self, leaves):
         # (contiguous: the library was compiled for the strides of the example inputs)
@@ -295,7 +297,79 @@ def load(key: str, device: torch.device) -> Optional[Package]:
         out_spec = pickle.load(f)
     index = device.index if device.type == "cuda" and device.index is not None else -1
     loader = torch._C._aoti.AOTIModelPackageLoader(str(lib), "model", False, 1, index)
-    return Package(loader.boxed_run, out_spec)
+    touch([key])
+    return Package(loader.boxed_run, out_spec, key)
+
+
+def touch(keys) -> None:
+    """Mark packages as used now (the `.out` file's mtime is a package's last use, for `prune`)."""
+    for key in keys:
+        try:
+            os.utime(_paths(key)[1])
+        except OSError:
+            pass
+
+
+def max_bytes() -> int:
+    """The directory's size limit, MCRENDER_AOT_MAX_MB (default 2048)."""
+    from .errors import ConfigError
+    v = os.environ.get("MCRENDER_AOT_MAX_MB", "2048")
+    try:
+        mb = float(v)
+    except ValueError:
+        raise ConfigError(f"MCRENDER_AOT_MAX_MB must be a number of megabytes, got {v!r}") from None
+    return int(mb * 2 ** 20)
+
+
+def packages() -> list:
+    """[(key, bytes, last use (epoch s))] of the packages on disk, least recently used first."""
+    d = cache_dir()
+    rows = []
+    for lib in d.glob("*.pt2") if d.is_dir() else ():
+        out = lib.with_suffix(".out")
+        if lib.name.startswith("tmp"):  # (a build in progress, or one a killed process left)
+            continue
+        try:
+            size = lib.stat().st_size + (out.stat().st_size if out.exists() else 0)
+            used = out.stat().st_mtime if out.exists() else lib.stat().st_mtime
+        except OSError:
+            continue
+        rows.append((lib.stem, size, used))
+    return sorted(rows, key=lambda r: r[2])
+
+
+def remove(key: str) -> None:
+    for p in _paths(key):
+        with contextlib.suppress(OSError):
+            p.unlink()
+
+
+def prune(limit: Optional[int] = None, keep=()) -> list:
+    """Remove the least recently used packages until the directory holds at most `limit` bytes
+    (default `max_bytes()`), never those in `keep`; also a killed build's leftovers older than a
+    day. Returns the removed keys. (Render markers list their packages' keys, so a render whose
+    package went is no longer taken as warm: see mcrender.fused.is_warm.)"""
+    import time
+    limit = max_bytes() if limit is None else limit
+    d = cache_dir()
+    if not d.is_dir():
+        return []
+    for p in list(d.glob("tmp*.pt2")) + list(d.glob("tmp*.out")):
+        with contextlib.suppress(OSError):
+            if p.stat().st_mtime < time.time() - 86400:
+                p.unlink()
+    rows = packages()
+    total = sum(r[1] for r in rows)
+    removed = []
+    for key, size, _ in rows:
+        if total <= limit:
+            break
+        if key in keep:
+            continue
+        remove(key)
+        total -= size
+        removed.append(key)
+    return removed
 
 
 def obtain(key: str, call: Callable, ctx, spec, leaves: list, batched: list):
@@ -344,6 +418,7 @@ def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> P
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+    prune(keep={key})
     return load(key, leaves[0].device)
 
 

@@ -63,9 +63,15 @@ class FilmSpec:
 
     def targets(self, chunk: "ChunkResult"):
         """(pixel (M,), weight (M,) float64, sample (M,), footprint slot (M,)) of a chunk's
-        contributions (see mcrender.filters.splat_targets)."""
+        non-zero contributions (see mcrender.filters.splat_targets)."""
         from .filters import splat_targets
         return splat_targets(self.rfilter, chunk.pos, self.width, self.height)
+
+    def window(self, chunk: "ChunkResult"):
+        """(pixel (n, m²), weight (n, m²) float64, slot (n, m²)): each sample's fixed window
+        of targets, zero weights included (see mcrender.filters.splat_window)."""
+        from .filters import splat_window
+        return splat_window(self.rfilter, chunk.pos, self.width, self.height)
 
 
 class Accumulator:
@@ -91,9 +97,14 @@ class Accumulator:
         self.count = z()
         self.weighted = film is not None
         if self.weighted:
+            # (P, ...) views of (columns, pixels) storage: a chunk adds each column as one
+            # contiguous row (see _add_weighted)
             K = (2 * film.rfilter.footprint() + 1) ** 2
-            self.wmom = z(11) if moments else z(1)
-            self.pairs = z(K, 4) if moments else None
+            cm = lambda c: torch.zeros(c, n_pixels, dtype=torch.float64, device=device).T  # noqa: E731
+            self.sum = cm(3)
+            self.wmom = cm(11) if moments else cm(1)
+            self.pairs = torch.zeros(4, n_pixels, K, dtype=torch.float64, device=device).permute(1, 2, 0) \
+                if moments else None
             self._views()
         self.samples = 0
         self.invalid = 0
@@ -124,20 +135,59 @@ class Accumulator:
         self.unslotted += int(chunk.stats.unslotted)
         self._add_stats(chunk.stats.discarded, chunk.stats.rays_per_depth)
 
+    # elements of one block of per-target columns (14 rows of float64: 8 MB per 2^16)
+    BLOCK = 1 << 22
+
+    def _column_major(self) -> None:
+        """The weighted sums back in (columns, pixels) storage where a merge or a checkpoint
+        left them otherwise (one copy)."""
+        if not self.sum.T.is_contiguous():
+            self.sum = self.sum.T.contiguous().T
+        if not self.wmom.T.is_contiguous():
+            self.wmom = self.wmom.T.contiguous().T
+        if self.pairs is not None and not self.pairs.permute(2, 0, 1).is_contiguous():
+            self.pairs = self.pairs.permute(2, 0, 1).contiguous().permute(1, 2, 0)
+        self._views()
+
     def _add_weighted(self, chunk: ChunkResult, L: Tensor) -> None:
-        tgt, w, i, slot = self.film.targets(chunk)
-        Li = L.index_select(0, i)
-        wc = w[:, None]
-        self.sum = self.sum.index_add(0, tgt, wc * Li)  # (carries the graph when L does)
-        if self.pairs is None:
-            self.wmom.index_add_(0, tgt, wc)
-            return
-        Ld = Li.detach()
-        w2 = wc * wc
-        L2 = Ld * Ld
-        self.wmom.index_add_(0, tgt, torch.cat([wc, wc * L2, w2, w2 * Ld, w2 * L2], 1))
-        K = self.pairs.shape[1]
-        self.pairs.view(-1, 4).index_add_(0, tgt * K + slot, torch.cat([wc * Ld, wc], 1))
+        """Add a chunk to a splatted film: each sample to the m² pixels of its window (zero
+        weights outside the filter or the image add nothing). The per-target columns are built
+        as rows (column, target) -- [wL (3), w, wL² (3), w², w²L (3), w²L² (3)] -- and added
+        along the pixel axis of the (columns, pixels) sums: contiguous rows, where (target,
+        column) rows of 4-14 entries would cost several times as much in torch's kernels."""
+        self._column_major()
+        pix, w, slot = self.film.window(chunk)                     # (n, Q) each
+        n, Q = w.shape
+        wT = w.T.contiguous()                                      # (Q, n)
+        Ld = L.detach().T                                          # (3, n)
+        one = torch.ones_like(Ld[:1])
+        B1 = torch.cat([Ld, one, Ld * Ld])                         # [L, 1, L²]   (7, n)
+        B2 = torch.cat([one, Ld, Ld * Ld]) if self.pairs is not None else None  # [1, L, L²]
+        K = None if self.pairs is None else self.pairs.shape[1]
+        sumT, wmomT = self.sum.T, self.wmom.T
+        step = max(1, min(Q, self.BLOCK // max(1, 14 * n)))
+        for q0 in range(0, Q, step):
+            q1 = min(Q, q0 + step)
+            wq = wT[q0:q1]                                         # (q, n)
+            idx = pix[:, q0:q1].T.reshape(-1)                      # (q n,) targets, q-major
+            if L.requires_grad:  # (the image's sum carries the graph)
+                sumT = sumT.index_add(1, idx, (wq[None] * L.T[:, None, :]).reshape(3, -1))
+            if self.pairs is None:
+                if not L.requires_grad:
+                    sumT = sumT.index_add_(1, idx, (wq[None] * Ld[:, None, :]).reshape(3, -1))
+                wmomT.index_add_(1, idx, wq.reshape(1, -1))
+                continue
+            G = torch.empty(14, q1 - q0, n, dtype=torch.float64, device=w.device)
+            torch.mul(wq[None], B1[:, None, :], out=G[:7])
+            torch.mul((wq * wq)[None], B2[:, None, :], out=G[7:])
+            G = G.view(14, -1)
+            if not L.requires_grad:
+                sumT.index_add_(1, idx, G[0:3])
+            wmomT.index_add_(1, idx, G[3:14])
+            pairsT = self.pairs.permute(2, 0, 1).view(4, -1)      # (a view of the column-major storage)
+            pairsT.index_add_(1, idx * K + slot[:, q0:q1].T.reshape(-1), G[0:4])
+        self.sum = sumT.T
+        self._views()
 
     def _add_stats(self, discarded: dict, per: list) -> None:
         for cause, k in discarded.items():
@@ -211,9 +261,8 @@ class Accumulator:
         g: (P, 3) per-pixel gradient of the loss."""
         if not self.weighted:
             return g[chunk.pix] / self.count.clamp_min(1)[chunk.pix, None].to(g.dtype)
-        tgt, w, i, _ = self.film.targets(chunk)
-        c = (g[tgt].double() * (w / self._norm()[tgt])[:, None])
-        return torch.zeros(chunk.pix.shape[0], 3, dtype=torch.float64, device=g.device).index_add_(0, i, c).to(g.dtype)
+        tgt, w, _ = self.film.window(chunk)
+        return (g[tgt].double() * (w / self._norm()[tgt])[..., None]).sum(1).to(g.dtype)
 
     # -- checkpoints -----------------------------------------------------------------------------
     def state_dict(self) -> dict:

@@ -199,21 +199,57 @@ def make_filter(spec, where=None, key="filter") -> ReconstructionFilter:
     return FILTERS.build(spec["type"], {k: v for k, v in spec.items() if k != "type"}, where, key)
 
 
-def splat_targets(rfilter: ReconstructionFilter, pos: Tensor, width: int, height: int):
-    """Pixels and weights of samples splatted by `rfilter`.
+def splat_window(rfilter: ReconstructionFilter, pos: Tensor, width: int, height: int):
+    """The pixels a splatted sample can reach, as a fixed window per sample (no compaction).
+
+    Along one axis the pixels whose centre lies within the filter's radius of x are the integers
+    in (x - r - 1/2, x + r - 1/2): at most m = ceil(2r) of them, starting at floor(x - r - 1/2) + 1
+    (2 for the tent, where the old ±footprint window held 3). Candidates outside the image get
+    weight 0 (their pixel index is clamped), so every row has m² targets and sums over them
+    need no masks.
 
     pos: (N, 2) film positions in pixels (x right, y down; pixel (i, j) covers [i, i+1) x [j, j+1)).
+    Returns (pix (N, m²) int64, weight (N, m²) float64, slot (N, m²) int64), slot in
+    [0, (2k+1)²) the target's offset from the sample's own pixel, (dy + k) (2k+1) + (dx + k),
+    k = rfilter.footprint().
+
+    Example:
+        >>> pix, w, slot = splat_window(TentFilter(), torch.tensor([[4.3, 3.6]]), 9, 7)
+        >>> pix.shape, float(w.sum())   # 2 x 2 pixels; the tent's weights sum to 1 here
+        (torch.Size([1, 4]), 1.0)
+    """
+    k = rfilter.footprint()
+    m = max(1, int(math.ceil(2 * rfilter.radius - 1e-9)))
+    offs = torch.arange(m, device=pos.device)
+    pd = pos.double()
+    own = torch.floor(pd).long()                                         # (N, 2) the sample's pixel
+    start = torch.floor(pd - (rfilter.radius + 0.5)).long() + 1
+    # never leave the ±k window of the slots (rounding at a window edge, where f is 0 anyway)
+    start = torch.maximum(start, own - k)
+    cand = torch.minimum(start[:, :, None] + offs, own[:, :, None] + k)  # (N, 2, m) columns, rows
+    size = torch.tensor([width, height], device=pos.device)[None, :, None]
+    inside = (cand >= 0) & (cand < size)
+    f = rfilter.eval(pd[:, :, None] - (cand.double() + 0.5)) * inside
+    # rounding can repeat the last candidate at the window edge: count it once
+    f = torch.where(torch.cat([torch.ones_like(cand[..., :1], dtype=torch.bool),
+                               cand[..., 1:] != cand[..., :-1]], -1), f, torch.zeros_like(f))
+    N = pos.shape[0]
+    w = (f[:, 1, :, None] * f[:, 0, None, :]).reshape(N, m * m)          # f(y - cy) f(x - cx)
+    ix, iy = cand[:, 0].clamp(0, width - 1), cand[:, 1].clamp(0, height - 1)
+    pix = (iy[:, :, None] * width + ix[:, None, :]).reshape(N, m * m)
+    d = cand - own[:, :, None] + k                                        # (N, 2, m) offsets + k
+    slot = (d[:, 1, :, None] * (2 * k + 1) + d[:, 0, None, :]).reshape(N, m * m)
+    return pix, w, slot
+
+
+def splat_targets(rfilter: ReconstructionFilter, pos: Tensor, width: int, height: int):
+    """Pixels and weights of samples splatted by `rfilter`, only the non-zero pairs.
+
+    pos: (N, 2) film positions in pixels (see `splat_window`).
     Returns (pix (M,), weight (M,), sample (M,), slot (M,)): every (pixel, sample) pair inside
     the image with a non-zero weight f(x - cx) f(y - cy); slot in [0, (2k+1)²) is the target's
     offset from the sample's own pixel, (dy + k) (2k+1) + (dx + k)."""
-    k = rfilter.footprint()
-    offs = torch.arange(-k, k + 1, device=pos.device)
-    ix = torch.floor(pos[:, 0]).long()[:, None] + offs  # (N, 2k+1) candidate columns
-    iy = torch.floor(pos[:, 1]).long()[:, None] + offs
-    wx = rfilter.eval(pos[:, :1].double() - (ix.double() + 0.5)) * ((ix >= 0) & (ix < width))
-    wy = rfilter.eval(pos[:, 1:].double() - (iy.double() + 0.5)) * ((iy >= 0) & (iy < height))
-    w = (wy[:, :, None] * wx[:, None, :]).reshape(pos.shape[0], -1)  # (N, (2k+1)^2)
-    pix = (iy.clamp(0, height - 1)[:, :, None] * width + ix.clamp(0, width - 1)[:, None, :]).reshape(w.shape)
-    nz = (w != 0).flatten().nonzero()[:, 0]      # one boolean mask, then plain row gathers
+    pix, w, slot = splat_window(rfilter, pos, width, height)
+    nz = (w != 0).flatten().nonzero()[:, 0]
     K = w.shape[1]
-    return pix.flatten().index_select(0, nz), w.flatten().index_select(0, nz), nz // K, nz % K
+    return pix.flatten()[nz], w.flatten()[nz], nz // K, slot.flatten()[nz]

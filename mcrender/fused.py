@@ -53,7 +53,8 @@ from .errors import ConfigError
 AUTO_MIN_SAMPLES = 1 << 25
 _ON, _OFF = ("1", "on", "true", "yes"), ("0", "off", "false", "no")
 _state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None,
-          "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "swept": 0, "scene_keys": None}
+          "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "swept": 0, "scene_keys": None,
+          "used": set()}  # (used: keys of the packages the current render ran)
 _packages: dict = {}   # stage key -> loaded aot.Package (this process)
 _failed: dict = {}     # stage key -> why it could not be exported or compiled ahead of time
 _built_shapes: set = set()  # structure keys of the packages this process built
@@ -119,25 +120,32 @@ def _render_what(integrator) -> str:
 
 def is_warm(scene, integrator) -> bool:
     """Whether an earlier compiled render of this scene (same content, same code) with this
-    integrator left packages of all its stages on disk."""
+    integrator ran all its stages from packages, and those packages are still on disk."""
     if mode() != "auto":
         return False
     from . import aot
     try:
-        return aot.render_key(aot.scene_key(scene), _render_what(integrator)).exists()
+        marker = aot.render_key(aot.scene_key(scene), _render_what(integrator))
+        keys = marker.read_text().split() if marker.exists() else []
     except Exception:  # (a scene the fingerprint cannot walk: no packages for it either)
         return False
+    return bool(keys) and all(aot.exists(k) for k in keys)
 
 
 def note_render(scene, integrator) -> None:
-    """After a compiled render: mark its setting warm when every stage ran from a package."""
+    """After a compiled render: mark its setting warm when every stage ran from a package (the
+    marker lists the packages' keys), and mark those packages used now."""
     if not _state["active"] or _state["aot_calls"] == 0 or _state["calls"] != _state["aot_calls"]:
         return
     from . import aot
+    keys = sorted(_state["used"])
+    aot.touch(keys)
     try:
         p = aot.render_key(_scene_key(scene), _render_what(integrator))
         p.parent.mkdir(parents=True, exist_ok=True)
-        p.touch()
+        tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp")
+        tmp.write_text("\n".join(keys) + "\n")
+        os.replace(tmp, p)
     except OSError:
         pass
 
@@ -304,6 +312,7 @@ def fused(fn):
             if pkg is not None:
                 _state["calls"] += 1
                 _state["aot_calls"] += 1
+                _state["used"].add(pkg.key)
                 return pkg(leaves)
         from . import threads
         if not threads._state.get("held"):  # a torch.compile graph guards on the thread count
@@ -337,7 +346,8 @@ def fused(fn):
 
 
 def reset_report() -> None:
-    _state.update(compile_s=0.0, graphs=0, calls=0, built=0, loaded=0, aot_calls=0, fallback={}, swept=0)
+    _state.update(compile_s=0.0, graphs=0, calls=0, built=0, loaded=0, aot_calls=0, fallback={}, swept=0,
+                  used=set())
 
 
 def report() -> dict:

@@ -121,3 +121,15 @@ def report() -> dict:
     st = _state
     return {"policy": "auto" if st["enabled"] else os.environ.get("MCRENDER_THREADS", "fixed"),
             "cores": st["cores"], "max": st["max"], "min": st["min"], "changes": st["changes"]}
+
+
+_pools: dict = {}
+
+
+def pool(k: int):
+    """A process-wide pool of k Python threads, for work that torch or an extension runs one
+    thread at a time with the GIL released (Embree queries, index_add_ into separate buffers)."""
+    from concurrent.futures import ThreadPoolExecutor
+    if k not in _pools:
+        _pools[k] = ThreadPoolExecutor(k, thread_name_prefix="mcrender")
+    return _pools[k]

@@ -9,7 +9,7 @@ import torch
 from scipy import stats
 
 from mcrender.film import Accumulator, ChunkResult, FilmSpec
-from mcrender.filters import TABLE, make_filter, splat_targets
+from mcrender.filters import TABLE, make_filter, splat_targets, splat_window
 from mcrender.integrators import LiStats
 from mcrender.render import render
 from mcrender.testing.chi2 import sidak_alpha
@@ -59,6 +59,55 @@ def test_a_constant_stays_constant_and_an_impulse_covers_the_footprint(name):
     assert torch.allclose(got, full, atol=1e-15)
     assert set(pix.tolist()) == set(full.flatten().nonzero()[:, 0].tolist())
     assert abs(float((w / w.sum()).sum()) - 1) < 1e-12
+
+
+@pytest.mark.parametrize("spec", ["tent", {"type": "tent", "radius": 1.2}, {"type": "tent", "radius": 0.7},
+                                  {"type": "tent", "radius": 1.5}, "gaussian", {"type": "gaussian", "stddev": 0.3},
+                                  "mitchell", "lanczos"])
+def test_the_splat_window_holds_every_pixel_the_filter_reaches_once(spec):
+    """The fixed window (ceil(2r) pixels per axis, no compaction) against the filter evaluated
+    on every pixel, for positions on and off the pixel grid and at the image's edges; each
+    slot is the target's offset from the sample's own pixel."""
+    f = make_filter(spec)
+    W, H = 9, 7
+    g = torch.Generator().manual_seed(5)
+    grid = torch.tensor([0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 4.5, 6.999, 7.0, 8.5, 8.75], dtype=torch.float64)
+    gx, gy = torch.meshgrid(grid, grid.clamp_max(6.99), indexing="ij")
+    pos = torch.cat([torch.stack([gx.flatten(), gy.flatten()], -1),
+                     torch.rand(3000, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H])])
+    pix, w, slot = splat_window(f, pos, W, H)
+    got = torch.zeros(len(pos), H * W, dtype=torch.float64).scatter_add_(1, pix, w)
+    cx = torch.arange(W, dtype=torch.float64) + 0.5
+    cy = torch.arange(H, dtype=torch.float64) + 0.5
+    full = (f.eval(pos[:, 1:] - cy)[:, :, None] * f.eval(pos[:, :1] - cx)[:, None, :]).reshape(len(pos), -1)
+    assert torch.allclose(got, full, atol=1e-15, rtol=0)
+    k = f.footprint()
+    own = pos.floor().long()
+    dy, dx = slot // (2 * k + 1) - k, slot % (2 * k + 1) - k
+    live = w != 0
+    assert torch.equal(pix[live], ((own[:, 1:] + dy) * W + own[:, :1] + dx)[live])
+
+
+def test_splatted_sums_survive_checkpoints_and_merges():
+    """A weighted film added chunk by chunk, through a checkpoint (state_dict / from_state, as a
+    resumed reference does) and merged from two halves, holds the sums of one pass over all
+    samples; the variance layer too."""
+    W, H = 11, 6
+    g = torch.Generator().manual_seed(4)
+    pos = torch.rand(6000, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
+    L = torch.rand(6000, 3, generator=g, dtype=torch.float64)
+    spec = FilmSpec(make_filter("tent"), W, H)
+    one = Accumulator(W * H, moments=True, film=spec)
+    one.add(_chunk(pos, L, W))
+    a, b = Accumulator(W * H, moments=True, film=spec), Accumulator(W * H, moments=True, film=spec)
+    a.add(_chunk(pos[:2500], L[:2500], W))
+    b.add(_chunk(pos[2500:4000], L[2500:4000], W))
+    a.merge(Accumulator.from_state(b.state_dict()))  # (a checkpointed part, as references fold them)
+    a.add(_chunk(pos[4000:], L[4000:], W))  # (adds after a merge)
+    for k in ("sum", "sum2", "wsum", "w2sum", "w2L", "w2L2", "pairA", "pairB"):
+        assert torch.allclose(getattr(a, k), getattr(one, k), rtol=1e-12, atol=1e-12), k
+    assert torch.allclose(a.variance_of_mean(H, W, torch.float64), one.variance_of_mean(H, W, torch.float64),
+                          rtol=1e-10, atol=1e-15)
 
 
 @pytest.mark.parametrize("name", NAMES[1:])

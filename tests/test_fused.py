@@ -128,6 +128,18 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     assert loaded["active"] and loaded["packages_loaded"] == 3 and loaded["packages_built"] == 0, loaded
     assert loaded["compile_s"] < 2.0, loaded  # (loading: milliseconds; a re-trace would take seconds)
     np.testing.assert_array_equal(np.load(tmp_path / "loaded.npy"), np.load(tmp_path / "compiled.npy"))
+    # the render's marker lists its packages: with one of them gone, the setting is not warm
+    monkeypatch.setenv("MCRENDER_COMPILE", "auto")
+    from mcrender import aot
+    assert fused.is_warm(scene, _integ(INTEG))
+    keys = aot.render_key(aot.scene_key(scene), fused._render_what(_integ(INTEG))).read_text().split()
+    assert len(keys) == 3 and all(aot.exists(k) for k in keys)
+    lib = Path(aot_dir) / f"{keys[0]}.pt2"
+    lib.rename(lib.with_suffix(".away"))
+    try:
+        assert not fused.is_warm(scene, _integ(INTEG))
+    finally:
+        lib.with_suffix(".away").rename(lib)
 
 
 def test_stage_that_cannot_be_exported_runs_through_torch_compile(monkeypatch, tmp_path, aot_dir):
@@ -369,3 +381,40 @@ def test_albedo_roulette_builds_its_lazy_tables_before_export(monkeypatch, tmp_p
     ref = render(scene, integ, spp=2, seed=8, chunk_size=300)
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
     assert res.discarded == ref.discarded
+
+
+def _integ(spec):
+    from mcrender.integrators import make_integrator
+    return make_integrator(spec)
+
+
+def test_prune_removes_the_least_recently_used_packages(monkeypatch, tmp_path):
+    """The package directory stays under its limit: least recently used first (a load marks a
+    package used), never a kept one, a killed build's day-old leftovers too; `mcrender cache`
+    reports and prunes it."""
+    from mcrender import aot
+    from mcrender.cli import main
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
+    for i, key in enumerate(["a" * 32, "b" * 32, "c" * 32, "d" * 32]):
+        (tmp_path / f"{key}.pt2").write_bytes(b"x" * 1000)
+        (tmp_path / f"{key}.out").write_bytes(b"y" * 24)
+        os.utime(tmp_path / f"{key}.out", (1e9 + i, 1e9 + i))  # a used first, d last
+    aot.touch(["b" * 32])  # b: used now
+    old = tmp_path / "tmpk3j.pt2"
+    old.write_bytes(b"z")
+    os.utime(old, (1e9, 1e9))
+    fresh = tmp_path / "tmpq7.pt2"  # (a build in progress elsewhere)
+    fresh.write_bytes(b"z")
+    assert [k for k, _, _ in aot.packages()] == ["a" * 32, "c" * 32, "d" * 32, "b" * 32]
+    removed = aot.prune(limit=2100, keep={"a" * 32})
+    assert removed == ["c" * 32, "d" * 32]
+    assert sorted(k for k, _, _ in aot.packages()) == ["a" * 32, "b" * 32]
+    assert not old.exists() and fresh.exists()
+    assert aot.exists("a" * 32) and not aot.exists("c" * 32)
+    monkeypatch.setenv("MCRENDER_AOT_MAX_MB", "lots")
+    with pytest.raises(ConfigError, match="MCRENDER_AOT_MAX_MB"):
+        aot.max_bytes()
+    monkeypatch.setenv("MCRENDER_AOT_MAX_MB", "1")
+    assert main(["cache", "--max-mb", "0.001"]) == 0  # 1048 bytes: one package stays
+    assert len(aot.packages()) == 1
+    assert main(["cache", "--clear"]) == 0 and aot.packages() == []

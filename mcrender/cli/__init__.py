@@ -1,4 +1,4 @@
-"""The `mcrender` command: render, info, plugins, reference, study, evaluate.
+"""The `mcrender` command: render, info, cache, plugins, reference, study, evaluate.
 
 Exit codes: 0 success, 2 bad input (one line on stderr: the file, option or field and what is
 allowed), 130 interrupted by Ctrl-C (what was kept, and how to resume, is printed)."""

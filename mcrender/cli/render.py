@@ -112,6 +112,32 @@ def cmd_plugins(args):
     return 0
 
 
+def cmd_cache(args):
+    """The ahead-of-time packages' directory: what it holds; --clear or --max-mb prune it."""
+    import time
+
+    from .. import aot
+    if args.max_mb is not None and args.max_mb < 0:
+        raise ConfigError(f"--max-mb must be >= 0, got {args.max_mb}")
+    removed = []
+    if args.clear or args.max_mb is not None:
+        removed = aot.prune(0 if args.clear else int(args.max_mb * 2 ** 20))
+        if args.clear:
+            import shutil
+            shutil.rmtree(aot.cache_dir() / "renders", ignore_errors=True)
+    rows = aot.packages()
+    total = sum(r[1] for r in rows)
+    print(f"directory     {aot.cache_dir()} (MCRENDER_AOT_DIR)")
+    print(f"packages      {len(rows)}, {total / 2 ** 20:.1f} MB (limit {aot.max_bytes() / 2 ** 20:.0f} MB, "
+          "MCRENDER_AOT_MAX_MB)")
+    if rows:
+        age = lambda t: f"{(time.time() - t) / 86400:.1f} days ago"  # noqa: E731
+        print(f"last used     {age(rows[-1][2])} (newest), {age(rows[0][2])} (oldest)")
+    if removed:
+        print(f"removed       {len(removed)} packages")
+    return 0
+
+
 def add_commands(sub):
     r = scene_command(sub, "render", "render a scene to EXR + PNG",
                       "Render SCENE and write an EXR (linear RGB, metadata in the header) and a PNG "
@@ -133,6 +159,14 @@ def add_commands(sub):
                        description="Print triangles, lights, materials and what the pipeline includes.")
     add_scene_args(i)
     i.set_defaults(func=cmd_info)
+
+    c = sub.add_parser("cache", help="show or clear the fused stages' ahead-of-time packages",
+                       description="Print the directory of the compiled packages (MCRENDER_AOT_DIR), their "
+                                   "count, size and last use; --clear removes them all, --max-mb N the least "
+                                   "recently used until N MB remain.")
+    c.add_argument("--clear", action="store_true", help="remove every package and render marker")
+    c.add_argument("--max-mb", type=float, help="remove the least recently used packages down to this size")
+    c.set_defaults(func=cmd_cache)
 
     p = sub.add_parser("plugins", help="list the registered plugins and their parameters",
                        description="Print every registry (materials, emitters, shapes, integrators, "

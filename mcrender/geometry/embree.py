@@ -1,8 +1,6 @@
 """Optional Embree backend through `embreex` (CPU only), with the torch backends' contract."""
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 import torch
 from torch import Tensor
@@ -18,21 +16,18 @@ def available() -> bool:
         return False
 
 
-_POOL = None
 PARALLEL_MIN_RAYS = 1 << 15
 
 
 def _run(scene, o, d, far, **kw):
     """embreex queries one thread at a time: split large batches over torch's thread count
     (Embree scenes take concurrent queries; the extension releases the GIL)."""
-    global _POOL
+    from ..threads import pool
     n, k = o.shape[0], max(1, torch.get_num_threads())
     if k == 1 or n < PARALLEL_MIN_RAYS:
         return scene.run(o, d, dists=far, **kw)
-    if _POOL is None or _POOL._max_workers != k:
-        _POOL = ThreadPoolExecutor(k)
     cuts = np.linspace(0, n, k + 1).astype(int)
-    parts = list(_POOL.map(lambda i: scene.run(o[cuts[i]:cuts[i + 1]], d[cuts[i]:cuts[i + 1]],
+    parts = list(pool(k).map(lambda i: scene.run(o[cuts[i]:cuts[i + 1]], d[cuts[i]:cuts[i + 1]],
                                                dists=far[cuts[i]:cuts[i + 1]], **kw), range(k)))
     if isinstance(parts[0], dict):
         return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
