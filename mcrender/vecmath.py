@@ -25,8 +25,9 @@ def take(x: Tensor, idx) -> Tensor:
 
 
 def dot(a: Tensor, b: Tensor, keepdim: bool = False) -> Tensor:
-    """Row-wise dot product of (N, C) batches: (N,), or (N, 1) with keepdim ((a * b).sum(-1),
-    2-3x faster on the CPU; differentiable).
+    """Row-wise dot product of (N, C) batches: (N,), or (N, 1) with keepdim; differentiable.
+    (For C = 3, the usual case, three multiply-adds over the columns: about twice as fast as
+    torch.linalg.vecdot on the CPU, which reduces a last dimension of 3 poorly.)
 
     Example:
         >>> dot(torch.tensor([[1., 2., 3.]]), torch.tensor([[1., 0., 1.]]))
@@ -35,5 +36,8 @@ def dot(a: Tensor, b: Tensor, keepdim: bool = False) -> Tensor:
     if a.dtype != b.dtype:  # (vecdot does not promote; (a * b).sum(-1) did)
         t = torch.result_type(a, b)
         a, b = a.to(t), b.to(t)
-    r = torch.linalg.vecdot(a, b)
+    if a.shape[-1] == 3 and b.shape[-1] == 3:
+        r = torch.addcmul(torch.addcmul(a[..., 0] * b[..., 0], a[..., 1], b[..., 1]), a[..., 2], b[..., 2])
+    else:
+        r = torch.linalg.vecdot(a, b)
     return r.unsqueeze(-1) if keepdim else r

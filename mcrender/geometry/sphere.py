@@ -70,6 +70,7 @@ class SphereSet:
     shape ids (S,), uv frames (S, 3, 3); prims numbered from `offset` (the triangle count)."""
 
     CHUNK = 64  # spheres tested at once (an (N, CHUNK) batch)
+    DENSE = 0.25  # above this share of (ray, sphere) pairs that can meet, solve every pair
 
     def __init__(self, spheres, shape_ids, offset: int, device):
         self.n = len(spheres)
@@ -82,15 +83,13 @@ class SphereSet:
         self.frame = torch.stack([eye if s.frame is None else s.frame.double() for s in spheres]).float().to(device)
 
     # -- queries ---------------------------------------------------------------------------
-    def _roots(self, o: Tensor, d: Tensor, k0: int, k1: int):
-        """Both roots (N, s) of the rays against spheres k0..k1, float64 (NaN: no hit)."""
-        c = self.center[k0:k1].double()
-        r = self.radius[k0:k1]
-        oc = o.double()[:, None, :] - c[None]                  # (N, s, 3)
-        dd = d.double()[:, None, :]
+    @staticmethod
+    def _roots_of(oc: Tensor, dd: Tensor, r: Tensor):
+        """Both roots of rays (origin - centre oc, unit direction dd, float64, (..., 3)) against
+        spheres of radius r (...), with NaN where the ray misses."""
         b = -dot(oc, dd)                                  # distance along d to the closest point
-        perp = oc + b[..., None] * dd
-        disc = (r - perp.norm(dim=-1)) * (r + perp.norm(dim=-1))  # r² - |perp|², without cancellation
+        perp = (oc + b[..., None] * dd).norm(dim=-1)
+        disc = (r - perp) * (r + perp)                    # r² - |perp|², without cancellation
         cc = dot(oc, oc) - r * r
         sq = disc.clamp_min(0).sqrt()
         q = b + torch.where(b >= 0, sq, -sq)
@@ -100,35 +99,55 @@ class SphereSet:
         hit = disc >= 0
         return torch.where(hit, lo, torch.nan), torch.where(hit, hi, torch.nan)
 
+    def _roots(self, o: Tensor, d: Tensor, k0: int, k1: int):
+        """Both roots (N, s) of the rays against spheres k0..k1, float64 (NaN: no hit)."""
+        c = self.center[k0:k1].double()
+        return self._roots_of(o.double()[:, None, :] - c[None], d.double()[:, None, :], self.radius[k0:k1])
+
+    @staticmethod
+    def _first(lo: Tensor, hi: Tensor, tmin: Tensor, lim: Tensor) -> Tensor:
+        """The nearer root inside (tmin, lim), inf where neither is."""
+        t = torch.where(lo > tmin, lo, torch.where(hi > tmin, hi, torch.nan))
+        return torch.nan_to_num(torch.where(t < lim, t, torch.nan), nan=math.inf)
+
     def intersect(self, rays, tmax: Tensor):
         """Closest sphere hit with t in (tmin, min(tmax, rays.tmax)): (t (N,) float32 (inf on a
-        miss), k (N,) sphere index or -1)."""
+        miss), k (N,) sphere index or -1).
+
+        A float32 test first picks the (ray, sphere) pairs that can meet (`_near`); where they
+        are few, the float64 roots are solved for those pairs alone and the nearest per ray is
+        kept, else for every ray against every sphere."""
         N = len(rays)
         best = torch.full((N,), math.inf, dtype=torch.float64, device=rays.o.device)
         kbest = torch.full((N,), -1, dtype=torch.long, device=rays.o.device)
         lim = torch.minimum(rays.tmax.double(), tmax.double())
-        tmin = rays.tmin.double()[:, None]
+        tmin = rays.tmin.double()
         for k0 in range(0, self.n, self.CHUNK):
             k1 = min(self.n, k0 + self.CHUNK)
-            rows = self._candidates(rays.o, rays.d, k0, k1)  # the float64 roots only where a hit can be
-            if rows is not None and rows.numel() == 0:
+            near = self._near(rays.o, rays.d, k0, k1)          # (N, s)
+            pairs = near.nonzero()
+            if pairs.shape[0] == 0:
                 continue
-            o, d = (rays.o, rays.d) if rows is None else (take(rays.o, rows), take(rays.d, rows))
-            lo, hi = self._roots(o, d, k0, k1)
-            tmin_r, lim_r = (tmin, lim) if rows is None else (take(tmin, rows), take(lim, rows))
-            t = torch.where(lo > tmin_r, lo, torch.where(hi > tmin_r, hi, torch.nan))
-            t = torch.where(t < lim_r[:, None], t, torch.nan)
-            t = torch.nan_to_num(t, nan=math.inf)
-            tm, j = t.min(1)
-            cur_t, cur_k = (best, kbest) if rows is None else (take(best, rows), take(kbest, rows))
-            better = tm < cur_t
-            new_t, new_k = torch.where(better, tm, cur_t), torch.where(better, j + k0, cur_k)
-            best, kbest = (new_t, new_k) if rows is None else \
-                (best.index_put((rows,), new_t), kbest.index_put((rows,), new_k))
+            if pairs.shape[0] > self.DENSE * near.numel():  # (many pairs: all of them, without gathers)
+                lo, hi = self._roots(rays.o, rays.d, k0, k1)
+                tm, j = self._first(lo, hi, tmin[:, None], lim[:, None]).min(1)
+                better = tm < best
+                best, kbest = torch.where(better, tm, best), torch.where(better, j + k0, kbest)
+                continue
+            row, k = pairs[:, 0], pairs[:, 1] + k0
+            oc = take(rays.o, row).double() - self.center.index_select(0, k).double()
+            lo, hi = self._roots_of(oc, take(rays.d, row).double(), self.radius.index_select(0, k))
+            t = self._first(lo, hi, take(tmin, row), take(lim, row))          # (M,) per pair
+            # the nearest pair per ray (ties: the lowest sphere index), against the best so far
+            tm = torch.full_like(best, math.inf).scatter_reduce(0, row, t, "amin")
+            win = (t == take(tm, row)) & (t < math.inf)
+            km = torch.full_like(kbest, self.n).scatter_reduce(0, row[win], k[win], "amin")
+            better = tm < best
+            best, kbest = torch.where(better, tm, best), torch.where(better, km, kbest)
         return best.float(), kbest
 
-    def _candidates(self, o: Tensor, d: Tensor, k0: int, k1: int):
-        """Rows whose ray can meet one of spheres k0..k1 (None: most rows can, test them all).
+    def _near(self, o: Tensor, d: Tensor, k0: int, k1: int) -> Tensor:
+        """(N, s) pairs of rays and spheres k0..k1 that can meet.
 
         A float32 bound for unit directions (as `_roots` assumes): the ray's distance to the
         centre |oc + b d| (b = -oc·d) exceeds the radius by more than 1e-4 |oc| (~1000 ulps of
@@ -141,9 +160,7 @@ class SphereSet:
             b = -dot(oc, dd)
             perp = (oc + b[..., None] * dd).norm(dim=-1)
             margin = 1e-4 * (oc.norm(dim=-1) + r) + 1e-30
-            near = (perp <= r + margin).any(1) | ~torch.isfinite(perp).all(1)
-            rows = near.nonzero()[:, 0]
-        return None if rows.numel() > 0.5 * o.shape[0] else rows
+            return (perp <= r + margin) | ~torch.isfinite(perp)
 
     def occluded(self, rays) -> Tensor:
         t, k = self.intersect(rays, rays.tmax)

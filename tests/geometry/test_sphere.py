@@ -40,6 +40,36 @@ def test_intersection_distances():
     assert abs(float(t[0]) - (10 - math.sqrt(1 - 0.09))) < 2e-3
 
 
+@pytest.mark.parametrize("dense", [0.0, 1.0])
+def test_nearest_of_many_spheres_per_pair_and_for_all_pairs(monkeypatch, dense):
+    """Twelve overlapping spheres against rays with tmin / tmax windows: the closest hit and its
+    sphere equal the nearest valid root over every sphere (brute force, float64), both where
+    every pair is solved (dense 0) and where only the pairs that can meet are, then reduced per
+    ray (dense 1)."""
+    monkeypatch.setattr(SphereSet, "DENSE", dense)
+    spread = 0.1
+    g = torch.Generator().manual_seed(11)
+    cs = torch.rand(12, 3, generator=g, dtype=torch.float64) * 2 - 1
+    rs = (torch.rand(12, generator=g, dtype=torch.float64) * 0.3 + 0.05).tolist()
+    S = SphereSet([AnalyticSphere(c, r) for c, r in zip(cs, rs)], list(range(12)), 0, "cpu")
+    n = 4000
+    o = torch.randn(n, 3, generator=g) * 3
+    aim = cs[torch.randint(0, 12, (n,), generator=g)].float() + spread * torch.randn(n, 3, generator=g)
+    d = torch.nn.functional.normalize(aim - o, dim=-1)
+    rays = Rays.make(o, d)
+    rays = Rays(rays.o, rays.d, torch.rand(n, generator=g) * 2, rays.tmax)
+    tmax = torch.where(torch.rand(n, generator=g) < 0.3, torch.rand(n, generator=g) * 6, torch.full((n,), math.inf))
+    assert 0 < int(S._near(rays.o, rays.d, 0, 12).sum()) < n * 12
+    t, k = S.intersect(rays, tmax)
+    lo, hi = S._roots(rays.o, rays.d, 0, 12)
+    ref = S._first(lo, hi, rays.tmin.double()[:, None], torch.minimum(rays.tmax, tmax).double()[:, None])
+    tref, kref = ref.min(1)
+    hit = torch.isfinite(tref)
+    assert hit.float().mean() > 0.2
+    assert torch.equal(k, torch.where(hit, kref, torch.full_like(kref, -1)))
+    assert torch.equal(t, tref.float())
+
+
 @pytest.mark.parametrize("r,d", [(0.5, 2.0), (0.999, 1.0)])
 def test_cone_sampling_matches_its_pdf(r, d):
     """Directions uniform in the subtended cone (χ² on a cap around it) for a large, a tiny and
