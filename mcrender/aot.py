@@ -293,12 +293,21 @@ def load(key: str, device: torch.device) -> Optional[Package]:
     lib, out = _paths(key)
     if not (lib.exists() and out.exists()):
         return None
-    with open(out, "rb") as f:
-        out_spec = pickle.load(f)
-    index = device.index if device.type == "cuda" and device.index is not None else -1
-    loader = torch._C._aoti.AOTIModelPackageLoader(str(lib), "model", False, 1, index)
+    try:  # (another process may prune it between the test above and the load)
+        with open(out, "rb") as f:
+            out_spec = pickle.load(f)
+        index = device.index if device.type == "cuda" and device.index is not None else -1
+        loader = torch._C._aoti.AOTIModelPackageLoader(str(lib), "model", False, 1, index)
+    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError):
+        if lib.exists() and out.exists():
+            raise  # (a package that is there and does not load: the caller reports it)
+        return None
+    _in_use.add(key)
     touch([key])
     return Package(loader.boxed_run, out_spec, key)
+
+
+_in_use: set = set()  # keys of the packages this process loaded (never pruned by it)
 
 
 def touch(keys) -> None:
@@ -312,12 +321,16 @@ def touch(keys) -> None:
 
 def max_bytes() -> int:
     """The directory's size limit, MCRENDER_AOT_MAX_MB (default 2048)."""
+    import math
+
     from .errors import ConfigError
     v = os.environ.get("MCRENDER_AOT_MAX_MB", "2048")
     try:
         mb = float(v)
     except ValueError:
-        raise ConfigError(f"MCRENDER_AOT_MAX_MB must be a number of megabytes, got {v!r}") from None
+        mb = math.nan
+    if not (math.isfinite(mb) and mb >= 0):
+        raise ConfigError(f"MCRENDER_AOT_MAX_MB must be a number of megabytes >= 0, got {v!r}")
     return int(mb * 2 ** 20)
 
 
@@ -346,17 +359,22 @@ def remove(key: str) -> None:
 
 def prune(limit: Optional[int] = None, keep=()) -> list:
     """Remove the least recently used packages until the directory holds at most `limit` bytes
-    (default `max_bytes()`), never those in `keep`; also a killed build's leftovers older than a
-    day. Returns the removed keys. (Render markers list their packages' keys, so a render whose
-    package went is no longer taken as warm: see mcrender.fused.is_warm.)"""
+    (default `max_bytes()`), never those in `keep` or loaded by this process; also a killed
+    build's leftovers (temporary files, a `.out` without its library) older than a day, or all
+    of them with limit 0. Returns the removed keys. (Render markers list their packages' keys,
+    so a render whose package went is no longer taken as warm: see mcrender.fused.is_warm.)"""
     import time
     limit = max_bytes() if limit is None else limit
+    keep = set(keep) | _in_use
     d = cache_dir()
     if not d.is_dir():
         return []
-    for p in list(d.glob("tmp*.pt2")) + list(d.glob("tmp*.out")):
+    old = time.time() - (0 if limit == 0 else 86400)
+    leftovers = list(d.glob("tmp*.pt2")) + list(d.glob("tmp*.out")) + list(d.glob("renders/*.tmp")) \
+        + [o for o in d.glob("*.out") if not o.with_suffix(".pt2").exists() and o.stem not in keep]
+    for p in leftovers:
         with contextlib.suppress(OSError):
-            if p.stat().st_mtime < time.time() - 86400:
+            if p.stat().st_mtime < old:
                 p.unlink()
     rows = packages()
     total = sum(r[1] for r in rows)
@@ -418,7 +436,10 @@ def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> P
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-    prune(keep={key})
+    try:
+        prune(keep={key})
+    except Exception as exc:  # (housekeeping must not fail a build; the limit is checked before renders)
+        warnings.warn(f"mcrender: could not prune the package directory {cache_dir()}: {exc}", RuntimeWarning)
     return load(key, leaves[0].device)
 
 

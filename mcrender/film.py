@@ -219,7 +219,8 @@ class Accumulator:
         return torch.where(self.wsum != 0, self.wsum, torch.ones_like(self.wsum))
 
     def _per_pixel(self, s: Tensor, h: int, w: int, dtype=torch.float32) -> Tensor:
-        return (s / self._norm()[:, None]).to(dtype).view(h, w, 3)
+        # (contiguous: the splatted film's sums are column-major views)
+        return (s / self._norm()[:, None]).to(dtype).contiguous().view(h, w, 3)
 
     def mean(self, h: int, w: int, dtype=torch.float32) -> Tensor:
         """(h, w, 3) mean radiance per pixel (float32; carries the graph if L did)."""
@@ -253,7 +254,7 @@ class Accumulator:
             strata = ((self.pairA - m[:, None, :] * self.pairB[..., None]) ** 2 / n_src[..., None]).sum(1)
             n = self.count[:, None]  # the spp of the pixels around j (equal in a complete render)
             var = (sq - strata).clamp_min(0) * n / (n - 1).clamp_min(1) / (self._norm()[:, None] ** 2)
-        return var.to(dtype).view(h, w, 3)
+        return var.to(dtype).contiguous().view(h, w, 3)
 
     def sample_coefficients(self, chunk: ChunkResult, g: Tensor) -> Tensor:
         """∂(Σ_j g_j · I_j) / ∂L_i for a chunk's samples, (n, 3): g_j / count_j for the box,
@@ -262,7 +263,10 @@ class Accumulator:
         if not self.weighted:
             return g[chunk.pix] / self.count.clamp_min(1)[chunk.pix, None].to(g.dtype)
         tgt, w, _ = self.film.window(chunk)
-        return (g[tgt].double() * (w / self._norm()[tgt])[..., None]).sum(1).to(g.dtype)
+        c = g[tgt].double() * (w / self._norm()[tgt])[..., None]
+        # (targets of zero weight do not take part: a non-finite g there must not reach the sample)
+        c = torch.where((w != 0)[..., None], c, torch.zeros_like(c))
+        return c.sum(1).to(g.dtype)
 
     # -- checkpoints -----------------------------------------------------------------------------
     def state_dict(self) -> dict:

@@ -100,12 +100,17 @@ def decide(n_samples: int, needs_grad: bool, warm: bool = False) -> bool:
     m = mode()
     if needs_grad or m == "off" or _state["unavailable"] is not None:
         return False
-    if m in ("on", "jit"):
+    if m == "jit":
         return True
-    # auto: loading packages costs milliseconds; building them pays off for large renders on
-    # a quiet machine (on a shared one the eager path steps aside instead)
-    from .threads import quiet
-    return warm or (n_samples >= AUTO_MIN_SAMPLES and quiet())
+    if m == "auto":
+        # loading packages costs milliseconds; building them pays off for large renders on a
+        # quiet machine (on a shared one the eager path steps aside instead)
+        from .threads import quiet
+        if not (warm or (n_samples >= AUTO_MIN_SAMPLES and quiet())):
+            return False
+    from . import aot
+    aot.max_bytes()  # (a render that may build packages refuses a bad MCRENDER_AOT_MAX_MB first)
+    return True
 
 
 def holds_threads() -> bool:

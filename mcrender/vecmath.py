@@ -36,7 +36,7 @@ def dot(a: Tensor, b: Tensor, keepdim: bool = False) -> Tensor:
     if a.dtype != b.dtype:  # (vecdot does not promote; (a * b).sum(-1) did)
         t = torch.result_type(a, b)
         a, b = a.to(t), b.to(t)
-    if a.shape[-1] == 3 and b.shape[-1] == 3:
+    if a.shape[-1] == 3 and b.shape[-1] == 3 and a.is_floating_point():
         r = torch.addcmul(torch.addcmul(a[..., 0] * b[..., 0], a[..., 1], b[..., 1]), a[..., 2], b[..., 2])
     else:
         r = torch.linalg.vecdot(a, b)

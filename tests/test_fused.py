@@ -411,10 +411,18 @@ def test_prune_removes_the_least_recently_used_packages(monkeypatch, tmp_path):
     assert sorted(k for k, _, _ in aot.packages()) == ["a" * 32, "b" * 32]
     assert not old.exists() and fresh.exists()
     assert aot.exists("a" * 32) and not aot.exists("c" * 32)
-    monkeypatch.setenv("MCRENDER_AOT_MAX_MB", "lots")
+    for bad in ("lots", "nan", "-1"):
+        monkeypatch.setenv("MCRENDER_AOT_MAX_MB", bad)
+        with pytest.raises(ConfigError, match="MCRENDER_AOT_MAX_MB"):
+            aot.max_bytes()
+    monkeypatch.setenv("MCRENDER_COMPILE", "1")  # (refused before a render that may build)
     with pytest.raises(ConfigError, match="MCRENDER_AOT_MAX_MB"):
-        aot.max_bytes()
+        fused.decide(10, needs_grad=False)
+    (tmp_path / f"{'e' * 32}.out").write_bytes(b"y")  # (a killed build's .out without its library)
+    os.utime(tmp_path / f"{'e' * 32}.out", (1e9, 1e9))
     monkeypatch.setenv("MCRENDER_AOT_MAX_MB", "1")
     assert main(["cache", "--max-mb", "0.001"]) == 0  # 1048 bytes: one package stays
     assert len(aot.packages()) == 1
-    assert main(["cache", "--clear"]) == 0 and aot.packages() == []
+    assert not (tmp_path / f"{'e' * 32}.out").exists()
+    assert main(["cache", "--clear"]) == 0 and aot.packages() == [] and not list(tmp_path.glob("*.out"))
+    assert main(["cache", "--max-mb", "nan"]) == 2

@@ -114,11 +114,12 @@ def cmd_plugins(args):
 
 def cmd_cache(args):
     """The ahead-of-time packages' directory: what it holds; --clear or --max-mb prune it."""
+    import math
     import time
 
     from .. import aot
-    if args.max_mb is not None and args.max_mb < 0:
-        raise ConfigError(f"--max-mb must be >= 0, got {args.max_mb}")
+    if args.max_mb is not None and not (math.isfinite(args.max_mb) and args.max_mb >= 0):
+        raise ConfigError(f"--max-mb must be a number of megabytes >= 0, got {args.max_mb}")
     removed = []
     if args.clear or args.max_mb is not None:
         removed = aot.prune(0 if args.clear else int(args.max_mb * 2 ** 20))
