@@ -225,14 +225,17 @@ def splat_window(rfilter: ReconstructionFilter, pos: Tensor, width: int, height:
     own = torch.floor(pd).long()                                         # (N, 2) the sample's pixel
     start = torch.floor(pd - (rfilter.radius + 0.5)).long() + 1
     # never leave the ±k window of the slots (rounding at a window edge, where f is 0 anyway)
+    # (the window can pass own + k only where floor(x - r - 1/2) + m > floor(x) + k for some x,
+    # largest as the fraction of x -> 1: then candidates are clamped, and a repeat counted once)
+    clamp = math.floor(0.5 - rfilter.radius - 1e-9) + m > k
     start = torch.maximum(start, own - k)
     cand = torch.minimum(start[:, :, None] + offs, own[:, :, None] + k)  # (N, 2, m) columns, rows
     size = torch.tensor([width, height], device=pos.device)[None, :, None]
     inside = (cand >= 0) & (cand < size)
     f = rfilter.eval(pd[:, :, None] - (cand.double() + 0.5)) * inside
-    # rounding can repeat the last candidate at the window edge: count it once
-    f = torch.where(torch.cat([torch.ones_like(cand[..., :1], dtype=torch.bool),
-                               cand[..., 1:] != cand[..., :-1]], -1), f, torch.zeros_like(f))
+    if clamp:  # (the clamp repeats the last candidate at the window edge: count it once)
+        f = torch.where(torch.cat([torch.ones_like(cand[..., :1], dtype=torch.bool),
+                                   cand[..., 1:] != cand[..., :-1]], -1), f, torch.zeros_like(f))
     N = pos.shape[0]
     w = (f[:, 1, :, None] * f[:, 0, None, :]).reshape(N, m * m)          # f(y - cy) f(x - cx)
     ix, iy = cand[:, 0].clamp(0, width - 1), cand[:, 1].clamp(0, height - 1)

@@ -149,18 +149,21 @@ class SphereSet:
     def _near(self, o: Tensor, d: Tensor, k0: int, k1: int) -> Tensor:
         """(N, s) pairs of rays and spheres k0..k1 that can meet.
 
-        A float32 bound for unit directions (as `_roots` assumes): the ray's distance to the
-        centre |oc + b d| (b = -oc·d) exceeds the radius by more than 1e-4 |oc| (~1000 ulps of
-        its rounding error) only on rays that miss; those skip the float64 roots."""
+        A float32 bound for unit directions (as `_roots` assumes): the squared distance of the
+        centre from the ray, |oc|² - (oc·d)², exceeds (r + 1e-4 (|oc| + r))² (a margin of ~1000
+        ulps of oc's rounding) by more than 1e-6 |oc|² (several times the cancellation error of
+        the difference and of |d|² ≠ 1 in float32) only on rays that miss; those skip the
+        float64 roots. (The slack is ~1e-3 |oc| in distance: from far away more pairs are
+        solved than need be, none that can hit is dropped.)"""
         with torch.no_grad():
             c = self.center[k0:k1]
             r = self.radius[k0:k1].float()
             oc = o.detach()[:, None, :] - c[None]                     # (N, s, 3)
-            dd = d.detach()[:, None, :]
-            b = -dot(oc, dd)
-            perp = (oc + b[..., None] * dd).norm(dim=-1)
-            margin = 1e-4 * (oc.norm(dim=-1) + r) + 1e-30
-            return (perp <= r + margin) | ~torch.isfinite(perp)
+            b = dot(oc, d.detach()[:, None, :])
+            oo = dot(oc, oc)
+            perp2 = oo - b * b
+            reach = r + 1e-4 * (oo.sqrt() + r) + 1e-30
+            return (perp2 <= reach * reach + 1e-6 * oo) | ~torch.isfinite(perp2)
 
     def occluded(self, rays) -> Tensor:
         t, k = self.intersect(rays, rays.tmax)

@@ -70,6 +70,33 @@ def test_nearest_of_many_spheres_per_pair_and_for_all_pairs(monkeypatch, dense):
     assert torch.equal(t, tref.float())
 
 
+@pytest.mark.parametrize("dist", [1.0, 1e2, 1e4])
+def test_the_float32_bound_keeps_grazing_rays(dist):
+    """Rays passing the centre of a sphere of radius 0.01 at 0.9999 r, from `dist` radii away
+    in random directions, are kept by the float32 pre-test, and every ray the float64 roots hit is
+    (the float32 rays' own rounding makes some miss from far away); rays passing at 3 r are
+    dropped where the bound's slack (~1e-3 of the distance) is below 2 r."""
+    g = torch.Generator().manual_seed(2)
+    r = 0.01
+    S = SphereSet([AnalyticSphere(torch.tensor([0.2, -0.1, 0.3], dtype=torch.float64), r)], [0], 0, "cpu")
+    c = torch.tensor([0.2, -0.1, 0.3], dtype=torch.float64)
+    a = torch.nn.functional.normalize(torch.randn(500, 3, generator=g, dtype=torch.float64), dim=-1)
+    side = torch.nn.functional.normalize(torch.linalg.cross(a, torch.randn(500, 3, generator=g, dtype=torch.float64)),
+                                         dim=-1)
+    for f, kept in ((0.9999, True), (3.0, None)):
+        o = c + dist * r * a + f * r * side  # passes the centre at f r, along -a
+        rays = Rays.make(o.float(), (-a).float())
+        near = S._near(rays.o, rays.d, 0, 1)[:, 0]
+        lo, hi = S._roots(rays.o, rays.d, 0, 1)  # (float64 roots of the float32 rays: the reference)
+        hit = torch.isfinite(S._first(lo, hi, rays.tmin.double()[:, None], rays.tmax.double()[:, None]))[:, 0]
+        assert torch.equal(S.intersect(rays, torch.full((500,), math.inf))[1] == 0, hit)
+        assert near[hit].all()
+        if kept:
+            assert near.all() and hit.float().mean() > 0.5
+        elif 1e-3 * dist * r < 2 * r:  # (the bound's slack: ~1e-3 of the distance, from the cancellation
+            assert not near.any() and not hit.any()  # in |oc|² - (oc·d)²; farther, more pairs are solved)
+
+
 @pytest.mark.parametrize("r,d", [(0.5, 2.0), (0.999, 1.0)])
 def test_cone_sampling_matches_its_pdf(r, d):
     """Directions uniform in the subtended cone (χ² on a cap around it) for a large, a tiny and
