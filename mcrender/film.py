@@ -61,12 +61,6 @@ class FilmSpec:
             return None
         return FilmSpec(f, camera.width, camera.height)
 
-    def targets(self, chunk: "ChunkResult"):
-        """(pixel (M,), weight (M,) float64, sample (M,), footprint slot (M,)) of a chunk's
-        non-zero contributions (see mcrender.filters.splat_targets)."""
-        from .filters import splat_targets
-        return splat_targets(self.rfilter, chunk.pos, self.width, self.height)
-
     def window(self, chunk: "ChunkResult"):
         """(pixel (n, m²), weight (n, m²) float64, slot (n, m²)): each sample's fixed window
         of targets, zero weights included (see mcrender.filters.splat_window)."""
@@ -160,9 +154,9 @@ class Accumulator:
         n, Q = w.shape
         wT = w.T.contiguous()                                      # (Q, n)
         Ld = L.detach().T                                          # (3, n)
-        one = torch.ones_like(Ld[:1])
-        B1 = torch.cat([Ld, one, Ld * Ld])                         # [L, 1, L²]   (7, n)
-        B2 = torch.cat([one, Ld, Ld * Ld]) if self.pairs is not None else None  # [1, L, L²]
+        one, L2 = torch.ones_like(Ld[:1]), Ld * Ld
+        B1 = torch.cat([Ld, one, L2])                              # [L, 1, L²]   (7, n)
+        B2 = torch.cat([one, Ld, L2]) if self.pairs is not None else None  # [1, L, L²]
         K = None if self.pairs is None else self.pairs.shape[1]
         sumT, wmomT = self.sum.T, self.wmom.T
         step = max(1, min(Q, self.BLOCK // max(1, 14 * n)))

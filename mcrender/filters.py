@@ -224,9 +224,9 @@ def splat_window(rfilter: ReconstructionFilter, pos: Tensor, width: int, height:
     pd = pos.double()
     own = torch.floor(pd).long()                                         # (N, 2) the sample's pixel
     start = torch.floor(pd - (rfilter.radius + 0.5)).long() + 1
-    # never leave the ±k window of the slots (rounding at a window edge, where f is 0 anyway)
-    # (the window can pass own + k only where floor(x - r - 1/2) + m > floor(x) + k for some x,
-    # largest as the fraction of x -> 1: then candidates are clamped, and a repeat counted once)
+    # the window stays inside the ±k slots; it can pass own + k only where
+    # floor(x - r - 1/2) + m > floor(x) + k for some x (largest as the fraction of x -> 1):
+    # there the last candidates are clamped onto own + k, and the repeat is counted once
     clamp = math.floor(0.5 - rfilter.radius - 1e-9) + m > k
     start = torch.maximum(start, own - k)
     cand = torch.minimum(start[:, :, None] + offs, own[:, :, None] + k)  # (N, 2, m) columns, rows

@@ -127,8 +127,8 @@ _pools: dict = {}
 
 
 def pool(k: int):
-    """A process-wide pool of k Python threads, for work that torch or an extension runs one
-    thread at a time with the GIL released (Embree queries, index_add_ into separate buffers)."""
+    """A process-wide pool of k Python threads, for an extension that runs one thread at a
+    time with the GIL released (embreex's queries)."""
     from concurrent.futures import ThreadPoolExecutor
     if k not in _pools:
         _pools[k] = ThreadPoolExecutor(k, thread_name_prefix="mcrender")

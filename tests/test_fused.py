@@ -15,6 +15,7 @@ import torch
 from mcrender import fused, threads
 from mcrender.errors import ConfigError
 from mcrender.geometry import embree
+from mcrender.integrators import make_integrator
 from mcrender.render import render
 from mcrender.scene import load_mitsuba
 from mcrender.types import Rays
@@ -131,13 +132,13 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     # the render's marker lists its packages: with one of them gone, the setting is not warm
     monkeypatch.setenv("MCRENDER_COMPILE", "auto")
     from mcrender import aot
-    assert fused.is_warm(scene, _integ(INTEG))
-    keys = aot.render_key(aot.scene_key(scene), fused._render_what(_integ(INTEG))).read_text().split()
+    assert fused.is_warm(scene, make_integrator(INTEG))
+    keys = aot.render_key(aot.scene_key(scene), fused._render_what(make_integrator(INTEG))).read_text().split()
     assert len(keys) == 3 and all(aot.exists(k) for k in keys)
     lib = Path(aot_dir) / f"{keys[0]}.pt2"
     lib.rename(lib.with_suffix(".away"))
     try:
-        assert not fused.is_warm(scene, _integ(INTEG))
+        assert not fused.is_warm(scene, make_integrator(INTEG))
     finally:
         lib.with_suffix(".away").rename(lib)
 
@@ -381,11 +382,6 @@ def test_albedo_roulette_builds_its_lazy_tables_before_export(monkeypatch, tmp_p
     ref = render(scene, integ, spp=2, seed=8, chunk_size=300)
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
     assert res.discarded == ref.discarded
-
-
-def _integ(spec):
-    from mcrender.integrators import make_integrator
-    return make_integrator(spec)
 
 
 def test_prune_removes_the_least_recently_used_packages(monkeypatch, tmp_path):
