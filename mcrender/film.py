@@ -29,6 +29,8 @@ from typing import Dict, List, Optional
 import torch
 from torch import Tensor
 
+from .filters import splat_window
+from .fused import fused
 from .integrators.contract import LiStats
 
 
@@ -145,41 +147,33 @@ class Accumulator:
 
     def _add_weighted(self, chunk: ChunkResult, L: Tensor) -> None:
         """Add a chunk to a splatted film: each sample to the m² pixels of its window (zero
-        weights outside the filter or the image add nothing). The per-target columns are built
-        as rows (column, target) -- [wL (3), w, wL² (3), w², w²L (3), w²L² (3)] -- and added
-        along the pixel axis of the (columns, pixels) sums: contiguous rows, where (target,
-        column) rows of 4-14 entries would cost several times as much in torch's kernels."""
+        weights outside the filter or the image add nothing), in pieces of samples whose
+        per-target rows (`_splat_rows`, a fused stage) hold at most BLOCK elements. The rows are
+        added along the pixel axis of the (columns, pixels) sums: contiguous rows, where
+        (target, column) rows of 4-14 entries would cost several times as much in torch's
+        kernels."""
         self._column_major()
-        pix, w, slot = self.film.window(chunk)                     # (n, Q) each
-        n, Q = w.shape
-        wT = w.T.contiguous()                                      # (Q, n)
-        Ld = L.detach().T                                          # (3, n)
-        one, L2 = torch.ones_like(Ld[:1]), Ld * Ld
-        B1 = torch.cat([Ld, one, L2])                              # [L, 1, L²]   (7, n)
-        B2 = torch.cat([one, Ld, L2]) if self.pairs is not None else None  # [1, L, L²]
+        f = self.film
+        Q = max(1, math.ceil(2 * f.rfilter.radius - 1e-9)) ** 2    # targets per sample
         K = None if self.pairs is None else self.pairs.shape[1]
+        C = 4 if K is None else 14
+        n = L.shape[0]
+        step = max(1, self.BLOCK // (C * Q))
+        size = torch.tensor(f.width, device=L.device), torch.tensor(f.height, device=L.device)
+        Ld = L.detach()
         sumT, wmomT = self.sum.T, self.wmom.T
-        step = max(1, min(Q, self.BLOCK // max(1, 14 * n)))
-        for q0 in range(0, Q, step):
-            q1 = min(Q, q0 + step)
-            wq = wT[q0:q1]                                         # (q, n)
-            idx = pix[:, q0:q1].T.reshape(-1)                      # (q n,) targets, q-major
-            if L.requires_grad:  # (the image's sum carries the graph)
-                sumT = sumT.index_add(1, idx, (wq[None] * L.T[:, None, :]).reshape(3, -1))
-            if self.pairs is None:
-                if not L.requires_grad:
-                    sumT = sumT.index_add_(1, idx, (wq[None] * Ld[:, None, :]).reshape(3, -1))
-                wmomT.index_add_(1, idx, wq.reshape(1, -1))
-                continue
-            G = torch.empty(14, q1 - q0, n, dtype=torch.float64, device=w.device)
-            torch.mul(wq[None], B1[:, None, :], out=G[:7])
-            torch.mul((wq * wq)[None], B2[:, None, :], out=G[7:])
-            G = G.view(14, -1)
-            if not L.requires_grad:
+        pairsT = None if K is None else self.pairs.permute(2, 0, 1).view(4, -1)  # (a view of the storage)
+        for s0 in range(0, n, step):
+            s1 = min(n, s0 + step)
+            G, idx, pidx = _splat_rows(f.rfilter, chunk.pos[s0:s1], Ld[s0:s1], *size, K)
+            if L.requires_grad:  # (the image's sum carries the graph: w L with L's graph)
+                Lq = L[s0:s1].T[:, None, :].expand(3, Q, s1 - s0).reshape(3, -1)
+                sumT = sumT.index_add(1, idx, G[3:4] * Lq)
+            else:
                 sumT.index_add_(1, idx, G[0:3])
-            wmomT.index_add_(1, idx, G[3:14])
-            pairsT = self.pairs.permute(2, 0, 1).view(4, -1)      # (a view of the column-major storage)
-            pairsT.index_add_(1, idx * K + slot[:, q0:q1].T.reshape(-1), G[0:4])
+            wmomT.index_add_(1, idx, G[3:])
+            if pidx is not None:
+                pairsT.index_add_(1, pidx, G[0:4])
         self.sum = sumT.T
         self._views()
 
@@ -287,6 +281,37 @@ class Accumulator:
         acc.unslotted = st.get("unslotted", 0)
         acc.discarded, acc.rays_per_depth = dict(st["discarded"]), list(st["rays_per_depth"])
         return acc
+
+
+@fused
+def _splat_rows(rfilter, pos: Tensor, L: Tensor, width: Tensor, height: Tensor, K: Optional[int]):
+    """The rows a piece of samples adds to a splatted film (a fused stage, see mcrender.fused).
+
+    pos (n, 2), L (n, 3) (detached) of the samples; width, height: the film size (0-d int64:
+    inputs, so that one package serves every resolution); K: the footprint slots of the
+    variance layer, or None without it. Every sample has Q = m² targets (its fixed window,
+    `mcrender.filters.splat_window`), ordered target-major: entry q n + i is sample i's q-th.
+    Returns G (C, Q n) float64 -- [w L (3), w, w L² (3), w², w² L (3), w² L² (3)] (C = 14), or
+    [w L (3), w] without the variance layer (C = 4) --, the target pixels (Q n,) and their
+    (pixel, slot) index j K + slot (None without the variance layer)."""
+    pix, w, slot = splat_window(rfilter, pos, width, height)          # (n, Q) each
+    w1 = w.T[None]                                                     # (1, Q, n)
+    Lc = L.T.to(torch.float64)[:, None, :]                             # (3, 1, n)
+    if K is None:
+        G = torch.cat([w1 * Lc, w1])                                   # (4, Q, n)
+        return G.reshape(4, -1), pix.T.reshape(-1), None
+    w2, L2 = w1 * w1, Lc * Lc
+    if torch.compiler.is_compiling():  # (one kernel writes G)
+        G = torch.cat([w1 * Lc, w1, w1 * L2, w2, w2 * Lc, w2 * L2])    # (14, Q, n)
+    else:  # (eager: each product written into its rows, no copy by cat)
+        G = torch.empty(14, *w1.shape[1:], dtype=torch.float64, device=w.device)
+        torch.mul(w1, Lc, out=G[0:3])
+        G[3:4] = w1
+        torch.mul(w1, L2, out=G[4:7])
+        G[7:8] = w2
+        torch.mul(w2, Lc, out=G[8:11])
+        torch.mul(w2, L2, out=G[11:14])
+    return G.reshape(14, -1), pix.T.reshape(-1), (pix * K + slot).T.reshape(-1)
 
 
 class TailStats:

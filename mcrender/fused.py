@@ -113,6 +113,13 @@ def decide(n_samples: int, needs_grad: bool, warm: bool = False) -> bool:
     return True
 
 
+def running() -> bool:
+    """Whether @fused stages run compiled right now (inside an `active(True)` block, without
+    grad): code with a cheaper eager form (data-dependent compaction) and a fusable dense form
+    picks between them by this."""
+    return _state["active"] and not torch.is_grad_enabled() and not torch.compiler.is_compiling()
+
+
 def holds_threads() -> bool:
     """Whether a compiled render must keep one thread count: torch.compile's graphs guard on
     it (a change re-traces them); ahead-of-time packages read it at run time."""
@@ -306,9 +313,10 @@ def fused(fn):
 
     @functools.wraps(fn)
     def run(*args, **kwargs):
-        if not _state["active"] or torch.is_grad_enabled() or _rows(args) < 2:
+        if not _state["active"] or torch.is_grad_enabled() or _rows(args) < 2 or torch.compiler.is_compiling():
             # (batches of 0 or 1 rows run eager: dynamo specializes those sizes, and a late
-            # chunk or the last live path would otherwise compile a graph of its own)
+            # chunk or the last live path would otherwise compile a graph of its own; a stage
+            # called inside another one's trace is part of that one)
             return fn(*args, **kwargs)
         if mode() != "jit":
             pkg, leaves = _package(fn, args, kwargs)

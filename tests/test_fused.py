@@ -99,8 +99,8 @@ INTEG = {"type": "path", "max_depth": 6, "rr_depth": 2}
 
 
 def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
-    """Path tracing with MIS and roulette from depth 2: the stages, built into three ahead-of-time
-    packages, give the eager image to float tolerance with the same discarded counts; a second
+    """Path tracing with MIS and roulette from depth 2: the stages, built into four ahead-of-time
+    packages (the three shading stages and the sphere queries), give the eager image to float tolerance with the same discarded counts; a second
     render with another chunk size, more depths and another spp builds nothing new; another
     process loads the packages (auto then compiles even this small render) and gives the same
     image."""
@@ -112,7 +112,7 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     monkeypatch.setenv("MCRENDER_COMPILE", "1")
     res = _compiled(lambda: render(scene, INTEG, spp=3, seed=3, chunk_size=1024))
     c = res.compile
-    assert c["active"] and c["packages_built"] + c["packages_loaded"] == 3 and c["graphs"] == 0, c
+    assert c["active"] and c["packages_built"] + c["packages_loaded"] == 4 and c["graphs"] == 0, c
     assert c["aot_calls"] == c["calls"] > 0 and "aot_fallback" not in c, c
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
     assert res.discarded == ref.discarded and res.rays_per_depth == ref.rays_per_depth
@@ -126,7 +126,7 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     env = {**os.environ, "MCRENDER_COMPILE": "auto", "MCRENDER_AOT_DIR": str(aot_dir), "MCRENDER_THREADS": "1"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     loaded = json.loads(out.stdout.strip().splitlines()[-1])
-    assert loaded["active"] and loaded["packages_loaded"] == 3 and loaded["packages_built"] == 0, loaded
+    assert loaded["active"] and loaded["packages_loaded"] == 4 and loaded["packages_built"] == 0, loaded
     assert loaded["compile_s"] < 2.0, loaded  # (loading: milliseconds; a re-trace would take seconds)
     np.testing.assert_array_equal(np.load(tmp_path / "loaded.npy"), np.load(tmp_path / "compiled.npy"))
     # the render's marker lists its packages: with one of them gone, the setting is not warm
@@ -134,7 +134,7 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     from mcrender import aot
     assert fused.is_warm(scene, make_integrator(INTEG))
     keys = aot.render_key(aot.scene_key(scene), fused._render_what(make_integrator(INTEG))).read_text().split()
-    assert len(keys) == 3 and all(aot.exists(k) for k in keys)
+    assert len(keys) == 4 and all(aot.exists(k) for k in keys)
     lib = Path(aot_dir) / f"{keys[0]}.pt2"
     lib.rename(lib.with_suffix(".away"))
     try:
@@ -353,8 +353,13 @@ def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
     """The Veach scene: sphere lights and an environment (two light kinds: their split by kind
     is data-dependent eager) and several materials. Compiled, the direct integrator's light
     stage samples every kind on every lane and keeps each lane's own: it gets a package and
-    gives the eager image, with the same discarded counts."""
+    gives the eager image, with the same discarded counts. (Its six materials make the light
+    stage run eager by default, `BSDFTable.fuses_well`: here it is made to fuse; the sphere
+    queries, the first hits, the emission found and the splatted film fuse anyway.)"""
+    from mcrender.estimators import direct
+    monkeypatch.setattr(direct, "fuses_bsdf_stages", lambda scene: True)
     scene = load_mitsuba(str(VEACH), params={"res_x": "24", "res_y": "16"})
+    assert not scene.bsdf_table.fuses_well
     integ = {"type": "direct", "estimator": "mis"}
     monkeypatch.setenv("MCRENDER_AOT_DIR", str(aot_dir))
     monkeypatch.setenv("MCRENDER_COMPILE", "0")
@@ -363,6 +368,7 @@ def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
     res = _compiled(lambda: render(scene, integ, spp=4, seed=7, chunk_size=500))
     c = res.compile
     assert c["aot_calls"] == c["calls"] > 0 and "aot_fallback" not in c and c["graphs"] == 0, c
+    assert c["packages_built"] + c["packages_loaded"] == 5, c
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
     assert res.discarded == ref.discarded
 

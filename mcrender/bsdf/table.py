@@ -20,6 +20,8 @@ from .lambertian import Lambertian
 # compiled stages evaluate up to this many materials on every lane (beyond it, the grouped eager
 # dispatch: its graph breaks cost less than evaluating every material everywhere)
 MASKED_MAX = 8
+# ... and stages made mostly of BSDF queries run fused up to this many (see fuses_well)
+MASKED_CHEAP = 4
 
 
 class _PerPointLambertian(Lambertian):
@@ -51,6 +53,21 @@ class BSDFTable:
         self.all_diffuse = all(type(b) is Lambertian and not b.textures for b in self.bsdfs)
         # anisotropic BSDFs orient their lobes along ∂p/∂u: only then do interactions carry it
         self.needs_tangents = any(b.needs_tangents for b in self.bsdfs)
+
+    @property
+    def masked_evaluations(self) -> int:
+        """How many evaluations a compiled (masked) query runs on every lane: one where the
+        materials are merged (a single one, or all plain diffuse), else one per material."""
+        return 1 if len(self.bsdfs) <= 1 or self.all_diffuse else len(self.bsdfs)
+
+    @property
+    def fuses_well(self) -> bool:
+        """Whether stages whose cost is mostly BSDF queries (light sample setup, direction
+        sampling, the path's continuation) should run fused: with at most MASKED_CHEAP masked
+        evaluations. Beyond that the grouped eager dispatch costs less (measured on the Veach
+        scene, 6 materials with 4 rough metals: its light setup fused took 642 ns per point, its
+        visible-slope sampling 3.9 µs, against ~400 ns grouped and eager)."""
+        return self.masked_evaluations <= MASKED_CHEAP
 
     @property
     def kinds(self) -> list:

@@ -20,10 +20,10 @@ from ..bsdf.base import BSDFSample
 from ..fused import fused
 from ..geometry.interaction import spawn_ray, spawn_ray_to
 from ..shading import ShadingPoint
-from ..types import Rays
+from ..types import Interaction, Rays
 from .config import EstimatorConfig, estimator_config
 from .heuristics import mis_weight
-from .techniques import eval_with_direction_pdf, sample_direction
+from .techniques import eval_with_direction_pdf, fuses_bsdf_stages, sample_direction
 
 
 def mean_over(x: Tensor, k: int) -> Tensor:
@@ -58,7 +58,10 @@ def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *
     """
     n = sp.rows
     u_choice, u_point = sampler.next_1d(n, "light_choice", sp.slot), sampler.next_2d(n, "light_point", sp.slot)
-    c, rays = light_sample_setup(scene, sp, u_choice, u_point, cfg, n_light, n_dir)
+    # (fused where masking the materials is cheap, else grouped by material, eager: see
+    # BSDFTable.fuses_well)
+    setup = light_sample_setup if fuses_bsdf_stages(scene) else light_sample_setup.__wrapped__
+    c, rays = setup(scene, sp, u_choice, u_point, cfg, n_light, n_dir)
     vis = ~scene.occluded(rays)
     # a non-finite value is never zeroed here: it reaches the integrator, which counts it
     return torch.where((vis | nonfinite(c))[:, None], c, 0.0)
@@ -98,11 +101,24 @@ def emission_along(scene, sp: ShadingPoint, bs: BSDFSample, cfg: EstimatorConfig
     enters the weight; delta lobes take weight 1.
     """
     rays = spawn_ray(sp.si, bs.wi)
-    hit = scene.trace(rays)
+    if hasattr(scene, "intersect") and hasattr(scene, "interaction"):  # (else SceneLike.trace)
+        hits = scene.intersect(rays, distances=False)
+    else:
+        hits = scene.trace(rays)
+    return _emission_stage(scene, sp.si, rays, hits, bs, cfg, n_dir, n_light)
+
+
+@fused
+def _emission_stage(scene, x: Interaction, rays: Rays, hits, bs: BSDFSample, cfg: EstimatorConfig,
+                    n_dir: float, n_light: float):
+    """The weighted emission found along the sampled directions rays.d from the points x, and
+    the interactions found (a fused stage). hits: Hits, or the Interaction of a scene that only
+    offers `trace`."""
+    hit = hits if isinstance(hits, Interaction) else scene.interaction(rays, hits)
     L = torch.where(hit.valid[:, None], scene.lights.emitted(hit, -bs.wi), scene.lights.environment(bs.wi))
     c = L * bs.weight
     if n_light > 0 and not scene.lights.empty:
-        p_light = scene.lights.pdf_li(sp.si, bs.wi, hit, mode=cfg.light)
+        p_light = scene.lights.pdf_li(x, bs.wi, hit, mode=cfg.light)
         w = mis_weight(pdf=bs.pdf, count=n_dir, is_delta=bs.is_delta, other_pdfs=[p_light],
                        other_counts=[n_light], heuristic=cfg.heuristic, **cfg.mis_options)
         c = c * w[:, None]

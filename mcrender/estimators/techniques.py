@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 
 from ..bsdf.base import BSDFSample
+from ..fused import fused
 from ..sampling.warps import (
     INV_2PI,
     sample_cosine_hemisphere,
@@ -31,6 +32,12 @@ def _side(sp: ShadingPoint) -> Tensor:
     return torch.where(sp.wo_local[:, 2].detach() >= 0, 1.0, -1.0).to(sp.wo.dtype)
 
 
+def fuses_bsdf_stages(scene) -> bool:
+    """Whether stages made mostly of BSDF queries run fused for this scene's materials (see
+    BSDFTable.fuses_well; a research scene's own table without it: yes)."""
+    return getattr(scene.bsdf_table, "fuses_well", True)
+
+
 def sample_direction(scene, sp: ShadingPoint, kind: str, sampler,
                      purposes=("lobe", "direction")) -> BSDFSample:
     """Sample wi at each shading point by `kind` ('uniform', 'cosine' or 'bsdf').
@@ -39,6 +46,14 @@ def sample_direction(scene, sp: ShadingPoint, kind: str, sampler,
     integrator's branches draw from their own, see mcrender.samplers.base)."""
     n = sp.rows
     u1, u2 = sampler.next_1d(n, purposes[0], sp.slot), sampler.next_2d(n, purposes[1], sp.slot)
+    if fuses_bsdf_stages(scene):
+        return _sample_direction_stage(scene, sp, kind, u1, u2)
+    return sample_direction_from(scene, sp, kind, u1, u2)  # (grouped by material, eager)
+
+
+@fused
+def _sample_direction_stage(scene, sp: ShadingPoint, kind: str, u1: Tensor, u2: Tensor) -> BSDFSample:
+    """`sample_direction_from` as a fused stage (see mcrender.fused)."""
     return sample_direction_from(scene, sp, kind, u1, u2)
 
 

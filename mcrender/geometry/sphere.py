@@ -18,6 +18,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
+from .. import fused
 from ..errors import ParameterError
 from ..vecmath import dot, take
 
@@ -71,6 +72,7 @@ class SphereSet:
 
     CHUNK = 64  # spheres tested at once (an (N, CHUNK) batch)
     DENSE = 0.25  # above this share of (ray, sphere) pairs that can meet, solve every pair
+    FUSED = 16  # up to this many spheres, compiled renders solve every pair in one fused stage
 
     def __init__(self, spheres, shape_ids, offset: int, device):
         self.n = len(spheres)
@@ -117,6 +119,9 @@ class SphereSet:
         A float32 test first picks the (ray, sphere) pairs that can meet (`_near`); where they
         are few, the float64 roots are solved for those pairs alone and the nearest per ray is
         kept, else for every ray against every sphere."""
+        if self.n <= self.FUSED and fused.running():  # (one kernel: no pre-test, no gathers)
+            t, k = _nearest(self, rays.o, rays.d, rays.tmin, torch.minimum(rays.tmax, tmax))
+            return t.float(), k
         N = len(rays)
         best = torch.full((N,), math.inf, dtype=torch.float64, device=rays.o.device)
         kbest = torch.full((N,), -1, dtype=torch.long, device=rays.o.device)
@@ -187,6 +192,16 @@ class SphereSet:
         loc_t = torch.stack([-loc[:, 1], loc[:, 0], torch.zeros_like(loc[:, 0])], -1)
         dpdu = (loc_t[:, None, :] @ self.frame[kk].transpose(1, 2)).squeeze(1).detach()
         return p, ng, uv, eps, self.shape[kk], dpdu
+
+
+@fused.fused
+def _nearest(spheres: SphereSet, o: Tensor, d: Tensor, tmin: Tensor, lim: Tensor):
+    """The nearest sphere hit of each ray with t in (tmin, lim), every (ray, sphere) pair
+    solved in float64 (a fused stage): (t (N,) float64, inf on a miss; k (N,) the sphere or
+    -1; ties: the lowest index)."""
+    lo, hi = spheres._roots(o, d, 0, spheres.n)
+    t, k = spheres._first(lo, hi, tmin.double()[:, None], lim.double()[:, None]).min(1)
+    return t, torch.where(t < math.inf, k, torch.full_like(k, -1))
 
 
 def sample_sphere(x: Tensor, c: Tensor, r: Tensor, flip: Tensor, radiance: Tensor, pmf: Tensor, u: Tensor,

@@ -10,8 +10,13 @@ from ..estimators.direct import estimate_direct
 from ..registry import INTEGRATORS
 from ..samplers.base import Slot
 from ..shading import ShadingPoint
+from ..types import take
 from .base import Integrator, depth_param, estimator_param
 from .contract import LiStats
+from .path import _arrive, _EmissionWeight
+
+# emission seen directly from the camera: weight 1 (no technique competes for it)
+_UNWEIGHTED = _EmissionWeight(False, False, False, 0.0, 0.0, None, None, ())
 
 
 @INTEGRATORS.register
@@ -30,17 +35,17 @@ class DirectIntegrator(Integrator):
     def Li(self, scene, rays, sampler, stats=None):
         stats = (stats or LiStats()).begin(len(rays), rays.o.device)
         stats.rays_per_depth.append(len(rays))
-        si = scene.trace(rays)
-        wo = -rays.d
         # ---------------------- emission seen directly ----------------------
-        L = torch.where(si.valid[:, None], scene.lights.emitted(si, wo), scene.lights.environment(rays.d))
+        staged = hasattr(scene, "intersect") and hasattr(scene, "interaction")  # else SceneLike.trace
+        hits = scene.intersect(rays, distances=False) if staged else scene.trace(rays)
+        si, L, mat, frame, wo_local = _arrive(scene, rays, hits, None, torch.tensor(True), _UNWEIGHTED)  # (fused)
         if not self.continues(0):
             return L, stats.finish()
         # ---------------------- direct lighting at the first hit ----------------------
         idx = si.valid.nonzero()[:, 0]
         if idx.numel():
-            s = si.index(idx)
-            sp = ShadingPoint.make(s, wo[idx], scene.material(s), Slot.of(idx, 0))
+            sp = ShadingPoint(si.index(idx), take(-rays.d, idx), take(mat, idx), frame.index(idx),
+                              take(wo_local, idx), Slot.of(idx, 0))
             c = estimate_direct(scene, sp, sampler, self.estimator)
             stats.check("direct", 1, c, idx, sp.mat, self.estimator.describe())
             L = L.index_add(0, idx, c)

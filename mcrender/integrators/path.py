@@ -18,7 +18,7 @@ from torch import Tensor
 from ..errors import ConfigError
 from ..estimators.direct import light_contribution, mean_over, nonfinite
 from ..estimators.heuristics import mis_weight
-from ..estimators.techniques import sample_direction_from
+from ..estimators.techniques import fuses_bsdf_stages, sample_direction_from
 from ..fused import fused
 from ..geometry.interaction import spawn_ray
 from ..registry import INTEGRATORS, Param
@@ -141,8 +141,10 @@ class PathIntegrator(Integrator):
             # the throughput rule runs at every depth with q = 1 before rr_depth (one graph); the
             # albedo rule only where it applies (a BSDF need not know its albedo otherwise)
             rule = rr_rule if rr or rr_rule == "throughput" else None
-            bs, β, η, bad_w, bad_pdf, bad_q, survive, rays = _continue(
-                scene, sp, direction, u_dir, β, η, rule, torch.tensor(rr), u_rr)  # (fused)
+            # (fused where masking the materials is cheap, else grouped, eager: BSDFTable.fuses_well)
+            cont = _continue if fuses_bsdf_stages(scene) else _continue.__wrapped__
+            bs, β, η, bad_w, bad_pdf, bad_q, survive, rays = cont(
+                scene, sp, direction, u_dir, β, η, rule, torch.tensor(rr), u_rr)
             stats.record("bsdf_weight", depth, bad_w, idx, sp.mat, direction, β)
             stats.record("bsdf_pdf", depth, bad_pdf, idx, sp.mat, direction, bs.pdf)
             bad = bad_w | bad_pdf

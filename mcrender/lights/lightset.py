@@ -238,13 +238,20 @@ class LightSet:
             F = len(self.soup)
             xs = si if torch.is_tensor(si) else si.p
             on_tri = (elem >= 0) & (prim < F)
-            if torch.compiler.is_compiling() and not self.sphere_emitters:
+            if torch.compiler.is_compiling():
                 # a fused stage: every lane, masked (no data-dependent shapes, no host sync)
                 pmf = self.selector.dist.pmf(elem.clamp_min(0)).to(wi.dtype)
-                pt = torch.where(on_tri, prim, torch.zeros_like(prim))  # (sphere hits: prim >= F)
-                v0, v1, v2 = (v.detach() for v in self._tri(pt))
-                p = pdf_triangles(xs.detach(), wi, hit.p.detach(), v0, v1, v2, pmf, mode)
-                return torch.where(on_tri, p, out)
+                if self.area:
+                    pt = torch.where(on_tri, prim, torch.zeros_like(prim))  # (sphere hits: prim >= F)
+                    v0, v1, v2 = (v.detach() for v in self._tri(pt))
+                    p = pdf_triangles(xs.detach(), wi, hit.p.detach(), v0, v1, v2, pmf, mode)
+                    out = torch.where(on_tri, p, out)
+                if self.sphere_emitters:
+                    on_sphere = (elem >= 0) & (prim >= F)
+                    S, k = self.spheres, torch.where(on_sphere, prim - F, torch.zeros_like(prim))
+                    p = pdf_sphere(xs.detach(), hit.p.detach(), hit.ng.detach(), S.center[k], S.radius[k], pmf, mode)
+                    out = torch.where(on_sphere, p, out)
+                return out
             idx = on_tri.nonzero()[:, 0]
             if idx.numel():
                 pmf = self.selector.dist.pmf(elem[idx]).to(wi.dtype)
