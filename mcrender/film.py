@@ -92,6 +92,7 @@ class Accumulator:
         self.sum2 = z(3) if moments else None
         self.count = z()
         self.weighted = film is not None
+        self._size: dict = {}  # device -> the film size as 0-d tensors (inputs of _splat_rows)
         if self.weighted:
             # (P, ...) views of (columns, pixels) storage: a chunk adds each column as one
             # contiguous row (see _add_weighted)
@@ -159,7 +160,9 @@ class Accumulator:
         C = 4 if K is None else 14
         n = L.shape[0]
         step = max(1, self.BLOCK // (C * Q))
-        size = torch.tensor(f.width, device=L.device), torch.tensor(f.height, device=L.device)
+        size = self._size.get(L.device)
+        if size is None:  # (made once per device: no host-to-device copy per chunk)
+            size = self._size[L.device] = tuple(torch.tensor(v, device=L.device) for v in (f.width, f.height))
         Ld = L.detach()
         sumT, wmomT = self.sum.T, self.wmom.T
         pairsT = None if K is None else self.pairs.permute(2, 0, 1).view(4, -1)  # (a view of the storage)
@@ -296,7 +299,7 @@ def _splat_rows(rfilter, pos: Tensor, L: Tensor, width: Tensor, height: Tensor, 
     (pixel, slot) index j K + slot (None without the variance layer)."""
     pix, w, slot = splat_window(rfilter, pos, width, height)          # (n, Q) each
     w1 = w.T[None]                                                     # (1, Q, n)
-    Lc = L.T.to(torch.float64)[:, None, :]                             # (3, 1, n)
+    Lc = L.T[:, None, :]                                               # (3, 1, n) float64
     if K is None:
         G = torch.cat([w1 * Lc, w1])                                   # (4, Q, n)
         return G.reshape(4, -1), pix.T.reshape(-1), None

@@ -232,12 +232,8 @@ def splat_window(rfilter: ReconstructionFilter, pos: Tensor, width: int, height:
     clamp = math.floor(0.5 - rfilter.radius - 1e-9) + m > k
     start = torch.maximum(start, own - k)
     cand = torch.minimum(start[:, :, None] + offs, own[:, :, None] + k)  # (N, 2, m) columns, rows
-    if torch.is_tensor(width):
-        size = torch.stack([width, height]).to(pos.device)[None, :, None]
-        last = (size - 1)[:, :, 0]                                       # (1, 2)
-    else:
-        size = torch.tensor([width, height], device=pos.device)[None, :, None]
-        last = torch.tensor([[width - 1, height - 1]], device=pos.device)
+    size = (torch.stack([width, height]) if torch.is_tensor(width) else
+            torch.tensor([width, height]).to(pos.device, non_blocking=True))[None, :, None]
     inside = (cand >= 0) & (cand < size)
     f = rfilter.eval(pd[:, :, None] - (cand.double() + 0.5)) * inside
     if clamp:  # (the clamp repeats the last candidate at the window edge: count it once)
@@ -245,8 +241,10 @@ def splat_window(rfilter: ReconstructionFilter, pos: Tensor, width: int, height:
                                    cand[..., 1:] != cand[..., :-1]], -1), f, torch.zeros_like(f))
     N = pos.shape[0]
     w = (f[:, 1, :, None] * f[:, 0, None, :]).reshape(N, m * m)          # f(y - cy) f(x - cx)
-    ix = torch.minimum(cand[:, 0].clamp_min(0), last[:, :1])
-    iy = torch.minimum(cand[:, 1].clamp_min(0), last[:, 1:])
+    if torch.is_tensor(width):
+        ix, iy = torch.minimum(cand[:, 0].clamp_min(0), width - 1), torch.minimum(cand[:, 1].clamp_min(0), height - 1)
+    else:
+        ix, iy = cand[:, 0].clamp(0, width - 1), cand[:, 1].clamp(0, height - 1)
     pix = (iy[:, :, None] * width + ix[:, None, :]).reshape(N, m * m)
     d = cand - own[:, :, None] + k                                        # (N, 2, m) offsets + k
     slot = (d[:, 1, :, None] * (2 * k + 1) + d[:, 0, None, :]).reshape(N, m * m)

@@ -99,9 +99,10 @@ INTEG = {"type": "path", "max_depth": 6, "rr_depth": 2}
 
 
 def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
-    """Path tracing with MIS and roulette from depth 2: the stages, built into four ahead-of-time
-    packages (the three shading stages and the sphere queries), give the eager image to float tolerance with the same discarded counts; a second
-    render with another chunk size, more depths and another spp builds nothing new; another
+    """Path tracing with MIS and roulette from depth 2: the stages, built into four
+    ahead-of-time packages (the three shading stages and the sphere queries), give the eager
+    image to float tolerance with the same discarded counts; a second render with another
+    chunk size, more depths and another spp builds nothing new; another
     process loads the packages (auto then compiles even this small render) and gives the same
     image."""
     scene = _cornell_with_sphere(tmp_path)
@@ -354,8 +355,9 @@ def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
     is data-dependent eager) and several materials. Compiled, the direct integrator's light
     stage samples every kind on every lane and keeps each lane's own: it gets a package and
     gives the eager image, with the same discarded counts. (Its six materials make the light
-    stage run eager by default, `BSDFTable.fuses_well`: here it is made to fuse; the sphere
-    queries, the first hits, the emission found and the splatted film fuse anyway.)"""
+    stage run eager by default, `BSDFTable.fuses_well`: here it alone is made to fuse, direction
+    sampling stays eager; the sphere queries, the first hits, the emission found and the
+    splatted film fuse anyway.)"""
     from mcrender.estimators import direct
     monkeypatch.setattr(direct, "fuses_bsdf_stages", lambda scene: True)
     scene = load_mitsuba(str(VEACH), params={"res_x": "24", "res_y": "16"})

@@ -119,7 +119,8 @@ class SphereSet:
         A float32 test first picks the (ray, sphere) pairs that can meet (`_near`); where they
         are few, the float64 roots are solved for those pairs alone and the nearest per ray is
         kept, else for every ray against every sphere."""
-        if self.n <= self.FUSED and fused.running():  # (one kernel: no pre-test, no gathers)
+        # (compiled, or inside a stage's trace: one kernel, no pre-test, no data-dependent gathers)
+        if self.n <= self.FUSED and (fused.running() or torch.compiler.is_compiling()):
             t, k = _nearest(self, rays.o, rays.d, rays.tmin, torch.minimum(rays.tmax, tmax))
             return t.float(), k
         N = len(rays)

@@ -35,8 +35,9 @@ class SceneLike(Protocol):
     """The scene queries of the estimators and integrators.
 
     trace(rays) -> Interaction (differentiable, valid = hit); occluded(rays) -> (N,) bool;
-    optionally intersect(rays) -> Hits and interaction(rays, hits) -> Interaction, trace's two
-    halves (the path tracer then fuses the second into its `_arrive` stage);
+    optionally intersect(rays, distances=True) -> Hits and interaction(rays, hits) ->
+    Interaction, trace's two halves (the integrators then fuse the second into their stages;
+    distances=False: the caller needs the primitive alone, Hits may carry t, u, v as None);
     material(si) -> (N,) material index; bsdf_table: BSDFTable (eval / pdf / eval_pdf / sample /
     albedo over ShadingPoints); lights: LightSet (sample_li, pdf_li, emitted, environment, empty).
     """
