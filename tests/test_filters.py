@@ -215,3 +215,40 @@ shapes: [{type: rectangle}]
     from mcrender.errors import ConfigError
     with pytest.raises(ConfigError, match="camera.filter_sampling"):
         load_scene(y)
+
+
+@pytest.mark.parametrize("spec", ["tent", {"type": "tent", "radius": 1.2}, "gaussian"],
+                         ids=["tent", "tent-1.2", "gaussian"])
+def test_every_splatted_sum_equals_brute_force(spec):
+    """Each sum the splatted film keeps -- Σw, ΣwL, ΣwL², Σw², Σw²L, Σw²L² per pixel and the
+    pairs A_jk = Σ_{i∈k} w_ij L_i, B_jk = Σ_{i∈k} w_ij per (pixel, source offset) -- against a
+    brute-force sum over every (sample, pixel) pair, in pieces of samples smaller than the
+    chunk (BLOCK shrunk): a 1% error in any one row of the film's products fails it."""
+    f = make_filter(spec)
+    W, H, n = 9, 7, 700
+    g = torch.Generator().manual_seed(11)
+    pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
+    L = torch.rand(n, 3, generator=g, dtype=torch.float64) * 2
+    acc = Accumulator(W * H, moments=True, film=FilmSpec(f, W, H))
+    acc.BLOCK = 14 * 16 * 50  # (pieces of 50-200 samples)
+    acc.add(_chunk(pos, L, W))
+    cx = torch.arange(W, dtype=torch.float64) + 0.5
+    cy = torch.arange(H, dtype=torch.float64) + 0.5
+    w = (f.eval(pos[:, 1:2] - cy[None])[:, :, None] * f.eval(pos[:, 0:1] - cx[None])[:, None, :]).reshape(n, -1)
+    Lw = L[:, None, :] * w[..., None]                                        # (n, P, 3)
+    want = {"wsum": w.sum(0), "sum": Lw.sum(0), "sum2": (Lw * L[:, None, :]).sum(0), "w2sum": (w * w).sum(0),
+            "w2L": (Lw * w[..., None]).sum(0), "w2L2": (Lw * w[..., None] * L[:, None, :]).sum(0)}
+    for k, v in want.items():
+        assert torch.allclose(getattr(acc, k), v, rtol=1e-12, atol=1e-13), k
+    k = f.footprint()
+    own = pos.floor().long()
+    j = torch.arange(W * H)
+    slot = ((j // W)[None] - own[:, 1:2] + k) * (2 * k + 1) + ((j % W)[None] - own[:, 0:1] + k)  # (n, P)
+    reach = w != 0
+    A = torch.zeros(W * H, (2 * k + 1) ** 2, 3, dtype=torch.float64)
+    B = torch.zeros(W * H, (2 * k + 1) ** 2, dtype=torch.float64)
+    i, jj = reach.nonzero(as_tuple=True)
+    A.index_put_((jj, slot[i, jj]), Lw[i, jj], accumulate=True)
+    B.index_put_((jj, slot[i, jj]), w[i, jj], accumulate=True)
+    assert torch.allclose(acc.pairA, A, rtol=1e-12, atol=1e-13)
+    assert torch.allclose(acc.pairB, B, rtol=1e-12, atol=1e-13)

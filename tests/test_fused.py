@@ -372,6 +372,8 @@ def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
     assert c["aot_calls"] == c["calls"] > 0 and "aot_fallback" not in c and c["graphs"] == 0, c
     assert c["packages_built"] + c["packages_loaded"] == 5, c
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
+    # (the fused film rows feed the tent film's variance layer too)
+    np.testing.assert_allclose(res.variance_of_mean().numpy(), ref.variance_of_mean().numpy(), rtol=1e-3, atol=1e-7)
     assert res.discarded == ref.discarded
 
 
