@@ -29,7 +29,7 @@ from typing import Dict, List, Optional
 import torch
 from torch import Tensor
 
-from .filters import splat_window
+from .filters import splat_window, window_width
 from .fused import fused
 from .integrators.contract import LiStats
 
@@ -66,7 +66,6 @@ class FilmSpec:
     def window(self, chunk: "ChunkResult"):
         """(pixel (n, m²), weight (n, m²) float64, slot (n, m²)): each sample's fixed window
         of targets, zero weights included (see mcrender.filters.splat_window)."""
-        from .filters import splat_window
         return splat_window(self.rfilter, chunk.pos, self.width, self.height)
 
 
@@ -155,7 +154,7 @@ class Accumulator:
         kernels."""
         self._column_major()
         f = self.film
-        Q = max(1, math.ceil(2 * f.rfilter.radius - 1e-9)) ** 2    # targets per sample
+        Q = window_width(f.rfilter) ** 2                           # targets per sample
         K = None if self.pairs is None else self.pairs.shape[1]
         C = 4 if K is None else 14
         n = L.shape[0]

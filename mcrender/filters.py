@@ -199,6 +199,11 @@ def make_filter(spec, where=None, key="filter") -> ReconstructionFilter:
     return FILTERS.build(spec["type"], {k: v for k, v in spec.items() if k != "type"}, where, key)
 
 
+def window_width(rfilter: ReconstructionFilter) -> int:
+    """m = ceil(2r): the pixels a splatted sample can reach along one axis (see splat_window)."""
+    return max(1, int(math.ceil(2 * rfilter.radius - 1e-9)))
+
+
 def splat_window(rfilter: ReconstructionFilter, pos: Tensor, width: int, height: int):
     """The pixels a splatted sample can reach, as a fixed window per sample (no compaction).
 
@@ -221,7 +226,7 @@ def splat_window(rfilter: ReconstructionFilter, pos: Tensor, width: int, height:
         (torch.Size([1, 4]), 1.0)
     """
     k = rfilter.footprint()
-    m = max(1, int(math.ceil(2 * rfilter.radius - 1e-9)))
+    m = window_width(rfilter)
     offs = torch.arange(m, device=pos.device)
     pd = pos.double()
     own = torch.floor(pd).long()                                         # (N, 2) the sample's pixel

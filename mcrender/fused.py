@@ -304,16 +304,21 @@ def _rows(args) -> int:
     return 1 << 30
 
 
-def fused(fn):
+def fused(fn=None, *, when=None):
     """Decorator: run fn through torch.compile(dynamic=True) while `active`, else eagerly.
+    when: a predicate of the call's arguments; where it is false the call runs eager (a stage
+    whose compiled form costs more for some scenes, e.g. `@fused(when=...)` on BSDF-heavy ones).
 
     The time of calls during which dynamo compiled a new graph is added to `report()`'s
     compile_s (tracing, code generation or cache loading, and that call's own work)."""
+    if fn is None:
+        return functools.partial(fused, when=when)
     compiled = {}
 
     @functools.wraps(fn)
     def run(*args, **kwargs):
-        if not _state["active"] or torch.is_grad_enabled() or _rows(args) < 2 or torch.compiler.is_compiling():
+        if not _state["active"] or torch.is_grad_enabled() or _rows(args) < 2 or torch.compiler.is_compiling() \
+                or (when is not None and not when(*args, **kwargs)):
             # (batches of 0 or 1 rows run eager: dynamo specializes those sizes, and a late
             # chunk or the last live path would otherwise compile a graph of its own; a stage
             # called inside another one's trace is part of that one)

@@ -49,6 +49,15 @@ def shadow_rays(sp: ShadingPoint, ls) -> Rays:
                 r.tmin, torch.where(finite, r.tmax, r_inf.tmax))
 
 
+def closest_hits(scene, rays):
+    """The closest hits for a fused stage to turn into interactions: `scene.intersect(rays,
+    distances=False)` (Hits) where the scene splits trace into its two halves, else the
+    Interaction of `scene.trace(rays)` (a SceneLike with trace alone)."""
+    if hasattr(scene, "intersect") and hasattr(scene, "interaction"):
+        return scene.intersect(rays, distances=False)
+    return scene.trace(rays)
+
+
 def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *,
                        n_light: float = 1.0, n_dir: float = 0.0) -> Tensor:
     """One light sample per point: f cos Le V / p_light · w_light, (N, 3).
@@ -58,16 +67,14 @@ def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *
     """
     n = sp.rows
     u_choice, u_point = sampler.next_1d(n, "light_choice", sp.slot), sampler.next_2d(n, "light_point", sp.slot)
-    # (fused where masking the materials is cheap, else grouped by material, eager: see
-    # BSDFTable.fuses_well)
-    setup = light_sample_setup if fuses_bsdf_stages(scene) else light_sample_setup.__wrapped__
-    c, rays = setup(scene, sp, u_choice, u_point, cfg, n_light, n_dir)
+    c, rays = light_sample_setup(scene, sp, u_choice, u_point, cfg, n_light, n_dir)
     vis = ~scene.occluded(rays)
     # a non-finite value is never zeroed here: it reaches the integrator, which counts it
     return torch.where((vis | nonfinite(c))[:, None], c, 0.0)
 
 
-@fused
+# (fused where masking the materials is cheap, else grouped by material, eager: BSDFTable.fuses_well)
+@fused(when=lambda scene, *a, **k: fuses_bsdf_stages(scene))
 def light_sample_setup(scene, sp: ShadingPoint, u_choice: Tensor, u_point: Tensor, cfg: EstimatorConfig,
                        n_light: float = 1.0, n_dir: float = 0.0):
     """The unshadowed contribution f cos Le / p_light · w_light (N, 3) of one light sample per
@@ -101,11 +108,7 @@ def emission_along(scene, sp: ShadingPoint, bs: BSDFSample, cfg: EstimatorConfig
     enters the weight; delta lobes take weight 1.
     """
     rays = spawn_ray(sp.si, bs.wi)
-    if hasattr(scene, "intersect") and hasattr(scene, "interaction"):  # (else SceneLike.trace)
-        hits = scene.intersect(rays, distances=False)
-    else:
-        hits = scene.trace(rays)
-    return _emission_stage(scene, sp.si, rays, hits, bs, cfg, n_dir, n_light)
+    return _emission_stage(scene, sp.si, rays, closest_hits(scene, rays), bs, cfg, n_dir, n_light)
 
 
 @fused

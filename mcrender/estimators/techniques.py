@@ -46,12 +46,10 @@ def sample_direction(scene, sp: ShadingPoint, kind: str, sampler,
     integrator's branches draw from their own, see mcrender.samplers.base)."""
     n = sp.rows
     u1, u2 = sampler.next_1d(n, purposes[0], sp.slot), sampler.next_2d(n, purposes[1], sp.slot)
-    if fuses_bsdf_stages(scene):
-        return _sample_direction_stage(scene, sp, kind, u1, u2)
-    return sample_direction_from(scene, sp, kind, u1, u2)  # (grouped by material, eager)
+    return _sample_direction_stage(scene, sp, kind, u1, u2)
 
 
-@fused
+@fused(when=lambda scene, *a, **k: fuses_bsdf_stages(scene))  # (else grouped by material, eager)
 def _sample_direction_stage(scene, sp: ShadingPoint, kind: str, u1: Tensor, u2: Tensor) -> BSDFSample:
     """`sample_direction_from` as a fused stage (see mcrender.fused)."""
     return sample_direction_from(scene, sp, kind, u1, u2)

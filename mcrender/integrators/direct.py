@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 
 from ..errors import ConfigError
-from ..estimators.direct import estimate_direct
+from ..estimators.direct import closest_hits, estimate_direct
 from ..registry import INTEGRATORS
 from ..samplers.base import Slot
 from ..shading import ShadingPoint
@@ -36,9 +36,8 @@ class DirectIntegrator(Integrator):
         stats = (stats or LiStats()).begin(len(rays), rays.o.device)
         stats.rays_per_depth.append(len(rays))
         # ---------------------- emission seen directly ----------------------
-        staged = hasattr(scene, "intersect") and hasattr(scene, "interaction")  # else SceneLike.trace
-        hits = scene.intersect(rays, distances=False) if staged else scene.trace(rays)
-        si, L, mat, frame, wo_local = _arrive(scene, rays, hits, None, torch.tensor(True), _UNWEIGHTED)  # (fused)
+        si, L, mat, frame, wo_local = _arrive(scene, rays, closest_hits(scene, rays), None, torch.tensor(True),
+                                              _UNWEIGHTED)  # (fused)
         if not self.continues(0):
             return L, stats.finish()
         # ---------------------- direct lighting at the first hit ----------------------

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from ..errors import ConfigError
-from ..estimators.direct import light_contribution, mean_over, nonfinite
+from ..estimators.direct import closest_hits, light_contribution, mean_over, nonfinite
 from ..estimators.heuristics import mis_weight
 from ..estimators.techniques import fuses_bsdf_stages, sample_direction_from
 from ..fused import fused
@@ -89,13 +89,12 @@ class PathIntegrator(Integrator):
         # (placeholders for camera rays, whose emission takes weight 1: see _arrive's `first`)
         yes = torch.ones_like(η, dtype=torch.bool)
         prev = (torch.zeros_like(rays.o), torch.zeros_like(η), yes, yes)
-        staged = hasattr(scene, "intersect") and hasattr(scene, "interaction")  # else SceneLike.trace
         rr_rule = self.rr if self.rr != "none" else None
         depth = 0
         while idx.numel():
             stats.rays_per_depth.append(idx.numel())
             # ---------------------- trace; emission found by the previous direction sample ------
-            hits = scene.intersect(rays, distances=False) if staged else scene.trace(rays)
+            hits = closest_hits(scene, rays)
             first = torch.tensor(depth == 0)  # (a CPU scalar: reading it is no device sync)
             si, Le, mat, frame, wo_local = _arrive(scene, rays, hits, prev, first, weigh)  # (fused)
             contrib = β * Le
@@ -141,10 +140,8 @@ class PathIntegrator(Integrator):
             # the throughput rule runs at every depth with q = 1 before rr_depth (one graph); the
             # albedo rule only where it applies (a BSDF need not know its albedo otherwise)
             rule = rr_rule if rr or rr_rule == "throughput" else None
-            # (fused where masking the materials is cheap, else grouped, eager: BSDFTable.fuses_well)
-            cont = _continue if fuses_bsdf_stages(scene) else _continue.__wrapped__
-            bs, β, η, bad_w, bad_pdf, bad_q, survive, rays = cont(
-                scene, sp, direction, u_dir, β, η, rule, torch.tensor(rr), u_rr)
+            bs, β, η, bad_w, bad_pdf, bad_q, survive, rays = _continue(
+                scene, sp, direction, u_dir, β, η, rule, torch.tensor(rr), u_rr)  # (fused)
             stats.record("bsdf_weight", depth, bad_w, idx, sp.mat, direction, β)
             stats.record("bsdf_pdf", depth, bad_pdf, idx, sp.mat, direction, bs.pdf)
             bad = bad_w | bad_pdf
@@ -208,7 +205,8 @@ def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight
     return si, Le, mat, frame, frame.to_local(-d)
 
 
-@fused
+# (fused where masking the materials is cheap, else grouped by material, eager: BSDFTable.fuses_well)
+@fused(when=lambda scene, *a, **k: fuses_bsdf_stages(scene))
 def _continue(scene, sp: ShadingPoint, direction: str, u_dir, β: Tensor, η: Tensor, rule: Optional[str],
               rr: Tensor, u_rr: Tensor):
     """Sample the continuation at each vertex and play Russian roulette (a fused stage).
