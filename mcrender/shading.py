@@ -84,17 +84,22 @@ class ShadingPoint:
         return sp if self.slot is None else replace(sp, slot=self.slot.repeat(k))
 
     # -- material dispatch -------------------------------------------------------------------
-    def groups(self, n_materials: int):
-        """[(material index, point indices or None for all)] of the materials present.
+    def groups(self, unit_of: Tensor):
+        """[(unit, point indices or None for all)] of the evaluation units present, where
+        unit_of: (M,) long maps material indices to units (BSDFTable).
 
-        Computed once per shading point (one host sync) and shared by eval, pdf and sample."""
+        Computed once per shading point and partition (one host sync) and shared by eval, pdf
+        and sample."""
         cache = self.__dict__.setdefault("_groups", {})
-        if n_materials not in cache:
-            if n_materials == 1:
+        key = id(unit_of)
+        if key not in cache:
+            n = int(unit_of.max()) + 1
+            if n == 1:
                 g = [(0, None)]
             else:
-                present = (torch.bincount(self.mat, minlength=n_materials) > 0).nonzero()[:, 0].tolist()
+                unit = unit_of.to(self.mat.device)[self.mat]
+                present = (torch.bincount(unit, minlength=n) > 0).nonzero()[:, 0].tolist()
                 g = [(present[0], None)] if len(present) == 1 else \
-                    [(k, (self.mat == k).nonzero()[:, 0]) for k in present]
-            cache[n_materials] = g
-        return cache[n_materials]
+                    [(k, (unit == k).nonzero()[:, 0]) for k in present]
+            cache[key] = (unit_of, g)  # (unit_of kept alive: its id stays its own)
+        return cache[key][1]

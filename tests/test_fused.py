@@ -354,14 +354,14 @@ def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
     """The Veach scene: sphere lights and an environment (two light kinds: their split by kind
     is data-dependent eager) and several materials. Compiled, the direct integrator's light
     stage samples every kind on every lane and keeps each lane's own: it gets a package and
-    gives the eager image, with the same discarded counts. (Its six materials make the light
-    stage run eager by default, `BSDFTable.fuses_well`: here it alone is made to fuse, direction
-    sampling stays eager; the sphere queries, the first hits, the emission found and the
-    splatted film fuse anyway.)"""
-    from mcrender.estimators import direct
-    monkeypatch.setattr(direct, "fuses_bsdf_stages", lambda scene: True)
+    gives the eager image, with the same discarded counts. Its six materials are two evaluation
+    units (the diffuse ones merged, the four Beckmann metals merged), so the light stage fuses;
+    direction sampling stays grouped and eager (Beckmann visible-normal sampling iterates:
+    `BSDFTable.sampling_fuses_well`). The sphere queries, the first hits, the emission found
+    and the splatted film fuse too."""
     scene = load_mitsuba(str(VEACH), params={"res_x": "24", "res_y": "16"})
-    assert not scene.bsdf_table.fuses_well
+    t = scene.bsdf_table
+    assert t.masked_evaluations == 2 and t.fuses_well and not t.sampling_fuses_well
     integ = {"type": "direct", "estimator": "mis"}
     monkeypatch.setenv("MCRENDER_AOT_DIR", str(aot_dir))
     monkeypatch.setenv("MCRENDER_COMPILE", "0")

@@ -76,6 +76,9 @@ class BSDF(Plugin):
     examples: tuple = ()
 
     textures: dict = {}  # parameter name -> Texture (per-point values, see `at`)
+    # whether albedo() of a merged copy (see merge_key) is right: False where the albedo comes from
+    # a table built from one material's own parameters
+    albedo_merges = True
 
     def _init_params(self, values: dict, device="cpu") -> None:
         """Set the differentiable parameters named in `values` as range-checked tensors; a
@@ -106,8 +109,39 @@ class BSDF(Plugin):
             setattr(b, k, tex.eval_as(sp.si.uv, self.param(k).type))
         return b
 
+    def merge_key(self):
+        """Materials of one kind that differ only in their tensor parameters evaluate as one,
+        with those parameters gathered per point (`merge`, used by BSDFTable): one evaluation
+        instead of one per material. The key names the kind and every other setting (equal keys:
+        mergeable); None (the default, and any textured material): never merged."""
+        return None
+
+    @staticmethod
+    def merge(members: list, which: Tensor) -> "BSDF":
+        """One BSDF standing for `members` (of equal merge_key) at N points: a copy of the first
+        whose differentiable parameters are per point, (N, ...) rows of the members' values
+        stacked (gradients reach each member's own tensors); which: (N,) long, each point's
+        member."""
+        b = copy.copy(members[0])
+        for name in members[0].params():
+            setattr(b, name, torch.stack([getattr(m, name) for m in members])[which])
+        return b
+
     def _prepare_constants(self) -> None:
         """Build what a bound copy shares with this BSDF (tables from the mean parameters)."""
+
+    @property
+    def sampling_iterates(self) -> bool:
+        """Whether sample() runs an iterative inversion (overridden: Beckmann visible normals)."""
+        return False
+
+    @property
+    def sample_fuses(self) -> bool:
+        """Whether sample() is worth running fused, on every lane of a masked query: False where
+        it or a nested material's iterates (Beckmann visible normals, 2^18 rows on the 2-core
+        CPU: 548 ns per row compiled, 367 eager, before any lane of another material)."""
+        kids = [getattr(self, "inner", None)] + list(getattr(self, "parts", ()))
+        return not self.sampling_iterates and all(k.sample_fuses for k in kids if k is not None)
 
     @property
     def needs_tangents(self) -> bool:

@@ -97,6 +97,16 @@ class RoughConductor(_ConductorFresnel):
         self._init_fresnel(eta, k, specular_reflectance, device)
         self._table = None
 
+    # its albedo comes from a table of its own parameters (a merged copy would carry the first's)
+    albedo_merges = False
+
+    def merge_key(self):
+        return self.distribution, self.sample_visible, self.anisotropic, self.use_fresnel
+
+    @property
+    def sampling_iterates(self) -> bool:
+        return self.mf.sampling_iterates(self.anisotropic)
+
     def _invalidate(self):
         self._table = None
 
@@ -164,6 +174,9 @@ class SmoothConductor(_ConductorFresnel, DeltaBSDF):
 
     def __init__(self, eta=None, k=None, specular_reflectance=1.0, device="cpu"):
         self._init_fresnel(eta, k, specular_reflectance, device)
+
+    def merge_key(self):
+        return (self.use_fresnel,)
 
     def delta_direction_local(self, wo, s):
         return reflect_local(wo)

@@ -21,6 +21,9 @@ class Lambertian(BSDF):
     def __init__(self, reflectance=0.5, device="cpu"):
         self._init_params({"reflectance": reflectance}, device)
 
+    def merge_key(self):
+        return ()  # diffuse materials differ only in their reflectance
+
     def eval_local(self, wo, wi):
         ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
         return torch.where(ok[:, None], self.reflectance / math.pi * wi[:, 2:3], 0.0)

@@ -23,6 +23,11 @@ class Microfacet:
         self._visible = getattr(mod, f"{p}_sample_visible"), getattr(mod, f"{p}_pdf_visible")
         self._normal = getattr(mod, f"{p}_sample_normal"), getattr(mod, f"{p}_pdf_normal")
 
+    def sampling_iterates(self, anisotropic: bool = False) -> bool:
+        """Whether sample() inverts a CDF by Newton iterations (Beckmann's visible slopes, used for
+        visible normals and for anisotropic normals) rather than in closed form."""
+        return self.distribution == "beckmann" and (self.sample_visible or anisotropic)
+
     def sample(self, v, u, alpha, visible=None):
         """A microfacet normal for the direction v (N, 3), v_z > 0; u: (N, 2)."""
         if self.sample_visible if visible is None else visible:

@@ -108,6 +108,9 @@ class Plastic(_Plastic):
         self._init_plastic(diffuse_reflectance, specular_reflectance, int_ior, ext_ior, nonlinear, device)
         self.fdr_int = diffuse_fresnel_reflectance(self.eta)
 
+    def merge_key(self):
+        return self.int_ior, self.ext_ior, self.nonlinear
+
     def _F(self, cos):
         return fresnel_dielectric(cos.clamp_min(0), self.eta)[0]
 
@@ -169,6 +172,8 @@ class RoughPlastic(_Plastic):
     examples = ({"alpha": 0.3, "diffuse_reflectance": [0.9, 0.5, 0.2], "nonlinear": True},)
 
     MU = 64  # entries of the transmittance table, μ = k / 63
+    # its albedo comes from a table of its own reflectances (a merged copy would carry the first's)
+    albedo_merges = False
 
     def __init__(self, alpha=0.1, diffuse_reflectance=0.5, specular_reflectance=1.0, int_ior=1.49,
                  ext_ior=1.000277, nonlinear=False, distribution="beckmann", sample_visible=True, device="cpu"):
@@ -176,6 +181,14 @@ class RoughPlastic(_Plastic):
         self.mf = Microfacet(distribution, sample_visible, self.name)
         self._init_plastic(diffuse_reflectance, specular_reflectance, int_ior, ext_ior, nonlinear, device)
         self._tables(device)
+
+    @property
+    def sampling_iterates(self) -> bool:
+        return self.mf.sampling_iterates()
+
+    def merge_key(self):
+        # the coating's tables depend on these alone; the reflectances may differ per point
+        return self.alpha, self.mf.distribution, self.mf.sample_visible, self.int_ior, self.ext_ior, self.nonlinear
 
     # -- the coating's tables (Mitsuba's model, by quadrature) ---------------------------------
     def _coating(self, mu, eta, n):

@@ -147,5 +147,9 @@ class RoughDielectric(BSDF):
         out, inside = (t.to(wo.device) for t in self._tables)
         return torch.where((wo[:, 2] >= 0)[:, None], lookup(out, wo[:, 2]), lookup(inside, -wo[:, 2]))
 
+    @property
+    def sampling_iterates(self) -> bool:
+        return self.mf.sampling_iterates(self.anisotropic)
+
     def _invalidate(self):
         self._tables = None

@@ -1,9 +1,11 @@
 """Dispatch of BSDF queries over a batch of shading points that mixes materials.
 
-Only the materials present in the batch are evaluated (`ShadingPoint.groups`, computed once per
-vertex); a batch of one material skips masking; several diffuse materials are merged into one
-evaluation with a gathered reflectance. Compiled (mcrender.fused), a scene of up to MASKED_MAX
-materials evaluates each on every lane and selects per lane: no data-dependent grouping.
+Materials of one kind that differ only in their parameters (the four rough metals of a Veach
+scene, the diffuse walls of a Cornell box) are one evaluation unit, evaluated once with their
+parameters gathered per point. Only the units present in the batch are evaluated
+(`ShadingPoint.groups`, computed once per vertex); a batch of one unit skips masking. Compiled
+(mcrender.fused), a scene of up to MASKED_MAX units evaluates each on every lane and selects per
+lane: no data-dependent grouping.
 """
 from __future__ import annotations
 
@@ -15,20 +17,12 @@ from torch import Tensor
 from ..shading import ShadingPoint
 from ..types import take
 from .base import BSDF, BSDFSample
-from .lambertian import Lambertian
 
 # compiled stages evaluate up to this many materials on every lane (beyond it, the grouped eager
 # dispatch: its graph breaks cost less than evaluating every material everywhere)
 MASKED_MAX = 8
 # ... and stages made mostly of BSDF queries run fused up to this many (see fuses_well)
 MASKED_CHEAP = 4
-
-
-class _PerPointLambertian(Lambertian):
-    """Several diffuse materials evaluated as one, with a reflectance per point (N, 3)."""
-
-    def __init__(self, reflectance: Tensor):
-        self.reflectance = reflectance
 
 
 def _scatter(parts, n: int):
@@ -41,62 +35,131 @@ def _scatter(parts, n: int):
     return out
 
 
+class _Units:
+    """The materials partitioned into evaluation units: materials of one kind that differ only
+    in their tensor parameters (equal `BSDF.merge_key`, equal parameter shapes, no textures) are
+    one unit, evaluated once with per-point parameters (`BSDF.merge`); any other is a unit of
+    its own.
+
+    members: material indices per unit (in order of first appearance); unit_of: (M,) long,
+    each material's unit."""
+
+    def __init__(self, bsdfs: Sequence[BSDF], merge):
+        keys: dict = {}
+        for k, b in enumerate(bsdfs):
+            key = b.merge_key() if merge(b) and not b.textures else None
+            if key is not None:
+                key = (type(b), key, tuple((n, tuple(v.shape), v.dtype) for n, v in b.params().items()))
+            keys.setdefault(("alone", k) if key is None else key, []).append(k)
+        self.bsdfs = list(bsdfs)
+        self.members = list(keys.values())
+        unit_of, pos = [0] * len(bsdfs), [0] * len(bsdfs)
+        for u, ks in enumerate(self.members):
+            for j, k in enumerate(ks):
+                unit_of[k], pos[k] = u, j
+        self.unit_of = torch.tensor(unit_of or [0])
+        # per unit, (M,): each member's place in it, 0 for the other materials (whose lanes a
+        # masked query evaluates too, and discards: their index must stay in bounds)
+        self.place = [torch.tensor([p if unit_of[k] == u else 0 for k, p in enumerate(pos)] or [0])
+                      for u in range(len(self.members))]
+
+    def __len__(self) -> int:
+        return len(self.members)
+
+    def bsdf(self, u: int, mat: Tensor) -> BSDF:
+        """The BSDF evaluating unit u at points of material indices mat (N,)."""
+        ks = self.members[u]
+        if len(ks) == 1:
+            return self.bsdfs[ks[0]]
+        return self.bsdfs[ks[0]].merge([self.bsdfs[k] for k in ks], take(self.place[u].to(mat.device), mat))
+
+
 class BSDFTable:
     """The scene's materials by index; every query takes a ShadingPoint (its `mat` field)."""
+
+    _fingerprint_skip = ("_units",)  # derived from bsdfs, keyed by ids (see mcrender.aot)
 
     def __init__(self, bsdfs: Sequence[BSDF]):
         self.bsdfs = list(bsdfs)
         self.has_delta = any(b.has_delta for b in self.bsdfs)
         self.has_smooth = any(b.has_smooth for b in self.bsdfs)
         self.delta_only = torch.tensor([b.has_delta and not b.has_smooth for b in self.bsdfs] or [False])
-        # diffuse materials are merged: one evaluation with gathered reflectances, no masking
-        self.all_diffuse = all(type(b) is Lambertian and not b.textures for b in self.bsdfs)
+        self._units = None
         # anisotropic BSDFs orient their lobes along ∂p/∂u: only then do interactions carry it
         self.needs_tangents = any(b.needs_tangents for b in self.bsdfs)
 
+    def _partitions(self):
+        """(units, albedo units): materials of one kind differing only in their parameters
+        evaluate as one (see _Units); albedo() merges only kinds whose albedo is a function of
+        those parameters. Made again when a material is replaced in `bsdfs`."""
+        ids = tuple(map(id, self.bsdfs))
+        if self._units is None or self._units[0] != ids:
+            self._units = (ids, _Units(self.bsdfs, lambda b: True), _Units(self.bsdfs, lambda b: b.albedo_merges))
+        return self._units[1:]
+
+    @property
+    def units(self) -> "_Units":
+        return self._partitions()[0]
+
+    @property
+    def albedo_units(self) -> "_Units":
+        return self._partitions()[1]
+
     @property
     def masked_evaluations(self) -> int:
-        """How many evaluations a compiled (masked) query runs on every lane: one where the
-        materials are merged (a single one, or all plain diffuse), else one per material."""
-        return 1 if len(self.bsdfs) <= 1 or self.all_diffuse else len(self.bsdfs)
+        """How many evaluations a compiled (masked) query runs on every lane: one per unit
+        (a single material, or materials of one kind merged with per-point parameters)."""
+        return len(self.units)
 
     @property
     def fuses_well(self) -> bool:
         """Whether stages whose cost is mostly BSDF queries (light sample setup, direction
         sampling, the path's continuation) should run fused: with at most MASKED_CHEAP masked
         evaluations. Beyond that the grouped eager dispatch costs less (measured on the Veach
-        scene, 6 materials with 4 rough metals: its light setup fused took 642 ns per point, its
-        visible-slope sampling 3.9 µs, against ~400 ns grouped and eager)."""
+        scene before its rough metals were merged, 6 evaluations with 4 rough metals: its light
+        setup fused took 642 ns per point, its visible-slope sampling 3.9 µs, against ~400 ns
+        grouped and eager)."""
         return self.masked_evaluations <= MASKED_CHEAP
+
+    @property
+    def sampling_fuses_well(self) -> bool:
+        """Whether stages that sample BSDFs (direction sampling, the path's continuation) should
+        run fused: fuses_well, and no material whose sampling iterates (BSDF.sample_fuses), which
+        a masked query would run on every lane (measured on the Veach scene, its 4 Beckmann
+        metals merged: direction sampling fused 1415 ns per row, grouped eager ~360)."""
+        return self.fuses_well and all(b.sample_fuses for b in self.bsdfs)
 
     @property
     def kinds(self) -> list:
         """Registry names of the BSDF kinds present (what the pipeline evaluates)."""
         return sorted({b.name for b in self.bsdfs})
 
-    def _apply(self, sp: ShadingPoint, query, *args):
-        """query(bsdf, sp_subset, *args_subset) -> tuple of tensors, over the groups present."""
-        if self.all_diffuse and len(self.bsdfs) > 1:
-            R = torch.stack([b.reflectance for b in self.bsdfs])
-            return query(_PerPointLambertian(take(R, sp.mat)), sp, *args)
-        if torch.compiler.is_compiling() and 1 < len(self.bsdfs) <= MASKED_MAX:
+    def _apply(self, sp: ShadingPoint, query, *args, units: _Units = None):
+        """query(bsdf, sp_subset, *args_subset) -> tuple of tensors, over the units present."""
+        units = self.units if units is None else units
+        if len(units) == 1:
+            return query(units.bsdf(0, sp.mat), sp, *args)
+        if torch.compiler.is_compiling() and len(units) <= MASKED_MAX:
             # compiled (mcrender.fused): grouping is data-dependent (a host sync, a graph break);
-            # each of the scene's materials runs on every lane inside the fused kernel instead,
-            # and each lane keeps its own material's values (the others' are discarded by where,
-            # NaNs included)
+            # each unit runs on every lane inside the fused kernel instead, and each lane keeps
+            # its own unit's values (the others' are discarded by where, NaNs included)
+            unit = take(units.unit_of.to(sp.mat.device), sp.mat)
             out = None
-            for k, b in enumerate(self.bsdfs):
-                vals = query(b, sp, *args)
+            for u in range(len(units)):
+                vals = query(units.bsdf(u, sp.mat), sp, *args)
                 if out is None:
                     out = list(vals)
                     continue
-                m = sp.mat == k
+                m = unit == u
                 out = [torch.where(m.view((-1,) + (1,) * (v.dim() - 1)), v, o) for o, v in zip(out, vals)]
             return tuple(out)
-        groups = sp.groups(len(self.bsdfs))
+        groups = sp.groups(units.unit_of)
         if groups[0][1] is None:
-            return query(self.bsdfs[groups[0][0]], sp, *args)
-        parts = [(idx, query(self.bsdfs[k], sp.index(idx), *(a[idx] for a in args))) for k, idx in groups]
+            return query(units.bsdf(groups[0][0], sp.mat), sp, *args)
+        parts = []
+        for u, idx in groups:
+            s = sp.index(idx)
+            parts.append((idx, query(units.bsdf(u, s.mat), s, *(a[idx] for a in args))))
         return tuple(_scatter(parts, sp.rows))
 
     def eval(self, sp: ShadingPoint, wi: Tensor) -> Tensor:
@@ -117,7 +180,7 @@ class BSDFTable:
     def albedo(self, sp: ShadingPoint) -> Tensor:
         if sp.rows == 0:
             return sp.wo.new_zeros(0, 3)
-        return self._apply(sp, lambda b, s: (b.albedo(s),))[0]
+        return self._apply(sp, lambda b, s: (b.albedo(s),), units=self.albedo_units)[0]
 
     def sample(self, sp: ShadingPoint, u1: Tensor, u2: Tensor) -> BSDFSample:
         if sp.rows == 0:

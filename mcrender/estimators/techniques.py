@@ -32,10 +32,11 @@ def _side(sp: ShadingPoint) -> Tensor:
     return torch.where(sp.wo_local[:, 2].detach() >= 0, 1.0, -1.0).to(sp.wo.dtype)
 
 
-def fuses_bsdf_stages(scene) -> bool:
+def fuses_bsdf_stages(scene, sampling: bool = False) -> bool:
     """Whether stages made mostly of BSDF queries run fused for this scene's materials (see
-    BSDFTable.fuses_well; a research scene's own table without it: yes)."""
-    return getattr(scene.bsdf_table, "fuses_well", True)
+    BSDFTable.fuses_well, and sampling_fuses_well for stages that sample the BSDFs; a research
+    scene's own table without them: yes)."""
+    return getattr(scene.bsdf_table, "sampling_fuses_well" if sampling else "fuses_well", True)
 
 
 def sample_direction(scene, sp: ShadingPoint, kind: str, sampler,
@@ -49,7 +50,7 @@ def sample_direction(scene, sp: ShadingPoint, kind: str, sampler,
     return _sample_direction_stage(scene, sp, kind, u1, u2)
 
 
-@fused(when=lambda scene, *a, **k: fuses_bsdf_stages(scene))  # (else grouped by material, eager)
+@fused(when=lambda scene, *a, **k: fuses_bsdf_stages(scene, sampling=True))  # (else grouped, eager)
 def _sample_direction_stage(scene, sp: ShadingPoint, kind: str, u1: Tensor, u2: Tensor) -> BSDFSample:
     """`sample_direction_from` as a fused stage (see mcrender.fused)."""
     return sample_direction_from(scene, sp, kind, u1, u2)

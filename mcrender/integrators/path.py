@@ -205,8 +205,9 @@ def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight
     return si, Le, mat, frame, frame.to_local(-d)
 
 
-# (fused where masking the materials is cheap, else grouped by material, eager: BSDFTable.fuses_well)
-@fused(when=lambda scene, *a, **k: fuses_bsdf_stages(scene))
+# (fused where masking the materials is cheap, else grouped by material, eager:
+# BSDFTable.sampling_fuses_well)
+@fused(when=lambda scene, *a, **k: fuses_bsdf_stages(scene, sampling=True))
 def _continue(scene, sp: ShadingPoint, direction: str, u_dir, β: Tensor, η: Tensor, rule: Optional[str],
               rr: Tensor, u_rr: Tensor):
     """Sample the continuation at each vertex and play Russian roulette (a fused stage).
