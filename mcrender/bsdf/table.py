@@ -129,6 +129,20 @@ class BSDFTable:
         metals merged: direction sampling fused 1415 ns per row, grouped eager ~360)."""
         return self.fuses_well and all(b.sample_fuses for b in self.bsdfs)
 
+    def describe(self) -> str:
+        """The evaluation units and how compiled stages dispatch them (`mcrender info`)."""
+        units = ", ".join(self.bsdfs[ks[0]].name + (f" x{len(ks)} merged" if len(ks) > 1 else "")
+                          for ks in self.units.members)
+        if len(self.units) <= 1:
+            how = "one evaluation, no dispatch"
+        elif not self.fuses_well:
+            how = f"compiled stages: grouped eager (more than {MASKED_CHEAP} units)"
+        else:
+            how = f"compiled stages: {len(self.units)} masked evaluations per lane"
+            if not self.sampling_fuses_well:
+                how += "; BSDF sampling grouped eager (a material's sampling iterates)"
+        return f"{len(self.units)} ({units}); {how}"
+
     @property
     def kinds(self) -> list:
         """Registry names of the BSDF kinds present (what the pipeline evaluates)."""

@@ -328,6 +328,7 @@ class Scene:
             "shapes": len(self.shapes),
             "materials": {k: self.bsdfs[k].name for k in used},
             "bsdf_kinds_evaluated": self.bsdf_table.kinds,
+            "bsdf_units": self.bsdf_table.describe(),
             "emitter_kinds": self.lights.kinds,
             "area_lights": sum(s.emitter is not None for s in self.shapes),
             "emissive_triangles": sum(s.mesh.num_faces for s in self.meshes if s.emitter is not None),
