@@ -107,6 +107,7 @@ class Plastic(_Plastic):
                  nonlinear=False, device="cpu"):
         self._init_plastic(diffuse_reflectance, specular_reflectance, int_ior, ext_ior, nonlinear, device)
         self.fdr_int = diffuse_fresnel_reflectance(self.eta)
+        self._fdr_ext()  # (a constant of eta: made here, not on a merged copy or inside a trace)
 
     def merge_key(self):
         return self.int_ior, self.ext_ior, self.nonlinear

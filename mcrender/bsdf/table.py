@@ -35,6 +35,20 @@ def _scatter(parts, n: int):
     return out
 
 
+def unit_keys(bsdfs: Sequence[BSDF], merge) -> list:
+    """Each material's merge key, None where it is not merged: a kind merges only where its
+    own class defines merge_key (a subclass, e.g. a research plugin with settings of its own,
+    does not inherit it), without textures and where merge(bsdf); the key adds the class and
+    the parameters' shapes, dtypes and devices."""
+    out = []
+    for b in bsdfs:
+        key = b.merge_key() if "merge_key" in type(b).__dict__ and merge(b) and not b.textures else None
+        if key is not None:
+            key = (type(b), key, tuple((n, tuple(v.shape), v.dtype, v.device) for n, v in b.params().items()))
+        out.append(key)
+    return out
+
+
 class _Units:
     """The materials partitioned into evaluation units: materials of one kind that differ only
     in their tensor parameters (equal `BSDF.merge_key`, equal parameter shapes, no textures) are
@@ -46,10 +60,7 @@ class _Units:
 
     def __init__(self, bsdfs: Sequence[BSDF], merge):
         keys: dict = {}
-        for k, b in enumerate(bsdfs):
-            key = b.merge_key() if merge(b) and not b.textures else None
-            if key is not None:
-                key = (type(b), key, tuple((n, tuple(v.shape), v.dtype) for n, v in b.params().items()))
+        for k, key in enumerate(unit_keys(bsdfs, merge)):
             keys.setdefault(("alone", k) if key is None else key, []).append(k)
         self.bsdfs = list(bsdfs)
         self.members = list(keys.values())
@@ -62,6 +73,13 @@ class _Units:
         # masked query evaluates too, and discards: their index must stay in bounds)
         self.place = [torch.tensor([p if unit_of[k] == u else 0 for k, p in enumerate(pos)] or [0])
                       for u in range(len(self.members))]
+        self._on: dict = {}  # device -> (unit_of, place) there (made once: no copy per query)
+
+    def on(self, device):
+        """(unit_of, place) on the device."""
+        if device not in self._on:
+            self._on[device] = (self.unit_of.to(device), [p.to(device) for p in self.place])
+        return self._on[device]
 
     def __len__(self) -> int:
         return len(self.members)
@@ -71,7 +89,7 @@ class _Units:
         ks = self.members[u]
         if len(ks) == 1:
             return self.bsdfs[ks[0]]
-        return self.bsdfs[ks[0]].merge([self.bsdfs[k] for k in ks], take(self.place[u].to(mat.device), mat))
+        return self.bsdfs[ks[0]].merge([self.bsdfs[k] for k in ks], take(self.on(mat.device)[1][u], mat))
 
 
 class BSDFTable:
@@ -92,9 +110,10 @@ class BSDFTable:
         """(units, albedo units): materials of one kind differing only in their parameters
         evaluate as one (see _Units); albedo() merges only kinds whose albedo is a function of
         those parameters. Made again when a material is replaced in `bsdfs`."""
-        ids = tuple(map(id, self.bsdfs))
-        if self._units is None or self._units[0] != ids:
-            self._units = (ids, _Units(self.bsdfs, lambda b: True), _Units(self.bsdfs, lambda b: b.albedo_merges))
+        # (checked at each query: a material replaced, or a setting changed in place)
+        keys = (tuple(map(id, self.bsdfs)), tuple(unit_keys(self.bsdfs, lambda b: True)))
+        if self._units is None or self._units[0] != keys:
+            self._units = (keys, _Units(self.bsdfs, lambda b: True), _Units(self.bsdfs, lambda b: b.albedo_merges))
         return self._units[1:]
 
     @property
@@ -148,16 +167,17 @@ class BSDFTable:
         """Registry names of the BSDF kinds present (what the pipeline evaluates)."""
         return sorted({b.name for b in self.bsdfs})
 
-    def _apply(self, sp: ShadingPoint, query, *args, units: _Units = None):
-        """query(bsdf, sp_subset, *args_subset) -> tuple of tensors, over the units present."""
+    def _apply(self, sp: ShadingPoint, query, *args, units: _Units = None, masked_max: int = MASKED_MAX):
+        """query(bsdf, sp_subset, *args_subset) -> tuple of tensors, over the units present;
+        compiled, masked over up to masked_max units."""
         units = self.units if units is None else units
         if len(units) == 1:
             return query(units.bsdf(0, sp.mat), sp, *args)
-        if torch.compiler.is_compiling() and len(units) <= MASKED_MAX:
+        if torch.compiler.is_compiling() and len(units) <= masked_max:
             # compiled (mcrender.fused): grouping is data-dependent (a host sync, a graph break);
             # each unit runs on every lane inside the fused kernel instead, and each lane keeps
             # its own unit's values (the others' are discarded by where, NaNs included)
-            unit = take(units.unit_of.to(sp.mat.device), sp.mat)
+            unit = take(units.on(sp.mat.device)[0], sp.mat)
             out = None
             for u in range(len(units)):
                 vals = query(units.bsdf(u, sp.mat), sp, *args)
@@ -194,7 +214,9 @@ class BSDFTable:
     def albedo(self, sp: ShadingPoint) -> Tensor:
         if sp.rows == 0:
             return sp.wo.new_zeros(0, 3)
-        return self._apply(sp, lambda b, s: (b.albedo(s),), units=self.albedo_units)[0]
+        # (albedos are table lookups or closed forms: compiled, always masked, however many
+        # albedo units the fused stage's evaluation units split into)
+        return self._apply(sp, lambda b, s: (b.albedo(s),), units=self.albedo_units, masked_max=1 << 30)[0]
 
     def sample(self, sp: ShadingPoint, u1: Tensor, u2: Tensor) -> BSDFSample:
         if sp.rows == 0:

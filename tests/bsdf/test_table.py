@@ -8,7 +8,7 @@ import copy
 import pytest
 import torch
 
-from mcrender.bsdf import build_bsdf
+from mcrender.bsdf import Lambertian, build_bsdf
 from mcrender.bsdf import table as table_mod
 from mcrender.bsdf.table import BSDFTable
 from mcrender.shading import ShadingPoint
@@ -127,6 +127,29 @@ def test_what_does_not_merge():
                    build_bsdf({"type": "diffuse"}), build_bsdf({"type": "diffuse", "reflectance": 0.2})])
     assert t.units.members == [[0, 3], [1], [2], [4], [5, 6]]
     assert t.albedo_units.members == [[0], [1], [2], [3], [4], [5, 6]]
+    # every setting that is not a tensor parameter keeps materials apart
+    b = lambda **k: build_bsdf(k)  # noqa: E731
+    t = BSDFTable([b(type="plastic"), b(type="plastic", int_ior=1.7), b(type="plastic", nonlinear=True),
+                   b(type="plastic", diffuse_reflectance=0.2),
+                   b(type="roughplastic"), b(type="roughplastic", alpha=0.3),
+                   b(type="roughplastic", sample_visible=False), b(type="roughplastic", diffuse_reflectance=0.1),
+                   rc(alpha=0.1), rc(alpha_u=0.1, alpha_v=0.1), rc(alpha=0.1, sample_visible=False),
+                   b(type="conductor"), b(type="conductor", material="Au")])
+    assert t.units.members == [[0, 3], [1], [2], [4, 7], [5], [6], [8], [9], [10], [11], [12]]
+    assert t.albedo_units.members == [[0, 3], [1], [2], [4], [5], [6], [7], [8], [9], [10], [11], [12]]
+    # a subclass does not inherit its parent's merge key (it may hold settings of its own)
+
+    class Tinted(Lambertian):
+        pass
+    t = BSDFTable([Tinted(0.3), Tinted(0.5), Lambertian(0.2)])
+    assert t.units.members == [[0], [1], [2]]
+    # a setting changed in place, or a material replaced, makes the partition again
+    t = BSDFTable([b(type="roughplastic"), b(type="roughplastic", diffuse_reflectance=0.1)])
+    assert t.units.members == [[0, 1]]
+    t.bsdfs[1].alpha = 0.4
+    assert t.units.members == [[0], [1]]
+    t.bsdfs[1] = b(type="roughplastic", diffuse_reflectance=0.3)
+    assert t.units.members == [[0, 1]]
 
 
 def test_sampling_fuses_only_without_iterative_samplers():
@@ -147,3 +170,18 @@ def test_sampling_fuses_only_without_iterative_samplers():
     t = BSDFTable([build_bsdf(s) for s in (diffuse, {"type": "roughconductor"}, {"type": "diffuse", "reflectance": 0.1})])
     assert t.describe() == ("2 (diffuse x2 merged, roughconductor); compiled stages: 2 masked evaluations per "
                             "lane; BSDF sampling grouped eager (a material's sampling iterates)")
+
+
+def test_masked_albedo_over_many_albedo_units(monkeypatch):
+    """Ten GGX metals are one evaluation unit (their stages fuse) but ten albedo units (each
+    albedo a table of its own): compiled, albedo() still masks (no data-dependent grouping
+    inside a trace) and equals the grouped answer."""
+    table = BSDFTable([build_bsdf({"type": "roughconductor", "distribution": "ggx", "alpha": 0.05 + 0.09 * i})
+                       for i in range(10)])
+    assert len(table.units) == 1 and len(table.albedo_units) == 10 > table_mod.MASKED_MAX
+    g = torch.Generator().manual_seed(2)
+    sp = _points(N, g, torch.randint(0, 10, (N,), generator=g))
+    want = table.albedo(sp)
+    monkeypatch.setattr(table_mod.torch.compiler, "is_compiling", lambda: True)
+    monkeypatch.setattr(ShadingPoint, "groups", lambda *a: pytest.fail("grouped inside a trace"))
+    torch.testing.assert_close(table.albedo(sp), want, rtol=0, atol=0)
