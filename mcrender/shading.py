@@ -84,21 +84,20 @@ class ShadingPoint:
         return sp if self.slot is None else replace(sp, slot=self.slot.repeat(k))
 
     # -- material dispatch -------------------------------------------------------------------
-    def groups(self, unit_of: Tensor):
+    def groups(self, unit_of: Tensor, n_units: int):
         """[(unit, point indices or None for all)] of the evaluation units present, where
-        unit_of: (M,) long maps material indices to units (BSDFTable).
+        unit_of: (M,) long, on mat's device, maps material indices to n_units units (BSDFTable).
 
         Computed once per shading point and partition (one host sync) and shared by eval, pdf
         and sample."""
         cache = self.__dict__.setdefault("_groups", {})
         key = id(unit_of)
         if key not in cache:
-            n = int(unit_of.max()) + 1
-            if n == 1:
+            if n_units == 1:
                 g = [(0, None)]
             else:
-                unit = unit_of.to(self.mat.device)[self.mat]
-                present = (torch.bincount(unit, minlength=n) > 0).nonzero()[:, 0].tolist()
+                unit = unit_of[self.mat]
+                present = (torch.bincount(unit, minlength=n_units) > 0).nonzero()[:, 0].tolist()
                 g = [(present[0], None)] if len(present) == 1 else \
                     [(k, (unit == k).nonzero()[:, 0]) for k in present]
             cache[key] = (unit_of, g)  # (unit_of kept alive: its id stays its own)

@@ -9,6 +9,7 @@ lane: no data-dependent grouping.
 """
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import torch
@@ -167,7 +168,7 @@ class BSDFTable:
         """Registry names of the BSDF kinds present (what the pipeline evaluates)."""
         return sorted({b.name for b in self.bsdfs})
 
-    def _apply(self, sp: ShadingPoint, query, *args, units: _Units = None, masked_max: int = MASKED_MAX):
+    def _apply(self, sp: ShadingPoint, query, *args, units: _Units = None, masked_max: float = MASKED_MAX):
         """query(bsdf, sp_subset, *args_subset) -> tuple of tensors, over the units present;
         compiled, masked over up to masked_max units."""
         units = self.units if units is None else units
@@ -187,7 +188,7 @@ class BSDFTable:
                 m = unit == u
                 out = [torch.where(m.view((-1,) + (1,) * (v.dim() - 1)), v, o) for o, v in zip(out, vals)]
             return tuple(out)
-        groups = sp.groups(units.unit_of)
+        groups = sp.groups(units.on(sp.mat.device)[0], len(units))
         if groups[0][1] is None:
             return query(units.bsdf(groups[0][0], sp.mat), sp, *args)
         parts = []
@@ -216,7 +217,7 @@ class BSDFTable:
             return sp.wo.new_zeros(0, 3)
         # (albedos are table lookups or closed forms: compiled, always masked, however many
         # albedo units the fused stage's evaluation units split into)
-        return self._apply(sp, lambda b, s: (b.albedo(s),), units=self.albedo_units, masked_max=1 << 30)[0]
+        return self._apply(sp, lambda b, s: (b.albedo(s),), units=self.albedo_units, masked_max=math.inf)[0]
 
     def sample(self, sp: ShadingPoint, u1: Tensor, u2: Tensor) -> BSDFSample:
         if sp.rows == 0:
