@@ -222,10 +222,15 @@ def test_compiled_render_holds_every_core_then_gives_them_back(monkeypatch):
 
 
 @pytest.mark.skipif(not embree.available(), reason="embreex not installed")
-def test_embree_skips_empty_shadow_rays(monkeypatch):
-    """Rays with an empty interval are not sent to Embree, and are not occluded."""
+@pytest.mark.parametrize("native", [True, False])
+def test_embree_skips_empty_shadow_rays(monkeypatch, native):
+    """Rays with an empty interval are not sent to Embree, and are not occluded (both query
+    paths: the native loop counts its queries; embreex's is watched at `_run`)."""
+    from mcrender.geometry import embree_native
+    if native and embree_native.load() is None:
+        pytest.skip(f"native Embree loop: {embree_native.reason()}")
     v0, v1, v2 = torch.tensor([[-1., -1, 1]]), torch.tensor([[1., -1, 1]]), torch.tensor([[0., 1, 1]])
-    be = embree.EmbreeBackend(v0, v1, v2)
+    be = embree.EmbreeBackend(v0, v1, v2, native=native)
     sent = []
     orig = embree._run
     monkeypatch.setattr(embree, "_run", lambda s, o, d, far, **kw: sent.append(len(o)) or orig(s, o, d, far, **kw))
@@ -233,8 +238,10 @@ def test_embree_skips_empty_shadow_rays(monkeypatch):
     d = torch.tensor([[0., 0, 1]]).expand(4, 3)
     rays = Rays.make(o, d, tmax=torch.tensor([5.0, -1.0, 5.0, -1.0]))
     assert be.occluded(rays).tolist() == [True, False, True, False]
-    assert sent == [2]
-
+    if native:
+        assert be._native.queries == 2 and sent == []
+    else:
+        assert sent == [2]
 
 
 def test_without_a_compiler_auto_falls_back_to_eager_and_says_so(monkeypatch):

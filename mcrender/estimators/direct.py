@@ -58,6 +58,14 @@ def closest_hits(scene, rays):
     return scene.trace(rays)
 
 
+def closest_hits_and_occluded(scene, rays: Rays, shadow: Rays):
+    """`closest_hits(scene, rays)` and `scene.occluded(shadow)`, traced in one pass where the
+    scene offers it (`intersect_and_occluded`: Embree's native loop), else one after the other."""
+    if hasattr(scene, "intersect_and_occluded") and hasattr(scene, "interaction"):
+        return scene.intersect_and_occluded(rays, shadow, distances=False)
+    return closest_hits(scene, rays), scene.occluded(shadow)
+
+
 def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *,
                        n_light: float = 1.0, n_dir: float = 0.0) -> Tensor:
     """One light sample per point: f cos Le V / p_light · w_light, (N, 3).
@@ -65,12 +73,24 @@ def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *
     n_light, n_dir: the counts (or one-sample probabilities) of the light and direction
     techniques in the MIS weight; n_dir = 0: no direction technique competes (weight 1).
     """
+    c, rays = light_unshadowed(scene, sp, sampler, cfg, n_light=n_light, n_dir=n_dir)
+    return shadowed(c, scene.occluded(rays))
+
+
+def light_unshadowed(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *,
+                     n_light: float = 1.0, n_dir: float = 0.0):
+    """`light_contribution` before its shadow rays are traced: the unshadowed contribution
+    (N, 3) and the shadow rays, for a caller that traces them together with other rays and
+    then applies `shadowed`."""
     n = sp.rows
     u_choice, u_point = sampler.next_1d(n, "light_choice", sp.slot), sampler.next_2d(n, "light_point", sp.slot)
-    c, rays = light_sample_setup(scene, sp, u_choice, u_point, cfg, n_light, n_dir)
-    vis = ~scene.occluded(rays)
-    # a non-finite value is never zeroed here: it reaches the integrator, which counts it
-    return torch.where((vis | nonfinite(c))[:, None], c, 0.0)
+    return light_sample_setup(scene, sp, u_choice, u_point, cfg, n_light, n_dir)
+
+
+def shadowed(c: Tensor, occluded: Tensor) -> Tensor:
+    """c (N, 3) where its shadow ray is unoccluded, else 0; a non-finite value is never zeroed
+    here: it reaches the integrator, which counts it."""
+    return torch.where((~occluded | nonfinite(c))[:, None], c, 0.0)
 
 
 # (fused where masking the materials is cheap, else grouped by material, eager: BSDFTable.fuses_well)
@@ -147,13 +167,25 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
     if cfg.one_sample and nd > 0 and nl > 0:
         return _one_sample(scene, sp, sampler, cfg)
     mis = cfg.uses_mis and nd > 0 and nl > 0
+    # (random numbers: the light samples' first, then the directions'; the shadow rays and the
+    # direction rays are traced in one pass)
     if nl > 0:
-        c = light_contribution(scene, sp.repeat(nl), sampler, cfg, n_light=nl, n_dir=nd if mis else 0.0)
-        out = out + mean_over(c, nl)
+        c_light, shadow = light_unshadowed(scene, sp.repeat(nl), sampler, cfg, n_light=nl,
+                                           n_dir=nd if mis else 0.0)
     if nd > 0:
         s2 = sp.repeat(nd)
         bs = sample_direction(scene, s2, cfg.direction, sampler)
-        c, _ = emission_along(scene, s2, bs, cfg, n_dir=nd, n_light=nl if mis else 0.0)
+        rays = spawn_ray(s2.si, bs.wi)
+    if nl > 0 and nd > 0:
+        hits, occ = closest_hits_and_occluded(scene, rays, shadow)
+    elif nl > 0:
+        occ = scene.occluded(shadow)
+    else:
+        hits = closest_hits(scene, rays)
+    if nl > 0:
+        out = out + mean_over(shadowed(c_light, occ), nl)
+    if nd > 0:
+        c, _ = _emission_stage(scene, s2.si, rays, hits, bs, cfg, nd, nl if mis else 0.0)
         if nl > 0 and not mis:
             # light sampling already covers emitters with a density; direction samples only
             # add what it cannot find: emitters seen through delta lobes

@@ -35,15 +35,47 @@ def _run(scene, o, d, far, **kw):
 
 
 class EmbreeBackend:
+    """Embree through its native query loop (`embree_native`: torch buffers in place, closest
+    and shadow rays in one pass) where that builds, else through embreex's `run`."""
+
     name = "embree"
 
-    def __init__(self, v0: Tensor, v1: Tensor, v2: Tensor):
+    def __init__(self, v0: Tensor, v1: Tensor, v2: Tensor, native: bool = True):
+        from . import embree_native
+        tri = torch.stack([v0, v1, v2], 1).detach().cpu().float()
+        self._native = None
+        if native and embree_native.load() is not None:
+            self._native = embree_native.NativeScene(tri)
+            return
         from embreex import rtcore_scene as rtcs
         from embreex.mesh_construction import TriangleMesh
-
-        tri = torch.stack([v0, v1, v2], 1).detach().cpu().numpy().astype(np.float32)
         self._scene = rtcs.EmbreeScene()
-        self._mesh = TriangleMesh(self._scene, tri)
+        self._mesh = TriangleMesh(self._scene, tri.numpy())
+
+    def describe(self) -> str:
+        from . import embree_native
+        if self._native is not None:
+            return "embree (native queries; closest and shadow rays in one pass)"
+        return f"embree (embreex queries; native loop {embree_native.reason()})"
+
+    def _threads(self) -> int:
+        return max(1, torch.get_num_threads())
+
+    def closest_and_occluded(self, closest: Rays, shadow: Rays, distances: bool = False):
+        """Closest hits of `closest` (Hits; t, u, v None unless distances) and occlusion of
+        `shadow` ((M,) bool), traced in one pass where the native loop runs."""
+        if self._native is None:
+            h = self.intersect(closest) if distances else Hits(None, self.closest_prim(closest), None, None)
+            return h, self.occluded(shadow)
+        prim, t, u, v, occ = self._native.trace(closest, shadow, distances, self._threads())
+        return self._hits(closest, prim, t, u, v), occ.to(shadow.o.device)
+
+    @staticmethod
+    def _hits(rays: Rays, prim, t, u, v) -> Hits:
+        dev, dt = rays.o.device, rays.o.dtype
+        if t is None:
+            return Hits(None, prim.to(dev), None, None)
+        return Hits(t.to(dev, dt), prim.to(dev), u.to(dev, dt), v.to(dev, dt))
 
     @staticmethod
     def _arrays(rays: Rays):
@@ -64,6 +96,9 @@ class EmbreeBackend:
         dev, dt = rays.o.device, rays.o.dtype
         if len(rays) == 0:
             return Hits.empty(0, dev, dt)
+        if self._native is not None:
+            prim, t, u, v, _ = self._native.trace(rays, None, True, self._threads())
+            return self._hits(rays, prim, t, u, v)
         o2, d, far, shift = self._arrays(rays)
         res = _run(self._scene, o2, d, far, query="INTERSECT", output=1)
         prim = torch.as_tensor(res["primID"].astype(np.int64))
@@ -81,6 +116,8 @@ class EmbreeBackend:
         about twice the rays per second with two threads)."""
         if len(rays) == 0:
             return torch.zeros(0, dtype=torch.long, device=rays.o.device)
+        if self._native is not None:
+            return self._native.trace(rays, None, False, self._threads())[0].to(rays.o.device)
         o2, d, far, _ = self._arrays(rays)
         prim = _run(self._scene, o2, d, far, query="INTERSECT", output=0)
         return torch.as_tensor(prim.astype(np.int64)).to(rays.o.device)
@@ -88,6 +125,8 @@ class EmbreeBackend:
     def occluded(self, rays: Rays) -> Tensor:
         if len(rays) == 0:
             return torch.zeros(0, dtype=torch.bool, device=rays.o.device)
+        if self._native is not None:
+            return self._native.trace(None, rays, False, self._threads())[4].to(rays.o.device)
         o2, d, far, _ = self._arrays(rays)
         # rays with an empty interval (inactive shadow rays: tmax < tmin) are not sent at all
         live = np.flatnonzero(far > 0)

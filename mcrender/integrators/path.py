@@ -16,7 +16,14 @@ import torch
 from torch import Tensor
 
 from ..errors import ConfigError
-from ..estimators.direct import closest_hits, light_contribution, mean_over, nonfinite
+from ..estimators.direct import (
+    closest_hits,
+    closest_hits_and_occluded,
+    light_unshadowed,
+    mean_over,
+    nonfinite,
+    shadowed,
+)
 from ..estimators.heuristics import mis_weight
 from ..estimators.techniques import fuses_bsdf_stages, sample_direction_from
 from ..fused import fused
@@ -91,10 +98,10 @@ class PathIntegrator(Integrator):
         prev = (torch.zeros_like(rays.o), torch.zeros_like(η), yes, yes)
         rr_rule = self.rr if self.rr != "none" else None
         depth = 0
+        hits = closest_hits(scene, rays) if n else None  # (later depths: traced with the shadow rays, below)
         while idx.numel():
             stats.rays_per_depth.append(idx.numel())
-            # ---------------------- trace; emission found by the previous direction sample ------
-            hits = closest_hits(scene, rays)
+            # ---------------------- emission found by the previous direction sample ------
             first = torch.tensor(depth == 0)  # (a CPU scalar: reading it is no device sync)
             si, Le, mat, frame, wo_local = _arrive(scene, rays, hits, prev, first, weigh)  # (fused)
             contrib = β * Le
@@ -118,20 +125,25 @@ class PathIntegrator(Integrator):
             sp = ShadingPoint(si, wo, mat, frame, wo_local, Slot.of(idx, depth))
             m = len(sp)
             # ---------------------- next-event estimation (eq. 15) ----------------------
+            # (the unshadowed contributions now; their shadow rays are traced with the
+            # continuation rays in one pass, below, and `finish_nee` adds what they see)
             pick_dir = torch.ones(m, dtype=torch.bool, device=dev)
+            finish_nee = None
             if nee and one:
                 pick_dir = sampler.next_1d(m, "technique", sp.slot) >= c_l
                 sub = (~pick_dir).nonzero()[:, 0]
-                c = light_contribution(scene, sp.index(sub), sampler, cfg, n_light=c_l, n_dir=c_d) / c_l
-                c = take(β, sub) * c
-                stats.check("light_sample", depth, c, take(idx, sub), take(sp.mat, sub), f"light ({cfg.light})")
-                L.index_add_(0, take(idx, sub), c)
+                c_nee, shadow = light_unshadowed(scene, sp.index(sub), sampler, cfg, n_light=c_l, n_dir=c_d)
+                β_nee, idx_nee, mat_nee = take(β, sub), take(idx, sub), take(sp.mat, sub)
+
+                def finish_nee(c, β_nee=β_nee, idx_nee=idx_nee, mat_nee=mat_nee, depth=depth):
+                    return β_nee * (c / c_l), idx_nee, mat_nee, depth
             elif nee:
                 nl = cfg.n_light
-                c = light_contribution(scene, sp.repeat(nl), sampler, cfg, n_light=nl, n_dir=1.0 if mis else 0.0)
-                c = β * mean_over(c, nl)
-                stats.check("light_sample", depth, c, idx, sp.mat, f"light ({cfg.light})")
-                L.index_add_(0, idx, c)
+                c_nee, shadow = light_unshadowed(scene, sp.repeat(nl), sampler, cfg, n_light=nl,
+                                                 n_dir=1.0 if mis else 0.0)
+
+                def finish_nee(c, β_nee=β, idx_nee=idx, mat_nee=sp.mat, depth=depth):
+                    return β_nee * mean_over(c, nl), idx_nee, mat_nee, depth
             # ---------------------- sample the continuation; roulette ----------------------
             rr = rr_rule is not None and depth >= self.rr_depth    # roulette at this depth?
             u_dir = sampler.next_1d(m, "lobe", sp.slot), sampler.next_2d(m, "direction", sp.slot)
@@ -156,6 +168,14 @@ class PathIntegrator(Integrator):
             if s.numel() < survive.numel():
                 rays, β, η, idx = rays.index(s), take(β, s), take(η, s), take(idx, s)
                 prev = tuple(take(x, s) for x in prev)
+            # ---------------------- trace: continuation and shadow rays, one pass ----------------
+            if finish_nee is None:
+                hits = closest_hits(scene, rays)
+            else:
+                hits, occ = closest_hits_and_occluded(scene, rays, shadow)
+                c, at, mat_at, d_at = finish_nee(shadowed(c_nee, occ))
+                stats.check("light_sample", d_at, c, at, mat_at, f"light ({cfg.light})")
+                L.index_add_(0, at, c)
             depth += 1
         return L, stats.finish()
 

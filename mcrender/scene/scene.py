@@ -252,6 +252,10 @@ class Scene:
             return Hits(None, self.intersector.closest_prim(rays), None, None)
         h = self.intersector.intersect(rays) if self.intersector is not None else \
             Hits.empty(len(rays), rays.o.device, rays.o.dtype)
+        return self._nearer_spheres(rays, h)
+
+    def _nearer_spheres(self, rays: Rays, h: Hits) -> Hits:
+        """The triangle hits h with the analytic spheres that are nearer put in their place."""
         if self.spheres is None:
             return h
         t, k = self.spheres.intersect(rays, h.t)  # spheres nearer than the triangle hit
@@ -266,6 +270,18 @@ class Scene:
         if self.spheres is not None:
             occ = occ | self.spheres.occluded(rays)
         return occ
+
+    def intersect_and_occluded(self, rays: Rays, shadow: Rays, distances: bool = True):
+        """`intersect(rays, distances)` and `occluded(shadow)` in one pass of the backend where
+        it offers one (Embree's native loop: a bounce's continuation and shadow rays share one
+        threaded call), else one after the other. Returns (Hits, (M,) bool)."""
+        if not hasattr(self.intersector, "closest_and_occluded"):
+            return self.intersect(rays, distances), self.occluded(shadow)
+        threads.adapt()  # a shared machine: see mcrender.threads
+        h, occ = self.intersector.closest_and_occluded(rays, shadow, distances or self.spheres is not None)
+        if self.spheres is not None:
+            h, occ = self._nearer_spheres(rays, h), occ | self.spheres.occluded(shadow)
+        return h, occ
 
     def interaction(self, rays: Rays, hits: Hits) -> Interaction:
         if self.spheres is None:
@@ -335,7 +351,8 @@ class Scene:
             "analytic_spheres": sum(s.analytic for s in self.shapes),
             "delta_lights": len(self.point_lights),
             "environment": self.environment is not None,
-            "intersector": (self.intersector.name if self.intersector is not None else "none") +
+            "intersector": (getattr(self.intersector, "describe", lambda: self.intersector.name)()
+                            if self.intersector is not None else "none") +
                            (" + analytic spheres" if self.spheres is not None else ""),
             "light_selection": "none (no emitters)" if self.lights.empty else self.light_selection,
             "light_sampling": "none (no emitters)" if self.lights.empty else self._light_technique(),

@@ -234,6 +234,73 @@ def test_embree_closest_prim_is_the_full_querys_prim():
     assert h.t is None and torch.equal(h.prim, scene.intersect(rays).prim)
 
 
+@pytest.mark.skipif(not embree.available(), reason="embreex not installed")
+def test_embree_native_loop_agrees_with_embreex(monkeypatch):
+    """The native query loop (torch buffers, tmin as Embree's tnear) and embreex's `run` find the
+    same triangles, distances and barycentrics, and the same occlusion; one combined pass
+    (closest + shadow rays) equals the two queries apart, on one thread and split over four."""
+    from mcrender.geometry import embree_native
+    if embree_native.load() is None:
+        pytest.skip(f"native Embree loop: {embree_native.reason()}")
+    soup = soup_of(trimesh.creation.icosphere(4))
+    nat = embree.EmbreeBackend(soup.v0, soup.v1, soup.v2)
+    old = embree.EmbreeBackend(soup.v0, soup.v1, soup.v2, native=False)
+    assert nat._native is not None and old._native is None
+    assert "native" in nat.describe() and "embreex" in old.describe()
+    n = 40000
+    torch.manual_seed(3)
+    rays = Rays.make(torch.randn(n, 3) * 1.5, unit(torch.randn(n, 3)))  # (inside and out, hits and misses)
+    late = Rays(rays.o, rays.d, torch.rand(n) * 2, torch.full((n,), float("inf")))
+    for r in (rays, late):
+        a, b = nat.intersect(r), old.intersect(r)
+        assert (a.prim >= 0).sum() > 2000 and (a.prim < 0).sum() > 2000
+        assert (a.prim == b.prim).float().mean() > 0.999  # (embreex shifts the origin to tmin)
+        m = (a.prim == b.prim) & (a.prim >= 0)
+        assert torch.allclose(a.t[m], b.t[m], atol=1e-4, rtol=1e-5)
+        assert torch.allclose(a.u[m], b.u[m], atol=1e-3) and torch.allclose(a.v[m], b.v[m], atol=1e-3)
+        assert torch.equal(nat.closest_prim(r), a.prim)
+    short = Rays(rays.o, rays.d, torch.full((n,), 0.5), torch.rand(n) * 3 - 0.5)  # (some empty)
+    occ = nat.occluded(short)
+    assert 1000 < occ.sum() < n - 1000
+    assert (occ == old.occluded(short)).float().mean() > 0.999
+    for k in (1, 4):
+        monkeypatch.setattr(torch, "get_num_threads", lambda k=k: k)
+        h, o2 = nat.closest_and_occluded(late, short)
+        assert h.t is None and torch.equal(h.prim, nat.intersect(late).prim) and torch.equal(o2, occ)
+        h, o2 = nat.closest_and_occluded(late, short, distances=True)
+        assert torch.equal(h.t, nat.intersect(late).t) and torch.equal(o2, occ)
+        h, o2 = old.closest_and_occluded(late, short)
+        assert (h.prim == nat.intersect(late).prim).float().mean() > 0.999 and (o2 == occ).float().mean() > 0.999
+
+
+def test_scene_traces_shadow_and_closest_rays_in_one_pass_where_it_can(tmp_path):
+    """Scene.intersect_and_occluded equals intersect + occluded: triangles alone, and with an
+    analytic sphere (whose hits replace nearer-than-triangle ones)."""
+    from mcrender.scene import load_mitsuba
+    xml = tmp_path / "s.xml"
+    xml.write_text("""<scene version="3.0.0">
+      <sensor type="perspective"><float name="fov" value="40"/><film type="hdrfilm"><integer name="width" value="8"/>
+        <integer name="height" value="8"/></film></sensor>
+      <shape type="cube"><transform name="to_world"><scale value="3"/></transform></shape>
+      <shape type="rectangle"/>
+      <shape type="sphere"><point name="center" x="0" y="1.5" z="0"/><float name="radius" value="0.7"/></shape>
+    </scene>""")
+    n = 20000
+    o = torch.rand(n, 3) * 5 - 2.5
+    d = unit(torch.randn(n, 3))
+    rays = Rays.make(o, d)
+    shadow = Rays(o, d, torch.zeros(n), torch.rand(n) * 2)
+    for scene in (load_mitsuba("tests/data/cornell_box.xml"), load_mitsuba(xml)):
+        for dist in (False, True):
+            h, occ = scene.intersect_and_occluded(rays, shadow, distances=dist)
+            ref = scene.intersect(rays, distances=dist)
+            assert torch.equal(h.prim, ref.prim) and (h.t is None) == (ref.t is None)
+            if ref.t is not None:
+                assert torch.equal(h.t, ref.t)
+            assert torch.equal(occ, scene.occluded(shadow)) and 0 < occ.sum() < n
+    assert scene.spheres is not None and (h.prim >= scene.spheres.offset).sum() > 100
+
+
 def test_hit_position_gradient_matches_finite_differences():
     torch.set_default_dtype(torch.float64)
     try:

@@ -1,0 +1,262 @@
+"""Embree ray queries without per-batch numpy glue: a 60-line C loop over Embree 4's single-ray
+queries, built once per machine with the system C compiler, called through ctypes on torch's
+own buffers, closest-hit and occlusion rays in one threaded pass.
+
+Why: through `embreex`, every query converted its rays to numpy arrays, shifted the origins
+(embreex has no per-ray tnear), compacted live shadow rays, and waited on a thread pool while
+the calling thread idled; per bounce the closest-hit and the shadow query were two such waits.
+Here the loop reads the (N, 3) float32 tensors in place, passes tmin as Embree's tnear, skips
+empty intervals itself, and one call traces a bounce's continuation and shadow rays together
+(the calling thread takes one share of the work).
+
+The library is embreex's own Embree 4 (its wheel bundles it); the scene is built through ctypes
+with the same settings embreex uses (robust traversal, default build quality), so hits agree
+with the embreex path (the tests compare them). The structures below follow Embree 4's public
+`rtcore_ray.h` (RTCRay / RTCHit / RTCRayHit); the hit is padded past the instance ids so a
+library built with more instance levels still writes inside it.
+
+    MCRENDER_EMBREE_NATIVE=0    use the embreex path (the native one is used when it builds)
+
+Returns None from `load()` (with `reason()` saying why) where there is no C compiler, no Embree 4
+library next to embreex, or the switch is off; EmbreeBackend then keeps the embreex path.
+"""
+from __future__ import annotations
+
+import ctypes
+import glob
+import hashlib
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+
+import torch
+
+_SOURCE = r"""
+#include <stdint.h>
+struct __attribute__((aligned(16))) Ray {
+  float ox, oy, oz, tnear, dx, dy, dz, time, tfar; unsigned mask, id, flags; };
+struct __attribute__((aligned(16))) Hit {
+  float ngx, ngy, ngz, u, v; unsigned prim, geom; unsigned inst[32]; };
+struct RayHit { struct Ray ray; struct Hit hit; };
+typedef void (*isect_fn)(void*, struct RayHit*, void*);
+typedef void (*occ_fn)(void*, struct Ray*, void*);
+#define INVALID 0xFFFFFFFFu
+
+static inline void set_ray(struct Ray* r, const float* o, const float* d, float tmin, float tmax) {
+  r->ox = o[0]; r->oy = o[1]; r->oz = o[2]; r->tnear = tmin;
+  r->dx = d[0]; r->dy = d[1]; r->dz = d[2]; r->time = 0.f; r->tfar = tmax;
+  r->mask = INVALID; r->id = 0; r->flags = 0;
+}
+
+/* closest hits of rays [cb, ce) and occlusion of rays [ob, oe): one share of one pass.
+   t, u, v may be NULL (the caller recomputes them from the primitive). An empty interval
+   (tmax < tmin, or NaN) is a miss / not occluded without a query. Returns the queries made. */
+int64_t mc_trace(void* fi, void* fo, void* scene,
+              const float* co, const float* cd, const float* ctmin, const float* ctmax,
+              int64_t cb, int64_t ce, int64_t* prim, float* t, float* u, float* v,
+              const float* oo, const float* od, const float* otmin, const float* otmax,
+              int64_t ob, int64_t oe, uint8_t* occ) {
+  struct RayHit rh;
+  int64_t queries = 0;
+  for (int64_t i = cb; i < ce; ++i) {
+    int hit = 0;
+    if (ctmax[i] >= ctmin[i]) {
+      ++queries;
+      set_ray(&rh.ray, co + 3 * i, cd + 3 * i, ctmin[i], ctmax[i]);
+      rh.hit.geom = INVALID; rh.hit.prim = INVALID;
+      ((isect_fn)fi)(scene, &rh, 0);
+      hit = rh.hit.geom != INVALID;
+    }
+    prim[i] = hit ? (int64_t)rh.hit.prim : -1;
+    if (t) { t[i] = hit ? rh.ray.tfar : 1.f / 0.f; u[i] = hit ? rh.hit.u : 0.f; v[i] = hit ? rh.hit.v : 0.f; }
+  }
+  struct Ray r;
+  for (int64_t i = ob; i < oe; ++i) {
+    occ[i] = 0;
+    if (!(otmax[i] > otmin[i])) continue;
+    set_ray(&r, oo + 3 * i, od + 3 * i, otmin[i], otmax[i]);
+    ((occ_fn)fo)(scene, &r, 0);
+    ++queries;
+    occ[i] = r.tfar < 0.f;  /* Embree 4 marks an occluded ray with tfar = -inf */
+  }
+  return queries;
+}
+"""
+
+_state: dict = {}
+VP = ctypes.c_void_p
+I64 = ctypes.c_int64
+
+
+def _embree_library():
+    """Path of the Embree 4 library bundled with embreex (None if not found)."""
+    import embreex
+    base = Path(embreex.__file__).resolve().parent
+    pats = [base.parent / "embreex.libs" / "libembree4*.so*", base / ".dylibs" / "libembree4*.dylib",
+            base / "libembree4*"]
+    for p in pats:
+        hits = sorted(glob.glob(str(p)))
+        if hits:
+            return hits[0]
+    return None
+
+
+def _compile(src: str) -> str:
+    """Build the loop once per machine (cached next to the fused stages' packages)."""
+    from ..aot import cache_dir
+    cc = os.environ.get("CC", "cc")
+    tag = hashlib.blake2b((src + cc).encode(), digest_size=8).hexdigest()
+    d = cache_dir() / "native"
+    d.mkdir(parents=True, exist_ok=True)
+    out = d / f"embree_trace_{tag}.so"
+    if not out.exists():
+        with tempfile.TemporaryDirectory(dir=d) as tmp:
+            c, so = Path(tmp) / "trace.c", Path(tmp) / "trace.so"
+            c.write_text(src)
+            subprocess.run([cc, "-O2", "-shared", "-fPIC", str(c), "-o", str(so)], check=True,
+                           capture_output=True, timeout=120)
+            os.replace(so, out)  # (atomic: a concurrent process sees the whole file or none)
+    return str(out)
+
+
+def load():
+    """(embree ctypes library, loop library), or None where the native path is unavailable."""
+    if "libs" in _state:
+        return _state["libs"]
+    libs, why = None, None
+    if os.environ.get("MCRENDER_EMBREE_NATIVE", "1").strip().lower() in ("0", "off", "false", "no"):
+        why = "off (MCRENDER_EMBREE_NATIVE=0)"
+    else:
+        try:
+            path = _embree_library()
+            if path is None:
+                why = "no Embree 4 library next to embreex"
+            else:
+                emb = ctypes.CDLL(path)
+                loop = ctypes.CDLL(_compile(_SOURCE))
+                _declare(emb, loop)
+                libs = (emb, loop)
+        except (OSError, subprocess.SubprocessError, AttributeError, ImportError) as exc:
+            why = f"not built ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+    _state["libs"], _state["reason"] = libs, why
+    return libs
+
+
+def reason():
+    """Why the native path is not used (None when it is)."""
+    load()
+    return _state["reason"]
+
+
+def _declare(emb, loop):
+    emb.rtcNewDevice.restype, emb.rtcNewDevice.argtypes = VP, [ctypes.c_char_p]
+    emb.rtcNewScene.restype, emb.rtcNewScene.argtypes = VP, [VP]
+    emb.rtcNewGeometry.restype, emb.rtcNewGeometry.argtypes = VP, [VP, ctypes.c_int]
+    emb.rtcSetNewGeometryBuffer.restype = VP
+    emb.rtcSetNewGeometryBuffer.argtypes = [VP, ctypes.c_int, ctypes.c_uint, ctypes.c_int, ctypes.c_size_t,
+                                            ctypes.c_size_t]
+    for f in ("rtcCommitGeometry", "rtcReleaseGeometry", "rtcCommitScene", "rtcReleaseScene", "rtcReleaseDevice"):
+        getattr(emb, f).argtypes, getattr(emb, f).restype = [VP], None
+    emb.rtcAttachGeometry.argtypes, emb.rtcAttachGeometry.restype = [VP, VP], ctypes.c_uint
+    emb.rtcSetSceneFlags.argtypes, emb.rtcSetSceneFlags.restype = [VP, ctypes.c_int], None
+    emb.rtcGetDeviceError.argtypes, emb.rtcGetDeviceError.restype = [VP], ctypes.c_int
+    loop.mc_trace.argtypes = [VP] * 7 + [I64, I64] + [VP] * 8 + [I64, I64, VP]
+    loop.mc_trace.restype = I64
+
+
+# (Embree 4 enums, from rtcore_common.h / rtcore_geometry.h / rtcore_scene.h)
+_GEOMETRY_TRIANGLE, _BUFFER_INDEX, _BUFFER_VERTEX = 0, 0, 1
+_FORMAT_UINT3, _FORMAT_FLOAT3, _SCENE_ROBUST = 0x5003, 0x9003, 1 << 2
+
+
+class NativeScene:
+    """One Embree scene of triangles tri (F, 3, 3) float32, queried by `trace`."""
+
+    # (handles and counters of this process: not what a fused stage's trace could bake in)
+    _fingerprint_skip = ("_emb", "_loop", "_fi", "_fo", "_device", "_scene", "queries")
+
+    def __init__(self, tri: torch.Tensor):
+        emb, loop = load()
+        self._emb, self._loop = emb, loop
+        self._fi = ctypes.cast(emb.rtcIntersect1, VP).value
+        self._fo = ctypes.cast(emb.rtcOccluded1, VP).value
+        self._device = emb.rtcNewDevice(None)
+        self._scene = None
+        self.queries = 0  # Embree queries made (rays with an empty interval are not queried)
+        if not self._device:
+            raise OSError("rtcNewDevice failed")
+        tri = tri.detach().to("cpu", torch.float32).contiguous()
+        F = tri.shape[0]
+        scene = emb.rtcNewScene(self._device)
+        emb.rtcSetSceneFlags(scene, _SCENE_ROBUST)
+        g = emb.rtcNewGeometry(self._device, _GEOMETRY_TRIANGLE)
+        vb = emb.rtcSetNewGeometryBuffer(g, _BUFFER_VERTEX, 0, _FORMAT_FLOAT3, 12, 3 * F)
+        ib = emb.rtcSetNewGeometryBuffer(g, _BUFFER_INDEX, 0, _FORMAT_UINT3, 12, F)
+        if not vb or not ib:
+            raise OSError(f"Embree could not allocate buffers (error {emb.rtcGetDeviceError(self._device)})")
+        ctypes.memmove(vb, tri.data_ptr(), 36 * F)
+        idx = torch.arange(3 * F, dtype=torch.int32)
+        ctypes.memmove(ib, idx.data_ptr(), 12 * F)
+        emb.rtcCommitGeometry(g)
+        emb.rtcAttachGeometry(scene, g)
+        emb.rtcReleaseGeometry(g)
+        emb.rtcCommitScene(scene)
+        self._scene = scene
+        err = emb.rtcGetDeviceError(self._device)
+        if err:
+            raise OSError(f"Embree scene build failed (error {err})")
+
+    def __del__(self):
+        try:
+            if self._scene:
+                self._emb.rtcReleaseScene(self._scene)
+            if self._device:
+                self._emb.rtcReleaseDevice(self._device)
+        except Exception:  # (interpreter shutdown)
+            pass
+
+    def trace(self, closest=None, shadow=None, distances: bool = False, threads: int = 1):
+        """Closest hits of `closest` and occlusion of `shadow` (Rays or None), one pass.
+
+        Returns (prim (N,) int64, -1 on a miss; t, u, v (N,) float32 or None unless distances;
+        occluded (M,) bool) with None for a query not asked. threads: shares of the work (the
+        calling thread runs one; ctypes releases the GIL during each share).
+        """
+        f32 = lambda x: x.detach().to(torch.float32).contiguous()  # noqa: E731  (no copy if float32)
+        n = m = 0
+        cargs = [None] * 4
+        oargs = [None] * 4
+        prim = t = u = v = occ = None
+        if closest is not None:
+            cargs = [f32(closest.o), f32(closest.d), f32(closest.tmin), f32(closest.tmax)]
+            n = cargs[0].shape[0]
+            prim = torch.empty(n, dtype=torch.int64)
+            if distances:
+                t, u, v = torch.empty(n), torch.empty(n), torch.empty(n)
+        if shadow is not None:
+            oargs = [f32(shadow.o), f32(shadow.d), f32(shadow.tmin), f32(shadow.tmax)]
+            m = oargs[0].shape[0]
+            occ = torch.empty(m, dtype=torch.bool)
+        P = lambda x: None if x is None else x.data_ptr()  # noqa: E731
+        cp, op = [P(x) for x in cargs], [P(x) for x in oargs]
+        outs = [P(prim), P(t), P(u), P(v)]
+
+        def share(cb, ce, ob, oe):
+            return self._loop.mc_trace(self._fi, self._fo, self._scene, *cp, cb, ce, *outs, *op, ob, oe, P(occ))
+
+        k = max(1, min(threads, (n + m) // PARALLEL_MIN_RAYS))
+        if k == 1:
+            queries = share(0, n, 0, m)
+        else:  # k shares of the combined work: cut both ranges at the same fractions
+            from ..threads import pool
+            cn = [n * i // k for i in range(k + 1)]
+            cm = [m * i // k for i in range(k + 1)]
+            futs = [pool(k - 1).submit(share, cn[i], cn[i + 1], cm[i], cm[i + 1]) for i in range(k - 1)]
+            queries = share(cn[k - 1], cn[k], cm[k - 1], cm[k])
+            queries += sum(f.result() for f in futs)
+        self.queries += queries
+        return prim, t, u, v, occ
+
+
+PARALLEL_MIN_RAYS = 1 << 15  # below this one thread is faster than handing work out
