@@ -25,6 +25,7 @@ from .film import Accumulator, ChunkResult, FilmSpec, TailStats
 from .integrators import Integrator, LiStats, make_integrator
 from .samplers import make_sampler, sampler_spec
 from .samplers.base import Slot
+from .vecmath import nonfinite_rows
 
 DEFAULT_CHUNK = 1 << 18
 
@@ -120,7 +121,7 @@ def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int
     stats = LiStats(strict=strict, pixel=pix, material_names=list(getattr(scene, "bsdf_names", ())))
     L, stats = integrator.Li(scene, rays, smp, stats=stats)
     stats.unslotted = smp.unslotted
-    bad = ~torch.isfinite(L).all(-1)
+    bad = nonfinite_rows(L)
     invalid = int(bad.sum())
     if invalid:
         unexplained = bad if stats.flagged is None else bad & (stats.flagged == 0)

@@ -24,6 +24,28 @@ def take(x: Tensor, idx) -> Tensor:
     return x[idx]
 
 
+def nonfinite_rows(x: Tensor) -> Tensor:
+    """(N,) bool: the rows of x (N, C, ...) that hold a NaN or an infinity ((N,) x: its entries).
+
+    (Up to 4 columns, tested one column at a time: about twice as fast on the CPU as
+    `~isfinite(x).all(-1)`, whose reduction over a last dimension of 3 takes the slow path.)
+
+    Example:
+        >>> nonfinite_rows(torch.tensor([[1.0, 2, 3], [0, float("nan"), 1]]))
+        tensor([False,  True])
+    """
+    if x.ndim == 1:
+        return ~torch.isfinite(x)
+    x = x.flatten(1)
+    C = x.shape[1]
+    if C == 0 or C > 4:
+        return ~torch.isfinite(x).all(-1)
+    ok = torch.isfinite(x[:, 0])
+    for j in range(1, C):
+        ok = ok & torch.isfinite(x[:, j])
+    return ~ok
+
+
 def dot(a: Tensor, b: Tensor, keepdim: bool = False) -> Tensor:
     """Row-wise dot product of (N, C) batches: (N,), or (N, 1) with keepdim; differentiable.
     (For C = 3, the usual case, three multiply-adds over the columns: about twice as fast as

@@ -21,6 +21,7 @@ from ..fused import fused
 from ..geometry.interaction import spawn_ray, spawn_ray_to
 from ..shading import ShadingPoint
 from ..types import Interaction, Rays
+from ..vecmath import nonfinite_rows
 from .config import EstimatorConfig, estimator_config
 from .heuristics import mis_weight
 from .techniques import eval_with_direction_pdf, fuses_bsdf_stages, sample_direction
@@ -33,7 +34,7 @@ def mean_over(x: Tensor, k: int) -> Tensor:
 
 def nonfinite(x: Tensor) -> Tensor:
     """(N,) rows of x (N, C) holding a NaN or an infinity."""
-    return ~torch.isfinite(x).all(-1)
+    return nonfinite_rows(x)
 
 
 def shadow_rays(sp: ShadingPoint, ls) -> Rays:

@@ -15,6 +15,7 @@ from torch import Tensor
 
 from ..errors import NumericalError
 from ..types import Interaction, Rays
+from ..vecmath import nonfinite_rows
 
 
 @runtime_checkable
@@ -100,7 +101,7 @@ class LiStats:
         """Count the rows of x (M, ...) that are not finite, flag their camera samples `owner`
         (M,), and return the mask (M,). In strict mode the first one raises, naming the pixel,
         the depth, the technique and the material."""
-        bad = ~torch.isfinite(x).flatten(1).all(-1) if x.ndim > 1 else ~torch.isfinite(x)
+        bad = nonfinite_rows(x)
         return self.record(cause, depth, bad, owner, mat, technique, x)
 
     def record(self, cause: str, depth: int, bad: Tensor, owner: Tensor, mat: Optional[Tensor] = None,

@@ -1,0 +1,19 @@
+import pytest
+import torch
+
+from mcrender.vecmath import nonfinite_rows
+
+
+@pytest.mark.parametrize("shape", [(50,), (50, 1), (50, 3), (50, 4), (50, 7), (50, 2, 3)])
+def test_nonfinite_rows_equals_isfinite_all(shape):
+    """Every NaN or infinity, in any column, flags its row: the column-wise form equals
+    `~isfinite(x).flatten(1).all(-1)`."""
+    g = torch.Generator().manual_seed(1)
+    x = torch.rand(shape, generator=g)
+    flat = x.view(50, -1)
+    for i, v in zip(range(0, 50, 3), [float("nan"), float("inf"), -float("inf")] * 20):
+        flat[i, i % flat.shape[1]] = v
+    ref = ~torch.isfinite(x) if x.ndim == 1 else ~torch.isfinite(x.flatten(1)).all(-1)
+    assert ref.sum() == 17
+    assert torch.equal(nonfinite_rows(x), ref)
+    assert not nonfinite_rows(torch.full(shape, 3e38)).any()  # (large finite values are finite)
