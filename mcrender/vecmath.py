@@ -25,7 +25,8 @@ def take(x: Tensor, idx) -> Tensor:
 
 
 def nonfinite_rows(x: Tensor) -> Tensor:
-    """(N,) bool: the rows of x (N, C, ...) that hold a NaN or an infinity ((N,) x: its entries).
+    """(N,) bool: the rows of x (N, C, ...) that hold a NaN or an infinity ((N,) or 0-d x: its
+    entries).
 
     (Up to 4 columns, tested one column at a time: about twice as fast on the CPU as
     `~isfinite(x).all(-1)`, whose reduction over a last dimension of 3 takes the slow path.)
@@ -34,7 +35,7 @@ def nonfinite_rows(x: Tensor) -> Tensor:
         >>> nonfinite_rows(torch.tensor([[1.0, 2, 3], [0, float("nan"), 1]]))
         tensor([False,  True])
     """
-    if x.ndim == 1:
+    if x.ndim <= 1:
         return ~torch.isfinite(x)
     x = x.flatten(1)
     C = x.shape[1]

@@ -17,3 +17,7 @@ def test_nonfinite_rows_equals_isfinite_all(shape):
     assert ref.sum() == 17
     assert torch.equal(nonfinite_rows(x), ref)
     assert not nonfinite_rows(torch.full(shape, 3e38)).any()  # (large finite values are finite)
+
+
+def test_nonfinite_rows_of_a_scalar():
+    assert nonfinite_rows(torch.tensor(float("nan"))) and not nonfinite_rows(torch.tensor(1.0))

@@ -43,10 +43,13 @@ class EmbreeBackend:
     def __init__(self, v0: Tensor, v1: Tensor, v2: Tensor, native: bool = True):
         from . import embree_native
         tri = torch.stack([v0, v1, v2], 1).detach().cpu().float()
-        self._native = None
+        self._native, self._why = None, None
         if native and embree_native.load() is not None:
-            self._native = embree_native.NativeScene(tri)
-            return
+            try:
+                self._native = embree_native.NativeScene(tri)
+                return
+            except OSError as exc:  # (a device or build failure: embreex's path still works)
+                self._why = f"failed ({exc})"
         from embreex import rtcore_scene as rtcs
         from embreex.mesh_construction import TriangleMesh
         self._scene = rtcs.EmbreeScene()
@@ -56,7 +59,7 @@ class EmbreeBackend:
         from . import embree_native
         if self._native is not None:
             return "embree (native queries; closest and shadow rays in one pass)"
-        return f"embree (embreex queries; native loop {embree_native.reason()})"
+        return f"embree (embreex queries; native loop {self._why or embree_native.reason()})"
 
     def _threads(self) -> int:
         return max(1, torch.get_num_threads())

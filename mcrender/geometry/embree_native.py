@@ -22,10 +22,13 @@ library next to embreex, or the switch is off; EmbreeBackend then keeps the embr
 """
 from __future__ import annotations
 
+import concurrent.futures
 import ctypes
 import glob
 import hashlib
 import os
+import platform
+import shlex
 import subprocess
 import tempfile
 from pathlib import Path
@@ -44,7 +47,7 @@ typedef void (*occ_fn)(void*, struct Ray*, void*);
 #define INVALID 0xFFFFFFFFu
 
 static inline void set_ray(struct Ray* r, const float* o, const float* d, float tmin, float tmax) {
-  r->ox = o[0]; r->oy = o[1]; r->oz = o[2]; r->tnear = tmin;
+  r->ox = o[0]; r->oy = o[1]; r->oz = o[2]; r->tnear = tmin > 0.f ? tmin : 0.f;  /* (Embree: tnear >= 0) */
   r->dx = d[0]; r->dy = d[1]; r->dz = d[2]; r->time = 0.f; r->tfar = tmax;
   r->mask = INVALID; r->id = 0; r->flags = 0;
 }
@@ -64,7 +67,7 @@ int64_t mc_trace(void* fi, void* fo, void* scene,
     if (ctmax[i] >= ctmin[i]) {
       ++queries;
       set_ray(&rh.ray, co + 3 * i, cd + 3 * i, ctmin[i], ctmax[i]);
-      rh.hit.geom = INVALID; rh.hit.prim = INVALID;
+      rh.hit.geom = INVALID; rh.hit.prim = INVALID; rh.hit.inst[0] = INVALID;
       ((isect_fn)fi)(scene, &rh, 0);
       hit = rh.hit.geom != INVALID;
     }
@@ -78,7 +81,7 @@ int64_t mc_trace(void* fi, void* fo, void* scene,
     set_ray(&r, oo + 3 * i, od + 3 * i, otmin[i], otmax[i]);
     ((occ_fn)fo)(scene, &r, 0);
     ++queries;
-    occ[i] = r.tfar < 0.f;  /* Embree 4 marks an occluded ray with tfar = -inf */
+    occ[i] = r.tfar == -1.f / 0.f;  /* Embree 4 marks an occluded ray with tfar = -inf */
   }
   return queries;
 }
@@ -105,8 +108,9 @@ def _embree_library():
 def _compile(src: str) -> str:
     """Build the loop once per machine (cached next to the fused stages' packages)."""
     from ..aot import cache_dir
-    cc = os.environ.get("CC", "cc")
-    tag = hashlib.blake2b((src + cc).encode(), digest_size=8).hexdigest()
+    cc = shlex.split(os.environ.get("CC", "cc")) or ["cc"]
+    # (the architecture in the name: a home directory shared by machines of several kinds)
+    tag = hashlib.blake2b((src + " ".join(cc) + platform.machine()).encode(), digest_size=8).hexdigest()
     d = cache_dir() / "native"
     d.mkdir(parents=True, exist_ok=True)
     out = d / f"embree_trace_{tag}.so"
@@ -114,8 +118,11 @@ def _compile(src: str) -> str:
         with tempfile.TemporaryDirectory(dir=d) as tmp:
             c, so = Path(tmp) / "trace.c", Path(tmp) / "trace.so"
             c.write_text(src)
-            subprocess.run([cc, "-O2", "-shared", "-fPIC", str(c), "-o", str(so)], check=True,
-                           capture_output=True, timeout=120)
+            r = subprocess.run([*cc, "-O2", "-shared", "-fPIC", str(c), "-o", str(so)], capture_output=True,
+                               text=True, timeout=120)
+            if r.returncode != 0:
+                first = (r.stderr or r.stdout or "").strip().splitlines()
+                raise OSError(f"{' '.join(cc)} failed: {first[0] if first else f'exit status {r.returncode}'}")
             os.replace(so, out)  # (atomic: a concurrent process sees the whole file or none)
     return str(out)
 
@@ -188,21 +195,23 @@ class NativeScene:
             raise OSError("rtcNewDevice failed")
         tri = tri.detach().to("cpu", torch.float32).contiguous()
         F = tri.shape[0]
-        scene = emb.rtcNewScene(self._device)
+        # (the scene is owned from its creation: a failure below releases it and the device)
+        self._scene = scene = emb.rtcNewScene(self._device)
         emb.rtcSetSceneFlags(scene, _SCENE_ROBUST)
         g = emb.rtcNewGeometry(self._device, _GEOMETRY_TRIANGLE)
-        vb = emb.rtcSetNewGeometryBuffer(g, _BUFFER_VERTEX, 0, _FORMAT_FLOAT3, 12, 3 * F)
-        ib = emb.rtcSetNewGeometryBuffer(g, _BUFFER_INDEX, 0, _FORMAT_UINT3, 12, F)
-        if not vb or not ib:
-            raise OSError(f"Embree could not allocate buffers (error {emb.rtcGetDeviceError(self._device)})")
-        ctypes.memmove(vb, tri.data_ptr(), 36 * F)
-        idx = torch.arange(3 * F, dtype=torch.int32)
-        ctypes.memmove(ib, idx.data_ptr(), 12 * F)
-        emb.rtcCommitGeometry(g)
-        emb.rtcAttachGeometry(scene, g)
-        emb.rtcReleaseGeometry(g)
+        try:
+            vb = emb.rtcSetNewGeometryBuffer(g, _BUFFER_VERTEX, 0, _FORMAT_FLOAT3, 12, 3 * F)
+            ib = emb.rtcSetNewGeometryBuffer(g, _BUFFER_INDEX, 0, _FORMAT_UINT3, 12, F)
+            if not vb or not ib:
+                raise OSError(f"Embree could not allocate buffers (error {emb.rtcGetDeviceError(self._device)})")
+            ctypes.memmove(vb, tri.data_ptr(), 36 * F)
+            idx = torch.arange(3 * F, dtype=torch.int32, device="cpu")
+            ctypes.memmove(ib, idx.data_ptr(), 12 * F)
+            emb.rtcCommitGeometry(g)
+            emb.rtcAttachGeometry(scene, g)
+        finally:
+            emb.rtcReleaseGeometry(g)  # (the scene holds its own reference once attached)
         emb.rtcCommitScene(scene)
-        self._scene = scene
         err = emb.rtcGetDeviceError(self._device)
         if err:
             raise OSError(f"Embree scene build failed (error {err})")
@@ -223,7 +232,9 @@ class NativeScene:
         occluded (M,) bool) with None for a query not asked. threads: shares of the work (the
         calling thread runs one; ctypes releases the GIL during each share).
         """
-        f32 = lambda x: x.detach().to(torch.float32).contiguous()  # noqa: E731  (no copy if float32)
+        # (CPU float32 whatever torch's default dtype and device: the loop writes float32 and int64)
+        f32 = lambda x: x.detach().to("cpu", torch.float32).contiguous()  # noqa: E731  (no copy if so)
+        empty = lambda n, dt=torch.float32: torch.empty(n, dtype=dt, device="cpu")  # noqa: E731
         n = m = 0
         cargs = [None] * 4
         oargs = [None] * 4
@@ -231,13 +242,13 @@ class NativeScene:
         if closest is not None:
             cargs = [f32(closest.o), f32(closest.d), f32(closest.tmin), f32(closest.tmax)]
             n = cargs[0].shape[0]
-            prim = torch.empty(n, dtype=torch.int64)
+            prim = empty(n, torch.int64)
             if distances:
-                t, u, v = torch.empty(n), torch.empty(n), torch.empty(n)
+                t, u, v = empty(n), empty(n), empty(n)
         if shadow is not None:
             oargs = [f32(shadow.o), f32(shadow.d), f32(shadow.tmin), f32(shadow.tmax)]
             m = oargs[0].shape[0]
-            occ = torch.empty(m, dtype=torch.bool)
+            occ = empty(m, torch.bool)
         P = lambda x: None if x is None else x.data_ptr()  # noqa: E731
         cp, op = [P(x) for x in cargs], [P(x) for x in oargs]
         outs = [P(prim), P(t), P(u), P(v)]
@@ -253,7 +264,10 @@ class NativeScene:
             cn = [n * i // k for i in range(k + 1)]
             cm = [m * i // k for i in range(k + 1)]
             futs = [pool(k - 1).submit(share, cn[i], cn[i + 1], cm[i], cm[i + 1]) for i in range(k - 1)]
-            queries = share(cn[k - 1], cn[k], cm[k - 1], cm[k])
+            try:
+                queries = share(cn[k - 1], cn[k], cm[k - 1], cm[k])
+            finally:  # (every share done before the buffers may go, whatever failed)
+                concurrent.futures.wait(futs)
             queries += sum(f.result() for f in futs)
         self.queries += queries
         return prim, t, u, v, occ

@@ -169,10 +169,14 @@ class PathIntegrator(Integrator):
                 rays, β, η, idx = rays.index(s), take(β, s), take(η, s), take(idx, s)
                 prev = tuple(take(x, s) for x in prev)
             # ---------------------- trace: continuation and shadow rays, one pass ----------------
-            if finish_nee is None:
-                hits = closest_hits(scene, rays)
-            else:
+            # (no continuation rays left: the shadow rays alone)
+            if finish_nee is not None and idx.numel():
                 hits, occ = closest_hits_and_occluded(scene, rays, shadow)
+            elif finish_nee is not None:
+                occ = scene.occluded(shadow)
+            elif idx.numel():
+                hits = closest_hits(scene, rays)
+            if finish_nee is not None:
                 c, at, mat_at, d_at = finish_nee(shadowed(c_nee, occ))
                 stats.check("light_sample", d_at, c, at, mat_at, f"light ({cfg.light})")
                 L.index_add_(0, at, c)

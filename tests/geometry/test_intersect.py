@@ -273,6 +273,35 @@ def test_embree_native_loop_agrees_with_embreex(monkeypatch):
         assert (h.prim == nat.intersect(late).prim).float().mean() > 0.999 and (o2 == occ).float().mean() > 0.999
 
 
+@pytest.mark.skipif(not embree.available(), reason="embreex not installed")
+def test_embree_native_loop_ignores_torchs_default_dtype_and_falls_back_on_failure(monkeypatch):
+    """Under torch.set_default_dtype(float64) the native loop's float32 outputs are still right
+    (its buffers are made float32 on the CPU, not with torch's defaults); a scene the native
+    loop cannot build falls back to embreex's queries and says why."""
+    from mcrender.geometry import embree_native
+    if embree_native.load() is None:
+        pytest.skip(f"native Embree loop: {embree_native.reason()}")
+    soup = soup_of(trimesh.creation.icosphere(2))
+    rays = random_rays(3000)
+    ref = embree.EmbreeBackend(soup.v0, soup.v1, soup.v2, native=False).intersect(rays)
+    before = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        h = embree.EmbreeBackend(soup.v0, soup.v1, soup.v2).intersect(rays)
+    finally:
+        torch.set_default_dtype(before)
+    m = h.prim >= 0
+    assert m.sum() > 1000 and torch.equal(h.prim, ref.prim)
+    assert torch.allclose(h.t[m], ref.t[m], atol=1e-4) and torch.allclose(h.u[m], ref.u[m], atol=1e-3)
+
+    def fail(*a, **k):
+        raise OSError("rtcNewDevice failed")
+    monkeypatch.setattr(embree_native, "NativeScene", fail)
+    eb = embree.EmbreeBackend(soup.v0, soup.v1, soup.v2)
+    assert eb._native is None and "failed (rtcNewDevice failed)" in eb.describe()
+    assert torch.equal(eb.intersect(rays).prim, ref.prim)
+
+
 def test_scene_traces_shadow_and_closest_rays_in_one_pass_where_it_can(tmp_path):
     """Scene.intersect_and_occluded equals intersect + occluded: triangles alone, and with an
     analytic sphere (whose hits replace nearer-than-triangle ones)."""
