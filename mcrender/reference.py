@@ -200,6 +200,9 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
     barrier(wd)
     if not wd.main:
         ck.load()
+    # (every rank has read the folded state before rank 0 may go on and remove it: without this
+    # a rank slow to reach its load found state.pt gone, seen once on a loaded 2-core machine)
+    barrier(wd)
     if ck.next < total_chunks:  # stopped early (max_chunks): incomplete
         return None, None, {"key": key, "next_chunk": ck.next, "chunks": total_chunks,
                             "done": total_chunks - len(ck.missing(total_chunks))}
