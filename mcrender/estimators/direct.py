@@ -203,12 +203,24 @@ def _one_sample(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig) -> Tenso
     out = sp.wo.new_zeros(n, 3)
     li = pick_light.nonzero()[:, 0]
     di = (~pick_light).nonzero()[:, 0]
-    if li.numel():
-        c = light_contribution(scene, sp.index(li), sampler, cfg, n_light=cl, n_dir=1 - cl)
-        out = out.index_put((li,), c / cl)
-    if di.numel():
+    nl, nd = li.numel() > 0, di.numel() > 0
+    # (as in estimate_direct: the light rows' numbers first, then the direction rows'; their
+    # shadow and direction rays traced in one pass)
+    if nl:
+        c_light, shadow = light_unshadowed(scene, sp.index(li), sampler, cfg, n_light=cl, n_dir=1 - cl)
+    if nd:
         s2 = sp.index(di)
         bs = sample_direction(scene, s2, cfg.direction, sampler)
-        c, _ = emission_along(scene, s2, bs, cfg, n_dir=1 - cl, n_light=cl)
+        rays = spawn_ray(s2.si, bs.wi)
+    if nl and nd:
+        hits, occ = closest_hits_and_occluded(scene, rays, shadow)
+    elif nl:
+        occ = scene.occluded(shadow)
+    elif nd:
+        hits = closest_hits(scene, rays)
+    if nl:
+        out = out.index_put((li,), shadowed(c_light, occ) / cl)
+    if nd:
+        c, _ = _emission_stage(scene, s2.si, rays, hits, bs, cfg, 1 - cl, cl)
         out = out.index_put((di,), c / (1 - cl))
     return out
