@@ -39,6 +39,10 @@ class EmbreeBackend:
     and shadow rays in one pass) where that builds, else through embreex's `run`."""
 
     name = "embree"
+    # (an Embree scene never enters a fused stage's trace: its queries run between stages, so
+    # which query path holds it does not change a package; toggling MCRENDER_EMBREE_NATIVE
+    # keeps them)
+    _fingerprint_skip = ("_native", "_scene", "_mesh", "_why")
 
     def __init__(self, v0: Tensor, v1: Tensor, v2: Tensor, native: bool = True):
         from . import embree_native

@@ -294,6 +294,11 @@ def test_embree_native_loop_ignores_torchs_default_dtype_and_falls_back_on_failu
     assert m.sum() > 1000 and torch.equal(h.prim, ref.prim)
     assert torch.allclose(h.t[m], ref.t[m], atol=1e-4) and torch.allclose(h.u[m], ref.u[m], atol=1e-3)
 
+    from mcrender import aot
+    fp = lambda be: aot.fingerprint(be)[:2]  # noqa: E731
+    assert fp(embree.EmbreeBackend(soup.v0, soup.v1, soup.v2)) == \
+        fp(embree.EmbreeBackend(soup.v0, soup.v1, soup.v2, native=False))  # (same packages either way)
+
     def fail(*a, **k):
         raise OSError("rtcNewDevice failed")
     monkeypatch.setattr(embree_native, "NativeScene", fail)
