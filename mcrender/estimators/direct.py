@@ -32,9 +32,7 @@ def mean_over(x: Tensor, k: int) -> Tensor:
     return x if k == 1 else x.view(-1, k, x.shape[-1]).mean(1)
 
 
-def nonfinite(x: Tensor) -> Tensor:
-    """(N,) rows of x (N, C) holding a NaN or an infinity."""
-    return nonfinite_rows(x)
+nonfinite = nonfinite_rows  # (N,) rows of x (N, C) holding a NaN or an infinity
 
 
 def shadow_rays(sp: ShadingPoint, ls) -> Rays:
@@ -59,12 +57,15 @@ def closest_hits(scene, rays):
     return scene.trace(rays)
 
 
-def closest_hits_and_occluded(scene, rays: Rays, shadow: Rays):
-    """`closest_hits(scene, rays)` and `scene.occluded(shadow)`, traced in one pass where the
-    scene offers it (`intersect_and_occluded`: Embree's native loop), else one after the other."""
-    if hasattr(scene, "intersect_and_occluded") and hasattr(scene, "interaction"):
+def closest_hits_and_occluded(scene, rays, shadow):
+    """`closest_hits(scene, rays)` and `scene.occluded(shadow)`, traced in one pass where both
+    are asked and the scene offers it (`intersect_and_occluded`: Embree's native loop), else one
+    after the other; None for either (nothing to trace) gives None in its place."""
+    if rays is not None and shadow is not None and hasattr(scene, "intersect_and_occluded") \
+            and hasattr(scene, "interaction"):
         return scene.intersect_and_occluded(rays, shadow, distances=False)
-    return closest_hits(scene, rays), scene.occluded(shadow)
+    return (None if rays is None else closest_hits(scene, rays),
+            None if shadow is None else scene.occluded(shadow))
 
 
 def light_contribution(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig, *,
@@ -170,6 +171,7 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
     mis = cfg.uses_mis and nd > 0 and nl > 0
     # (random numbers: the light samples' first, then the directions'; the shadow rays and the
     # direction rays are traced in one pass)
+    shadow = rays = None
     if nl > 0:
         c_light, shadow = light_unshadowed(scene, sp.repeat(nl), sampler, cfg, n_light=nl,
                                            n_dir=nd if mis else 0.0)
@@ -177,12 +179,7 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
         s2 = sp.repeat(nd)
         bs = sample_direction(scene, s2, cfg.direction, sampler)
         rays = spawn_ray(s2.si, bs.wi)
-    if nl > 0 and nd > 0:
-        hits, occ = closest_hits_and_occluded(scene, rays, shadow)
-    elif nl > 0:
-        occ = scene.occluded(shadow)
-    else:
-        hits = closest_hits(scene, rays)
+    hits, occ = closest_hits_and_occluded(scene, rays, shadow)
     if nl > 0:
         out = out + mean_over(shadowed(c_light, occ), nl)
     if nd > 0:
@@ -206,18 +203,14 @@ def _one_sample(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig) -> Tenso
     nl, nd = li.numel() > 0, di.numel() > 0
     # (as in estimate_direct: the light rows' numbers first, then the direction rows'; their
     # shadow and direction rays traced in one pass)
+    shadow = rays = None
     if nl:
         c_light, shadow = light_unshadowed(scene, sp.index(li), sampler, cfg, n_light=cl, n_dir=1 - cl)
     if nd:
         s2 = sp.index(di)
         bs = sample_direction(scene, s2, cfg.direction, sampler)
         rays = spawn_ray(s2.si, bs.wi)
-    if nl and nd:
-        hits, occ = closest_hits_and_occluded(scene, rays, shadow)
-    elif nl:
-        occ = scene.occluded(shadow)
-    elif nd:
-        hits = closest_hits(scene, rays)
+    hits, occ = closest_hits_and_occluded(scene, rays, shadow)
     if nl:
         out = out.index_put((li,), shadowed(c_light, occ) / cl)
     if nd:

@@ -126,24 +126,21 @@ class PathIntegrator(Integrator):
             m = len(sp)
             # ---------------------- next-event estimation (eq. 15) ----------------------
             # (the unshadowed contributions now; their shadow rays are traced with the
-            # continuation rays in one pass, below, and `finish_nee` adds what they see)
+            # continuation rays in one pass, below: `pending` holds the contributions, the shadow
+            # rays, and the throughput, camera samples and materials of their vertices, with how
+            # a vertex's samples combine)
             pick_dir = torch.ones(m, dtype=torch.bool, device=dev)
-            finish_nee = None
+            pending = shadow = None
             if nee and one:
                 pick_dir = sampler.next_1d(m, "technique", sp.slot) >= c_l
                 sub = (~pick_dir).nonzero()[:, 0]
                 c_nee, shadow = light_unshadowed(scene, sp.index(sub), sampler, cfg, n_light=c_l, n_dir=c_d)
-                β_nee, idx_nee, mat_nee = take(β, sub), take(idx, sub), take(sp.mat, sub)
-
-                def finish_nee(c, β_nee=β_nee, idx_nee=idx_nee, mat_nee=mat_nee, depth=depth):
-                    return β_nee * (c / c_l), idx_nee, mat_nee, depth
+                pending = (c_nee, take(β, sub), take(idx, sub), take(sp.mat, sub), lambda c: c / c_l)
             elif nee:
                 nl = cfg.n_light
                 c_nee, shadow = light_unshadowed(scene, sp.repeat(nl), sampler, cfg, n_light=nl,
                                                  n_dir=1.0 if mis else 0.0)
-
-                def finish_nee(c, β_nee=β, idx_nee=idx, mat_nee=sp.mat, depth=depth):
-                    return β_nee * mean_over(c, nl), idx_nee, mat_nee, depth
+                pending = (c_nee, β, idx, sp.mat, lambda c: mean_over(c, nl))
             # ---------------------- sample the continuation; roulette ----------------------
             rr = rr_rule is not None and depth >= self.rr_depth    # roulette at this depth?
             u_dir = sampler.next_1d(m, "lobe", sp.slot), sampler.next_2d(m, "direction", sp.slot)
@@ -170,16 +167,12 @@ class PathIntegrator(Integrator):
                 prev = tuple(take(x, s) for x in prev)
             # ---------------------- trace: continuation and shadow rays, one pass ----------------
             # (no continuation rays left: the shadow rays alone)
-            if finish_nee is not None and idx.numel():
-                hits, occ = closest_hits_and_occluded(scene, rays, shadow)
-            elif finish_nee is not None:
-                occ = scene.occluded(shadow)
-            elif idx.numel():
-                hits = closest_hits(scene, rays)
-            if finish_nee is not None:
-                c, at, mat_at, d_at = finish_nee(shadowed(c_nee, occ))
-                stats.check("light_sample", d_at, c, at, mat_at, f"light ({cfg.light})")
-                L.index_add_(0, at, c)
+            hits, occ = closest_hits_and_occluded(scene, rays if idx.numel() else None, shadow)
+            if pending is not None:
+                c_nee, β_v, idx_v, mat_v, per_vertex = pending
+                c = β_v * per_vertex(shadowed(c_nee, occ))
+                stats.check("light_sample", depth, c, idx_v, mat_v, f"light ({cfg.light})")
+                L.index_add_(0, idx_v, c)
             depth += 1
         return L, stats.finish()
 
