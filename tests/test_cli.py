@@ -1,8 +1,7 @@
-import subprocess
-import sys
 from pathlib import Path
 
 from mcrender.io import read_exr
+from tests.zygote import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = """
@@ -18,7 +17,7 @@ lights: [{type: constant, radiance: 0.1}]
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "mcrender", *args], capture_output=True, text=True, cwd=ROOT)
+    return run_cli(args, cwd=ROOT)
 
 
 def test_cli_render_writes_exr_and_png(tmp_path):

@@ -11,13 +11,14 @@ import pytest
 import torch
 
 from mcrender.io import read_exr, write_exr
+from tests.zygote import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANE = str(ROOT / "configs" / "scenes" / "plane_rect_light.yaml")
 
 
 def run(*args, **kw):
-    return subprocess.run([sys.executable, "-m", "mcrender", *args], capture_output=True, text=True, cwd=ROOT, **kw)
+    return run_cli(args, cwd=ROOT, **kw)
 
 
 def one_line_error(r, *words):

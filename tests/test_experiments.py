@@ -1,7 +1,6 @@
 """Studies, references with checkpoints, the 1D MIS example, and `mcrender evaluate`."""
 import json
 import math
-import subprocess
 import sys
 from pathlib import Path
 
@@ -13,6 +12,7 @@ from mcrender.errors import ConfigError
 from mcrender.reference import render_reference
 from mcrender.scene import load_scene
 from mcrender.study import load_config, run_study
+from tests.zygote import run_cli, run_python
 
 ROOT = Path(__file__).resolve().parents[1]
 PLANE = ROOT / "configs" / "scenes" / "plane_rect_light.yaml"
@@ -123,29 +123,28 @@ def test_evaluate_cli(tmp_path):
     (tmp_path / "runs").mkdir()
     write_exr(tmp_path / "runs" / "a.exr", ref + 0.01)
     write_exr(tmp_path / "runs" / "b.exr", ref * 1.2)
-    r = subprocess.run([sys.executable, "-m", "mcrender", "evaluate", str(tmp_path / "runs" / "a.exr"),
-                        str(tmp_path / "ref.exr")], capture_output=True, text=True)
+    r = run_cli(["evaluate", str(tmp_path / "runs" / "a.exr"),
+                        str(tmp_path / "ref.exr")], cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert "psnr" in r.stdout and "ssim" in r.stdout
     mse_value = float(r.stdout.splitlines()[1].split()[1])
     assert abs(mse_value - 1e-4) < 1e-6  # MSE of a +0.01 offset
-    r = subprocess.run([sys.executable, "-m", "mcrender", "evaluate", str(tmp_path / "runs"), str(tmp_path / "ref.exr"),
-                        "--metrics", "mse,relmse", "--csv", str(tmp_path / "t.csv")], capture_output=True, text=True)
+    r = run_cli(["evaluate", str(tmp_path / "runs"), str(tmp_path / "ref.exr"),
+                        "--metrics", "mse,relmse", "--csv", str(tmp_path / "t.csv")], cwd=ROOT)
     assert r.returncode == 0 and r.stdout.count(".exr") == 2 and (tmp_path / "t.csv").is_file()
-    bad = subprocess.run([sys.executable, "-m", "mcrender", "evaluate", str(tmp_path / "runs" / "a.exr"),
-                          str(tmp_path / "none.exr")], capture_output=True, text=True)
+    bad = run_cli(["evaluate", str(tmp_path / "runs" / "a.exr"),
+                          str(tmp_path / "none.exr")], cwd=ROOT)
     assert bad.returncode != 0 and "not found" in bad.stderr
 
 
 def test_reference_cli_renders_then_reuses_its_cache(tmp_path):
     args = [sys.executable, "-m", "mcrender", "reference", str(PLANE), "--spp", "8", "--resolution", "8", "8",
             "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path / "ref.exr")]
-    r = subprocess.run(args, capture_output=True, text=True)
+    r = run_python(args[1:], cwd=ROOT)
     assert r.returncode == 0, r.stderr
     assert "reference written" in r.stdout and (tmp_path / "ref.exr").is_file()
-    r = subprocess.run(args, capture_output=True, text=True)
+    r = run_python(args[1:], cwd=ROOT)
     assert r.returncode == 0 and "reference cached" in r.stdout
-    r = subprocess.run([sys.executable, "-m", "mcrender", "evaluate", str(tmp_path / "ref.exr"), str(tmp_path / "ref.exr"),
-                        "--metrics", "mse,relmse"],
-                       capture_output=True, text=True)
+    r = run_cli(["evaluate", str(tmp_path / "ref.exr"), str(tmp_path / "ref.exr"),
+                        "--metrics", "mse,relmse"], cwd=ROOT)
     assert r.returncode == 0 and " 0 " in r.stdout.replace("\n", " ")

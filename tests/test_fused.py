@@ -98,6 +98,13 @@ def _compiled(render_call):
 INTEG = {"type": "path", "max_depth": 6, "rr_depth": 2}
 
 
+def shares_cornell_packages(test):
+    """Mark a test that builds or loads the Cornell-with-sphere packages in `aot_dir`: parallel
+    workers run all of them on one worker (so they are built once), early (they are slow)."""
+    return pytest.mark.slow(pytest.mark.xdist_group("cornell_packages")(test))
+
+
+@shares_cornell_packages
 def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     """Path tracing with MIS and roulette from depth 2: the stages, built into four
     ahead-of-time packages (the three shading stages and the sphere queries), give the eager
@@ -144,6 +151,7 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
         lib.with_suffix(".away").rename(lib)
 
 
+@pytest.mark.slow
 def test_stage_that_cannot_be_exported_runs_through_torch_compile(monkeypatch, tmp_path, aot_dir):
     """A stage without a package (here: _continue, made to fail) is reported and runs through
     torch.compile: one graph, the eager image, and no new graph for other chunk sizes and depths."""
@@ -357,6 +365,7 @@ class _Res:
 VEACH = CORNELL.parent / "veach_mis.xml"
 
 
+@pytest.mark.slow
 def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
     """The Veach scene: sphere lights and an environment (two light kinds: their split by kind
     is data-dependent eager) and several materials. Compiled, the direct integrator's light
@@ -384,6 +393,7 @@ def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
     assert res.discarded == ref.discarded
 
 
+@shares_cornell_packages
 def test_albedo_roulette_builds_its_lazy_tables_before_export(monkeypatch, tmp_path, aot_dir):
     """Albedo roulette reads the rough metal's albedo table, built lazily at its first use: a
     stage's first call runs eager, so the table exists as real values before export traces the

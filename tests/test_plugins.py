@@ -2,8 +2,6 @@
 heuristic and a preset) are usable from a YAML scene, a study config and the CLI, and pass the
 same contract tests as the built-in ones."""
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -13,6 +11,7 @@ from mcrender import registry
 from mcrender.render import render
 from mcrender.scene import load_scene
 from mcrender.study import run_study
+from tests.zygote import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = ROOT / "configs" / "plugins" / "user_plugins.py"
@@ -93,16 +92,13 @@ out: {tmp_path / 'out'}
 
 def test_user_plugins_on_the_command_line(tmp_path):
     out = tmp_path / "u.exr"
-    r = subprocess.run([sys.executable, "-m", "mcrender", "render", str(PLAIN), "--plugin", str(PLUGIN),
-                        "--estimator", "mis_sqrt", "--spp", "2", "--out", str(out)],
-                       capture_output=True, text=True, cwd=ROOT)
+    r = run_cli(["render", str(PLAIN), "--plugin", str(PLUGIN),
+                        "--estimator", "mis_sqrt", "--spp", "2", "--out", str(out)], cwd=ROOT)
     assert r.returncode == 0, r.stderr
-    r = subprocess.run([sys.executable, "-m", "mcrender", "plugins", "--plugin", str(PLUGIN)],
-                       capture_output=True, text=True, cwd=ROOT)
+    r = run_cli(["plugins", "--plugin", str(PLUGIN)], cwd=ROOT)
     assert r.returncode == 0 and "diffuse_uniform" in r.stdout and "sqrt" in r.stdout, r.stderr
     # every registry is filled in a fresh process: the listing names a built-in of each kind
     for name in ("roughplastic", "envmap", "sphere", "sobol", "gaussian", "bitmap", "checkerboard"):
         assert f"\n{name}:" in r.stdout, name
-    r = subprocess.run([sys.executable, "-m", "mcrender", "render", str(PLAIN), "--estimator", "mis_sqrt"],
-                       capture_output=True, text=True, cwd=ROOT)
+    r = run_cli(["render", str(PLAIN), "--estimator", "mis_sqrt"], cwd=ROOT)
     assert r.returncode == 2 and "mis_sqrt" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.zygote import run_python
+
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 SMALL = ["--resolution", "16", "16"]
@@ -87,10 +89,11 @@ def test_readme_lists_the_journey():
     assert any(c.startswith("mcrender evaluate outputs/run.exr outputs/reference.exr") for c in cmds)
 
 
+@pytest.mark.slow
 def test_every_readme_command_runs_in_order(clone):
     for cmd in shell_commands():
         args = shrink(cmd)
-        r = subprocess.run(args, cwd=clone, capture_output=True, text=True, timeout=600)
+        r = run_python(args[1:], cwd=clone, root=clone)  # (a process forked from one that imported mcrender)
         assert r.returncode == 0, (cmd, " ".join(args), r.stderr[-2000:])
 
 

@@ -42,6 +42,11 @@ def bvhs(v0, v1, v2):
     return tuple(TorchBVH(v0, v1, v2, traversal=t) for t in TRAVERSALS)
 
 
+# tests that compile the BVH traversal: one parallel worker runs them all (the graphs are compiled
+# once per process), early (slow)
+COMPILED_BVH = [pytest.mark.slow, pytest.mark.xdist_group("compiled_bvh")]
+
+
 def compiled_bvh(v0, v1, v2):
     """TorchBVH(compile=True), or a skip where inductor has no C++ toolchain."""
     pytest.importorskip("torch._inductor")
@@ -140,7 +145,7 @@ def test_watertight_edges_and_vertices():
         assert torch.allclose(h.t, torch.full((9,), 2.5))
 
 
-@pytest.mark.parametrize("traversal", TRAVERSALS + ("compiled",))
+@pytest.mark.parametrize("traversal", TRAVERSALS + (pytest.param("compiled", marks=COMPILED_BVH),))
 @pytest.mark.parametrize("scale", [1e-3, 1.0, 1e2, 1e4])
 def test_spawned_rays_do_not_self_intersect(scale, traversal):
     mesh = trimesh.creation.icosphere(3)
@@ -364,6 +369,8 @@ def test_hit_position_gradient_matches_finite_differences():
         torch.set_default_dtype(torch.float32)
 
 
+@pytest.mark.slow
+@pytest.mark.xdist_group("compiled_bvh")
 def test_compiled_traversal_matches_bruteforce():
     """The torch.compile'd threaded kernel (compile=True / MCRENDER_COMPILE=1): same hits as brute
     force, tmax respected, exact edge and vertex targets never missed, degenerate input safe."""

@@ -162,10 +162,10 @@ class NaNDiffuse(Lambertian):
 
 def test_strict_cli_and_study_columns_report_discarded_samples(tmp_path):
     import json
-    import subprocess
-    import sys
+    import os
 
     from mcrender import registry
+    from tests.zygote import run_cli
     (tmp_path / "nanplug.py").write_text(NAN_PLUGIN)
     scene = tmp_path / "s.yaml"
     scene.write_text("""
@@ -176,7 +176,7 @@ materials: {wall: {type: nan_diffuse_test, reflectance: 0.5}}
 shapes: [{name: box, type: cube, flip_normals: true, material: wall, emitter: {radiance: 1.0}}]
 """)
     try:
-        run = lambda *a: subprocess.run([sys.executable, "-m", "mcrender", *a], capture_output=True, text=True)  # noqa: E731
+        run = lambda *a: run_cli(a, cwd=os.getcwd())  # noqa: E731
         r = run("render", str(scene), "--spp", "2", "--out", str(tmp_path / "o.exr"))
         assert r.returncode == 0 and "bsdf_weight@0" in r.stdout and "non-finite samples were dropped" in r.stdout
         r = run("render", str(scene), "--spp", "2", "--strict", "--out", str(tmp_path / "o.exr"))
