@@ -1,7 +1,7 @@
 import os
 import tempfile
 
-# The suite runs in parallel workers (README: pytest -n auto) on few cores: OpenMP threads that
+# The suite runs in parallel workers (README: pytest -n logical) on few cores: OpenMP threads that
 # spin while they wait would make each worker's torch ops wait on a descheduled partner (many
 # times slower, mcrender.threads); passive waiting costs a quiet single run nothing measurable.
 # (Set before torch is imported, which reads it once; subprocesses of the tests inherit it.)

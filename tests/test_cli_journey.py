@@ -122,9 +122,10 @@ def test_ctrl_c_during_reference_keeps_the_checkpoint_and_says_how_to_resume(tmp
 def test_ctrl_c_during_render_writes_the_finished_samples(tmp_path):
     out_exr = tmp_path / "r.exr"
     args = ["render", PLANE, "--spp", "100000", "--chunk-size", "4096", "--out", str(out_exr)]
-    # the first chunk has been rendered once the process has been running a few seconds
+    # the first chunk has been rendered once the process has been running a few seconds (more
+    # than its import and first chunk take on a loaded 2-core machine, parallel tests beside it)
     t0 = time.time()
-    code, out, err = _interrupt(args, lambda: time.time() - t0 > 6)
+    code, out, err = _interrupt(args, lambda: time.time() - t0 > 8)
     assert code == 130, (code, out, err)
     assert "Traceback" not in err and "interrupted" in err
     img, meta = read_exr(out_exr, with_metadata=True)

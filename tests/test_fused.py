@@ -151,7 +151,7 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
         lib.with_suffix(".away").rename(lib)
 
 
-@pytest.mark.slow
+@shares_cornell_packages
 def test_stage_that_cannot_be_exported_runs_through_torch_compile(monkeypatch, tmp_path, aot_dir):
     """A stage without a package (here: _continue, made to fail) is reported and runs through
     torch.compile: one graph, the eager image, and no new graph for other chunk sizes and depths."""

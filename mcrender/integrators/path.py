@@ -31,7 +31,7 @@ from ..geometry.interaction import spawn_ray
 from ..registry import INTEGRATORS, Param
 from ..samplers.base import Slot
 from ..shading import ShadingPoint, shading_frame
-from ..types import Interaction, Rays, take
+from ..types import Hits, Interaction, Rays, take
 from .base import RR_RULES, Integrator, depth_param, estimator_param
 from .contract import LiStats, maybe_any
 from .roulette import roulette
@@ -97,10 +97,19 @@ class PathIntegrator(Integrator):
         yes = torch.ones_like(η, dtype=torch.bool)
         prev = (torch.zeros_like(rays.o), torch.zeros_like(η), yes, yes)
         rr_rule = self.rr if self.rr != "none" else None
+        # rays that leave a scene without an environment find no emission and end: they are
+        # dropped before their (empty) vertices are built (else: below, with the other ends)
+        drop_escaped = getattr(scene.lights, "env", True) is None
         depth = 0
         hits = closest_hits(scene, rays) if n else None  # (later depths: traced with the shadow rays, below)
         while idx.numel():
             stats.rays_per_depth.append(idx.numel())
+            live = idx                                 # camera samples of the paths at this depth
+            if drop_escaped and isinstance(hits, Hits):
+                h = hits.valid.nonzero()[:, 0]
+                if h.numel() < hits.valid.numel():
+                    rays, hits, β, η, idx = rays.index(h), hits.index(h), take(β, h), take(η, h), take(idx, h)
+                    prev = tuple(take(x, h) for x in prev)
             # ---------------------- emission found by the previous direction sample ------
             first = torch.tensor(depth == 0)  # (a CPU scalar: reading it is no device sync)
             si, Le, mat, frame, wo_local = _arrive(scene, rays, hits, prev, first, weigh)  # (fused)
@@ -110,9 +119,9 @@ class PathIntegrator(Integrator):
             # ---------------------- continue? ----------------------
             if not self.continues(depth):
                 if self.max_depth < 0:  # the safety cap of "unlimited": drop and count, never truncate
-                    stats.count("depth_cap", depth, idx.numel())
-                    stats.flagged.index_add_(0, idx, torch.ones_like(idx, dtype=torch.int32))
-                    L.index_add_(0, idx, nan3.expand(idx.numel(), 3))
+                    stats.count("depth_cap", depth, live.numel())
+                    stats.flagged.index_add_(0, live, torch.ones_like(live, dtype=torch.int32))
+                    L.index_add_(0, live, nan3.expand(live.numel(), 3))
                 break
             keep = si.valid & (β.detach().amax(-1) > 0)
             k = keep.nonzero()[:, 0]
