@@ -85,6 +85,45 @@ int64_t mc_trace(void* fi, void* fo, void* scene,
   }
   return queries;
 }
+
+/* The whole pass on nthreads OpenMP threads: torch's own pool (the loop links libgomp.so.1,
+   which resolves to the copy torch loaded), whose threads spin-wait after torch's kernels;
+   threads of another pool would compete with those spinners for the cores. Tasks of `grain`
+   rays, handed out by an atomic counter: closest rays first, then shadow rays. */
+int64_t mc_trace_par(void* fi, void* fo, void* scene,
+              const float* co, const float* cd, const float* ctmin, const float* ctmax, int64_t n,
+              int64_t* prim, float* t, float* u, float* v,
+              const float* oo, const float* od, const float* otmin, const float* otmax, int64_t m,
+              uint8_t* occ, int nthreads, int64_t grain) {
+  int64_t next = 0, total = 0;
+  const int64_t nc = (n + grain - 1) / grain, no = (m + grain - 1) / grain;
+#pragma omp parallel num_threads(nthreads)
+  {
+    int64_t mine = 0;
+    for (;;) {
+      int64_t j = __atomic_fetch_add(&next, 1, __ATOMIC_RELAXED);
+      if (j >= nc + no) break;
+      if (j < nc) {
+        int64_t b = j * grain, e = b + grain < n ? b + grain : n;
+        mine += mc_trace(fi, fo, scene, co, cd, ctmin, ctmax, b, e, prim, t, u, v, oo, od, otmin, otmax, 0, 0, occ);
+      } else {
+        int64_t b = (j - nc) * grain, e = b + grain < m ? b + grain : m;
+        mine += mc_trace(fi, fo, scene, co, cd, ctmin, ctmax, 0, 0, prim, t, u, v, oo, od, otmin, otmax, b, e, occ);
+      }
+    }
+    __atomic_fetch_add(&total, mine, __ATOMIC_RELAXED);
+  }
+  return total;
+}
+
+/* 1 where the loop above was built with OpenMP (else its pragma did nothing: one thread) */
+int mc_openmp(void) {
+#ifdef _OPENMP
+  return 1;
+#else
+  return 0;
+#endif
+}
 """
 
 _state: dict = {}
@@ -110,7 +149,8 @@ def _compile(src: str) -> str:
     from ..aot import cache_dir
     cc = shlex.split(os.environ.get("CC", "cc")) or ["cc"]
     # (the architecture in the name: a home directory shared by machines of several kinds)
-    tag = hashlib.blake2b((src + " ".join(cc) + platform.machine()).encode(), digest_size=8).hexdigest()
+    flags = ["-O2", "-shared", "-fPIC", "-fopenmp"]
+    tag = hashlib.blake2b((src + " ".join(cc + flags) + platform.machine()).encode(), digest_size=8).hexdigest()
     d = cache_dir() / "native"
     d.mkdir(parents=True, exist_ok=True)
     out = d / f"embree_trace_{tag}.so"
@@ -118,8 +158,10 @@ def _compile(src: str) -> str:
         with tempfile.TemporaryDirectory(dir=d) as tmp:
             c, so = Path(tmp) / "trace.c", Path(tmp) / "trace.so"
             c.write_text(src)
-            r = subprocess.run([*cc, "-O2", "-shared", "-fPIC", str(c), "-o", str(so)], capture_output=True,
-                               text=True, timeout=120)
+            r = subprocess.run([*cc, *flags, str(c), "-o", str(so)], capture_output=True, text=True, timeout=120)
+            if r.returncode != 0:  # (a compiler without OpenMP: the loop runs on mcrender's thread pool)
+                r = subprocess.run([*cc, *flags[:-1], str(c), "-o", str(so)], capture_output=True, text=True,
+                                   timeout=120)
             if r.returncode != 0:
                 first = (r.stderr or r.stdout or "").strip().splitlines()
                 raise OSError(f"{' '.join(cc)} failed: {first[0] if first else f'exit status {r.returncode}'}")
@@ -170,6 +212,9 @@ def _declare(emb, loop):
     emb.rtcGetDeviceError.argtypes, emb.rtcGetDeviceError.restype = [VP], ctypes.c_int
     loop.mc_trace.argtypes = [VP] * 7 + [I64, I64] + [VP] * 8 + [I64, I64, VP]
     loop.mc_trace.restype = I64
+    loop.mc_trace_par.argtypes = [VP] * 7 + [I64] + [VP] * 8 + [I64, VP, ctypes.c_int, I64]
+    loop.mc_trace_par.restype = I64
+    loop.mc_openmp.argtypes, loop.mc_openmp.restype = [], ctypes.c_int
 
 
 # (Embree 4 enums, from rtcore_common.h / rtcore_geometry.h / rtcore_scene.h)
@@ -229,8 +274,9 @@ class NativeScene:
         """Closest hits of `closest` and occlusion of `shadow` (Rays or None), one pass.
 
         Returns (prim (N,) int64, -1 on a miss; t, u, v (N,) float32 or None unless distances;
-        occluded (M,) bool) with None for a query not asked. threads: shares of the work (the
-        calling thread runs one; ctypes releases the GIL during each share).
+        occluded (M,) bool) with None for a query not asked. threads: how many threads share the
+        work: torch's OpenMP threads where the loop was built with OpenMP, else the calling
+        thread and `threads - 1` of mcrender's pool (ctypes releases the GIL during each share).
         """
         # (CPU float32 whatever torch's default dtype and device: the loop writes float32 and int64)
         f32 = lambda x: x.detach().to("cpu", torch.float32).contiguous()  # noqa: E731  (no copy if so)
@@ -259,6 +305,9 @@ class NativeScene:
         k = max(1, min(threads, (n + m) // PARALLEL_MIN_RAYS))
         if k == 1:
             queries = share(0, n, 0, m)
+        elif self._loop.mc_openmp():
+            queries = self._loop.mc_trace_par(self._fi, self._fo, self._scene, *cp, n, *outs, *op, m, P(occ), k,
+                                              GRAIN)
         else:  # k shares of the combined work: cut both ranges at the same fractions
             from ..threads import pool
             cn = [n * i // k for i in range(k + 1)]
@@ -274,3 +323,4 @@ class NativeScene:
 
 
 PARALLEL_MIN_RAYS = 1 << 15  # below this one thread is faster than handing work out
+GRAIN = 4096                 # rays per task of the OpenMP pass

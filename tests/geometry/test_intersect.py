@@ -268,9 +268,17 @@ def test_embree_native_loop_agrees_with_embreex(monkeypatch):
     occ = nat.occluded(short)
     assert 1000 < occ.sum() < n - 1000
     assert (occ == old.occluded(short)).float().mean() > 0.999
-    for k in (1, 4):
+    loop = embree_native.load()[1]
+    # (small tasks: several per thread, a partial last one; the OpenMP pass, then mcrender's pool)
+    monkeypatch.setattr(embree_native, "PARALLEL_MIN_RAYS", 1024)
+    monkeypatch.setattr(embree_native, "GRAIN", 999)
+    for k, openmp in ((1, 1), (4, 1), (2, 1), (4, 0)):
         monkeypatch.setattr(torch, "get_num_threads", lambda k=k: k)
+        monkeypatch.setattr(loop, "mc_openmp", lambda openmp=openmp: openmp)
+        q = nat._native.queries
         h, o2 = nat.closest_and_occluded(late, short)
+        nonempty = int((short.tmax > short.tmin).sum())
+        assert nat._native.queries - q == len(late) + nonempty  # (every ray traced once, by one task)
         assert h.t is None and torch.equal(h.prim, nat.intersect(late).prim) and torch.equal(o2, occ)
         h, o2 = nat.closest_and_occluded(late, short, distances=True)
         assert torch.equal(h.t, nat.intersect(late).t) and torch.equal(o2, occ)
