@@ -6,8 +6,9 @@ Why: through `embreex`, every query converted its rays to numpy arrays, shifted 
 (embreex has no per-ray tnear), compacted live shadow rays, and waited on a thread pool while
 the calling thread idled; per bounce the closest-hit and the shadow query were two such waits.
 Here the loop reads the (N, 3) float32 tensors in place, passes tmin as Embree's tnear, skips
-empty intervals itself, and one call traces a bounce's continuation and shadow rays together
-(the calling thread takes one share of the work).
+empty intervals itself, and one call traces a bounce's continuation and shadow rays together,
+on torch's own OpenMP threads (`mc_trace_par`; where the compiler has no OpenMP, the calling
+thread and mcrender's thread pool share the work).
 
 The library is embreex's own Embree 4 (its wheel bundles it); the scene is built through ctypes
 with the same settings embreex uses (robust traversal, default build quality), so hits agree
