@@ -106,8 +106,9 @@ class PathIntegrator(Integrator):
             stats.rays_per_depth.append(idx.numel())
             live = idx                                 # camera samples of the paths at this depth
             if drop_escaped and isinstance(hits, Hits):
-                h = hits.valid.nonzero()[:, 0]
-                if h.numel() < hits.valid.numel():
+                hit = hits.valid
+                h = hit.nonzero()[:, 0]
+                if h.numel() < hit.numel():
                     rays, hits, β, η, idx = rays.index(h), hits.index(h), take(β, h), take(η, h), take(idx, h)
                     prev = tuple(take(x, h) for x in prev)
             # ---------------------- emission found by the previous direction sample ------

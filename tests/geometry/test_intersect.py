@@ -47,6 +47,12 @@ def bvhs(v0, v1, v2):
 COMPILED_BVH = [pytest.mark.slow, pytest.mark.xdist_group("compiled_bvh")]
 
 
+def compiles_the_bvh(test):
+    for mark in COMPILED_BVH:
+        test = mark(test)
+    return test
+
+
 def compiled_bvh(v0, v1, v2):
     """TorchBVH(compile=True), or a skip where inductor has no C++ toolchain."""
     pytest.importorskip("torch._inductor")
@@ -377,8 +383,7 @@ def test_hit_position_gradient_matches_finite_differences():
         torch.set_default_dtype(torch.float32)
 
 
-@pytest.mark.slow
-@pytest.mark.xdist_group("compiled_bvh")
+@compiles_the_bvh
 def test_compiled_traversal_matches_bruteforce():
     """The torch.compile'd threaded kernel (compile=True / MCRENDER_COMPILE=1): same hits as brute
     force, tmax respected, exact edge and vertex targets never missed, degenerate input safe."""
