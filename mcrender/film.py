@@ -29,6 +29,7 @@ from typing import Dict, List, Optional
 import torch
 from torch import Tensor
 
+from . import splat_native
 from .filters import splat_window, window_width
 from .fused import fused
 from .integrators.contract import LiStats
@@ -133,6 +134,8 @@ class Accumulator:
 
     # elements of one block of per-target columns (14 rows of float64: 8 MB per 2^16)
     BLOCK = 1 << 22
+    # (target, sample) entries of one block of the native loop (its window: 24 MB per 2^20)
+    NATIVE_BLOCK = 1 << 20
 
     def _column_major(self) -> None:
         """The weighted sums back in (columns, pixels) storage where a merge or a checkpoint
@@ -165,6 +168,13 @@ class Accumulator:
         Ld = L.detach()
         sumT, wmomT = self.sum.T, self.wmom.T
         pairsT = None if K is None else self.pairs.permute(2, 0, 1).view(4, -1)  # (a view of the storage)
+        if splat_native.usable(sumT, L):  # (the products formed and added in one native loop)
+            step = max(1, self.NATIVE_BLOCK // Q)
+            for s0 in range(0, n, step):
+                s1 = min(n, s0 + step)
+                pix, w, slot = _splat_targets(f.rfilter, chunk.pos[s0:s1], *size)
+                splat_native.add(sumT, wmomT, pairsT, pix, w, slot, Ld[s0:s1])
+            return
         for s0 in range(0, n, step):
             s1 = min(n, s0 + step)
             G, idx, pidx = _splat_rows(f.rfilter, chunk.pos[s0:s1], Ld[s0:s1], *size, K)
@@ -283,6 +293,14 @@ class Accumulator:
         acc.unslotted = st.get("unslotted", 0)
         acc.discarded, acc.rays_per_depth = dict(st["discarded"]), list(st["rays_per_depth"])
         return acc
+
+
+@fused
+def _splat_targets(rfilter, pos: Tensor, width: Tensor, height: Tensor):
+    """splat_window of a piece of samples, for the native loop (a fused stage): pix, w, slot
+    (n, Q) -- width, height: the film size (0-d int64: inputs, so that one package serves
+    every resolution)."""
+    return splat_window(rfilter, pos, width, height)
 
 
 @fused

@@ -8,6 +8,7 @@ import pytest
 import torch
 from scipy import stats
 
+from mcrender import splat_native
 from mcrender.film import Accumulator, ChunkResult, FilmSpec
 from mcrender.filters import TABLE, make_filter, splat_targets, splat_window
 from mcrender.integrators import LiStats
@@ -217,13 +218,25 @@ shapes: [{type: rectangle}]
         load_scene(y)
 
 
+@pytest.fixture(params=["native", "torch"])
+def film_path(request, monkeypatch):
+    """The splatted film's two ways of adding a chunk: the native loop (mcrender.splat_native)
+    and torch's products and index_add_ (other devices, graphs, no C compiler)."""
+    if request.param == "native" and splat_native.load() is None:
+        pytest.skip(f"native splat loop: {splat_native.reason()}")
+    if request.param == "torch":
+        monkeypatch.setattr(splat_native, "usable", lambda *a: False)
+    return request.param
+
+
 @pytest.mark.parametrize("spec", ["tent", {"type": "tent", "radius": 1.2}, "gaussian"],
                          ids=["tent", "tent-1.2", "gaussian"])
-def test_every_splatted_sum_equals_brute_force(spec):
+def test_every_splatted_sum_equals_brute_force(spec, film_path):
     """Each sum the splatted film keeps -- Σw, ΣwL, ΣwL², Σw², Σw²L, Σw²L² per pixel and the
     pairs A_jk = Σ_{i∈k} w_ij L_i, B_jk = Σ_{i∈k} w_ij per (pixel, source offset) -- against a
     brute-force sum over every (sample, pixel) pair, in pieces of samples smaller than the
-    chunk (BLOCK shrunk): a 1% error in any one row of the film's products fails it."""
+    chunk (BLOCK, NATIVE_BLOCK shrunk), on both paths: a 1% error in any one row of the film's
+    products fails it."""
     f = make_filter(spec)
     W, H, n = 9, 7, 700
     g = torch.Generator().manual_seed(11)
@@ -231,6 +244,7 @@ def test_every_splatted_sum_equals_brute_force(spec):
     L = torch.rand(n, 3, generator=g, dtype=torch.float64) * 2
     acc = Accumulator(W * H, moments=True, film=FilmSpec(f, W, H))
     acc.BLOCK = 14 * 16 * 50  # (pieces of 50-200 samples)
+    acc.NATIVE_BLOCK = 16 * 70  # (pieces of 70-280 samples)
     acc.add(_chunk(pos, L, W))
     cx = torch.arange(W, dtype=torch.float64) + 0.5
     cy = torch.arange(H, dtype=torch.float64) + 0.5
@@ -252,3 +266,39 @@ def test_every_splatted_sum_equals_brute_force(spec):
     B.index_put_((jj, slot[i, jj]), w[i, jj], accumulate=True)
     assert torch.allclose(acc.pairA, A, rtol=1e-12, atol=1e-13)
     assert torch.allclose(acc.pairB, B, rtol=1e-12, atol=1e-13)
+
+
+def test_the_native_splat_is_the_same_on_any_thread_count_and_agrees_with_torch():
+    """The native loop sums each of the film's rows on one thread, in sample order: 1 and 2
+    threads give the same bits; torch's path (target by target) the same sums to float64
+    rounding. With and without the variance layer."""
+    if splat_native.load() is None:
+        pytest.skip(f"native splat loop: {splat_native.reason()}")
+    W, H, n = 13, 8, 3000
+    g = torch.Generator().manual_seed(5)
+    pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
+    L = torch.rand(n, 3, generator=g, dtype=torch.float64) * 3
+    spec = FilmSpec(make_filter("gaussian"), W, H)
+    threads = torch.get_num_threads()
+    for moments in (True, False):
+        films = []
+        for k in (1, 2):
+            torch.set_num_threads(k)
+            try:
+                acc = Accumulator(W * H, moments=moments, film=spec)
+                acc.add(_chunk(pos, L, W))
+            finally:
+                torch.set_num_threads(threads)
+            films.append(acc)
+        ref = Accumulator(W * H, moments=moments, film=spec)
+        usable = splat_native.usable
+        splat_native.usable = lambda *a: False
+        try:
+            ref.add(_chunk(pos, L, W))
+        finally:
+            splat_native.usable = usable
+        names = ("sum", "wsum") + (("sum2", "w2sum", "w2L", "w2L2", "pairA", "pairB") if moments else ())
+        for name in names:
+            a, b, t = (getattr(x, name) for x in (*films, ref))
+            assert torch.equal(a, b), name
+            assert torch.allclose(a, t, rtol=1e-13, atol=1e-14), name

@@ -26,15 +26,13 @@ from __future__ import annotations
 import concurrent.futures
 import ctypes
 import glob
-import hashlib
 import os
-import platform
-import shlex
 import subprocess
-import tempfile
 from pathlib import Path
 
 import torch
+
+from ..native import build
 
 _SOURCE = r"""
 #include <stdint.h>
@@ -145,31 +143,6 @@ def _embree_library():
     return None
 
 
-def _compile(src: str) -> str:
-    """Build the loop once per machine (cached next to the fused stages' packages)."""
-    from ..aot import cache_dir
-    cc = shlex.split(os.environ.get("CC", "cc")) or ["cc"]
-    # (the architecture in the name: a home directory shared by machines of several kinds)
-    flags = ["-O2", "-shared", "-fPIC", "-fopenmp"]
-    tag = hashlib.blake2b((src + " ".join(cc + flags) + platform.machine()).encode(), digest_size=8).hexdigest()
-    d = cache_dir() / "native"
-    d.mkdir(parents=True, exist_ok=True)
-    out = d / f"embree_trace_{tag}.so"
-    if not out.exists():
-        with tempfile.TemporaryDirectory(dir=d) as tmp:
-            c, so = Path(tmp) / "trace.c", Path(tmp) / "trace.so"
-            c.write_text(src)
-            r = subprocess.run([*cc, *flags, str(c), "-o", str(so)], capture_output=True, text=True, timeout=120)
-            if r.returncode != 0:  # (a compiler without OpenMP: the loop runs on mcrender's thread pool)
-                r = subprocess.run([*cc, *flags[:-1], str(c), "-o", str(so)], capture_output=True, text=True,
-                                   timeout=120)
-            if r.returncode != 0:
-                first = (r.stderr or r.stdout or "").strip().splitlines()
-                raise OSError(f"{' '.join(cc)} failed: {first[0] if first else f'exit status {r.returncode}'}")
-            os.replace(so, out)  # (atomic: a concurrent process sees the whole file or none)
-    return str(out)
-
-
 def load():
     """(embree ctypes library, loop library), or None where the native path is unavailable."""
     if "libs" in _state:
@@ -184,7 +157,7 @@ def load():
                 why = "no Embree 4 library next to embreex"
             else:
                 emb = ctypes.CDLL(path)
-                loop = ctypes.CDLL(_compile(_SOURCE))
+                loop = ctypes.CDLL(build(_SOURCE, "embree_trace"))
                 _declare(emb, loop)
                 libs = (emb, loop)
         except (OSError, subprocess.SubprocessError, AttributeError, ImportError) as exc:

@@ -362,12 +362,25 @@ class Scene:
             "pixel_filter": None if self.camera is None else
                             {**self.camera.rfilter.describe(), "sampling": "none (box)" if self.camera.rfilter.is_box
                              else self.camera.filter_sampling},
+            "film_accumulation": None if self.camera is None else self._film_accumulation(),
             "integrator": self.integrator,
             "spp": self.spp,
             "sampler": self.sampler,
             "render_frame_origin": self.origin.tolist(),
             "shading_stages": self._stages(),
         }
+
+    def _film_accumulation(self) -> str:
+        """How samples reach the film's sums (mcrender.film.Accumulator)."""
+        from ..film import FilmSpec
+        if FilmSpec.of(self.camera) is None:
+            return "per pixel (torch index_add_)"
+        from .. import splat_native
+        if self.device.type != "cpu":
+            return f"splatted: torch products and index_add_ ({self.device.type})"
+        why = splat_native.reason()
+        return "splatted: native loop (torch's path for renders with gradients)" if why is None else \
+            f"splatted: torch products and index_add_ (native loop {why})"
 
     def _stages(self) -> str:
         """How the per-bounce stages run for a render of this scene at its spp (mcrender.fused)."""

@@ -1,0 +1,46 @@
+"""Small C loops built once per machine with the system C compiler and called through ctypes
+on torch's own CPU buffers: the Embree query loop (`mcrender.geometry.embree_native`) and the
+splatting film's accumulation (`mcrender.splat_native`).
+
+A loop is compiled with `-fopenmp` where the compiler has OpenMP: its `libgomp.so.1` resolves
+to the copy torch has loaded (same soname), so its parallel regions run on torch's own OpenMP
+threads, which spin-wait after torch's kernels (threads of a second pool would compete with
+those spinners for the cores). A compiler without OpenMP builds the loop without it; each
+loop's `*_openmp()` says which. The libraries are cached next to the fused stages' packages
+(`mcrender.aot.cache_dir() / native`), named by a hash of source, compiler, flags and machine.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import shlex
+import subprocess
+import tempfile
+from pathlib import Path
+
+
+def build(src: str, name: str) -> str:
+    """Path of the shared library of C source `src` (built on first use; `name` prefixes its
+    file). Raises OSError naming the compiler's first complaint where it does not build."""
+    from .aot import cache_dir
+    cc = shlex.split(os.environ.get("CC", "cc")) or ["cc"]
+    flags = ["-O2", "-shared", "-fPIC", "-fopenmp"]
+    # (the architecture in the name: a home directory shared by machines of several kinds)
+    tag = hashlib.blake2b((src + " ".join(cc + flags) + platform.machine()).encode(), digest_size=8).hexdigest()
+    d = cache_dir() / "native"
+    d.mkdir(parents=True, exist_ok=True)
+    out = d / f"{name}_{tag}.so"
+    if not out.exists():
+        with tempfile.TemporaryDirectory(dir=d) as tmp:
+            c, so = Path(tmp) / f"{name}.c", Path(tmp) / f"{name}.so"
+            c.write_text(src)
+            r = subprocess.run([*cc, *flags, str(c), "-o", str(so)], capture_output=True, text=True, timeout=120)
+            if r.returncode != 0:  # (a compiler without OpenMP: the loop runs on one thread)
+                r = subprocess.run([*cc, *flags[:-1], str(c), "-o", str(so)], capture_output=True, text=True,
+                                   timeout=120)
+            if r.returncode != 0:
+                first = (r.stderr or r.stdout or "").strip().splitlines()
+                raise OSError(f"{' '.join(cc)} failed: {first[0] if first else f'exit status {r.returncode}'}")
+            os.replace(so, out)  # (atomic: a concurrent process sees the whole file or none)
+    return str(out)

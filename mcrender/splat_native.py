@@ -1,0 +1,126 @@
+"""The splatting film's accumulation as one native loop (see mcrender.native): each sample's
+window of targets (mcrender.filters.splat_window) added to the film's float64 sums in place.
+
+Why: in torch the film first wrote, for every (target, sample) entry, the 14 float64 products
+it adds (w L, w, w L², w², w² L, w² L²) and then scattered them with `index_add_`, which on
+the CPU walks its index once per row; with a tent filter that was a quarter of a direct-light
+render's time. The loop here forms the products in registers and adds them where they go.
+
+Order and threads: samples in order, each sample's targets in window order; the film's rows
+are split in two fixed parts, [Σ w L, Σ w, Σ w L², Σ w²] and [Σ w² L, Σ w² L², the per-slot
+pairs (A_jk, B_jk)], one thread each. Every row is summed by one thread in the same order
+whatever the thread count, so a render is bit-for-bit the same on 1 or 2 threads. (The torch
+path adds target by target, so the two agree to float64 rounding, not bit for bit.)
+
+    MCRENDER_SPLAT_NATIVE=0    the torch path (used anyway on other devices, for renders whose
+                               image carries an autograd graph, and where the loop does not build)
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+from typing import Optional
+
+import torch
+from torch import Tensor
+
+_SOURCE = r"""
+#include <stdint.h>
+
+/* part 0: sum (3, P) += w L, wmom row 0 += w; with moments also wmom rows 1-3 += w L², row 4 += w².
+   part 1 (moments only): wmom rows 5-7 += w² L, rows 8-10 += w² L², pairs (4, P K) at j K + slot
+   += [w L, w]. pix, w, slot: (n, Q) row-major; L: (n, 3). */
+static void part(int which, int64_t n, int64_t Q, const int64_t* pix, const double* w, const int64_t* slot,
+                 const double* L, int64_t P, int64_t K, double* sum, double* wmom, double* pairs, int moments) {
+  const int64_t PK = P * K;
+  for (int64_t i = 0; i < n; ++i) {
+    const double l0 = L[3 * i], l1 = L[3 * i + 1], l2 = L[3 * i + 2];
+    const double s0 = l0 * l0, s1 = l1 * l1, s2 = l2 * l2;
+    for (int64_t q = 0; q < Q; ++q) {
+      const int64_t e = i * Q + q, j = pix[e];
+      const double a = w[e], a2 = a * a;
+      if (which == 0) {
+        sum[j] += a * l0; sum[P + j] += a * l1; sum[2 * P + j] += a * l2; wmom[j] += a;
+        if (moments) {
+          wmom[P + j] += a * s0; wmom[2 * P + j] += a * s1; wmom[3 * P + j] += a * s2; wmom[4 * P + j] += a2;
+        }
+      } else {
+        wmom[5 * P + j] += a2 * l0; wmom[6 * P + j] += a2 * l1; wmom[7 * P + j] += a2 * l2;
+        wmom[8 * P + j] += a2 * s0; wmom[9 * P + j] += a2 * s1; wmom[10 * P + j] += a2 * s2;
+        const int64_t k = j * K + slot[e];
+        pairs[k] += a * l0; pairs[PK + k] += a * l1; pairs[2 * PK + k] += a * l2; pairs[3 * PK + k] += a;
+      }
+    }
+  }
+}
+
+void mc_splat(int64_t n, int64_t Q, const int64_t* pix, const double* w, const int64_t* slot, const double* L,
+              int64_t P, int64_t K, double* sum, double* wmom, double* pairs, int moments, int nthreads) {
+  const int parts = moments ? 2 : 1;
+#pragma omp parallel for schedule(static, 1) num_threads(nthreads)
+  for (int p = 0; p < parts; ++p) part(p, n, Q, pix, w, slot, L, P, K, sum, wmom, pairs, moments);
+}
+
+int mc_splat_openmp(void) {
+#ifdef _OPENMP
+  return 1;
+#else
+  return 0;
+#endif
+}
+"""
+
+_state: dict = {}
+VP, I64 = ctypes.c_void_p, ctypes.c_int64
+
+
+def load():
+    """The loop's library, or None where it is off or does not build (`reason()` says why)."""
+    if "lib" in _state:
+        return _state["lib"]
+    lib, why = None, None
+    if os.environ.get("MCRENDER_SPLAT_NATIVE", "1").strip().lower() in ("0", "off", "false", "no"):
+        why = "off (MCRENDER_SPLAT_NATIVE=0)"
+    else:
+        from .native import build
+        try:
+            lib = ctypes.CDLL(build(_SOURCE, "film_splat"))
+            lib.mc_splat.argtypes = [I64, I64, VP, VP, VP, VP, I64, I64, VP, VP, VP, ctypes.c_int, ctypes.c_int]
+            lib.mc_splat.restype = None
+            lib.mc_splat_openmp.argtypes, lib.mc_splat_openmp.restype = [], ctypes.c_int
+        except (OSError, AttributeError) as exc:
+            lib, why = None, f"not built ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+    _state["lib"], _state["reason"] = lib, why
+    return lib
+
+
+def reason() -> Optional[str]:
+    """Why the loop is not used (None when it is)."""
+    load()
+    return _state["reason"]
+
+
+def usable(sums: Tensor, L: Tensor) -> bool:
+    """Whether a chunk of radiance L goes through the loop into sums (float64 on the CPU, no
+    autograd graph to carry)."""
+    return sums.device.type == "cpu" and L.device.type == "cpu" and not L.requires_grad and load() is not None
+
+
+def add(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], pix: Tensor, w: Tensor,
+        slot: Tensor, L: Tensor) -> None:
+    """Add samples to a splatted film's sums in place.
+
+    sum_rows (3, P), wmom_rows (11, P) with moments or (1, P) without, pair_rows (4, P K) or
+    None without moments: contiguous float64 (the film's column-major storage); pix, w, slot
+    (n, Q) from splat_window; L (n, 3) the samples' radiance (detached)."""
+    assert sum_rows.dtype == wmom_rows.dtype == torch.float64 and sum_rows.is_contiguous() and wmom_rows.is_contiguous()
+    moments = wmom_rows.shape[0] == 11
+    assert moments == (pair_rows is not None) and (pair_rows is None or pair_rows.is_contiguous())
+    n, Q = pix.shape
+    P = sum_rows.shape[1]
+    K = pair_rows.shape[1] // P if moments else 1
+    pix, slot = pix.to(torch.int64).contiguous(), slot.to(torch.int64).contiguous()
+    w, L = w.to(torch.float64).contiguous(), L.detach().to(torch.float64).contiguous()
+    ptr = lambda t: None if t is None else t.data_ptr()  # noqa: E731
+    load().mc_splat(n, Q, ptr(pix), ptr(w), ptr(slot), ptr(L), P, K, ptr(sum_rows), ptr(wmom_rows), ptr(pair_rows),
+                    int(moments), max(1, torch.get_num_threads()))
