@@ -64,3 +64,20 @@ def dot(a: Tensor, b: Tensor, keepdim: bool = False) -> Tensor:
     else:
         r = torch.linalg.vecdot(a, b)
     return r.unsqueeze(-1) if keepdim else r
+
+
+def cross(a: Tensor, b: Tensor) -> Tensor:
+    """Row-wise cross product of (N, 3) batches, (N, 3); differentiable.
+    (Inside a fused stage written out by components: inductor lowers torch.cross to gathers at
+    (i + 1) % 3 and (i + 2) % 3 along the last dimension, which its CPU code assembles element
+    by element in a buffer; eager, torch.cross's own kernel.)
+
+    Example:
+        >>> cross(torch.tensor([[1., 0., 0.]]), torch.tensor([[0., 1., 0.]]))
+        tensor([[0., 0., 1.]])
+    """
+    if not torch.compiler.is_compiling():
+        return torch.cross(a, b, dim=-1)
+    a0, a1, a2 = a.unbind(-1)
+    b0, b1, b2 = b.unbind(-1)
+    return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from mcrender.vecmath import nonfinite_rows
+from mcrender.vecmath import cross, nonfinite_rows
 
 
 @pytest.mark.parametrize("shape", [(50,), (50, 1), (50, 3), (50, 4), (50, 7), (50, 2, 3)])
@@ -21,3 +21,15 @@ def test_nonfinite_rows_equals_isfinite_all(shape):
 
 def test_nonfinite_rows_of_a_scalar():
     assert nonfinite_rows(torch.tensor(float("nan"))) and not nonfinite_rows(torch.tensor(1.0))
+
+
+def test_cross_by_components_inside_a_compiled_stage_equals_torch_cross():
+    """vecmath.cross: torch.cross eager; written out by components when traced (a fused
+    stage); both the right-handed product, to float rounding."""
+    g = torch.Generator().manual_seed(3)
+    a, b = torch.randn(4096, 3, generator=g), torch.randn(4096, 3, generator=g)
+    want = torch.cross(a, b, dim=-1)
+    assert torch.equal(cross(a, b), want)
+    got = torch.compile(cross, backend="aot_eager", fullgraph=True)(a, b)  # (traced: the component form)
+    assert torch.allclose(got, want, rtol=1e-5, atol=1e-5)
+    assert torch.equal(cross(torch.tensor([[1.0, 0, 0]]), torch.tensor([[0.0, 1, 0]])), torch.tensor([[0.0, 0, 1]]))

@@ -17,7 +17,7 @@ from ..geometry.interaction import error_bound
 from ..registry import EMITTERS, Param
 from ..sampling.spherical_triangle import sample_spherical_triangle, solid_angle
 from ..sampling.warps import sample_uniform_triangle
-from ..vecmath import dot
+from ..vecmath import cross, dot
 from .base import Emitter
 
 MIN_SOLID_ANGLE = 1e-6
@@ -64,9 +64,16 @@ class AreaEmitter(Emitter):
         return area * math.pi * float(self.radiance.detach().mean())
 
 
-def triangle_frame(v0: Tensor, v1: Tensor, v2: Tensor):
-    """Area (N,) and unit normal (N, 3) of triangles (winding order)."""
-    cr = torch.cross(v1 - v0, v2 - v0, dim=-1)
+def triangle_frame(v0: Tensor, v1: Tensor, v2: Tensor, by_components: bool = False):
+    """Area (N,) and unit normal (N, 3) of triangles (winding order).
+
+    by_components: the cross product written out by components inside a fused stage
+    (vecmath.cross), as the light sample's triangles take it (the Cornell box's light stage:
+    98 -> 77 ns per row, 2-core CPU). Elsewhere torch.cross stays: written out by components in
+    the hit point's interaction and ray-triangle code as well, their stage went 35 -> 40 ns per
+    row, and with the two forms mixed there (this density's and the interaction's products of
+    the same vertices, which inductor otherwise computes once) 35 -> 65."""
+    cr = cross(v1 - v0, v2 - v0) if by_components else torch.cross(v1 - v0, v2 - v0, dim=-1)
     A = 0.5 * cr.norm(dim=-1)
     return A, cr / (2 * A).clamp_min(1e-30)[:, None]
 
@@ -79,7 +86,7 @@ def sample_triangles(x: Tensor, v0: Tensor, v1: Tensor, v2: Tensor, radiance: Te
     radiance may also be a function of the sampled barycentrics (b0 (N,), b (N, 2)) -> (N, 3)
     (textured emitters).
     Returns the fields of a LightSample (without is_delta)."""
-    A, ny = triangle_frame(v0, v1, v2)
+    A, ny = triangle_frame(v0, v1, v2, by_components=True)
     use_sa, any_sa = None, False
     if mode == "solid_angle":
         omega = solid_angle(x.detach(), v0.detach(), v1.detach(), v2.detach())

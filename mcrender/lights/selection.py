@@ -23,7 +23,7 @@ from torch import Tensor
 
 from ..errors import ParameterError
 from ..geometry.mesh import TriangleSoup
-from ..sampling.discrete import DiscreteDistribution
+from ..sampling.discrete import DiscreteDistribution, search_right
 from .area import AreaEmitter
 from .environment import ConstantEnvironment
 from .point import PointLight
@@ -130,7 +130,7 @@ class LightSelector:
         rest = (u_sel.detach().to(torch.float64) - self.ecdf_prev[k]) / self.epmf[k].clamp_min(1e-300)
         w = torch.where(reuse, u[:, 0].to(torch.float64), rest.clamp(0, 1))
         v = torch.minimum(lo + w * (hi - lo), torch.nextafter(hi, lo))  # never the end: a 0-width last element
-        i = torch.searchsorted(self.cdf, v, right=True)
+        i = search_right(self.cdf, v)
         i = torch.minimum(torch.maximum(i, s), e - 1)
         width = self.cdf[i] - self.cdf_prev[i]
         x = ((v - self.cdf_prev[i]) / torch.where(width > 0, width, torch.ones_like(width))).clamp(0, 1 - 2 ** -24)

@@ -6,6 +6,25 @@ from torch import Tensor
 
 from ..errors import ParameterError
 
+# tables up to this size are searched by comparing against every entry (a fused stage keeps it
+# in its kernel: inductor has no lowering of searchsorted, which would split the stage there)
+SMALL_TABLE = 8
+
+
+def search_right(cdf: Tensor, v: Tensor) -> Tensor:
+    """torch.searchsorted(cdf, v, right=True) for a non-decreasing 1D cdf: the number of
+    entries <= v, NaN counting as above every entry (as searchsorted's binary search does);
+    (N,) int64. Small tables by comparisons, the same indices.
+
+    Example:
+        >>> search_right(torch.tensor([0.25, 0.5, 1.0], dtype=torch.float64), torch.tensor([0.3, 0.5]).double())
+        tensor([1, 2])
+    """
+    n = cdf.shape[0]
+    if n <= SMALL_TABLE:
+        return n - (cdf[None, :] > v[:, None]).sum(-1)
+    return torch.searchsorted(cdf, v, right=True)
+
 
 class DiscreteDistribution:
     """weights: (n,) non-negative, not all zero (detached: probabilities are sampling decisions).
@@ -32,7 +51,7 @@ class DiscreteDistribution:
 
     def sample(self, u: Tensor) -> Tensor:
         """u: (N,) in [0, 1). Returns (N,) int64 indices."""
-        i = torch.searchsorted(self.cdf.to(u.device), u.detach().to(torch.float64), right=True)
+        i = search_right(self.cdf.to(u.device), u.detach().to(torch.float64))
         # right=True skips zero-weight entries: their CDF interval is empty
         return i.clamp_max(self.n - 1)
 

@@ -112,3 +112,21 @@ def test_discrete_distribution():
     # O(log n): works for a million weights
     big = DiscreteDistribution(torch.rand(1_000_000))
     assert big.sample(torch.rand(1000)).max() < 1_000_000
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 8, 9, 40])
+def test_small_tables_are_searched_as_searchsorted_does(n):
+    """search_right (comparisons up to SMALL_TABLE entries, binary search above) returns
+    torch.searchsorted(right=True)'s indices: ties, repeated entries (zero weights), the ends,
+    values outside [0, 1] and NaN (above every entry) included; under a trace too."""
+    from mcrender.sampling.discrete import search_right
+    g = torch.Generator().manual_seed(n)
+    cdf = torch.rand(n, generator=g, dtype=torch.float64).sort().values
+    cdf[-1] = 1.0
+    if n > 2:
+        cdf[1] = cdf[0]  # (a zero-weight entry)
+    v = torch.cat([torch.rand(5000, generator=g, dtype=torch.float64), cdf,
+                   torch.tensor([float("nan"), 0.0, 1.0, -1.0, 2.0], dtype=torch.float64)])
+    want = torch.searchsorted(cdf, v, right=True)
+    assert torch.equal(search_right(cdf, v), want)
+    assert torch.equal(torch.compile(search_right, backend="aot_eager")(cdf, v), want)
