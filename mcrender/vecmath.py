@@ -28,8 +28,12 @@ def nonfinite_rows(x: Tensor) -> Tensor:
     """(N,) bool: the rows of x (N, C, ...) that hold a NaN or an infinity ((N,) or 0-d x: its
     entries).
 
-    (Up to 4 columns, tested one column at a time: about twice as fast on the CPU as
-    `~isfinite(x).all(-1)`, whose reduction over a last dimension of 3 takes the slow path.)
+    (Up to 4 columns, eager: the columns of x · 0 summed, ±0 where every entry is finite and
+    NaN where one is a NaN or an infinity, and compared with 0: 5 passes over (N,) where
+    testing each column with isfinite took 11 (its own 3 each, and the ands), 2.7x faster on
+    the CPU. `~isfinite(x).all(-1)` reduces a last dimension of 3 on torch's slow path. Inside
+    a fused stage: the column-wise isfinite form, which inductor fuses, so that no rewrite of
+    x · 0 can drop a NaN.)
 
     Example:
         >>> nonfinite_rows(torch.tensor([[1.0, 2, 3], [0, float("nan"), 1]]))
@@ -41,10 +45,16 @@ def nonfinite_rows(x: Tensor) -> Tensor:
     C = x.shape[1]
     if C == 0 or C > 4:
         return ~torch.isfinite(x).all(-1)
-    ok = torch.isfinite(x[:, 0])
+    if torch.compiler.is_compiling() or not x.is_floating_point():
+        ok = torch.isfinite(x[:, 0])
+        for j in range(1, C):
+            ok = ok & torch.isfinite(x[:, j])
+        return ~ok
+    z = x.detach() * 0
+    s = z[:, 0]
     for j in range(1, C):
-        ok = ok & torch.isfinite(x[:, j])
-    return ~ok
+        s = s + z[:, j]
+    return s != 0
 
 
 def dot(a: Tensor, b: Tensor, keepdim: bool = False) -> Tensor:

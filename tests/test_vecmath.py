@@ -4,19 +4,25 @@ import torch
 from mcrender.vecmath import cross, nonfinite_rows
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.float16])
 @pytest.mark.parametrize("shape", [(50,), (50, 1), (50, 3), (50, 4), (50, 7), (50, 2, 3)])
-def test_nonfinite_rows_equals_isfinite_all(shape):
+def test_nonfinite_rows_equals_isfinite_all(shape, dtype):
     """Every NaN or infinity, in any column, flags its row: the column-wise form equals
-    `~isfinite(x).flatten(1).all(-1)`."""
+    `~isfinite(x).flatten(1).all(-1)`, eager and traced (a fused stage's form)."""
     g = torch.Generator().manual_seed(1)
-    x = torch.rand(shape, generator=g)
+    x = torch.rand(shape, generator=g).to(dtype)
     flat = x.view(50, -1)
     for i, v in zip(range(0, 50, 3), [float("nan"), float("inf"), -float("inf")] * 20):
         flat[i, i % flat.shape[1]] = v
     ref = ~torch.isfinite(x) if x.ndim == 1 else ~torch.isfinite(x.flatten(1)).all(-1)
     assert ref.sum() == 17
     assert torch.equal(nonfinite_rows(x), ref)
-    assert not nonfinite_rows(torch.full(shape, 3e38)).any()  # (large finite values are finite)
+    assert torch.equal(torch.compile(nonfinite_rows, backend="aot_eager")(x), ref)
+    big = torch.finfo(dtype).max
+    assert not nonfinite_rows(torch.full(shape, big, dtype=dtype)).any()  # (large finite values are finite)
+    assert not nonfinite_rows(torch.full(shape, -big, dtype=dtype)).any()
+    assert not nonfinite_rows(torch.zeros(shape, dtype=dtype)).any()
+    assert not nonfinite_rows(torch.arange(150).view(50, 3)).any()  # (integers: always finite)
 
 
 def test_nonfinite_rows_of_a_scalar():
