@@ -88,7 +88,8 @@ class PathIntegrator(Integrator):
         dev, dt = rays.o.device, rays.o.dtype
         stats = (stats or LiStats()).begin(n, dev)
         nan3 = torch.full((1, 3), float("nan"), device=dev, dtype=dt)
-        L = torch.zeros(n, 3, device=dev, dtype=dt)    # radiance of each camera sample
+        L = torch.zeros(n, 3, device=dev, dtype=dt)    # radiance of each camera sample (set as its path ends)
+        Lp = torch.zeros(n, 3, device=dev, dtype=dt)   # radiance gathered by each live path (rows of idx)
         β = torch.ones(n, 3, device=dev, dtype=dt)     # path throughput f cos / p products
         η = torch.ones(n, device=dev, dtype=dt)        # relative IOR crossed (roulette's η²)
         idx = torch.arange(n, device=dev)              # camera sample of each live path
@@ -100,6 +101,12 @@ class PathIntegrator(Integrator):
         # rays that leave a scene without an environment find no emission and end: they are
         # dropped before their (empty) vertices are built (else: below, with the other ends)
         drop_escaped = getattr(scene.lights, "env", True) is None
+        def end(rows: Tensor) -> None:
+            # the paths at these rows end: their radiance is final (each camera sample's path
+            # ends once, so writing it equals adding it: the same bits, without index_add_)
+            L.index_copy_(0, take(idx, rows), take(Lp, rows))
+
+        cap = None                                     # camera samples voided by the depth cap
         depth = 0
         hits = closest_hits(scene, rays) if n else None  # (later depths: traced with the shadow rays, below)
         while idx.numel():
@@ -109,20 +116,21 @@ class PathIntegrator(Integrator):
                 hit = hits.valid
                 h = hit.nonzero()[:, 0]
                 if h.numel() < hit.numel():
+                    end((~hit).nonzero()[:, 0])
                     rays, hits, β, η, idx = rays.index(h), hits.index(h), take(β, h), take(η, h), take(idx, h)
-                    prev = tuple(take(x, h) for x in prev)
+                    Lp, prev = take(Lp, h), tuple(take(x, h) for x in prev)
             # ---------------------- emission found by the previous direction sample ------
             first = torch.tensor(depth == 0)  # (a CPU scalar: reading it is no device sync)
             si, Le, mat, frame, wo_local = _arrive(scene, rays, hits, prev, first, weigh)  # (fused)
             contrib = β * Le
             stats.check("emission", depth, contrib, idx, technique=direction)
-            L.index_add_(0, idx, contrib)
+            Lp = Lp + contrib
             # ---------------------- continue? ----------------------
             if not self.continues(depth):
                 if self.max_depth < 0:  # the safety cap of "unlimited": drop and count, never truncate
                     stats.count("depth_cap", depth, live.numel())
                     stats.flagged.index_add_(0, live, torch.ones_like(live, dtype=torch.int32))
-                    L.index_add_(0, live, nan3.expand(live.numel(), 3))
+                    cap = live  # (voided below, once every path's radiance is written)
                 break
             keep = si.valid & (β.detach().amax(-1) > 0)
             k = keep.nonzero()[:, 0]
@@ -130,8 +138,9 @@ class PathIntegrator(Integrator):
                 break
             wo = -rays.d
             if k.numel() < keep.numel():
+                end((~keep).nonzero()[:, 0])
                 si, wo, β, η, idx, mat = si.index(k), take(wo, k), take(β, k), take(η, k), take(idx, k), take(mat, k)
-                frame, wo_local = frame.index(k), take(wo_local, k)
+                frame, wo_local, Lp = frame.index(k), take(wo_local, k), take(Lp, k)
             sp = ShadingPoint(si, wo, mat, frame, wo_local, Slot.of(idx, depth))
             m = len(sp)
             # ---------------------- next-event estimation (eq. 15) ----------------------
@@ -145,12 +154,12 @@ class PathIntegrator(Integrator):
                 pick_dir = sampler.next_1d(m, "technique", sp.slot) >= c_l
                 sub = (~pick_dir).nonzero()[:, 0]
                 c_nee, shadow = light_unshadowed(scene, sp.index(sub), sampler, cfg, n_light=c_l, n_dir=c_d)
-                pending = (c_nee, take(β, sub), take(idx, sub), take(sp.mat, sub), lambda c: c / c_l)
+                pending = (c_nee, take(β, sub), sub, take(sp.mat, sub), lambda c: c / c_l)
             elif nee:
                 nl = cfg.n_light
                 c_nee, shadow = light_unshadowed(scene, sp.repeat(nl), sampler, cfg, n_light=nl,
                                                  n_dir=1.0 if mis else 0.0)
-                pending = (c_nee, β, idx, sp.mat, lambda c: mean_over(c, nl))
+                pending = (c_nee, β, None, sp.mat, lambda c: mean_over(c, nl))
             # ---------------------- sample the continuation; roulette ----------------------
             rr = rr_rule is not None and depth >= self.rr_depth    # roulette at this depth?
             u_dir = sampler.next_1d(m, "lobe", sp.slot), sampler.next_2d(m, "direction", sp.slot)
@@ -169,21 +178,30 @@ class PathIntegrator(Integrator):
                 bad = bad | bad_q
             # a non-finite throughput or roulette probability ends the path and voids its sample
             if maybe_any(bad):
-                L.index_add_(0, idx, torch.where(bad[:, None], nan3, 0.0))
+                Lp = torch.where(bad[:, None], nan3, Lp)
             s = survive.nonzero()[:, 0]
             prev = (si.p, bs.pdf, bs.is_delta, pick_dir)
-            if s.numel() < survive.numel():
-                rays, β, η, idx = rays.index(s), take(β, s), take(η, s), take(idx, s)
+            compact = s.numel() < survive.numel()
+            if compact:  # (the rows of idx and Lp after the shadow rays' contributions, below)
+                rays, β, η = rays.index(s), take(β, s), take(η, s)
                 prev = tuple(take(x, s) for x in prev)
             # ---------------------- trace: continuation and shadow rays, one pass ----------------
             # (no continuation rays left: the shadow rays alone)
-            hits, occ = closest_hits_and_occluded(scene, rays if idx.numel() else None, shadow)
+            hits, occ = closest_hits_and_occluded(scene, rays if s.numel() else None, shadow)
             if pending is not None:
-                c_nee, β_v, idx_v, mat_v, per_vertex = pending
+                c_nee, β_v, rows_v, mat_v, per_vertex = pending   # (rows_v: None for every row)
                 c = β_v * per_vertex(shadowed(c_nee, occ))
-                stats.check("light_sample", depth, c, idx_v, mat_v, f"light ({cfg.light})")
-                L.index_add_(0, idx_v, c)
+                stats.check("light_sample", depth, c, idx if rows_v is None else take(idx, rows_v), mat_v,
+                            f"light ({cfg.light})")
+                Lp = Lp + c if rows_v is None else Lp.index_add(0, rows_v, c)
+            if compact:
+                end((~survive).nonzero()[:, 0])
+                idx, Lp = take(idx, s), take(Lp, s)
             depth += 1
+        if idx.numel():  # (the paths still live where the loop stopped)
+            L.index_copy_(0, idx, Lp)
+        if cap is not None:
+            L.index_add_(0, cap, nan3.expand(cap.numel(), 3))
         return L, stats.finish()
 
 
