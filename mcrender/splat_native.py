@@ -8,17 +8,20 @@ render's time. The loop here forms the products in registers and adds them where
 
 Order and threads: samples in order, each sample's targets in window order; the film's rows
 are split in two fixed parts, [Σ w L, Σ w, Σ w L², Σ w²] and [Σ w² L, Σ w² L², the per-slot
-pairs (A_jk, B_jk)], one thread each. Every row is summed by one thread in the same order
+pairs (A_jk, B_jk)], one thread each (without the variance layer one part: one thread; at
+most two threads whatever the count). Every row is summed by one thread in the same order
 whatever the thread count, so a render is bit-for-bit the same on 1 or 2 threads. (The torch
-path adds target by target, so the two agree to float64 rounding, not bit for bit.)
+path adds target by target, so the two agree to float64 rounding, not bit for bit.) A target
+outside the film raises IndexError, as index_add_ does.
 
-    MCRENDER_SPLAT_NATIVE=0    the torch path (used anyway on other devices, for renders whose
-                               image carries an autograd graph, and where the loop does not build)
+    MCRENDER_SPLAT_NATIVE=0    the torch path (used anyway on other devices, for chunks whose
+                               radiance carries an autograd graph, and where the loop does not build)
 """
 from __future__ import annotations
 
 import ctypes
 import os
+import subprocess
 from typing import Optional
 
 import torch
@@ -29,15 +32,18 @@ _SOURCE = r"""
 
 /* part 0: sum (3, P) += w L, wmom row 0 += w; with moments also wmom rows 1-3 += w L², row 4 += w².
    part 1 (moments only): wmom rows 5-7 += w² L, rows 8-10 += w² L², pairs (4, P K) at j K + slot
-   += [w L, w]. pix, w, slot: (n, Q) row-major; L: (n, 3). */
-static void part(int which, int64_t n, int64_t Q, const int64_t* pix, const double* w, const int64_t* slot,
-                 const double* L, int64_t P, int64_t K, double* sum, double* wmom, double* pairs, int moments) {
+   += [w L, w]. pix, w, slot: (n, Q) row-major; L: (n, 3). Entries whose pixel or slot is out of
+   range add nothing and are counted (the caller raises). */
+static int64_t part(int which, int64_t n, int64_t Q, const int64_t* pix, const double* w, const int64_t* slot,
+                    const double* L, int64_t P, int64_t K, double* sum, double* wmom, double* pairs, int moments) {
   const int64_t PK = P * K;
+  int64_t bad = 0;
   for (int64_t i = 0; i < n; ++i) {
     const double l0 = L[3 * i], l1 = L[3 * i + 1], l2 = L[3 * i + 2];
     const double s0 = l0 * l0, s1 = l1 * l1, s2 = l2 * l2;
     for (int64_t q = 0; q < Q; ++q) {
       const int64_t e = i * Q + q, j = pix[e];
+      if ((uint64_t)j >= (uint64_t)P || (which && (uint64_t)slot[e] >= (uint64_t)K)) { ++bad; continue; }
       const double a = w[e], a2 = a * a;
       if (which == 0) {
         sum[j] += a * l0; sum[P + j] += a * l1; sum[2 * P + j] += a * l2; wmom[j] += a;
@@ -52,13 +58,17 @@ static void part(int which, int64_t n, int64_t Q, const int64_t* pix, const doub
       }
     }
   }
+  return bad;
 }
 
-void mc_splat(int64_t n, int64_t Q, const int64_t* pix, const double* w, const int64_t* slot, const double* L,
-              int64_t P, int64_t K, double* sum, double* wmom, double* pairs, int moments, int nthreads) {
+/* Returns the entries out of range (part 0's count; part 1 also checks the slot). */
+int64_t mc_splat(int64_t n, int64_t Q, const int64_t* pix, const double* w, const int64_t* slot, const double* L,
+                 int64_t P, int64_t K, double* sum, double* wmom, double* pairs, int moments, int nthreads) {
   const int parts = moments ? 2 : 1;
+  int64_t bad[2] = {0, 0};
 #pragma omp parallel for schedule(static, 1) num_threads(nthreads)
-  for (int p = 0; p < parts; ++p) part(p, n, Q, pix, w, slot, L, P, K, sum, wmom, pairs, moments);
+  for (int p = 0; p < parts; ++p) bad[p] = part(p, n, Q, pix, w, slot, L, P, K, sum, wmom, pairs, moments);
+  return bad[0] > bad[1] ? bad[0] : bad[1];
 }
 
 int mc_splat_openmp(void) {
@@ -86,9 +96,9 @@ def load():
         try:
             lib = ctypes.CDLL(build(_SOURCE, "film_splat"))
             lib.mc_splat.argtypes = [I64, I64, VP, VP, VP, VP, I64, I64, VP, VP, VP, ctypes.c_int, ctypes.c_int]
-            lib.mc_splat.restype = None
+            lib.mc_splat.restype = I64
             lib.mc_splat_openmp.argtypes, lib.mc_splat_openmp.restype = [], ctypes.c_int
-        except (OSError, AttributeError) as exc:
+        except (OSError, subprocess.SubprocessError, AttributeError) as exc:
             lib, why = None, f"not built ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
     _state["lib"], _state["reason"] = lib, why
     return lib
@@ -101,9 +111,10 @@ def reason() -> Optional[str]:
 
 
 def usable(sums: Tensor, L: Tensor) -> bool:
-    """Whether a chunk of radiance L goes through the loop into sums (float64 on the CPU, no
-    autograd graph to carry)."""
-    return sums.device.type == "cpu" and L.device.type == "cpu" and not L.requires_grad and load() is not None
+    """Whether a chunk of radiance L goes through the loop into sums (float64 on the CPU; neither
+    carries an autograd graph: decided per chunk)."""
+    return sums.device.type == "cpu" and L.device.type == "cpu" and not (L.requires_grad or sums.requires_grad) \
+        and load() is not None
 
 
 def add(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], pix: Tensor, w: Tensor,
@@ -113,14 +124,25 @@ def add(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], pix: T
     sum_rows (3, P), wmom_rows (11, P) with moments or (1, P) without, pair_rows (4, P K) or
     None without moments: contiguous float64 (the film's column-major storage); pix, w, slot
     (n, Q) from splat_window; L (n, 3) the samples' radiance (detached)."""
-    assert sum_rows.dtype == wmom_rows.dtype == torch.float64 and sum_rows.is_contiguous() and wmom_rows.is_contiguous()
-    moments = wmom_rows.shape[0] == 11
-    assert moments == (pair_rows is not None) and (pair_rows is None or pair_rows.is_contiguous())
     n, Q = pix.shape
     P = sum_rows.shape[1]
+    moments = wmom_rows.shape[0] == 11
+    ok = (sum_rows.dtype == wmom_rows.dtype == torch.float64 and sum_rows.is_contiguous() and wmom_rows.is_contiguous()
+          and sum_rows.shape[0] == 3 and wmom_rows.shape == (11 if moments else 1, P)
+          and moments == (pair_rows is not None) and w.shape == slot.shape == (n, Q) and L.shape == (n, 3)
+          and (pair_rows is None or (pair_rows.dtype == torch.float64 and pair_rows.is_contiguous()
+                                     and pair_rows.shape[0] == 4 and pair_rows.shape[1] % max(P, 1) == 0)))
+    if not ok:
+        raise ValueError("splat_native.add: sums (3, P), (11 or 1, P), (4, P K) contiguous float64 and "
+                         f"pix, w, slot (n, Q), L (n, 3) expected; got {tuple(sum_rows.shape)}, "
+                         f"{tuple(wmom_rows.shape)}, {None if pair_rows is None else tuple(pair_rows.shape)}, "
+                         f"{tuple(pix.shape)}, {tuple(w.shape)}, {tuple(slot.shape)}, {tuple(L.shape)}")
     K = pair_rows.shape[1] // P if moments else 1
     pix, slot = pix.to(torch.int64).contiguous(), slot.to(torch.int64).contiguous()
     w, L = w.to(torch.float64).contiguous(), L.detach().to(torch.float64).contiguous()
     ptr = lambda t: None if t is None else t.data_ptr()  # noqa: E731
-    load().mc_splat(n, Q, ptr(pix), ptr(w), ptr(slot), ptr(L), P, K, ptr(sum_rows), ptr(wmom_rows), ptr(pair_rows),
-                    int(moments), max(1, torch.get_num_threads()))
+    bad = load().mc_splat(n, Q, ptr(pix), ptr(w), ptr(slot), ptr(L), P, K, ptr(sum_rows), ptr(wmom_rows),
+                          ptr(pair_rows), int(moments), max(1, torch.get_num_threads()))
+    if bad:  # (as index_add_ would: a window outside the film is a caller's bug, never dropped silently)
+        raise IndexError(f"splat_native.add: {bad} (target, sample) entries outside the film's {P} pixels "
+                         f"or {K} footprint slots")

@@ -302,3 +302,24 @@ def test_the_native_splat_is_the_same_on_any_thread_count_and_agrees_with_torch(
             a, b, t = (getattr(x, name) for x in (*films, ref))
             assert torch.equal(a, b), name
             assert torch.allclose(a, t, rtol=1e-13, atol=1e-14), name
+
+
+def test_the_native_splat_refuses_targets_outside_the_film():
+    """A window target outside the film (a pixel >= P or a slot >= K) raises, as index_add_
+    would, instead of writing past the sums; mismatched shapes raise before any work."""
+    if splat_native.load() is None:
+        pytest.skip(f"native splat loop: {splat_native.reason()}")
+    P, K, n, Q = 12, 9, 5, 4
+    sums, wmom, pairs = (torch.zeros(c, P * k, dtype=torch.float64) for c, k in ((3, 1), (11, 1), (4, K)))
+    pix = torch.randint(0, P, (n, Q))
+    slot = torch.randint(0, K, (n, Q))
+    w, L = torch.rand(n, Q, dtype=torch.float64), torch.rand(n, 3, dtype=torch.float64)
+    splat_native.add(sums, wmom, pairs, pix, w, slot, L)
+    assert torch.allclose(wmom[0].sum(), w.sum())
+    for bad_pix, bad_slot in ((P, 0), (-1, 0), (0, K)):
+        p, s = pix.clone(), slot.clone()
+        p[2, 1], s[2, 1] = bad_pix, bad_slot
+        with pytest.raises(IndexError, match="outside the film"):
+            splat_native.add(sums, wmom, pairs, p, w, s, L)
+    with pytest.raises(ValueError, match="expected"):
+        splat_native.add(sums, wmom, pairs, pix, w, slot, L[:-1])

@@ -201,3 +201,36 @@ out: {tmp_path / 'out'}
         assert "discarded" in (tmp_path / "out" / "results.csv").read_text().splitlines()[0]
     finally:
         registry.BSDFS.unregister("nan_diffuse_test")
+
+
+@pytest.mark.parametrize("case", ["mis", "one_sample", "albedo_rr", "environment"])
+def test_a_paths_radiance_is_the_in_order_sum_of_its_checked_contributions(case, monkeypatch):
+    """Each camera sample's radiance from the path tracer equals, bit for bit, the in-order sum
+    of the contributions the integrator checked for it (the emission found and the light
+    samples, at every depth): none lost, added twice or given to another path across the
+    compactions (escaped rays, dropped vertices, roulette, one-sample MIS's subsets; with an
+    environment, the escaped rays' vertices are dropped after their emission)."""
+    from mcrender.integrators.contract import LiStats
+    from mcrender.render import render_chunk
+    from mcrender.scene import load_mitsuba
+
+    seen = []
+    check = LiStats.check
+
+    def recording(self, cause, depth, x, owner, mat=None, technique=""):
+        seen.append((x.detach().clone(), owner.clone()))
+        return check(self, cause, depth, x, owner, mat, technique)
+
+    monkeypatch.setattr(LiStats, "check", recording)
+    scene = load_mitsuba("tests/data/veach_mis.xml") if case == "environment" else cornell(res=24)
+    integ = {"mis": {"type": "path", "max_depth": 8},
+             "one_sample": {"type": "path", "max_depth": 6, "estimator": "mis_onesample"},
+             "albedo_rr": {"type": "path", "max_depth": 6, "rr": "albedo", "rr_depth": 1},
+             "environment": {"type": "path", "max_depth": 4}}[case]
+    c = render_chunk(scene, make_integrator(integ), 4, 7, 1 << 18, 0)
+    assert c.invalid == 0 and len(seen) > 4
+    ref = torch.zeros_like(c.L)
+    for x, owner in seen:
+        ref.index_add_(0, owner, x)
+    assert torch.equal(c.L, ref)
+    assert (c.L > 0).any()
