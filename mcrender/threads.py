@@ -85,7 +85,31 @@ def adapt(force: bool = False) -> int:
                 n = want
     st["max"] = n if st["max"] is None else max(st["max"], n)
     st["min"] = n if st["min"] is None else min(st["min"], n)
+    warm_kernels(n)
     return n
+
+
+def warm_kernels(k: int = 0) -> None:
+    """Run torch's CPU sqrt of a strided view once on k threads (default: the current count),
+    so that no render's values come from its first call on a thread.
+
+    Why: with torch 2.13.0+cpu (AVX512), the first `sqrt` of a non-contiguous tensor that a
+    second OpenMP thread runs returns ~12-bit results (relative error up to 3e-4) for the
+    first 2048 elements of that thread's share, in about a third of processes; later calls are
+    exact, contiguous inputs and exp/log are not affected (measured: 2-3 of 10 fresh processes,
+    rows [0, 2048) or [N/2, N/2 + 2048) of a 122182-row view). In a render that was the light
+    points of 2048 samples at depth 0 (`sample_uniform_triangle`): 52-99 of 131072 camera
+    samples off by up to ~1e-4 relative, different between processes. Called by `adapt` (every
+    render and ray query); a no-op once warm for the count. Values made from arange, not random
+    numbers: no generator is advanced."""
+    k = k or torch.get_num_threads()
+    if k <= _state.get("warm", 0):
+        return
+    m = 40_000 * max(k, 2)  # (above torch's grain of 32768 per thread: every thread takes a share)
+    with torch.no_grad():
+        torch.arange(2 * m, dtype=torch.float32).view(m, 2)[:, 0].sqrt()
+        torch.arange(2 * m, dtype=torch.float64).view(m, 2)[:, 0].sqrt()
+    _state["warm"] = k
 
 
 def start_render() -> None:

@@ -40,3 +40,48 @@ def test_fixed_count_and_bad_value(fresh, monkeypatch):
     from mcrender.errors import ConfigError
     with pytest.raises(ConfigError, match="MCRENDER_THREADS"):
         threads.adapt()
+
+
+
+FIRST_SQRT = """
+import numpy as np, torch
+from mcrender import threads
+state = torch.random.get_rng_state()
+threads.warm_kernels()
+assert torch.equal(torch.random.get_rng_state(), state), "the warm-up advanced the generator"
+x = torch.rand(122182, 2)[:, 0]      # (a strided view, as the light points' first coordinate)
+s = x.sqrt()
+e = np.sqrt(x.numpy().astype(np.float64))
+print(torch.get_num_threads(), float((np.abs(s.numpy() - e) / np.maximum(e, 1e-30)).max()))
+"""
+
+
+def test_adapt_warms_torchs_kernels_once_per_thread_count(fresh, monkeypatch):
+    calls = []
+    monkeypatch.setattr(threads, "warm_kernels", lambda k=0: calls.append(k))
+    monkeypatch.setenv("MCRENDER_THREADS", "2")
+    threads.adapt(force=True)
+    assert calls == [2]
+
+
+def test_no_render_takes_torchs_first_strided_sqrt_on_a_thread():
+    """torch 2.13.0+cpu's first sqrt of a strided view that a second OpenMP thread runs can
+    return ~12-bit values (relative error ~3e-4) for 2048 elements of its share: in 2-3 of 10
+    fresh processes here, and renders then differed between processes. warm_kernels (run by
+    adapt(), which every render and ray query calls) takes that first call; after it the first
+    strided sqrt is exact in each of 8 fresh processes, and the random stream is untouched.
+    (With the warm-up removed this test failed in 3 of 4 runs: the bug is a race, so a single
+    run can miss it.)"""
+    import os
+    import subprocess
+    import sys
+    if (os.cpu_count() or 1) < 2 or torch.get_num_threads() < 2:
+        pytest.skip("needs two threads")
+    # (as a render runs: without the suite's OMP_WAIT_POLICY=PASSIVE, under which the race
+    # does not show)
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    for _ in range(8):  # (one at a time: processes started together shift the threads' timing)
+        p = subprocess.run([sys.executable, "-c", FIRST_SQRT], capture_output=True, text=True, timeout=300, env=env)
+        assert p.returncode == 0, p.stderr[-2000:]
+        k, worst = p.stdout.split()
+        assert int(k) >= 2 and float(worst) < 1e-6, p.stdout
