@@ -75,8 +75,8 @@ def test_no_render_takes_torchs_first_strided_sqrt_on_a_thread():
     import os
     import subprocess
     import sys
-    if (os.cpu_count() or 1) < 2 or torch.get_num_threads() < 2:
-        pytest.skip("needs two threads")
+    if (os.cpu_count() or 1) < 2:  # (not this worker's count: adapt() may have stepped aside)
+        pytest.skip("needs two cores")
     # (as a render runs: without the suite's OMP_WAIT_POLICY=PASSIVE, under which the race
     # does not show)
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
@@ -84,4 +84,6 @@ def test_no_render_takes_torchs_first_strided_sqrt_on_a_thread():
         p = subprocess.run([sys.executable, "-c", FIRST_SQRT], capture_output=True, text=True, timeout=300, env=env)
         assert p.returncode == 0, p.stderr[-2000:]
         k, worst = p.stdout.split()
-        assert int(k) >= 2 and float(worst) < 1e-6, p.stdout
+        if int(k) < 2:
+            pytest.skip("a fresh process runs torch on one thread here")
+        assert float(worst) < 1e-6, p.stdout
