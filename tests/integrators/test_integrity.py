@@ -222,7 +222,9 @@ def test_a_paths_radiance_is_the_in_order_sum_of_its_checked_contributions(case,
         return check(self, cause, depth, x, owner, mat, technique)
 
     monkeypatch.setattr(LiStats, "check", recording)
-    scene = load_mitsuba("tests/data/veach_mis.xml") if case == "environment" else cornell(res=24)
+    from pathlib import Path
+    veach = Path(__file__).resolve().parents[1] / "data" / "veach_mis.xml"
+    scene = load_mitsuba(str(veach)) if case == "environment" else cornell(res=24)
     integ = {"mis": {"type": "path", "max_depth": 8},
              "one_sample": {"type": "path", "max_depth": 6, "estimator": "mis_onesample"},
              "albedo_rr": {"type": "path", "max_depth": 6, "rr": "albedo", "rr_depth": 1},
