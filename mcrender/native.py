@@ -5,8 +5,9 @@ splatting film's accumulation (`mcrender.splat_native`).
 A loop is compiled with `-fopenmp` where the compiler has OpenMP: its `libgomp.so.1` resolves
 to the copy torch has loaded (same soname), so its parallel regions run on torch's own OpenMP
 threads, which spin-wait after torch's kernels (threads of a second pool would compete with
-those spinners for the cores). A compiler without OpenMP builds the loop without it; each
-loop's `*_openmp()` says which. The libraries are cached next to the fused stages' packages
+those spinners for the cores). A compiler without OpenMP builds the loop without it (the Embree
+loop's `mc_openmp()` says which: it then shares its work over mcrender's pool; the film's loop
+runs on one thread). The libraries are cached next to the fused stages' packages
 (`mcrender.aot.cache_dir() / native`), named by a hash of source, compiler, flags and machine.
 """
 from __future__ import annotations
@@ -18,6 +19,21 @@ import shlex
 import subprocess
 import tempfile
 from pathlib import Path
+
+# what a loop's build or load can raise where it is unavailable (no compiler, a hung one, no
+# library, a missing symbol): the caller falls back to its torch path and reports `failure`
+UNAVAILABLE = (OSError, subprocess.SubprocessError, AttributeError, ImportError)
+
+
+def switched_off(var: str) -> bool:
+    """Whether the environment variable `var` turns a native loop off (0 / off / false / no)."""
+    return os.environ.get(var, "1").strip().lower() in ("0", "off", "false", "no")
+
+
+def failure(exc: BaseException) -> str:
+    """The one-line reason a loop is not used, from what its build or load raised."""
+    first = str(exc).splitlines()[0] if str(exc) else ""
+    return f"not built ({type(exc).__name__}: {first})"
 
 
 def build(src: str, name: str) -> str:

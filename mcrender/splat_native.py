@@ -20,12 +20,12 @@ outside the film raises IndexError, as index_add_ does.
 from __future__ import annotations
 
 import ctypes
-import os
-import subprocess
 from typing import Optional
 
 import torch
 from torch import Tensor
+
+from .native import UNAVAILABLE, build, failure, switched_off
 
 _SOURCE = r"""
 #include <stdint.h>
@@ -71,13 +71,6 @@ int64_t mc_splat(int64_t n, int64_t Q, const int64_t* pix, const double* w, cons
   return bad[0] > bad[1] ? bad[0] : bad[1];
 }
 
-int mc_splat_openmp(void) {
-#ifdef _OPENMP
-  return 1;
-#else
-  return 0;
-#endif
-}
 """
 
 _state: dict = {}
@@ -89,17 +82,15 @@ def load():
     if "lib" in _state:
         return _state["lib"]
     lib, why = None, None
-    if os.environ.get("MCRENDER_SPLAT_NATIVE", "1").strip().lower() in ("0", "off", "false", "no"):
+    if switched_off("MCRENDER_SPLAT_NATIVE"):
         why = "off (MCRENDER_SPLAT_NATIVE=0)"
     else:
-        from .native import build
         try:
             lib = ctypes.CDLL(build(_SOURCE, "film_splat"))
             lib.mc_splat.argtypes = [I64, I64, VP, VP, VP, VP, I64, I64, VP, VP, VP, ctypes.c_int, ctypes.c_int]
             lib.mc_splat.restype = I64
-            lib.mc_splat_openmp.argtypes, lib.mc_splat_openmp.restype = [], ctypes.c_int
-        except (OSError, subprocess.SubprocessError, AttributeError) as exc:
-            lib, why = None, f"not built ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+        except UNAVAILABLE as exc:
+            lib, why = None, failure(exc)
     _state["lib"], _state["reason"] = lib, why
     return lib
 

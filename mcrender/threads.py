@@ -101,7 +101,8 @@ def warm_kernels(k: int = 0) -> None:
     points of 2048 samples at depth 0 (`sample_uniform_triangle`): 52-99 of 131072 camera
     samples off by up to ~1e-4 relative, different between processes. Called by `adapt` (every
     render and ray query); a no-op once warm for the count. Values made from arange, not random
-    numbers: no generator is advanced."""
+    numbers: no generator is advanced. (float64 is warmed as well; its first call was not seen
+    to misbehave, nor measured.)"""
     k = k or torch.get_num_threads()
     if k <= _state.get("warm", 0):
         return

@@ -323,3 +323,33 @@ def test_the_native_splat_refuses_targets_outside_the_film():
             splat_native.add(sums, wmom, pairs, p, w, s, L)
     with pytest.raises(ValueError, match="expected"):
         splat_native.add(sums, wmom, pairs, pix, w, slot, L[:-1])
+
+
+def test_the_native_splat_steps_aside_when_off_or_when_its_build_fails(monkeypatch):
+    """MCRENDER_SPLAT_NATIVE=0, or a compiler that fails or hangs: the film takes torch's path
+    and `reason()` (and `mcrender info`) say why; the sums are those of the brute-force test's
+    torch path either way."""
+    import subprocess
+
+    from mcrender import native
+    spec = FilmSpec(make_filter("tent"), 5, 4)
+    pos = torch.rand(60, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64) * torch.tensor([5.0, 4.0])
+    L = torch.rand(60, 3, dtype=torch.float64)
+    ref = Accumulator(20, moments=True, film=spec)
+    monkeypatch.setattr(splat_native, "usable", lambda *a: False)
+    ref.add(_chunk(pos, L, 5))
+    monkeypatch.undo()
+
+    def hung(*a, **k):
+        raise subprocess.TimeoutExpired("cc", 120)
+
+    for why, setup in (("off (MCRENDER_SPLAT_NATIVE=0)", lambda: monkeypatch.setenv("MCRENDER_SPLAT_NATIVE", "0")),
+                       ("not built (TimeoutExpired", lambda: monkeypatch.setattr(splat_native, "build", hung))):
+        monkeypatch.setattr(splat_native, "_state", {})
+        setup()
+        assert splat_native.load() is None and splat_native.reason().startswith(why)
+        acc = Accumulator(20, moments=True, film=spec)
+        acc.add(_chunk(pos, L, 5))
+        assert torch.equal(acc.sum, ref.sum) and torch.equal(acc.pairs, ref.pairs)
+        monkeypatch.undo()
+    assert native.switched_off("MCRENDER_SPLAT_NATIVE") is False

@@ -26,13 +26,11 @@ from __future__ import annotations
 import concurrent.futures
 import ctypes
 import glob
-import os
-import subprocess
 from pathlib import Path
 
 import torch
 
-from ..native import build
+from ..native import UNAVAILABLE, build, failure, switched_off
 
 _SOURCE = r"""
 #include <stdint.h>
@@ -148,7 +146,7 @@ def load():
     if "libs" in _state:
         return _state["libs"]
     libs, why = None, None
-    if os.environ.get("MCRENDER_EMBREE_NATIVE", "1").strip().lower() in ("0", "off", "false", "no"):
+    if switched_off("MCRENDER_EMBREE_NATIVE"):
         why = "off (MCRENDER_EMBREE_NATIVE=0)"
     else:
         try:
@@ -160,8 +158,8 @@ def load():
                 loop = ctypes.CDLL(build(_SOURCE, "embree_trace"))
                 _declare(emb, loop)
                 libs = (emb, loop)
-        except (OSError, subprocess.SubprocessError, AttributeError, ImportError) as exc:
-            why = f"not built ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+        except UNAVAILABLE as exc:
+            why = failure(exc)
     _state["libs"], _state["reason"] = libs, why
     return libs
 
