@@ -38,6 +38,7 @@ import os
 import pickle
 import sys
 import tempfile
+import time
 import warnings
 from pathlib import Path
 from types import CodeType, FunctionType, ModuleType
@@ -46,7 +47,44 @@ from typing import Callable, Optional
 import numpy as np
 import torch
 
-FORMAT = 1  # bump when the package layout or the flattening changes
+from . import components
+
+FORMAT = 2  # bump when the package layout or the flattening changes
+
+# How a stage can be compiled: (split its small rows into components, mcrender.components;
+# inductor options). Which is fastest depends on the stage and the scene. Measured on the 2-core
+# CPU, ns per row, plain / split / split-vec: the Cornell box's light-sampling stage 87 / 76 / 62,
+# its hit stage 70 / 75 / 92; the Veach scene's light sampling 194 / 154 / 177, its film
+# stage 33 / 44 / 46. Each variant is a whole build (~15 s per stage), so by default a build
+# compiles `plain` alone; MCRENDER_AOT_VARIANTS=all (or a list of names) makes it compile each
+# variant named, time them on the build's own inputs and keep the fastest (for studies that
+# render a scene many times: the choice is stored with the package).
+VARIANTS = {
+    "plain": (False, {}),
+    "split": (True, {}),
+    # (inductor's heuristic leaves a loop scalar when many of its loads are strided; with the
+    # rows split, vectorizing it anyway pays in some stages)
+    "split-vec": (True, {"cpp.enable_tiling_heuristics": False}),
+}
+TIMING_ROUNDS = 5  # calls of each variant, alternated, on the build's inputs (the minimum counts)
+
+
+def variants(device: Optional[torch.device] = None) -> list:
+    """The variants a build compiles and times: MCRENDER_AOT_VARIANTS, comma-separated names of
+    VARIANTS or `all` (default `plain`). On devices other than the CPU the first is built (the
+    choice exists for the CPU's code generation; nothing was measured elsewhere)."""
+    from .errors import ConfigError
+    raw = os.environ.get("MCRENDER_AOT_VARIANTS", "").strip().lower()
+    names = [v.strip() for v in raw.split(",") if v.strip()] or ["plain"]
+    if names == ["all"]:
+        names = list(VARIANTS)
+    bad = [v for v in names if v not in VARIANTS]
+    if bad or len(set(names)) != len(names):
+        raise ConfigError(f"MCRENDER_AOT_VARIANTS must be 'all' or distinct names of "
+                          f"{', '.join(VARIANTS)}, got {raw!r}")
+    if device is not None and device.type != "cpu":
+        names = names[:1]
+    return names
 
 
 def cache_dir() -> Path:
@@ -265,8 +303,8 @@ def args_key(args, n: int) -> tuple[str, object, list, list]:
 class Package:
     """A loaded stage: call it with the flattened argument leaves, get the stage's result."""
 
-    def __init__(self, runner, out_spec, key: str = ""):
-        self.runner, self.out_spec, self.key = runner, out_spec, key
+    def __init__(self, runner, out_spec, key: str = "", variant: str = "plain"):
+        self.runner, self.out_spec, self.key, self.variant = runner, out_spec, key, variant
 
     def __call__(self, leaves):
         # (contiguous: the library was compiled for the strides of the example inputs)
@@ -295,16 +333,20 @@ def load(key: str, device: torch.device) -> Optional[Package]:
         return None
     try:  # (another process may prune it between the test above and the load)
         with open(out, "rb") as f:
-            out_spec = pickle.load(f)
-        index = device.index if device.type == "cuda" and device.index is not None else -1
-        loader = torch._C._aoti.AOTIModelPackageLoader(str(lib), "model", False, 1, index)
+            info = pickle.load(f)
+        loader = _loader(lib, device)
     except (OSError, RuntimeError, EOFError, pickle.UnpicklingError):
         if lib.exists() and out.exists():
             raise  # (a package that is there and does not load: the caller reports it)
         return None
     _in_use.add(key)
     touch([key])
-    return Package(loader.boxed_run, out_spec, key)
+    return Package(loader.boxed_run, info["spec"], key, info["variant"])
+
+
+def _loader(lib: Path, device: torch.device):
+    index = device.index if device.type == "cuda" and device.index is not None else -1
+    return torch._C._aoti.AOTIModelPackageLoader(str(lib), "model", False, 1, index)
 
 
 _in_use: set = set()  # keys of the packages this process loaded (never pruned by it)
@@ -399,9 +441,10 @@ def obtain(key: str, call: Callable, ctx, spec, leaves: list, batched: list):
     return build(key, call, ctx, spec, leaves, batched), True
 
 
-def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> Package:
-    """Export fn(scene, *args) with a dynamic batch size, compile it with AOTInductor, store
-    it under `key` and load it."""
+def export_stage(fn: Callable, scene, spec, leaves: list, batched: list) -> tuple:
+    """fn(scene, *args) exported with a dynamic batch size (the leaves' first dimension where
+    `batched`): (the ExportedProgram, the example leaves it was traced with, a dict whose "spec"
+    is the structure of the outputs)."""
     result_spec: dict = {}
 
     class Stage(torch.nn.Module):
@@ -416,31 +459,85 @@ def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> P
     # (distinct copies: export takes one tensor passed twice -- the path tracer's placeholder
     # flags at depth 0 -- for one input, and the package would read one for the other after)
     example = tuple(t.detach().clone(memory_format=torch.contiguous_format) for t in leaves)
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # (torch's own deprecations, not ours)
+        # (a failing export prints its partial graph to stderr; the caller reports the error)
+        with contextlib.redirect_stderr(io.StringIO()):
+            ep = torch.export.export(Stage(), example, dynamic_shapes=(dyn,), strict=False)
+    return ep, example, result_spec
+
+
+def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> Package:
+    """Export fn(scene, *args) with a dynamic batch size, compile it with AOTInductor in each of
+    the `variants`, keep the fastest on these inputs under `key` and load it."""
+    device = leaves[0].device
+    names = variants(device)
+    ep, example, result_spec = export_stage(fn, scene, spec, leaves, batched)
     lib, out = _paths(key)
     lib.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".pt2", dir=lib.parent)
-    os.close(fd)
+    tmps: dict = {}   # variant -> its library, built
+    errors: dict = {}  # variant -> why it did not build
     try:
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)  # (torch's own deprecations, not ours)
-            # (a failing export prints its partial graph to stderr; the caller reports the error)
-            with contextlib.redirect_stderr(io.StringIO()):
-                ep = torch.export.export(Stage(), example, dynamic_shapes=(dyn,), strict=False)
-            torch._inductor.aoti_compile_and_package(ep, package_path=tmp,
-                                                     inductor_configs={"cpp.dynamic_threads": True})
+            for name in names:
+                split, options = VARIANTS[name]
+                fd, tmp = tempfile.mkstemp(suffix=".pt2", dir=lib.parent)
+                os.close(fd)
+                tmps[name] = tmp
+                try:
+                    prog = components.split_program(ep)[0] if split else ep
+                    torch._inductor.aoti_compile_and_package(
+                        prog, package_path=tmp,
+                        inductor_configs={"cpp.dynamic_threads": True, **options})
+                except Exception as exc:  # (another variant may build; none: the first error)
+                    errors[name] = exc
+                    os.unlink(tmp)
+                    del tmps[name]
+            if not tmps:
+                raise errors[names[0]]
+            for name, exc in errors.items():  # (asked for, not built: said, not skipped silently)
+                warnings.warn(f"mcrender: the {name!r} variant of a stage did not build, the "
+                              f"others are timed: {type(exc).__name__}: {exc}"[:400], RuntimeWarning)
+            best, times = _fastest(tmps, example, device)
         fd, tmp_out = tempfile.mkstemp(suffix=".out", dir=lib.parent)
         with os.fdopen(fd, "wb") as f:
-            pickle.dump(result_spec["spec"], f)
+            pickle.dump({"spec": result_spec["spec"], "variant": best, "ns_per_row": times,
+                         "failed": {k: f"{type(e).__name__}: {e}"[:300] for k, e in errors.items()}}, f)
         os.replace(tmp_out, out)
-        os.replace(tmp, lib)  # (the library last: a package is complete once it exists)
+        os.replace(tmps.pop(best), lib)  # (the library last: a package is complete once it exists)
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        for tmp in tmps.values():
+            if os.path.exists(tmp):
+                os.unlink(tmp)
     try:
         prune(keep={key})
     except Exception as exc:  # (housekeeping must not fail a build; the limit is checked before renders)
         warnings.warn(f"mcrender: could not prune the package directory {cache_dir()}: {exc}", RuntimeWarning)
-    return load(key, leaves[0].device)
+    return load(key, device)
+
+
+def _fastest(libs: dict, example: tuple, device: torch.device) -> tuple:
+    """The variant whose library runs the example fastest (each called TIMING_ROUNDS times,
+    alternated, after one untimed call; the minimum counts), and every variant's ns per row."""
+    if len(libs) == 1:
+        return next(iter(libs)), {}
+    runners = {name: _loader(Path(p), device).boxed_run for name, p in libs.items()}
+    rows = max((t.shape[0] for t in example if t.ndim), default=1)
+    best = {name: float("inf") for name in runners}
+    for r in range(TIMING_ROUNDS + 1):
+        for name, run in runners.items():
+            args = list(example)  # (boxed_run consumes its list)
+            if device.type == "cuda":
+                torch.cuda.synchronize(device)
+            t = time.perf_counter()
+            run(args)
+            if device.type == "cuda":
+                torch.cuda.synchronize(device)
+            if r:
+                best[name] = min(best[name], time.perf_counter() - t)
+    times = {name: round(t / rows * 1e9, 2) for name, t in best.items()}
+    return min(best, key=best.get), times
 
 
 _machine: dict = {}

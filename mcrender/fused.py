@@ -34,6 +34,7 @@ calls an integrator's Li directly compiled or eager.
 """
 from __future__ import annotations
 
+import collections
 import contextlib
 import functools
 import os
@@ -54,7 +55,8 @@ AUTO_MIN_SAMPLES = 1 << 25
 _ON, _OFF = ("1", "on", "true", "yes"), ("0", "off", "false", "no")
 _state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None,
           "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "swept": 0, "scene_keys": None,
-          "used": set()}  # (used: keys of the packages the current render ran)
+          "used": set(), "variants": {}}
+# (used: keys of the packages the current render ran; variants: key -> its aot variant)
 _packages: dict = {}   # stage key -> loaded aot.Package (this process)
 _failed: dict = {}     # stage key -> why it could not be exported or compiled ahead of time
 _built_shapes: set = set()  # structure keys of the packages this process built
@@ -110,6 +112,7 @@ def decide(n_samples: int, needs_grad: bool, warm: bool = False) -> bool:
             return False
     from . import aot
     aot.max_bytes()  # (a render that may build packages refuses a bad MCRENDER_AOT_MAX_MB first)
+    aot.variants()   # (and a bad MCRENDER_AOT_VARIANTS)
     return True
 
 
@@ -331,6 +334,7 @@ def fused(fn=None, *, when=None):
                 _state["calls"] += 1
                 _state["aot_calls"] += 1
                 _state["used"].add(pkg.key)
+                _state["variants"][pkg.key] = pkg.variant
                 return pkg(leaves)
         from . import threads
         if not threads._state.get("held"):  # a torch.compile graph guards on the thread count
@@ -365,19 +369,23 @@ def fused(fn=None, *, when=None):
 
 def reset_report() -> None:
     _state.update(compile_s=0.0, graphs=0, calls=0, built=0, loaded=0, aot_calls=0, fallback={}, swept=0,
-                  used=set())
+                  used=set(), variants={})
 
 
 def report() -> dict:
     """What the last renders compiled: mode, whether stages ran compiled, the seconds spent
     building or loading packages and in calls that compiled a torch.compile graph, the
     packages built and loaded, the graphs made, the compiled calls (of them from packages:
-    aot_calls) and, where a stage could not be compiled ahead of time, why (`aot_fallback`)."""
+    aot_calls), how many of the packages run are of each build variant (`aot_variants`, see
+    mcrender.aot.VARIANTS) and, where a stage could not be compiled ahead of time, why
+    (`aot_fallback`)."""
     out = {"mode": mode(), "active": _state["active"], "compile_s": round(_state["compile_s"], 3),
            "packages_built": _state["built"], "packages_loaded": _state["loaded"],
            "graphs": _state["graphs"], "calls": _state["calls"], "aot_calls": _state["aot_calls"]}
     if _state["fallback"]:
         out["aot_fallback"] = dict(_state["fallback"])  # stage -> why it has no package
+    if _state["variants"]:  # how many of the packages run are of each variant (mcrender.aot)
+        out["aot_variants"] = dict(sorted(collections.Counter(_state["variants"].values()).items()))
     if _state["swept"]:
         out["aot_swept"] = _state["swept"]  # stage calls of a changed scene run by torch.compile
     if _state["unavailable"] is not None:

@@ -1,0 +1,252 @@
+"""mcrender.components: a stage's (N, K) rows split into (N,) components compute what the
+unsplit graph computes, on toy graphs that use every rule and on the renderer's own stages."""
+from pathlib import Path
+
+import pytest
+import torch
+
+from mcrender import aot, components
+from mcrender.errors import ConfigError
+from mcrender.render import render
+from mcrender.scene import load_mitsuba
+
+DATA = Path(__file__).resolve().parent / "data"
+aten = torch.ops.aten
+
+
+def _export(f, *example):
+    n = torch.export.Dim("n", min=2)
+    dyn = tuple({0: n} if t.ndim and t.shape[0] == example[0].shape[0] else None for t in example)
+
+    class M(torch.nn.Module):
+        def forward(self, *ts):
+            return f(*ts)
+
+    return torch.export.export(M(), example, dynamic_shapes=(dyn,), strict=False)
+
+
+def _same(a, b, where="", atol=0.0):
+    """Equal values (NaN where NaN; -0 equals 0; floats to a few units of float32 rounding of
+    their row's largest entry, plus `atol`), same dtype and shape."""
+    assert a.dtype == b.dtype and a.shape == b.shape, (where, a.dtype, b.dtype, a.shape, b.shape)
+    if a.dtype.is_floating_point:
+        assert torch.equal(a.isnan(), b.isnan()), where
+        scale = a.abs().nan_to_num(0.0, posinf=0.0)
+        if a.ndim == 2:
+            scale = scale.amax(-1, keepdim=True)
+        ok = ((a - b).abs() <= 1e-5 * scale + atol) | (a == b) | (a.isnan() & b.isnan())
+        assert bool(ok.all()), (where, (a - b).abs()[~ok][:5], a[~ok][:5], b[~ok][:5])
+    else:
+        assert torch.equal(a, b), where
+
+
+def _nodes(prog, target):
+    return [n for n in prog.graph_module.graph.nodes if n.target is target]
+
+
+def _rows_input(n=64, k=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, k, generator=g)
+    x[3 % n, 1 % k], x[5 % n, 0], x[6 % n, 2 % k] = float("nan"), float("inf"), -0.0
+    return x
+
+
+def toy(a, b, w, uv, idx, table, c3):
+    """Every rule: broadcast against (3,), (N, 1) and numbers, where, slices, cat, unsqueeze,
+    expand, full_like, gathers from a table, selects and reductions with and without keepdim."""
+    n = a / a.norm(dim=-1, keepdim=True)                         # norm keepdim
+    s = (n * b).sum(-1)                                          # sum
+    t = torch.where(s[:, None] > 0, n * c3 + w, -b)              # where, (3,), (N, 1)
+    t = t.clamp(min=-2.0, max=2.0).abs() * 0.5 - 1
+    u0 = uv[:, :1] * 2 - 1                                       # slice of the row
+    v = torch.cat([u0, uv[:, 1:], torch.ones_like(u0)], -1)      # cat of (N,1) pieces
+    v = v + torch.stack([s, s * 2, s * 3], -1)                   # stack (unsqueeze + cat)
+    g = table[idx] * w.expand(-1, 3)                             # gather, expand
+    h = torch.index_select(table, 0, idx) + torch.full_like(a, 0.25)
+    m = torch.maximum(g, h).amax(-1)                             # amax
+    bad = (~torch.isfinite(t)).any(-1)                           # any
+    mean = v.mean(-1, keepdim=True)                              # mean keepdim
+    z = t[:, 2] + v[:, 0] - g[:, 1]                              # selects
+    cum = torch.cumsum(t, -1)                                    # not a rule: reads the row tensor
+    return t, v, m, bad, mean, z, cum, (a > 0).sum(-1), uv[:, 0]
+
+
+def test_split_graph_computes_what_the_graph_computes():
+    N = 64
+    a, b = _rows_input(N, seed=1), _rows_input(N, seed=2)
+    w = torch.rand(N, 1)
+    uv = torch.rand(N, 2)
+    idx = torch.randint(0, 5, (N,))
+    table = torch.randn(5, 3)
+    c3 = torch.tensor([0.5, -1.0, 2.0])
+    ex = (a, b, w, uv, idx, table, c3)
+    ep = _export(toy, *ex)
+    prog, counts = components.split_program(ep)
+    # reduced: the norm, the float sum, amax, any and the three selects
+    assert counts["split"] > 20 and counts["reduced"] == 7, counts
+    # the row tensors rebuilt: the outputs t (also cumsum's input), v and mean (N, 1), and the
+    # comparison a > 0, whose integer sum is not a rule
+    assert counts["stacked"] == 4, counts
+    assert not _nodes(prog, aten.linalg_vector_norm.default) and not _nodes(prog, aten.amax.default)
+    for n in (7, 64, 1000):   # (the batch size stays dynamic)
+        xs = (_rows_input(n, seed=3), _rows_input(n, seed=4), torch.rand(n, 1), torch.rand(n, 2),
+              torch.randint(0, 5, (n,)), table, c3)
+        want, got = ep.module()(*xs), prog.module()(*xs)
+        assert len(want) == len(got)
+        for i, (x, y) in enumerate(zip(want, got)):
+            _same(x, y, f"output {i}, n={n}")
+
+
+@pytest.mark.parametrize("mutation", ["slice", "sum", "cat"])
+def test_split_graph_test_catches_a_wrong_rule(monkeypatch, mutation):
+    """The check above fails when a rule is wrong (each mutation breaks one)."""
+    S = components._Splitter
+    if mutation == "slice":
+        orig = S.rows
+
+        def rows(self, n, k):
+            out = orig(self, n, k)
+            if n.target is aten.slice.Tensor and out is not None and len(out) > 1:
+                out = out[::-1]
+            return out
+        monkeypatch.setattr(S, "rows", rows)
+    elif mutation == "sum":
+        orig_chain = S.chain
+        monkeypatch.setattr(S, "chain", lambda self, t, parts: orig_chain(self, t, parts[:-1] or parts))
+    else:
+        orig = S.rows
+
+        def rows(self, n, k):
+            out = orig(self, n, k)
+            if n.target is aten.cat.default and out is not None and len(out) == 3:
+                out = [out[1], out[0], out[2]]
+            return out
+        monkeypatch.setattr(S, "rows", rows)
+    with pytest.raises(AssertionError):
+        test_split_graph_computes_what_the_graph_computes()
+
+
+def test_variants_setting(monkeypatch):
+    monkeypatch.delenv("MCRENDER_AOT_VARIANTS", raising=False)
+    assert aot.variants() == ["plain"]
+    monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "all")
+    assert aot.variants() == list(aot.VARIANTS)
+    assert aot.variants(torch.device("meta")) == ["plain"]   # (other devices: the first)
+    monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "split-vec, split")
+    assert aot.variants() == ["split-vec", "split"]
+    for bad in ("split,fast", "split,split"):
+        monkeypatch.setenv("MCRENDER_AOT_VARIANTS", bad)
+        with pytest.raises(ConfigError, match="MCRENDER_AOT_VARIANTS"):
+            aot.variants()
+
+
+def _captured_stages(monkeypatch, scene, **kw):
+    """Each fused stage of a render once: (name, stage, scene, spec, leaves, batched), captured
+    where a package would be obtained (the stages then run eager: no build)."""
+    seen: dict = {}
+
+    def obtain(key, call, ctx, spec, leaves, batched):
+        seen.setdefault(call.__qualname__, (call, ctx, spec, [t.clone() for t in leaves], batched))
+
+        def run(ls):
+            out: list = []
+            aot.flatten(call(ctx, *aot.unflatten(spec, iter(ls))), out)
+            return out
+        res: list = []
+        out_spec = aot.flatten(call(ctx, *aot.unflatten(spec, iter(leaves))), res)
+        return aot.Package(run, out_spec, key), False
+
+    monkeypatch.setenv("MCRENDER_COMPILE", "1")
+    monkeypatch.setattr(aot, "obtain", obtain)
+    render(scene, progress=False, **kw)
+    return seen
+
+
+SPHERE = ('<shape type="sphere"><point name="center" x="0.3" y="-0.5" z="0.3"/><float name="radius" value="0.25"/>'
+          '<bsdf type="roughconductor"><string name="distribution" value="ggx"/><float name="alpha" value="0.3"/>'
+          '</bsdf></shape></scene>')
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["cornell_sphere", "veach_mis"])
+def test_split_stages_compute_what_the_stages_compute(monkeypatch, tmp_path, case):
+    """The renderer's own stages, exported as a build exports them: the Cornell box (path
+    tracing, with a rough-metal sphere: two BSDF kinds, analytic hits) and the Veach scene
+    (direct MIS, sphere lights, glossy metals). Split, each output equals the unsplit graph's
+    on the stage's real inputs."""
+    if case == "cornell_sphere":
+        p = tmp_path / "sphere.xml"
+        p.write_text((DATA / "cornell_box.xml").read_text().replace("</scene>", SPHERE))
+        scene = load_mitsuba(str(p))
+    else:
+        scene = load_mitsuba(str(DATA / "veach_mis.xml"))
+    scene.camera.set_resolution(16, 12)
+    stages = _captured_stages(monkeypatch, scene, spp=4, seed=3)
+    assert len(stages) >= 3, sorted(stages)
+    total = 0
+    for name, (fn, ctx, spec, leaves, batched) in sorted(stages.items()):
+        ep, example, _ = aot.export_stage(fn, ctx, spec, leaves, batched)
+        prog, counts = components.split_program(ep)
+        total += counts["split"]
+        want, got = ep.module()(*example), prog.module()(*example)
+        assert len(want) == len(got)
+        for i, (x, y) in enumerate(zip(want, got)):
+            # (sums and norms of 3 entries round differently from ATen's kernels by an ulp;
+            # frames built by cancellation turn that into ~1e-9 where 0 is exact, a sphere's
+            # hit point into a few ulps of the scene's coordinates)
+            _same(x, y, f"{case} {name} output {i}", atol=1e-6)
+    assert total > 50, total
+
+
+def _toy_stage(_scene, rest, kwargs):
+    return toy(*rest, **kwargs)
+
+
+def _toy_build(monkeypatch, tmp_path, names: str):
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
+    monkeypatch.setenv("MCRENDER_AOT_VARIANTS", names)
+    N = 4096
+    args = (_rows_input(N, seed=5), _rows_input(N, seed=6), torch.rand(N, 1), torch.rand(N, 2),
+            torch.randint(0, 5, (N,)), torch.randn(5, 3), torch.tensor([0.5, -1.0, 2.0]))
+    _, spec, leaves, batched = aot.args_key((args, {}), N)
+    return aot.build("toy" + names.replace(",", "_"), _toy_stage, None, spec, leaves, batched), args
+
+
+@pytest.mark.slow
+def test_build_times_its_variants_and_keeps_the_fastest(monkeypatch, tmp_path):
+    """Two variants built: both timed on the build's inputs, the faster one stored (with its
+    times) and loaded; it computes what the stage computes, at another batch size too."""
+    try:
+        pkg, args = _toy_build(monkeypatch, tmp_path, "plain,split")
+    except Exception as exc:  # (no C++ compiler for inductor here)
+        pytest.skip(f"AOTInductor cannot build here: {exc}")
+    with open(tmp_path / "toyplain_split.out", "rb") as f:
+        info = aot.pickle.load(f)
+    assert set(info["ns_per_row"]) == {"plain", "split"} and not info["failed"], info
+    assert info["variant"] == min(info["ns_per_row"], key=info["ns_per_row"].get) == pkg.variant
+    for n in (4096, 300):
+        xs = tuple(x[:n] if x.shape[0] == 4096 else x for x in args)
+        _, _, leaves, _ = aot.args_key((xs, {}), n)
+        for i, (x, y) in enumerate(zip(toy(*xs), pkg(leaves))):
+            _same(x, y, f"output {i}, n={n}", atol=1e-6)
+
+
+def test_a_variant_that_does_not_build_is_said_and_the_others_kept(monkeypatch, tmp_path):
+    def broken(ep):
+        raise RuntimeError("split: no")
+    monkeypatch.setattr(components, "split_program", broken)
+    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", _fake_compile)
+    monkeypatch.setattr(aot, "load", lambda key, device: key)
+    with pytest.warns(RuntimeWarning, match="'split' variant .* did not build.*split: no"):
+        assert _toy_build(monkeypatch, tmp_path, "split,plain")[0] == "toysplit_plain"
+    with open(tmp_path / "toysplit_plain.out", "rb") as f:
+        info = aot.pickle.load(f)
+    assert info["variant"] == "plain" and "split: no" in info["failed"]["split"]
+    with pytest.raises(RuntimeError, match="split: no"):  # (none built: the first one's error)
+        _toy_build(monkeypatch, tmp_path, "split")
+
+
+def _fake_compile(prog, package_path, inductor_configs):
+    """(stands in for AOTInductor where a test checks only what build does around it)"""
+    Path(package_path).write_bytes(b"library")
+    return package_path
