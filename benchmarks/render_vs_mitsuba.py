@@ -3,7 +3,7 @@ error against one reference, and the time ratio at equal error.
 
     DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM-19.so \\
         python benchmarks/render_vs_mitsuba.py [--cases cornell,veach_light,veach_bsdf,veach_mis]
-            [--spp 64] [--reps 2] [--compile 0,1[,jit]]
+            [--spp 64] [--reps 2] [--compile 0,1[,jit]] [--variants plain|all|NAMES]
 
 Cases: the shared Cornell box (path, max_depth 8, 256x256) and tests/data/veach_mis.xml at
 384x256 with Mitsuba's `direct` integrator as light sampling only (emitter_samples 1,
@@ -158,6 +158,8 @@ def main():
     ap.add_argument("--compile", default="0,1",
                     help="MCRENDER_COMPILE values to time, comma-separated (0, 1 = ahead-of-time packages, jit)")
     ap.add_argument("--ref-spp", type=int, default=4096)
+    ap.add_argument("--variants", default="plain",
+                    help="MCRENDER_AOT_VARIANTS for the packages' build (mcrender.aot): plain, all, or names")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--renderer", default="mcrender", help=argparse.SUPPRESS)
     ap.add_argument("--case", default="cornell", help=argparse.SUPPRESS)
@@ -168,7 +170,10 @@ def main():
         return worker(a)
     have_mi = mitsuba_available()
     modes = [m.strip() for m in a.compile.split(",")]
-    aot_dir = OUT / "aot"  # (packages of the compiled stages: built by the warm-up, loaded after)
+    # (packages of the compiled stages: built by the warm-up, loaded after; one directory per
+    # variant setting, since a package keeps the variant it was built with)
+    os.environ["MCRENDER_AOT_VARIANTS"] = a.variants
+    aot_dir = OUT / ("aot" if a.variants == "plain" else f"aot_{a.variants.replace(',', '_')}")
     os.environ["MCRENDER_AOT_DIR"] = str(aot_dir)
     rows = []
     for case in a.cases.split(","):
@@ -211,6 +216,7 @@ def main():
                 row["compile_s"] = b["info"]["compile"]["compile_s"]
                 if k == "mcrender (compile 1)" and build:
                     row["warmup_build_s"] = build["compile_s"] if build.get("packages_built") else 0.0
+                    row["aot_variants"] = b["info"]["compile"].get("aot_variants")
             rows.append(row)
     print(f"\n{a.spp} spp, best of {a.reps} alternated runs; times in s; ratios mcrender / Mitsuba")
     hdr = ("case", "renderer", "process_s", "first_s", "steady_s", "Msps", "mse", "mse_robust", "max_z", "compile_s",
@@ -223,6 +229,9 @@ def main():
             v = r.get(h, "")
             cells.append(f"{v:.3g}" if isinstance(v, float) else str(v))
         print("| " + " | ".join(cells) + " |")
+    for r in rows:
+        if r.get("aot_variants"):
+            print(f"{r['case']}: packages run, by build variant ({a.variants} built): {r['aot_variants']}")
     (OUT / "render_vs_mitsuba.json").write_text(json.dumps(rows, indent=1))
 
 

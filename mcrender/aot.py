@@ -67,6 +67,10 @@ VARIANTS = {
     "split-vec": (True, {"cpp.enable_tiling_heuristics": False}),
 }
 TIMING_ROUNDS = 5  # calls of each variant, alternated, on the build's inputs (the minimum counts)
+TIMING_ROWS = 1 << 16  # a smaller batch is repeated to this many rows for the timing (call
+                       # overheads would decide otherwise)
+AGREE_FRACTION = 1e-3  # a variant is dropped when more of an output's entries than this differ
+                       # from the eager stage's beyond float32 rounding
 
 
 def variants(device: Optional[torch.device] = None) -> list:
@@ -494,18 +498,27 @@ def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> P
                     errors[name] = exc
                     os.unlink(tmp)
                     del tmps[name]
+            if len(tmps) > 1:
+                ref: list = []  # (what the stage computes, eager, to check each variant by)
+                flatten(fn(scene, *unflatten(spec, iter(example))), ref)
+                best, times = _fastest(tmps, example, batched, device, ref, errors)
+            for name in errors:
+                if name in tmps:
+                    os.unlink(tmps.pop(name))
             if not tmps:
                 raise errors[names[0]]
-            for name, exc in errors.items():  # (asked for, not built: said, not skipped silently)
-                warnings.warn(f"mcrender: the {name!r} variant of a stage did not build, the "
-                              f"others are timed: {type(exc).__name__}: {exc}"[:400], RuntimeWarning)
-            best, times = _fastest(tmps, example, device)
+            for name, exc in errors.items():  # (asked for, not kept: said, not skipped silently)
+                warnings.warn(f"mcrender: the {name!r} variant of a stage was not kept, the "
+                              f"others are: {type(exc).__name__}: {exc}"[:400], RuntimeWarning)
+            if len(tmps) == 1:
+                best, times = next(iter(tmps)), {}
         fd, tmp_out = tempfile.mkstemp(suffix=".out", dir=lib.parent)
         with os.fdopen(fd, "wb") as f:
             pickle.dump({"spec": result_spec["spec"], "variant": best, "ns_per_row": times,
                          "failed": {k: f"{type(e).__name__}: {e}"[:300] for k, e in errors.items()}}, f)
         os.replace(tmp_out, out)
-        os.replace(tmps.pop(best), lib)  # (the library last: a package is complete once it exists)
+        os.replace(tmps[best], lib)  # (the library last: a package is complete once it exists)
+        del tmps[best]
     finally:
         for tmp in tmps.values():
             if os.path.exists(tmp):
@@ -517,27 +530,58 @@ def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> P
     return load(key, device)
 
 
-def _fastest(libs: dict, example: tuple, device: torch.device) -> tuple:
+def _fastest(libs: dict, example: tuple, batched: list, device: torch.device, ref: list,
+             errors: dict) -> tuple:
     """The variant whose library runs the example fastest (each called TIMING_ROUNDS times,
-    alternated, after one untimed call; the minimum counts), and every variant's ns per row."""
-    if len(libs) == 1:
-        return next(iter(libs)), {}
-    runners = {name: _loader(Path(p), device).boxed_run for name, p in libs.items()}
-    rows = max((t.shape[0] for t in example if t.ndim), default=1)
+    alternated, after one untimed call whose outputs are checked against the eager stage's
+    `ref`; the minimum counts), and each variant's ns per row. A variant that fails to load or
+    run, or disagrees with `ref`, goes to `errors` (and is not timed)."""
+    rows = max((t.shape[0] for t, b in zip(example, batched) if b), default=1)
+    reps = -(-TIMING_ROWS // rows)
+    args = [t.repeat(reps, *[1] * (t.ndim - 1)) if b and reps > 1 else t for t, b in zip(example, batched)]
+    runners = {}
+    for name, p in libs.items():
+        try:
+            run = _loader(Path(p), device).boxed_run
+            _agrees(run(list(example)), ref)
+            runners[name] = run
+        except Exception as exc:
+            errors[name] = exc
     best = {name: float("inf") for name in runners}
     for r in range(TIMING_ROUNDS + 1):
         for name, run in runners.items():
-            args = list(example)  # (boxed_run consumes its list)
             if device.type == "cuda":
                 torch.cuda.synchronize(device)
             t = time.perf_counter()
-            run(args)
+            run(list(args))  # (boxed_run consumes its list)
             if device.type == "cuda":
                 torch.cuda.synchronize(device)
             if r:
                 best[name] = min(best[name], time.perf_counter() - t)
-    times = {name: round(t / rows * 1e9, 2) for name, t in best.items()}
-    return min(best, key=best.get), times
+    times = {name: round(t / (rows * reps) * 1e9, 2) for name, t in best.items()}
+    return (min(best, key=best.get) if best else None), times
+
+
+def _agrees(out: list, ref: list) -> None:
+    """Raise ValueError unless each output matches the eager stage's: the same dtypes and
+    shapes, and at most AGREE_FRACTION of the entries of each output differ (floats: by more
+    than 1e-4 of their row's largest entry plus 1e-6; NaN only where NaN). A lane whose
+    comparison flips by float rounding changes many of its outputs; a wrong rewrite, most lanes."""
+    if len(out) != len(ref):
+        raise ValueError(f"{len(out)} outputs, the stage has {len(ref)}")
+    for i, (x, y) in enumerate(zip(out, ref)):
+        if x.dtype != y.dtype or x.shape != y.shape:
+            raise ValueError(f"output {i}: {x.dtype}{tuple(x.shape)}, the stage's {y.dtype}{tuple(y.shape)}")
+        if x.dtype.is_floating_point:
+            scale = y.abs().nan_to_num(0.0, posinf=0.0)
+            if y.ndim == 2:
+                scale = scale.amax(-1, keepdim=True)
+            same = ((x - y).abs() <= 1e-4 * scale + 1e-6) | (x == y) | (x.isnan() & y.isnan())
+        else:
+            same = x == y
+        bad = int((~same).sum())
+        if bad > AGREE_FRACTION * max(1, same.numel()):
+            raise ValueError(f"output {i}: {bad} of {same.numel()} entries differ from the eager stage's")
 
 
 _machine: dict = {}
@@ -600,6 +644,9 @@ def stage_key(fn: Callable, scene_key: str, args_text: str, device: torch.device
     """The key of one stage's package for one scene and one argument structure."""
     h = hashlib.blake2b(digest_size=20)
     h.update(f"{fn.__module__}.{fn.__qualname__}|{scene_key}|{machine(device)}|{args_text}".encode())
+    # (the variants a build chooses among: a package built under another setting is not taken
+    # for one of this setting, which would silently ignore it)
+    h.update(",".join(variants(device)).encode())
     h.update(_named_plugin_files(args_text).encode())
     # the stage's own code (a research stage outside mcrender; a notebook's has no file)
     mod = sys.modules.get(fn.__module__)

@@ -109,7 +109,7 @@ class _Splitter:
         if v.ndim == 0:
             return [x] * k, False
         if v.ndim == 1 and isinstance(v.shape[0], int) and v.shape[0] in (1, k):  # e.g. (3,)
-            return self.columns(x, 0, v.shape[0]) * (k // v.shape[0]), False
+            return self.columns(x, 0, v.shape[0], keep=True) * (k // v.shape[0]), False
         if v.ndim == 2 and isinstance(v.shape[1], int) and v.shape[1] in (1, k):
             batched = isinstance(v.shape[0], torch.SymInt)
             if not batched and v.shape[0] != 1:
@@ -117,10 +117,14 @@ class _Splitter:
             return self.columns(x, 1, v.shape[1]) * (k // v.shape[1]), batched
         return None
 
-    def columns(self, x: Node, dim: int, k: int) -> list:
-        """x's entries along `dim` as select nodes (made once, at the first reader)."""
+    def columns(self, x: Node, dim: int, k: int, keep: bool = False) -> list:
+        """x's entries along `dim` as select nodes (made once, at the first reader); keep: as
+        (1,) slices instead, for a constant row whose entries must keep taking part in type
+        promotion (a 0-d tensor does not: float32 rows times a float64 (3,) constant give
+        float64, times a 0-d float64 tensor float32)."""
         if x not in self.cols:
-            self.cols[x] = [self.op(aten.select.int, (x, dim, j)) for j in range(k)]
+            self.cols[x] = [self.op(aten.slice.Tensor, (x, dim, j, j + 1)) if keep else
+                            self.op(aten.select.int, (x, dim, j)) for j in range(k)]
         return self.cols[x]
 
     def stack(self, x: Node, before: Node) -> Node:
@@ -149,6 +153,8 @@ class _Splitter:
             else:
                 r = self.reduce(n)
                 if r is not None:
+                    if isinstance(r, Node) and "val" not in r.meta:
+                        r.meta["val"] = n.meta.get("val")
                     n.replace_all_uses_with(r)
                     self.counts["reduced"] += 1
                     return
@@ -184,7 +190,7 @@ class _Splitter:
                 kj = {key: (next(it) if isinstance(x, Node) else x) for key, x in kw.items()}
                 out.append(self.op(t, aj, kj))
             return out
-        if t is aten.slice.Tensor:
+        if t is aten.slice.Tensor and not kw:
             x = a[0]
             dim, start, end, step = (list(a[1:]) + [0, 0, _BIG, 1][len(a) - 1:])[:4]
             kx = _rows(x)
@@ -203,7 +209,9 @@ class _Splitter:
             return None
         if t is aten.cat.default and len(a) > 1 and _last(a[1]):
             out = []
-            for x in a[0]:
+            for x in a[0]:   # (pieces of other dtypes: cat promotes them, components would not)
+                if _val(x) is None or _val(x).dtype != _val(n).dtype:
+                    return None
                 kx = _rows(x)
                 p = None if kx is None else self.parts(x, kx)
                 if p is None or not p[1]:
@@ -218,12 +226,12 @@ class _Splitter:
             v = _val(a[0])
             if not (isinstance(v, torch.Tensor) and v.ndim == 2 and v.shape[1] == k):
                 return None
+            cols = self.comps[a[0]] if a[0] in self.comps else self.columns(a[0], 1, k)
             if t is aten.index_select.default:
-                return None if a[1] != 0 else \
-                    [self.op(t, (c, 0, a[2])) for c in self.columns(a[0], 1, k)]
+                return None if a[1] != 0 else [self.op(t, (c, 0, a[2])) for c in cols]
             if len(a[1]) != 1 or a[1][0] is None:
                 return None
-            return [self.op(t, (c, [a[1][0]])) for c in self.columns(a[0], 1, k)]
+            return [self.op(t, (c, [a[1][0]])) for c in cols]
         return None
 
     def reduce(self, n: Node):
@@ -255,10 +263,10 @@ class _Splitter:
         dtype = _val(a[0]).dtype
         if t is aten.any.dim:
             return self.chain(aten.bitwise_or.Tensor, c) if dtype == torch.bool else None
-        if not dtype.is_floating_point:
-            return None
-        if t is aten.amax.default:
+        if t is aten.amax.default:    # (exact in any dtype)
             return self.chain(aten.maximum.default, c)
+        if dtype not in (torch.float32, torch.float64):
+            return None   # (half precision: ATen accumulates its sums in float32)
         if t is aten.sum.dim_IntList:
             return self.chain(aten.add.Tensor, c)
         if t is aten.mean.dim:

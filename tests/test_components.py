@@ -1,5 +1,6 @@
 """mcrender.components: a stage's (N, K) rows split into (N,) components compute what the
 unsplit graph computes, on toy graphs that use every rule and on the renderer's own stages."""
+import shutil
 from pathlib import Path
 
 import pytest
@@ -52,8 +53,9 @@ def _rows_input(n=64, k=3, seed=0):
 
 
 def toy(a, b, w, uv, idx, table, c3):
-    """Every rule: broadcast against (3,), (N, 1) and numbers, where, slices, cat, unsqueeze,
-    expand, full_like, gathers from a table, selects and reductions with and without keepdim."""
+    """The common rules (with toy_dtypes: all of them): broadcast against (3,), (N, 1) and
+    numbers, where, slices, cat, unsqueeze, gathers from a table, selects and reductions with
+    and without keepdim, a reader the pass does not know (cumsum)."""
     n = a / a.norm(dim=-1, keepdim=True)                         # norm keepdim
     s = (n * b).sum(-1)                                          # sum
     t = torch.where(s[:, None] > 0, n * c3 + w, -b)              # where, (3,), (N, 1)
@@ -63,12 +65,46 @@ def toy(a, b, w, uv, idx, table, c3):
     v = v + torch.stack([s, s * 2, s * 3], -1)                   # stack (unsqueeze + cat)
     g = table[idx] * w.expand(-1, 3)                             # gather, expand
     h = torch.index_select(table, 0, idx) + torch.full_like(a, 0.25)
-    m = torch.maximum(g, h).amax(-1)                             # amax
+    m = (torch.maximum(g, h) + b).amax(-1)                       # amax
     bad = (~torch.isfinite(t)).any(-1)                           # any
     mean = v.mean(-1, keepdim=True)                              # mean keepdim
     z = t[:, 2] + v[:, 0] - g[:, 1]                              # selects
     cum = torch.cumsum(t, -1)                                    # not a rule: reads the row tensor
     return t, v, m, bad, mean, z, cum, (a > 0).sum(-1), uv[:, 0]
+
+
+def toy_dtypes(a, m, i2, c64, z0, r1k, idx):
+    """Promotion and the rules' edges: a float64 (3,) constant promotes, a 0-d one does not; a
+    cat of bool and float pieces promotes; integer rows; (1, K) rows, negative slice bounds,
+    clamp by tensors, expand and full_like of computed rows, a half-precision sum (ATen
+    accumulates it in float32), rows gathered from a computed (N, 3) node."""
+    x = a * c64
+    y = a + z0
+    v = torch.cat([m[:, None], a[:, 1:]], -1)
+    w = v + v
+    q = i2 + torch.tensor([1, 2], dtype=torch.int64) * i2[:, :1]
+    s = a[:, -2:] * r1k[:, :2] - a[:, :-1]
+    cl = a.clamp(min=r1k, max=r1k + 1)
+    e = (a * 2).sum(-1)[:, None].expand(-1, 3) * a
+    f = torch.full_like(a * 2, 3.0) + a
+    hs = (a * 2).half().sum(-1)
+    g = (a * 3)[idx] - a
+    return x, y, w, q, s, cl, e, f, hs, g
+
+
+def test_split_graph_keeps_dtypes_and_edges():
+    N = 50
+    ex = (_rows_input(N, seed=7), torch.rand(N) > 0.5, torch.randint(-9, 9, (N, 2), dtype=torch.int32),
+          torch.tensor([0.5, -1.0, 2.0], dtype=torch.float64), torch.tensor(0.25, dtype=torch.float64),
+          torch.randn(1, 3), torch.randperm(N))
+    ep = _export(toy_dtypes, *ex)
+    prog, counts = components.split_program(ep)
+    assert counts["split"] > 15, counts
+    for n in (9, 50, 333):
+        xs = (_rows_input(n, seed=8), torch.rand(n) > 0.5, torch.randint(-9, 9, (n, 2), dtype=torch.int32),
+              ex[3], ex[4], torch.randn(1, 3), torch.randperm(n))
+        for i, (x, y) in enumerate(zip(ep.module()(*xs), prog.module()(*xs))):
+            _same(x, y, f"output {i}, n={n}")
 
 
 def test_split_graph_computes_what_the_graph_computes():
@@ -97,33 +133,57 @@ def test_split_graph_computes_what_the_graph_computes():
             _same(x, y, f"output {i}, n={n}")
 
 
-@pytest.mark.parametrize("mutation", ["slice", "sum", "cat"])
-def test_split_graph_test_catches_a_wrong_rule(monkeypatch, mutation):
-    """The check above fails when a rule is wrong (each mutation breaks one)."""
+def _swap(out):
+    return [out[1], out[0]] + list(out[2:])
+
+
+# (each mutation breaks one rule: the checks above must fail)
+MUTATIONS = {
+    "slice": ("rows", aten.slice.Tensor, lambda s, out: out[::-1]),
+    "cat": ("rows", aten.cat.default, lambda s, out: _swap(out)),
+    "where": ("rows", aten.where.self, lambda s, out: _swap(out)),
+    "gather": ("rows", aten.index.Tensor, lambda s, out: _swap(out)),
+    "expand": ("rows", aten.expand.default, lambda s, out: [s.op(aten.mul.Tensor, (out[0], 1.01))] + out[1:]),
+    "sum": ("chain", aten.add.Tensor, lambda parts: parts[:-1] or parts),
+    "amax": ("chain", aten.maximum.default, lambda parts: parts[1:] or parts),
+    "select": ("reduce", aten.select.int, None),
+    "mean": ("reduce", aten.mean.dim, None),
+}
+
+
+def _mutate(monkeypatch, mutation):
     S = components._Splitter
-    if mutation == "slice":
+    where, target, change = MUTATIONS[mutation]
+    if where == "rows":
         orig = S.rows
 
         def rows(self, n, k):
             out = orig(self, n, k)
-            if n.target is aten.slice.Tensor and out is not None and len(out) > 1:
-                out = out[::-1]
+            if n.target is target and out is not None and len(out) > 1:
+                out = change(self, out)
             return out
         monkeypatch.setattr(S, "rows", rows)
-    elif mutation == "sum":
+    elif where == "chain":
         orig_chain = S.chain
-        monkeypatch.setattr(S, "chain", lambda self, t, parts: orig_chain(self, t, parts[:-1] or parts))
+        monkeypatch.setattr(S, "chain", lambda self, t, parts: orig_chain(self, t, change(parts) if t is target
+                                                                          else parts))
     else:
-        orig = S.rows
+        orig_reduce = S.reduce
 
-        def rows(self, n, k):
-            out = orig(self, n, k)
-            if n.target is aten.cat.default and out is not None and len(out) == 3:
-                out = [out[1], out[0], out[2]]
-            return out
-        monkeypatch.setattr(S, "rows", rows)
+        def reduce(self, n):
+            r = orig_reduce(self, n)
+            if r is not None and n.target is target:
+                r = self.op(aten.mul.Tensor, (r, 1.01))
+            return r
+        monkeypatch.setattr(S, "reduce", reduce)
+
+
+@pytest.mark.parametrize("mutation", sorted(MUTATIONS))
+def test_split_graph_checks_catch_a_wrong_rule(monkeypatch, mutation):
+    _mutate(monkeypatch, mutation)
     with pytest.raises(AssertionError):
         test_split_graph_computes_what_the_graph_computes()
+        test_split_graph_keeps_dtypes_and_edges()
 
 
 def test_variants_setting(monkeypatch):
@@ -216,10 +276,10 @@ def _toy_build(monkeypatch, tmp_path, names: str):
 def test_build_times_its_variants_and_keeps_the_fastest(monkeypatch, tmp_path):
     """Two variants built: both timed on the build's inputs, the faster one stored (with its
     times) and loaded; it computes what the stage computes, at another batch size too."""
-    try:
-        pkg, args = _toy_build(monkeypatch, tmp_path, "plain,split")
-    except Exception as exc:  # (no C++ compiler for inductor here)
-        pytest.skip(f"AOTInductor cannot build here: {exc}")
+    if not any(shutil.which(c) for c in ("g++", "c++", "clang++")):
+        pytest.skip("no C++ compiler for AOTInductor")
+    pkg, args = _toy_build(monkeypatch, tmp_path, "plain,split")
+    assert not list(tmp_path.glob("tmp*")), list(tmp_path.iterdir())  # (the other variant removed)
     with open(tmp_path / "toyplain_split.out", "rb") as f:
         info = aot.pickle.load(f)
     assert set(info["ns_per_row"]) == {"plain", "split"} and not info["failed"], info
@@ -237,13 +297,14 @@ def test_a_variant_that_does_not_build_is_said_and_the_others_kept(monkeypatch, 
     monkeypatch.setattr(components, "split_program", broken)
     monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", _fake_compile)
     monkeypatch.setattr(aot, "load", lambda key, device: key)
-    with pytest.warns(RuntimeWarning, match="'split' variant .* did not build.*split: no"):
+    with pytest.warns(RuntimeWarning, match="'split' variant .* not kept.*split: no"):
         assert _toy_build(monkeypatch, tmp_path, "split,plain")[0] == "toysplit_plain"
     with open(tmp_path / "toysplit_plain.out", "rb") as f:
         info = aot.pickle.load(f)
     assert info["variant"] == "plain" and "split: no" in info["failed"]["split"]
     with pytest.raises(RuntimeError, match="split: no"):  # (none built: the first one's error)
         _toy_build(monkeypatch, tmp_path, "split")
+    assert not list(tmp_path.glob("tmp*")), list(tmp_path.iterdir())
 
 
 def _fake_compile(prog, package_path, inductor_configs):
