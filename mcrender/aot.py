@@ -498,6 +498,7 @@ def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> P
                     errors[name] = exc
                     os.unlink(tmp)
                     del tmps[name]
+            best, times = None, {}
             if len(tmps) > 1:
                 ref: list = []  # (what the stage computes, eager, to check each variant by)
                 flatten(fn(scene, *unflatten(spec, iter(example))), ref)
@@ -510,8 +511,8 @@ def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> P
             for name, exc in errors.items():  # (asked for, not kept: said, not skipped silently)
                 warnings.warn(f"mcrender: the {name!r} variant of a stage was not kept, the "
                               f"others are: {type(exc).__name__}: {exc}"[:400], RuntimeWarning)
-            if len(tmps) == 1:
-                best, times = next(iter(tmps)), {}
+            if best not in tmps:
+                best = next(iter(tmps))
         fd, tmp_out = tempfile.mkstemp(suffix=".out", dir=lib.parent)
         with os.fdopen(fd, "wb") as f:
             pickle.dump({"spec": result_spec["spec"], "variant": best, "ns_per_row": times,

@@ -262,12 +262,17 @@ def _toy_stage(_scene, rest, kwargs):
     return toy(*rest, **kwargs)
 
 
+N_TOY = 4096
+_TOY_ARGS = [(_rows_input(N_TOY, seed=5), _rows_input(N_TOY, seed=6), torch.rand(N_TOY, 1),
+              torch.rand(N_TOY, 2), torch.randint(0, 5, (N_TOY,)), torch.randn(5, 3),
+              torch.tensor([0.5, -1.0, 2.0]))]
+
+
 def _toy_build(monkeypatch, tmp_path, names: str):
     monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
     monkeypatch.setenv("MCRENDER_AOT_VARIANTS", names)
-    N = 4096
-    args = (_rows_input(N, seed=5), _rows_input(N, seed=6), torch.rand(N, 1), torch.rand(N, 2),
-            torch.randint(0, 5, (N,)), torch.randn(5, 3), torch.tensor([0.5, -1.0, 2.0]))
+    N = N_TOY
+    args = _TOY_ARGS[0]
     _, spec, leaves, batched = aot.args_key((args, {}), N)
     return aot.build("toy" + names.replace(",", "_"), _toy_stage, None, spec, leaves, batched), args
 
@@ -311,3 +316,44 @@ def _fake_compile(prog, package_path, inductor_configs):
     """(stands in for AOTInductor where a test checks only what build does around it)"""
     Path(package_path).write_bytes(b"library")
     return package_path
+
+
+def test_a_variant_that_disagrees_with_the_eager_stage_is_dropped(monkeypatch, tmp_path):
+    """Each variant's outputs on the build's inputs are checked against the eager stage before
+    it is timed: one 1% off is dropped (said), rounding-level flips of a few entries are not."""
+    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", _fake_compile)
+    monkeypatch.setattr(aot, "load", lambda key, device: key)
+
+    class Loader:
+        def __init__(self, path, device):
+            self.variant = "split" if len(_fake_paths) else "plain"
+            _fake_paths.append(path)
+
+        def boxed_run(self, leaves):
+            _, spec, _, _ = aot.args_key((_TOY_ARGS[0], {}), leaves[0].shape[0])
+            out: list = []
+            aot.flatten(_toy_stage(None, *aot.unflatten(spec, iter(leaves))), out)
+            if self.variant == "split":
+                out[0] = out[0] * 1.01
+            return out
+    _fake_paths: list = []
+    monkeypatch.setattr(aot, "_loader", Loader)
+    with pytest.warns(RuntimeWarning, match="'split' variant .* not kept.*differ from the eager stage"):
+        _toy_build(monkeypatch, tmp_path, "plain,split")
+    with open(tmp_path / "toyplain_split.out", "rb") as f:
+        info = aot.pickle.load(f)
+    assert info["variant"] == "plain" and set(info["ns_per_row"]) == {"plain"}, info
+    assert not list(tmp_path.glob("tmp*"))
+
+
+def test_agreement_check():
+    x = torch.randn(1000, 3)
+    ref = [x, x > 0, torch.arange(1000)]
+    aot._agrees([x.clone(), x > 0, torch.arange(1000)], ref)
+    flipped = (x > 0).clone()
+    flipped[:3, 0] = ~flipped[:3, 0]             # (3 of 3000 entries: a rounding-level flip)
+    aot._agrees([x * (1 + 1e-6), flipped, torch.arange(1000)], ref)
+    for bad in ([x * 1.01, x > 0, torch.arange(1000)], [x.double(), x > 0, torch.arange(1000)],
+                [x, x > 0], [x, x < 0, torch.arange(1000)]):
+        with pytest.raises(ValueError):
+            aot._agrees(bad, ref)
