@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from mcrender import aot, components
+from mcrender import aot, components, fused
 from mcrender.errors import ConfigError
 from mcrender.render import render
 from mcrender.scene import load_mitsuba
@@ -218,6 +218,10 @@ def _captured_stages(monkeypatch, scene, **kw):
 
     monkeypatch.setenv("MCRENDER_COMPILE", "1")
     monkeypatch.setattr(aot, "obtain", obtain)
+    # (this process's package tables for this render alone: the eager stand-ins must not be
+    # found by a later test's render of the same scene content)
+    for name, empty in (("_packages", {}), ("_failed", {}), ("_warmed", set()), ("_built_shapes", set())):
+        monkeypatch.setattr(fused, name, empty)
     render(scene, progress=False, **kw)
     return seen
 
@@ -278,22 +282,58 @@ def _toy_build(monkeypatch, tmp_path, names: str):
 
 
 @pytest.mark.slow
-def test_build_times_its_variants_and_keeps_the_fastest(monkeypatch, tmp_path):
-    """Two variants built: both timed on the build's inputs, the faster one stored (with its
-    times) and loaded; it computes what the stage computes, at another batch size too."""
+def test_the_split_variant_builds_and_computes_the_stage(monkeypatch, tmp_path):
+    """AOTInductor compiles the split graph: the package computes what the stage computes, at
+    the build's batch size and another."""
     if not any(shutil.which(c) for c in ("g++", "c++", "clang++")):
         pytest.skip("no C++ compiler for AOTInductor")
-    pkg, args = _toy_build(monkeypatch, tmp_path, "plain,split")
-    assert not list(tmp_path.glob("tmp*")), list(tmp_path.iterdir())  # (the other variant removed)
-    with open(tmp_path / "toyplain_split.out", "rb") as f:
-        info = aot.pickle.load(f)
-    assert set(info["ns_per_row"]) == {"plain", "split"} and not info["failed"], info
-    assert info["variant"] == min(info["ns_per_row"], key=info["ns_per_row"].get) == pkg.variant
-    for n in (4096, 300):
-        xs = tuple(x[:n] if x.shape[0] == 4096 else x for x in args)
+    pkg, args = _toy_build(monkeypatch, tmp_path, "split")
+    assert pkg.variant == "split"
+    assert not list(tmp_path.glob("tmp*")), list(tmp_path.iterdir())
+    for n in (N_TOY, 300):
+        xs = tuple(x[:n] if x.shape[0] == N_TOY else x for x in args)
         _, _, leaves, _ = aot.args_key((xs, {}), n)
         for i, (x, y) in enumerate(zip(toy(*xs), pkg(leaves))):
             _same(x, y, f"output {i}, n={n}", atol=1e-6)
+
+
+class _FakeLoader:
+    """(a library stand-in: runs the toy stage eager, `delay` seconds per call, `scale` on its
+    first output)"""
+    plan: dict = {}
+
+    def __init__(self, path, device):
+        self.delay, self.scale = self.plan[len(self.plan.setdefault("_seen", []))]
+        self.plan["_seen"].append(path)
+
+    def boxed_run(self, leaves):
+        import time
+        _, spec, _, _ = aot.args_key((_TOY_ARGS[0], {}), leaves[0].shape[0])
+        out: list = []
+        aot.flatten(_toy_stage(None, *aot.unflatten(spec, iter(leaves))), out)
+        time.sleep(self.delay)
+        out[0] = out[0] * self.scale
+        return out
+
+
+def _fake_variants(monkeypatch, plan):
+    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", _fake_compile)
+    monkeypatch.setattr(aot, "load", lambda key, device: key)
+    monkeypatch.setattr(_FakeLoader, "plan", dict(enumerate(plan)))
+    monkeypatch.setattr(aot, "_loader", _FakeLoader)
+
+
+def test_build_times_its_variants_and_keeps_the_fastest(monkeypatch, tmp_path):
+    """Each variant timed on the build's inputs (alternated; the minimum counts), the fastest
+    stored with every variant's time, the others' libraries removed."""
+    _fake_variants(monkeypatch, [(0.02, 1.0), (0.0, 1.0), (0.01, 1.0)])   # plain, split, split-vec
+    _toy_build(monkeypatch, tmp_path, "all")
+    with open(tmp_path / "toyall.out", "rb") as f:
+        info = aot.pickle.load(f)
+    t = info["ns_per_row"]
+    assert info["variant"] == "split" and set(t) == set(aot.VARIANTS) and not info["failed"], info
+    assert t["split"] < t["split-vec"] < t["plain"], t
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["toyall.out", "toyall.pt2"]
 
 
 def test_a_variant_that_does_not_build_is_said_and_the_others_kept(monkeypatch, tmp_path):
@@ -320,29 +360,14 @@ def _fake_compile(prog, package_path, inductor_configs):
 
 def test_a_variant_that_disagrees_with_the_eager_stage_is_dropped(monkeypatch, tmp_path):
     """Each variant's outputs on the build's inputs are checked against the eager stage before
-    it is timed: one 1% off is dropped (said), rounding-level flips of a few entries are not."""
-    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", _fake_compile)
-    monkeypatch.setattr(aot, "load", lambda key, device: key)
-
-    class Loader:
-        def __init__(self, path, device):
-            self.variant = "split" if len(_fake_paths) else "plain"
-            _fake_paths.append(path)
-
-        def boxed_run(self, leaves):
-            _, spec, _, _ = aot.args_key((_TOY_ARGS[0], {}), leaves[0].shape[0])
-            out: list = []
-            aot.flatten(_toy_stage(None, *aot.unflatten(spec, iter(leaves))), out)
-            if self.variant == "split":
-                out[0] = out[0] * 1.01
-            return out
-    _fake_paths: list = []
-    monkeypatch.setattr(aot, "_loader", Loader)
+    it is timed: one 1% off is dropped (and said), however fast."""
+    _fake_variants(monkeypatch, [(0.01, 1.0), (0.0, 1.01)])   # plain; split: fast and wrong
     with pytest.warns(RuntimeWarning, match="'split' variant .* not kept.*differ from the eager stage"):
         _toy_build(monkeypatch, tmp_path, "plain,split")
     with open(tmp_path / "toyplain_split.out", "rb") as f:
         info = aot.pickle.load(f)
     assert info["variant"] == "plain" and set(info["ns_per_row"]) == {"plain"}, info
+    assert "differ" in info["failed"]["split"]
     assert not list(tmp_path.glob("tmp*"))
 
 
