@@ -496,16 +496,18 @@ def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> P
                         inductor_configs={"cpp.dynamic_threads": True, **options})
                 except Exception as exc:  # (another variant may build; none: the first error)
                     errors[name] = exc
-                    os.unlink(tmp)
+                    with contextlib.suppress(FileNotFoundError):
+                        os.unlink(tmp)
                     del tmps[name]
             best, times = None, {}
-            if len(tmps) > 1:
+            if len(tmps) > 1 or set(tmps) - {"plain"}:  # (a rewritten graph is always checked)
                 ref: list = []  # (what the stage computes, eager, to check each variant by)
                 flatten(fn(scene, *unflatten(spec, iter(example))), ref)
                 best, times = _fastest(tmps, example, batched, device, ref, errors)
             for name in errors:
                 if name in tmps:
-                    os.unlink(tmps.pop(name))
+                    with contextlib.suppress(FileNotFoundError):
+                        os.unlink(tmps.pop(name))
             if not tmps:
                 raise errors[names[0]]
             for name, exc in errors.items():  # (asked for, not kept: said, not skipped silently)
@@ -538,7 +540,7 @@ def _fastest(libs: dict, example: tuple, batched: list, device: torch.device, re
     `ref`; the minimum counts), and each variant's ns per row. A variant that fails to load or
     run, or disagrees with `ref`, goes to `errors` (and is not timed)."""
     rows = max((t.shape[0] for t, b in zip(example, batched) if b), default=1)
-    reps = -(-TIMING_ROWS // rows)
+    reps = -(-TIMING_ROWS // rows) if any(batched) else 1
     args = [t.repeat(reps, *[1] * (t.ndim - 1)) if b and reps > 1 else t for t, b in zip(example, batched)]
     runners = {}
     for name, p in libs.items():
@@ -550,13 +552,18 @@ def _fastest(libs: dict, example: tuple, batched: list, device: torch.device, re
             errors[name] = exc
     best = {name: float("inf") for name in runners}
     for r in range(TIMING_ROUNDS + 1):
-        for name, run in runners.items():
-            if device.type == "cuda":
-                torch.cuda.synchronize(device)
-            t = time.perf_counter()
-            run(list(args))  # (boxed_run consumes its list)
-            if device.type == "cuda":
-                torch.cuda.synchronize(device)
+        for name, run in list(runners.items()):
+            try:
+                if device.type == "cuda":
+                    torch.cuda.synchronize(device)
+                t = time.perf_counter()
+                run(list(args))  # (boxed_run consumes its list)
+                if device.type == "cuda":
+                    torch.cuda.synchronize(device)
+            except Exception as exc:  # (on the repeated batch: this variant only)
+                errors[name] = exc
+                del runners[name], best[name]
+                continue
             if r:
                 best[name] = min(best[name], time.perf_counter() - t)
     times = {name: round(t / (rows * reps) * 1e9, 2) for name, t in best.items()}
@@ -575,7 +582,7 @@ def _agrees(out: list, ref: list) -> None:
             raise ValueError(f"output {i}: {x.dtype}{tuple(x.shape)}, the stage's {y.dtype}{tuple(y.shape)}")
         if x.dtype.is_floating_point:
             scale = y.abs().nan_to_num(0.0, posinf=0.0)
-            if y.ndim == 2:
+            if y.ndim == 2 and y.shape[1] > 0:
                 scale = scale.amax(-1, keepdim=True)
             same = ((x - y).abs() <= 1e-4 * scale + 1e-6) | (x == y) | (x.isnan() & y.isnan())
         else:
@@ -669,5 +676,8 @@ def _code_digest(code: CodeType) -> bytes:
 
 
 def render_key(scene_key: str, what: str) -> Path:
-    """The marker file of a render setting (scene, integrator) whose stages all have packages."""
-    return cache_dir() / "renders" / hashlib.blake2b(f"{scene_key}|{what}".encode(), digest_size=16).hexdigest()
+    """The marker file of a render setting (scene, integrator, build variants) whose stages all
+    have packages."""
+    v = os.environ.get("MCRENDER_AOT_VARIANTS", "").strip().lower() or "plain"
+    return cache_dir() / "renders" / hashlib.blake2b(f"{scene_key}|{what}|{v}".encode(),
+                                                     digest_size=16).hexdigest()

@@ -210,9 +210,10 @@ _stage_keys: dict = {}  # (stage, scene key, argument text, device) -> package k
 def _stage_key(fn, scene_key: str, text: str, device) -> str:
     """aot.stage_key, computed once per process for each stage, scene and argument structure
     (it hashes the stage's code and named plugins' files: not work for every bounce)."""
-    k = (fn, scene_key, text, str(device))
+    from . import aot
+    # (the variant setting too: a process that changes it between renders gets its packages)
+    k = (fn, scene_key, text, str(device), tuple(aot.variants(device)))
     if k not in _stage_keys:
-        from . import aot
         _stage_keys[k] = aot.stage_key(fn, scene_key, text, device)
     return _stage_keys[k]
 

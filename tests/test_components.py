@@ -382,3 +382,17 @@ def test_agreement_check():
                 [x, x > 0], [x, x < 0, torch.arange(1000)]):
         with pytest.raises(ValueError):
             aot._agrees(bad, ref)
+
+
+def test_the_variant_setting_is_in_the_keys(monkeypatch, tmp_path):
+    """A package or a warm marker built under one variant setting is not taken for another
+    (that would ignore the setting); the default and `plain` are one setting."""
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
+    keys = {}
+    for v in ("", "plain", "all", "split"):
+        monkeypatch.setenv("MCRENDER_AOT_VARIANTS", v)
+        keys[v] = (aot.stage_key(toy, "scene", "args", torch.device("cpu")), aot.render_key("scene", "path"),
+                   fused._stage_key(toy, "scene", "args", torch.device("cpu")))
+    assert keys[""] == keys["plain"]
+    assert len({k[0] for k in keys.values()}) == len({k[1] for k in keys.values()}) == 3
+    assert all(k[0] == k[2] for k in keys.values())   # (the process's cache follows the setting)
