@@ -396,3 +396,15 @@ def test_the_variant_setting_is_in_the_keys(monkeypatch, tmp_path):
     assert keys[""] == keys["plain"]
     assert len({k[0] for k in keys.values()}) == len({k[1] for k in keys.values()}) == 3
     assert all(k[0] == k[2] for k in keys.values())   # (the process's cache follows the setting)
+
+
+def test_info_says_how_packages_are_built(monkeypatch):
+    scene = load_mitsuba(str(DATA / "cornell_box.xml"))
+    monkeypatch.setenv("MCRENDER_COMPILE", "1")
+    monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "all")
+    assert "built as plain, split, split-vec" in scene.summary()["shading_stages"]
+    monkeypatch.delenv("MCRENDER_AOT_VARIANTS")
+    assert "built as plain;" in scene.summary()["shading_stages"]
+    monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "fastest")
+    with pytest.raises(ConfigError, match="MCRENDER_AOT_VARIANTS"):
+        scene.summary()

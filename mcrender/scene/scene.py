@@ -388,12 +388,15 @@ class Scene:
         m = fused.mode()
         if m == "off":
             return "eager (MCRENDER_COMPILE=0)"
+        from .. import aot
+        built_as = f"built as {', '.join(aot.variants(self.device))}"  # (MCRENDER_AOT_VARIANTS)
         if m in ("on", "jit"):
-            how = "ahead-of-time packages" if m == "on" else "torch.compile"
+            how = f"ahead-of-time packages {built_as}" if m == "on" else "torch.compile"
             return f"compiled (MCRENDER_COMPILE={'1' if m == 'on' else 'jit'}: {how}; renders with gradients run eager)"
         n = (self.camera.width * self.camera.height * int(self.spp or 1)) if self.camera is not None else 0
         warm = self.integrator is not None and fused.is_warm(self, _integrator_of(self.integrator))
         which = ("compiled: packages of its stages are on disk" if warm else
-                 "compiled on a quiet machine (builds packages)" if n >= fused.AUTO_MIN_SAMPLES else "eager")
+                 f"compiled on a quiet machine (builds packages {built_as})" if n >= fused.AUTO_MIN_SAMPLES
+                 else "eager")
         return (f"auto: {which} at {self.spp} spp ({n} samples; without packages compiled from "
                 f"{fused.AUTO_MIN_SAMPLES})")
