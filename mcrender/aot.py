@@ -54,8 +54,8 @@ FORMAT = 2  # bump when the package layout or the flattening changes
 # How a stage can be compiled: (split its small rows into components, mcrender.components;
 # inductor options). Which is fastest depends on the stage and the scene. Measured on the 2-core
 # CPU, ns per row, plain / split / split-vec: the Cornell box's light-sampling stage 87 / 76 / 62,
-# its hit stage 70 / 75 / 92; the Veach scene's light sampling 194 / 154 / 177, its film
-# stage 33 / 44 / 46. Each variant is a whole build (~15 s per stage), so by default a build
+# its hit stage 70 / 75 / 92; the Veach scene's light sampling 194 / 154 / 177 (its other stages
+# best plain or within 5%). Each variant is a whole build (~15 s per stage), so by default a build
 # compiles `plain` alone; MCRENDER_AOT_VARIANTS=all (or a list of names) makes it compile each
 # variant named, time them on the build's own inputs and keep the fastest (for studies that
 # render a scene many times: the choice is stored with the package).
@@ -678,6 +678,6 @@ def _code_digest(code: CodeType) -> bytes:
 def render_key(scene_key: str, what: str) -> Path:
     """The marker file of a render setting (scene, integrator, build variants) whose stages all
     have packages."""
-    v = os.environ.get("MCRENDER_AOT_VARIANTS", "").strip().lower() or "plain"
+    v = ",".join(variants())
     return cache_dir() / "renders" / hashlib.blake2b(f"{scene_key}|{what}|{v}".encode(),
                                                      digest_size=16).hexdigest()

@@ -5,9 +5,10 @@ uv pairs (N, 2), weights (N, 1). Inductor's C++ backend vectorizes a loop along 
 contiguous index only; for an (N, 3) tensor that index runs over the row's 3 entries, so the
 whole fused loop is emitted as scalar code, and a row sum or a `cat` along the row becomes a
 chain of index computations and selects. Written with one (N,) tensor per component, the same
-math vectorizes along N (measured on a triangle-sampling kernel, 2-core AVX-512 CPU: 15.8 ns
-per row as (N, 3) tensors, 6.7 ns with (N,) components between a load and a store of (N, 3)
-rows; see benchmarks/stage_components.py).
+math vectorizes along N (a triangle-sampling kernel through torch.compile on the 2-core
+AVX-512 CPU: 15.2 ns per row as (N, 3) tensor ops, 8.2 ns after this pass, 7.1 ns written by
+hand with (N,) components between a load and a store of (N, 3) rows;
+`python benchmarks/stage_components.py`).
 
 `split(graph)` rewrites an exported graph (core ATen, after `run_decompositions`) that way:
 
@@ -19,10 +20,11 @@ rows; see benchmarks/stage_components.py).
 - any other consumer (a graph output, an op this pass does not know) gets the row tensor back,
   stacked from the components once, so the graph computes what it computed before.
 
-The values are the same operations on the same numbers: a row sum adds its entries left to
-right as before, a 2-norm is sqrt(sum of squares) (ATen's CPU kernel for 3 entries computes the
-same; compiled and eager renders are compared in tests/test_fused.py). The stage's outputs keep
-their names, so the exported program's signature stays valid.
+The values are the same operations on the same numbers, except that a row sum adds its entries
+left to right and a 2-norm is sqrt(sum of squares), which can round an ulp away from ATen's
+kernels (tests/test_components.py compares split and unsplit graphs, the renderer's stages
+included, to float32 rounding). The stage's outputs keep their names, so the exported program's
+signature stays valid.
 """
 from __future__ import annotations
 
@@ -30,7 +32,7 @@ import torch
 from torch.fx import Graph, Node
 
 aten = torch.ops.aten
-MAX_K = 4   # rows up to this width are split (3-vectors, uv pairs, quaternion-free)
+MAX_K = 4   # rows up to this width are split (3-vectors, uv pairs, (N, 1) weights)
 _BIG = 1 << 62  # a slice end at least this large means "to the end"
 
 # elementwise ops: one output per component, arguments broadcast entry by entry
