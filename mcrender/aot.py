@@ -53,19 +53,31 @@ FORMAT = 2  # bump when the package layout or the flattening changes
 
 # How a stage can be compiled: (split its small rows into components, mcrender.components;
 # inductor options). Which is fastest depends on the stage and the scene. Measured on the 2-core
-# CPU, ns per row, plain / split / split-vec: the Cornell box's light-sampling stage 87 / 76 / 62,
-# its hit stage 70 / 75 / 92; the Veach scene's light sampling 194 / 154 / 177 (its other stages
-# best plain or within 5%). Each variant is a whole build (~15 s per stage), so by default a build
-# compiles `plain` alone; MCRENDER_AOT_VARIANTS=all (or a list of names) makes it compile each
-# variant named, time them on the build's own inputs and keep the fastest (for studies that
-# render a scene many times: the choice is stored with the package).
+# AVX-512 CPU (ns per row, by the builds' own timing, 2026-12-13), plain / split / split-vec /
+# split-256 / split-scalar: the Cornell box's three stages 75 / - / 103 / 83 / 58, 149 / - / 102
+# / 85 / 105, 70 / - / 55 / 56 / 71 (sum 294 plain, 233 split-scalar); the Veach scene's five
+# 19 / 49 / 49 / 32 / 22, 44 / 35 / 44 / 32 / 34, 196 / 153 / 179 / 156 / 119, 48 / 60 / 77 / 66
+# / 42, 34 / 46 / 46 / 34 / 22 (sum 339 plain, 239 split-scalar). With the rows split, most
+# loads of a loop are strided (rows of 3 read per component), which inductor's vector code
+# gathers lane by lane; scalar code loads them as they are. So the CPU's default is
+# `split-scalar`, one build; `plain` is built instead where it does not build or does not agree
+# with the eager stage (said with a warning). MCRENDER_AOT_VARIANTS=all (or a list of names)
+# makes a build compile each variant named, time them on the build's own inputs and keep the
+# fastest (each variant is a whole build, ~15 s per stage: for studies that render a scene many
+# times; the choice is stored with the package).
 VARIANTS = {
     "plain": (False, {}),
     "split": (True, {}),
     # (inductor's heuristic leaves a loop scalar when many of its loads are strided; with the
     # rows split, vectorizing it anyway pays in some stages)
     "split-vec": (True, {"cpp.enable_tiling_heuristics": False}),
+    # (the same with 256-bit vectors: fewer lanes gathered per strided load)
+    "split-256": (True, {"cpp.simdlen": 256, "cpp.enable_tiling_heuristics": False}),
+    # (no vector code: inductor's invalid vector ISA, the C compiler's own code)
+    "split-scalar": (True, {"cpp.simdlen": 1}),
 }
+DEFAULT_CPU = "split-scalar"  # what a CPU build compiles without MCRENDER_AOT_VARIANTS
+FALLBACK = "plain"            # built where none of the variants asked for built and agreed
 TIMING_ROUNDS = 5  # calls of each variant, alternated, on the build's inputs (the minimum counts)
 TIMING_ROWS = 1 << 16  # a smaller batch is repeated to this many rows for the timing (call
                        # overheads would decide otherwise)
@@ -75,11 +87,12 @@ AGREE_FRACTION = 1e-3  # a variant is dropped when more of an output's entries t
 
 def variants(device: Optional[torch.device] = None) -> list:
     """The variants a build compiles and times: MCRENDER_AOT_VARIANTS, comma-separated names of
-    VARIANTS or `all` (default `plain`). On devices other than the CPU the first is built (the
-    choice exists for the CPU's code generation; nothing was measured elsewhere)."""
+    VARIANTS or `all`; by default DEFAULT_CPU on the CPU (and with no device named), `plain`
+    elsewhere. On devices other than the CPU the first named is built (the choice exists for the
+    CPU's code generation; nothing was measured elsewhere)."""
     from .errors import ConfigError
     raw = os.environ.get("MCRENDER_AOT_VARIANTS", "").strip().lower()
-    names = [v.strip() for v in raw.split(",") if v.strip()] or ["plain"]
+    names = [v.strip() for v in raw.split(",") if v.strip()]
     if names == ["all"]:
         names = list(VARIANTS)
     bad = [v for v in names if v not in VARIANTS]
@@ -87,8 +100,8 @@ def variants(device: Optional[torch.device] = None) -> list:
         raise ConfigError(f"MCRENDER_AOT_VARIANTS must be 'all' or distinct names of "
                           f"{', '.join(VARIANTS)}, got {raw!r}")
     if device is not None and device.type != "cpu":
-        names = names[:1]
-    return names
+        return names[:1] or ["plain"]
+    return names or [DEFAULT_CPU]
 
 
 def cache_dir() -> Path:
@@ -484,37 +497,20 @@ def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> P
     try:
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)  # (torch's own deprecations, not ours)
-            for name in names:
-                split, options = VARIANTS[name]
-                fd, tmp = tempfile.mkstemp(suffix=".pt2", dir=lib.parent)
-                os.close(fd)
-                tmps[name] = tmp
-                try:
-                    prog = components.split_program(ep)[0] if split else ep
-                    torch._inductor.aoti_compile_and_package(
-                        prog, package_path=tmp,
-                        inductor_configs={"cpp.dynamic_threads": True, **options})
-                except Exception as exc:  # (another variant may build; none: the first error)
-                    errors[name] = exc
-                    with contextlib.suppress(FileNotFoundError):
-                        os.unlink(tmp)
-                    del tmps[name]
-            best, times = None, {}
-            if len(tmps) > 1 or set(tmps) - {"plain"}:  # (a rewritten graph is always checked)
-                ref: list = []  # (what the stage computes, eager, to check each variant by)
-                flatten(fn(scene, *unflatten(spec, iter(example))), ref)
-                best, times = _fastest(tmps, example, batched, device, ref, errors)
-            for name in errors:
-                if name in tmps:
-                    with contextlib.suppress(FileNotFoundError):
-                        os.unlink(tmps.pop(name))
+            ref: list = []  # (what the stage computes, eager, to check each variant by)
+            best, times = _compile_variants(ep, names, lib.parent, tmps, errors, fn, scene, spec, example,
+                                            batched, device, ref)
+            if not tmps and FALLBACK not in names:  # (none built and agreed: the unrewritten graph)
+                best, more = _compile_variants(ep, [FALLBACK], lib.parent, tmps, errors, fn, scene, spec,
+                                               example, batched, device, ref)
+                times = {**times, **more}
             if not tmps:
                 raise errors[names[0]]
-            for name, exc in errors.items():  # (asked for, not kept: said, not skipped silently)
-                warnings.warn(f"mcrender: the {name!r} variant of a stage was not kept, the "
-                              f"others are: {type(exc).__name__}: {exc}"[:400], RuntimeWarning)
             if best not in tmps:
                 best = next(iter(tmps))
+            for name, exc in errors.items():  # (asked for, not kept: said, not skipped silently)
+                warnings.warn(f"mcrender: the {name!r} variant of a stage was not kept ({best!r} is): "
+                              f"{type(exc).__name__}: {exc}"[:400], RuntimeWarning)
         fd, tmp_out = tempfile.mkstemp(suffix=".out", dir=lib.parent)
         with os.fdopen(fd, "wb") as f:
             pickle.dump({"spec": result_spec["spec"], "variant": best, "ns_per_row": times,
@@ -531,6 +527,38 @@ def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> P
     except Exception as exc:  # (housekeeping must not fail a build; the limit is checked before renders)
         warnings.warn(f"mcrender: could not prune the package directory {cache_dir()}: {exc}", RuntimeWarning)
     return load(key, device)
+
+
+def _compile_variants(ep, names: list, where: Path, tmps: dict, errors: dict, fn, scene, spec, example: tuple,
+                      batched: list, device: torch.device, ref: list) -> tuple:
+    """Compile the exported stage `ep` in each variant of `names` into a temporary file under
+    `where` (tmps: variant -> file; errors: variant -> why it was not kept), check and time them
+    where there is a choice or a rewritten graph (`_fastest`), remove those not kept, and return
+    (the fastest variant or None, ns per row of each timed)."""
+    for name in names:
+        split, options = VARIANTS[name]
+        fd, tmp = tempfile.mkstemp(suffix=".pt2", dir=where)
+        os.close(fd)
+        tmps[name] = tmp
+        try:
+            prog = components.split_program(ep)[0] if split else ep
+            torch._inductor.aoti_compile_and_package(
+                prog, package_path=tmp, inductor_configs={"cpp.dynamic_threads": True, **options})
+        except Exception as exc:  # (another variant may build; none: the first error)
+            errors[name] = exc
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            del tmps[name]
+    best, times = None, {}
+    if len(tmps) > 1 or set(tmps) - {"plain"}:  # (a rewritten graph is always checked)
+        if not ref:
+            flatten(fn(scene, *unflatten(spec, iter(example))), ref)
+        best, times = _fastest(tmps, example, batched, device, ref, errors)
+    for name in errors:
+        if name in tmps:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmps.pop(name))
+    return best, times
 
 
 def _fastest(libs: dict, example: tuple, batched: list, device: torch.device, ref: list,

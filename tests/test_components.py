@@ -188,10 +188,13 @@ def test_split_graph_checks_catch_a_wrong_rule(monkeypatch, mutation):
 
 def test_variants_setting(monkeypatch):
     monkeypatch.delenv("MCRENDER_AOT_VARIANTS", raising=False)
-    assert aot.variants() == ["plain"]
+    assert aot.variants() == aot.variants(torch.device("cpu")) == ["split-scalar"]   # (the CPU's default)
+    assert aot.variants(torch.device("meta")) == ["plain"]   # (other devices: the unrewritten graph)
     monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "all")
     assert aot.variants() == list(aot.VARIANTS)
     assert aot.variants(torch.device("meta")) == ["plain"]   # (other devices: the first)
+    monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "split-vec,plain")
+    assert aot.variants(torch.device("meta")) == ["split-vec"]
     monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "split-vec, split")
     assert aot.variants() == ["split-vec", "split"]
     for bad in ("split,fast", "split,split"):
@@ -287,8 +290,8 @@ def test_the_split_variant_builds_and_computes_the_stage(monkeypatch, tmp_path):
     the build's batch size and another."""
     if not any(shutil.which(c) for c in ("g++", "c++", "clang++")):
         pytest.skip("no C++ compiler for AOTInductor")
-    pkg, args = _toy_build(monkeypatch, tmp_path, "split")
-    assert pkg.variant == "split"
+    pkg, args = _toy_build(monkeypatch, tmp_path, "split-scalar")   # (the CPU's default)
+    assert pkg.variant == "split-scalar"
     assert not list(tmp_path.glob("tmp*")), list(tmp_path.iterdir())
     for n in (N_TOY, 300):
         xs = tuple(x[:n] if x.shape[0] == N_TOY else x for x in args)
@@ -326,13 +329,14 @@ def _fake_variants(monkeypatch, plan):
 def test_build_times_its_variants_and_keeps_the_fastest(monkeypatch, tmp_path):
     """Each variant timed on the build's inputs (alternated; the minimum counts), the fastest
     stored with every variant's time, the others' libraries removed."""
-    _fake_variants(monkeypatch, [(0.02, 1.0), (0.0, 1.0), (0.01, 1.0)])   # plain, split, split-vec
+    # plain, split, split-vec, split-256, split-scalar
+    _fake_variants(monkeypatch, [(0.02, 1.0), (0.0, 1.0), (0.01, 1.0), (0.015, 1.0), (0.005, 1.0)])
     _toy_build(monkeypatch, tmp_path, "all")
     with open(tmp_path / "toyall.out", "rb") as f:
         info = aot.pickle.load(f)
     t = info["ns_per_row"]
     assert info["variant"] == "split" and set(t) == set(aot.VARIANTS) and not info["failed"], info
-    assert t["split"] < t["split-vec"] < t["plain"], t
+    assert t["split"] < t["split-scalar"] < t["split-vec"] < t["split-256"] < t["plain"], t
     assert sorted(p.name for p in tmp_path.iterdir()) == ["toyall.out", "toyall.pt2"]
 
 
@@ -347,8 +351,18 @@ def test_a_variant_that_does_not_build_is_said_and_the_others_kept(monkeypatch, 
     with open(tmp_path / "toysplit_plain.out", "rb") as f:
         info = aot.pickle.load(f)
     assert info["variant"] == "plain" and "split: no" in info["failed"]["split"]
-    with pytest.raises(RuntimeError, match="split: no"):  # (none built: the first one's error)
-        _toy_build(monkeypatch, tmp_path, "split")
+    # (none of those asked for built: plain instead, said)
+    with pytest.warns(RuntimeWarning, match="'split' variant .* not kept \\('plain' is\\).*split: no"):
+        assert _toy_build(monkeypatch, tmp_path, "split")[0] == "toysplit"
+    with open(tmp_path / "toysplit.out", "rb") as f:
+        info = aot.pickle.load(f)
+    assert info["variant"] == "plain" and "split: no" in info["failed"]["split"]
+
+    def nothing(prog, package_path, inductor_configs):
+        raise RuntimeError("no compiler")
+    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", nothing)
+    with pytest.raises(RuntimeError, match="split: no"):  # (plain neither: the first one's error)
+        _toy_build(monkeypatch, tmp_path, "split-vec")
     assert not list(tmp_path.glob("tmp*")), list(tmp_path.iterdir())
 
 
@@ -371,6 +385,18 @@ def test_a_variant_that_disagrees_with_the_eager_stage_is_dropped(monkeypatch, t
     assert not list(tmp_path.glob("tmp*"))
 
 
+def test_the_default_variant_falls_back_to_plain_where_it_disagrees(monkeypatch, tmp_path):
+    """The CPU's default builds split-scalar alone; where its outputs are off, the unrewritten
+    graph is built instead, with a warning and the reason stored."""
+    _fake_variants(monkeypatch, [(0.0, 1.01), (0.0, 1.0)])   # split-scalar: wrong; then plain
+    with pytest.warns(RuntimeWarning, match="'split-scalar' variant .* not kept \\('plain' is\\).*differ"):
+        _toy_build(monkeypatch, tmp_path, "")
+    with open(tmp_path / "toy.out", "rb") as f:
+        info = aot.pickle.load(f)
+    assert info["variant"] == "plain" and set(info["failed"]) == {"split-scalar"}, info
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["toy.out", "toy.pt2"]
+
+
 def test_agreement_check():
     x = torch.randn(1000, 3)
     ref = [x, x > 0, torch.arange(1000)]
@@ -386,15 +412,15 @@ def test_agreement_check():
 
 def test_the_variant_setting_is_in_the_keys(monkeypatch, tmp_path):
     """A package or a warm marker built under one variant setting is not taken for another
-    (that would ignore the setting); the default and `plain` are one setting."""
+    (that would ignore the setting); the default and `split-scalar` are one setting."""
     monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
     keys = {}
-    for v in ("", "plain", "all", "split"):
+    for v in ("", "split-scalar", "plain", "all", "split"):
         monkeypatch.setenv("MCRENDER_AOT_VARIANTS", v)
         keys[v] = (aot.stage_key(toy, "scene", "args", torch.device("cpu")), aot.render_key("scene", "path"),
                    fused._stage_key(toy, "scene", "args", torch.device("cpu")))
-    assert keys[""] == keys["plain"]
-    assert len({k[0] for k in keys.values()}) == len({k[1] for k in keys.values()}) == 3
+    assert keys[""] == keys["split-scalar"]
+    assert len({k[0] for k in keys.values()}) == len({k[1] for k in keys.values()}) == 4
     assert all(k[0] == k[2] for k in keys.values())   # (the process's cache follows the setting)
 
 
@@ -402,9 +428,9 @@ def test_info_says_how_packages_are_built(monkeypatch):
     scene = load_mitsuba(str(DATA / "cornell_box.xml"))
     monkeypatch.setenv("MCRENDER_COMPILE", "1")
     monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "all")
-    assert "built as plain, split, split-vec" in scene.summary()["shading_stages"]
+    assert "built as plain, split, split-vec, split-256, split-scalar" in scene.summary()["shading_stages"]
     monkeypatch.delenv("MCRENDER_AOT_VARIANTS")
-    assert "built as plain;" in scene.summary()["shading_stages"]
+    assert "built as split-scalar;" in scene.summary()["shading_stages"]
     monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "fastest")
     with pytest.raises(ConfigError, match="MCRENDER_AOT_VARIANTS"):
         scene.summary()
