@@ -158,8 +158,9 @@ def main():
     ap.add_argument("--compile", default="0,1",
                     help="MCRENDER_COMPILE values to time, comma-separated (0, 1 = ahead-of-time packages, jit)")
     ap.add_argument("--ref-spp", type=int, default=4096)
-    ap.add_argument("--variants", default="plain",
-                    help="MCRENDER_AOT_VARIANTS for the packages' build (mcrender.aot): plain, all, or names")
+    ap.add_argument("--variants", default="",
+                    help="MCRENDER_AOT_VARIANTS for the packages' build (mcrender.aot): empty for the "
+                         "default (split-scalar on the CPU), plain, all, or names")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--renderer", default="mcrender", help=argparse.SUPPRESS)
     ap.add_argument("--case", default="cornell", help=argparse.SUPPRESS)
@@ -173,7 +174,7 @@ def main():
     # (packages of the compiled stages: built by the warm-up, loaded after; one directory per
     # variant setting, since a package keeps the variant it was built with)
     os.environ["MCRENDER_AOT_VARIANTS"] = a.variants
-    aot_dir = OUT / ("aot" if a.variants == "plain" else f"aot_{a.variants.replace(',', '_')}")
+    aot_dir = OUT / f"aot_{a.variants.replace(',', '_') or 'default'}"
     os.environ["MCRENDER_AOT_DIR"] = str(aot_dir)
     rows = []
     for case in a.cases.split(","):
@@ -231,7 +232,7 @@ def main():
         print("| " + " | ".join(cells) + " |")
     for r in rows:
         if r.get("aot_variants"):
-            print(f"{r['case']}: packages run, by build variant ({a.variants} built): {r['aot_variants']}")
+            print(f"{r['case']}: packages run, by build variant ({a.variants or "default"} built): {r['aot_variants']}")
     (OUT / "render_vs_mitsuba.json").write_text(json.dumps(rows, indent=1))
 
 
