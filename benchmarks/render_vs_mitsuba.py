@@ -232,7 +232,7 @@ def main():
         print("| " + " | ".join(cells) + " |")
     for r in rows:
         if r.get("aot_variants"):
-            print(f"{r['case']}: packages run, by build variant ({a.variants or "default"} built): {r['aot_variants']}")
+            print(f"{r['case']}: packages run, by build variant ({a.variants or 'default'} built): {r['aot_variants']}")
     (OUT / "render_vs_mitsuba.json").write_text(json.dumps(rows, indent=1))
 
 
