@@ -146,7 +146,10 @@ def test_splatting_and_importance_sampling_agree_in_expectation():
     out = {}
     for mode in ("splat", "importance"):
         scene.camera.rfilter, scene.camera.filter_sampling = make_filter("gaussian"), mode
-        r = render(scene, integ, spp=256, seed={"splat": 1, "importance": 2}[mode])
+        # (1024 spp: the top corner blocks have rare bright samples; at 256 spp, for 6 of
+        # 12 seed pairs none lands and the block's z reaches 13-16 whatever the generator;
+        # measured at 1024 spp: max |z| < 3.0 over 12 pairs)
+        r = render(scene, integ, spp=1024, seed={"splat": 1, "importance": 2}[mode])
         out[mode] = (r.image.double()[2:-2, 2:-2], r.variance_of_mean().double()[2:-2, 2:-2])
     scene.camera.rfilter, scene.camera.filter_sampling = make_filter("box"), "splat"
     box = render(scene, integ, spp=256, seed=3)

@@ -33,12 +33,14 @@ from torch import Tensor
 
 from ..registry import SAMPLERS, Plugin  # noqa: F401  (SAMPLERS: re-exported)
 from ..types import take
+from . import splitmix
 
 # offset of each purpose inside a vertex's block of dimensions, and its arity
 PURPOSES = {"technique": (0, 1), "light_choice": (1, 1), "light_point": (2, 2), "lobe": (4, 1),
             "direction": (5, 2), "roulette": (7, 1), "branch_lobe": (8, 1), "branch_direction": (9, 2)}
 PER_BOUNCE = 11
 ONE_MINUS_EPS = 1 - 2 ** -24  # largest float32 below 1
+CHUNK_NUMBERS = 1 << 40       # independent numbers of one chunk's stream (see Sampler.__init__)
 
 
 def dimension(purpose: str, depth: int) -> int:
@@ -102,8 +104,10 @@ class Sampler(Plugin):
         self.seed, self.stream = int(seed), int(stream)
         self.device = torch.device(device)
         self.dtype = dtype
-        self.gen = torch.Generator(device=self.device)
-        self.gen.manual_seed(_mix(self.seed, self.stream))
+        # independent numbers: SplitMix64 by position (mcrender.samplers.splitmix), one stream per
+        # seed whose chunk k owns the numbers [k 2^40, (k + 1) 2^40): chunks never share a number
+        self.stream_base = _mix(self.seed, 0)
+        self.drawn = 0                        # independent numbers drawn so far by this chunk
         self.pix: Optional[Tensor] = None     # (n,) pixel of each lane of the chunk
         self.index: Optional[Tensor] = None   # (n,) sample number of each lane in its pixel
         self.spp = 1
@@ -140,8 +144,12 @@ class Sampler(Plugin):
     _slotted = False  # subclasses with a pattern set True
 
     def _independent(self, n: int, k: int) -> Tensor:
-        u = torch.rand(n, k, generator=self.gen, device=self.device, dtype=self.dtype)
-        return u.clamp_max(ONE_MINUS_EPS)
+        if self.drawn + n * k > CHUNK_NUMBERS:
+            raise RuntimeError(f"sampler: chunk {self.stream} would draw more than 2^40 independent numbers "
+                               "(the next chunk's): use smaller chunks")
+        u = splitmix.uniform(self.stream_base, (self.stream << 40) + self.drawn, n, k, self.dtype, self.device)
+        self.drawn += n * k
+        return u.clamp_max(ONE_MINUS_EPS) if self.dtype not in (torch.float32, torch.float64) else u
 
     def _draw(self, k: int, purpose: str, at: Slot) -> Tensor:
         raise NotImplementedError

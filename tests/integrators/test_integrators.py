@@ -111,7 +111,10 @@ def test_point_light_and_near_mirror_are_finite_and_correct():
     scene = Scene([Shape("m", mirror, "glossy"), Shape("l", light, "black", torch.tensor([1.0, 2.0, 3.0]))],
                   {"glossy": GGXConductor(1e-4), "black": Lambertian(0.0)}, cam)
     for est in ("mis", "bsdf", "light"):
-        img = render(scene, {"type": "path", "estimator": est, "max_depth": 2}, spp=16, seed=1).image
+        # (64 spp: MIS here has rare samples whose BSDF direction falls in GGX's tail, where the
+        # light's pdf competes: at 16 spp one in ~600 pixels is 3-6% off, at 64 spp none of
+        # 20 seeds' pixels more than 0.7%)
+        img = render(scene, {"type": "path", "estimator": est, "max_depth": 2}, spp=64, seed=1).image
         assert torch.isfinite(img).all()
         if est != "light":  # light sampling of a near-delta lobe is noisy; it stays finite
             assert torch.allclose(img, torch.tensor([1.0, 2.0, 3.0]).expand_as(img), rtol=0.02), est
