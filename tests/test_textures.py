@@ -47,6 +47,13 @@ def test_uv_transform_and_checkerboard():
     got = c.eval(uv)
     assert got[:, 0].tolist() == [1, 0, 0, 1, 1] and got[:, 2].tolist() == [0, 1, 1, 0, 0]
     assert torch.allclose(c.mean(), torch.tensor([0.5, 0.0, 0.5]))
+    # a float parameter (a mask's opacity) takes the other colour of each cell, as Mitsuba 3's
+    # Checkerboard::eval_1 does; colours reduce to their luminance
+    o = make_texture({"type": "checkerboard", "color0": 1.0, "color1": 0.0})
+    assert o.eval_as(uv, "float").tolist() == [0, 1, 1, 0, 0]
+    assert o.eval_as(uv, "rgb")[:, 1].tolist() == [1, 0, 0, 1, 1]
+    lum = c.eval_as(uv, "float")
+    assert torch.allclose(lum, torch.tensor([0.072169, 0.212671, 0.212671, 0.072169, 0.072169]))
 
 
 def test_png_is_srgb_decoded_unless_raw(tmp_path):
@@ -77,11 +84,12 @@ def test_textured_parameters_are_per_point_and_range_checked():
                      shape=torch.zeros(n, dtype=torch.long), valid=torch.ones(n, dtype=torch.bool), eps=torch.zeros(n))
     wo = torch.nn.functional.normalize(torch.tensor([[0.3, 0.0, 1.0]]).expand(n, 3), dim=-1)
     sp = ShadingPoint.make(si, wo, torch.zeros(n, dtype=torch.long))
-    assert torch.allclose(b.at(sp).alpha, torch.tensor([0.05, 0.6, 0.05, 0.6]))
+    # (a float parameter: color0 where u's and v's halves differ, as Mitsuba's eval_1)
+    assert torch.allclose(b.at(sp).alpha, torch.tensor([0.6, 0.05, 0.6, 0.05]))
     f = b.eval(sp, torch.nn.functional.normalize(torch.tensor([[-0.3, 0.0, 1.0]]).expand(n, 3), dim=-1))
     g = build_bsdf({"type": "roughconductor", "distribution": "ggx", "alpha": 0.05}).eval(sp, sp.frame.to_world(
         torch.nn.functional.normalize(torch.tensor([[-0.3, 0.0, 1.0]]).expand(n, 3), dim=-1)))
-    assert torch.allclose(f[0], g[0]) and not torch.allclose(f[1], g[1])
+    assert torch.allclose(f[1], g[1]) and not torch.allclose(f[0], g[0])
     assert set(b.params()) >= {"alpha.color0", "alpha.color1"}
     with pytest.raises(ConfigError, match="outside the parameter's range"):
         build_bsdf({"type": "diffuse", "reflectance": {"type": "bitmap", "data": torch.full((2, 2, 3), 1.5)}})

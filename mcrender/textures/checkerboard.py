@@ -1,11 +1,14 @@
 """Mitsuba's `checkerboard`: color0 where the fractional parts of u and v are both above or both
-below 1/2, color1 elsewhere."""
+below 1/2, color1 elsewhere; for a float parameter (a mask's opacity, a roughness) the other way
+round, as Mitsuba 3 evaluates it (`Checkerboard::eval_1` tests the halves with `!=` where its
+colour `eval` tests `==`, src/textures/checkerboard.cpp in 3.9.1): a scene's checkerboard
+opacity cuts the same cells out in both renderers (tests/test_mitsuba_parity.py, `mask`)."""
 from __future__ import annotations
 
 import torch
 
 from ..registry import TEXTURES, Param
-from .base import Texture
+from .base import LUMINANCE, Texture
 
 
 @TEXTURES.register
@@ -22,12 +25,28 @@ class CheckerboardTexture(Texture):
         self.color1 = Param("color1", "rgb").tensor(color1, self.name)
         self._set_transform(to_uv)
 
-    def eval(self, uv):
+    def _same_halves(self, uv):
+        """(N,) bool: the fractional parts of u and v both above or both below 1/2."""
         t = self.transform(uv)
         upper = (t - torch.floor(t)) > 0.5
-        same = upper[:, 0] == upper[:, 1]
+        return upper[:, 0] == upper[:, 1]
+
+    def eval(self, uv):
         c0, c1 = self.color0.to(uv.device), self.color1.to(uv.device)
-        return torch.where(same[:, None], c0, c1)
+        return torch.where(self._same_halves(uv)[:, None], c0, c1)
+
+    def eval_as(self, uv, ptype):
+        if ptype != "float":
+            return super().eval_as(uv, ptype)
+        # (Mitsuba's eval_1: color0 where the halves differ; each colour as one value, as the
+        # base class reduces one: its grey value or luminance)
+        return torch.where(self._same_halves(uv), self._value(self.color1, uv), self._value(self.color0, uv))
+
+    @staticmethod
+    def _value(colour, uv):
+        """One colour's float value (its grey level, or its luminance)."""
+        v = colour.to(uv.device)
+        return v[0] if v.numel() == 1 else (v * torch.tensor(LUMINANCE, dtype=v.dtype, device=v.device)).sum()
 
     def mean(self):
         return (self.color0 + self.color1) / 2
