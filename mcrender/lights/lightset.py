@@ -22,6 +22,11 @@ from .environment import ConstantEnvironment
 from .point import PointLight, sample_points
 from .selection import KIND_ENV, KIND_POINT, KIND_SPHERE, KIND_TRI, LightSelector
 
+# delta lights that do not stack (a plugin's, a spot): a compiled stage samples each on every lane
+# and keeps its lanes' (no data-dependent grouping) up to this many; more are grouped (a data-
+# dependent split that export refuses: such a stage runs through torch.compile)
+MASKED_DELTA_LIGHTS = 8
+
 
 class LightSet:
     def __init__(self, soup: TriangleSoup, area: List[AreaEmitter] = (), points: List[PointLight] = (),
@@ -84,6 +89,9 @@ class LightSet:
         """L with the rows of textured emitters replaced by their texture at uv."""
         for k, e in enumerate(self.area):
             if e.texture is not None:
+                if torch.compiler.is_compiling():  # (no data-dependent sizes: every lane, where)
+                    L = torch.where((em == k)[:, None], e.texture.eval_as(uv, "rgb").to(L.dtype), L)
+                    continue
                 rows = (em == k).nonzero()[:, 0]
                 if rows.numel():
                     L = L.index_put((rows,), e.texture.eval_as(uv[rows], "rgb").to(L.dtype))
@@ -133,7 +141,7 @@ class LightSet:
         if not self.points and self.env is None and not self.sphere_emitters:  # only area lights: no split
             out.update(self._sample_tris(si.p, take(sel.ref, e), pmf, u, mode))
             return self._record(out)
-        if torch.compiler.is_compiling() and (not self.points or self._stacked):
+        if torch.compiler.is_compiling() and (self._stacked or len(self.points) <= MASKED_DELTA_LIGHTS):
             return self._record(self._sample_every_kind(si, e, u, pmf, mode, out))
         kind = sel.kind[e]
 
@@ -188,11 +196,16 @@ class LightSet:
         if KIND_TRI in self._first_ref:
             m, t = own(KIND_TRI)
             keep(m, self._sample_tris(si.p, t, pmf, u, mode))
-        if KIND_POINT in self._first_ref:
+        if KIND_POINT in self._first_ref and self._stacked:
             m, j = own(KIND_POINT)
             pos = torch.stack([p.position for p in self.points]).to(si.p)
             inten = torch.stack([p.intensity for p in self.points]).to(si.p)
             keep(m, sample_points(si.p, take(pos, j), take(inten, j), pmf))
+        elif KIND_POINT in self._first_ref:  # (delta lights that do not stack: each on every lane)
+            is_point = kind == KIND_POINT
+            for k, light in enumerate(self.points):
+                r = light.sample_from(si.p)
+                keep(is_point & (ref == k), {**r, "weight": r["weight"] / pmf[:, None], "pdf": r["pdf"] * pmf})
         if KIND_ENV in self._first_ref:
             keep(kind == KIND_ENV, self.env.sample(u, pmf))
         if KIND_SPHERE in self._first_ref:
