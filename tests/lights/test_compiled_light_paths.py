@@ -46,7 +46,7 @@ def test_delta_lights_that_do_not_stack_sampled_on_every_lane(monkeypatch, scene
     g = torch.Generator().manual_seed(1)
     n = 4000
     p = torch.rand(n, 3, generator=g) * torch.tensor([4.0, 0.0, 4.0]) - torch.tensor([2.0, 0.0, 2.0])
-    z, up = torch.zeros(n, 3), torch.tensor([[0.0, 1.0, 0.0]]).expand(n, 3)
+    up = torch.tensor([[0.0, 1.0, 0.0]]).expand(n, 3)
     si = Interaction(p=p, ng=up, ns=up, uv=torch.rand(n, 2, generator=g), t=torch.ones(n),
                      prim=torch.zeros(n, dtype=torch.long), shape=torch.zeros(n, dtype=torch.long),
                      valid=torch.ones(n, dtype=torch.bool), eps=torch.zeros(n))
