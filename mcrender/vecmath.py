@@ -9,6 +9,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from . import gather_native
+
 
 def take(x: Tensor, idx) -> Tensor:
     """Rows idx of x: x[idx] for a 1-D integer index tensor, as index_select (a plain row copy,
@@ -20,6 +22,8 @@ def take(x: Tensor, idx) -> Tensor:
                 [1., 0., 0.]])
     """
     if torch.is_tensor(idx) and idx.ndim == 1 and idx.dtype in (torch.int64, torch.int32):
+        if gather_native.usable(x, idx):  # (a native row copy on the CPU, the same bits)
+            return gather_native.rows(x, idx)
         return x.index_select(0, idx)
     return x[idx]
 

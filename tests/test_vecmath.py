@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from mcrender.vecmath import cross, nonfinite_rows
+from mcrender.vecmath import cross, nonfinite_rows, take
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.float16])
@@ -39,3 +39,27 @@ def test_cross_by_components_inside_a_compiled_stage_equals_torch_cross():
     got = torch.compile(cross, backend="aot_eager", fullgraph=True)(a, b)  # (traced: the component form)
     assert torch.allclose(got, want, rtol=1e-5, atol=1e-5)
     assert torch.equal(cross(torch.tensor([[1.0, 0, 0]]), torch.tensor([[0.0, 1, 0]])), torch.tensor([[0.0, 0, 1]]))
+
+
+# -- take's native row gather (mcrender.gather_native) ------------------------------------------
+def test_native_gather_equals_index_select_and_raises_out_of_range():
+    from mcrender import gather_native as G
+    if G.load() is None:
+        pytest.skip(f"native gather: {G.reason()}")
+    g = torch.Generator().manual_seed(0)
+    n = 80000   # (70000 rows: even a bool gather is above the loop's MIN_BYTES)
+    idx = torch.randint(0, n, (70000,), generator=g)
+    for x in (torch.randn(n, 3, generator=g), torch.randn(n, generator=g).double(), torch.randint(0, 9, (n, 2)),
+              torch.rand(n, generator=g) > 0.5, torch.randn(n, 3, 3, generator=g), torch.randn(n, 5, generator=g)):
+        assert G.usable(x, idx), x.shape
+        got = take(x, idx)
+        assert got.dtype == x.dtype and torch.equal(got, x.index_select(0, idx)), (x.dtype, x.shape)
+    x = torch.randn(n, 3)
+    for bad in (torch.cat([idx, torch.tensor([n])]), torch.cat([idx, torch.tensor([-1])])):
+        with pytest.raises(IndexError, match="outside"):
+            take(x, bad)
+    # (where it does not apply: index_select, gradients included)
+    w = torch.randn(n, 3, requires_grad=True)
+    assert not G.usable(w, idx) and not G.usable(x.t(), idx[:10]) and not G.usable(x, idx[:10])
+    take(w, idx).sum().backward()
+    assert torch.equal(w.grad.sum(-1), torch.bincount(idx, minlength=n).float() * 3)

@@ -1,0 +1,98 @@
+"""Rows of a CPU tensor gathered by one native loop (see mcrender.native): `vecmath.take`'s fast
+path for the path tracer's compaction (every live path's state gathered at each depth).
+
+Why: torch's CPU `index_select` copies a (N, 3) float32 row in ~2.1 ns (measured here: 495 µs
+for 236K of 262K rows, against 143 µs to copy the whole tensor); the loop copies each row with a
+fixed-size memcpy, on torch's OpenMP threads. The result is the same bits; an index out of range
+raises IndexError, as index_select does.
+
+    MCRENDER_GATHER_NATIVE=0    torch's index_select everywhere
+"""
+from __future__ import annotations
+
+import ctypes
+from typing import Optional
+
+import torch
+from torch import Tensor
+
+from .native import UNAVAILABLE, build, failure, switched_off
+
+_SOURCE = r"""
+#include <stdint.h>
+#include <string.h>
+#define ROW(B) memcpy(dst + (B) * i, src + (B) * j, (B))
+/* dst[i] = src[idx[i]] for rows of rb bytes; rows whose index is outside [0, rows) are left
+   unwritten and counted (the caller raises) */
+int64_t mc_gather(const char* src, int64_t rows, const int64_t* idx, int64_t n, int64_t rb, char* dst,
+                  int nthreads) {
+  int64_t bad = 0;
+#pragma omp parallel for schedule(static) num_threads(nthreads) reduction(+:bad)
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t j = idx[i];
+    if ((uint64_t)j >= (uint64_t)rows) { ++bad; continue; }
+    switch (rb) {  /* (fixed sizes: the copy is a few moves) */
+      case 1: ROW(1); break;
+      case 4: ROW(4); break;
+      case 8: ROW(8); break;
+      case 12: ROW(12); break;
+      case 16: ROW(16); break;
+      case 24: ROW(24); break;
+      case 36: ROW(36); break;
+      default: memcpy(dst + rb * i, src + rb * j, rb);
+    }
+  }
+  return bad;
+}
+"""
+
+_state: dict = {}
+MIN_BYTES = 1 << 16  # smaller gathers stay with index_select (the call costs more than it saves)
+
+
+def load():
+    """The native loop (ctypes library), or None where it is switched off or does not build."""
+    if "lib" in _state:
+        return _state["lib"]
+    lib, why = None, None
+    if switched_off("MCRENDER_GATHER_NATIVE"):
+        why = "off (MCRENDER_GATHER_NATIVE=0)"
+    else:
+        try:
+            lib = ctypes.CDLL(build(_SOURCE, "gather"))
+            lib.mc_gather.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64,
+                                      ctypes.c_int64, ctypes.c_void_p, ctypes.c_int]
+            lib.mc_gather.restype = ctypes.c_int64
+        except UNAVAILABLE as exc:
+            lib, why = None, failure(exc)
+    _state["lib"], _state["reason"] = lib, why
+    return lib
+
+
+def reason() -> Optional[str]:
+    """Why the native loop is not used (None when it is)."""
+    load()
+    return _state["reason"]
+
+
+def usable(x: Tensor, idx: Tensor) -> bool:
+    """Whether rows idx of x go through the loop: both on the CPU, x contiguous without an
+    autograd graph, idx int64, the gather large enough, not inside a traced stage."""
+    if torch.compiler.is_compiling() or torch.compiler.is_exporting():  # (first: sizes may be symbolic)
+        return False
+    return (x.device.type == "cpu" and idx.device.type == "cpu" and idx.dtype == torch.int64 and x.ndim >= 1
+            and not x.requires_grad and x.is_contiguous() and not x.is_quantized
+            and idx.shape[0] * x.element_size() * (x[0].numel() if x.shape[0] else 0) >= MIN_BYTES
+            and load() is not None)
+
+
+def rows(x: Tensor, idx: Tensor) -> Tensor:
+    """x.index_select(0, idx) for a contiguous CPU x and 1-D int64 idx (see `usable`)."""
+    idx = idx.contiguous()
+    out = torch.empty((idx.shape[0],) + tuple(x.shape[1:]), dtype=x.dtype)
+    rb = x.element_size() * x[0].numel() if x.shape[0] else 0
+    bad = _state["lib"].mc_gather(x.data_ptr(), x.shape[0], idx.data_ptr(), idx.shape[0], rb, out.data_ptr(),
+                                  max(1, torch.get_num_threads()))
+    if bad:
+        raise IndexError(f"take: {bad} of {idx.shape[0]} indices outside [0, {x.shape[0]})")
+    return out
