@@ -363,6 +363,7 @@ class Scene:
                             {**self.camera.rfilter.describe(), "sampling": "none (box)" if self.camera.rfilter.is_box
                              else self.camera.filter_sampling},
             "film_accumulation": None if self.camera is None else self._film_accumulation(),
+            "native_loops": self._native_loops(),
             "integrator": self.integrator,
             "spp": self.spp,
             "sampler": self.sampler,
@@ -381,6 +382,18 @@ class Scene:
         why = splat_native.reason()
         return "splatted: native loop (torch's path for renders with gradients)" if why is None else \
             f"splatted: torch products and index_add_ (native loop {why})"
+
+    def _native_loops(self) -> dict:
+        """Which CPU loops run native (mcrender.native) and, where not, why: the independent
+        sampler's numbers and the compaction's row gather (the same results either way)."""
+        from .. import gather_native
+        from ..samplers import splitmix
+        if self.device.type != "cpu":
+            return {"random_numbers": f"SplitMix64 in torch int64 ops ({self.device.type})",
+                    "compaction": f"torch index_select ({self.device.type})"}
+        rw, gw = splitmix.reason(), gather_native.reason()
+        return {"random_numbers": "SplitMix64, native loop" if rw is None else f"SplitMix64 in torch int64 ops ({rw})",
+                "compaction": "native row gather" if gw is None else f"torch index_select ({gw})"}
 
     def _stages(self) -> str:
         """How the per-bounce stages run for a render of this scene at its spp (mcrender.fused)."""
