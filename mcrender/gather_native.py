@@ -16,7 +16,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from .native import UNAVAILABLE, build, failure, switched_off
+from .native import load_loop
 
 _SOURCE = r"""
 #include <stdint.h>
@@ -50,27 +50,19 @@ _state: dict = {}
 MIN_BYTES = 1 << 16  # smaller gathers stay with index_select (the call costs more than it saves)
 
 
+def _declare(lib) -> None:
+    lib.mc_gather.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
+                              ctypes.c_void_p, ctypes.c_int]
+    lib.mc_gather.restype = ctypes.c_int64
+
+
 def load():
-    """The native loop (ctypes library), or None where it is switched off or does not build."""
-    if "lib" in _state:
-        return _state["lib"]
-    lib, why = None, None
-    if switched_off("MCRENDER_GATHER_NATIVE"):
-        why = "off (MCRENDER_GATHER_NATIVE=0)"
-    else:
-        try:
-            lib = ctypes.CDLL(build(_SOURCE, "gather"))
-            lib.mc_gather.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64,
-                                      ctypes.c_int64, ctypes.c_void_p, ctypes.c_int]
-            lib.mc_gather.restype = ctypes.c_int64
-        except UNAVAILABLE as exc:
-            lib, why = None, failure(exc)
-    _state["lib"], _state["reason"] = lib, why
-    return lib
+    """The loop's library, or None where it is off or does not build (`reason()` says why)."""
+    return load_loop(_state, _SOURCE, "gather", "MCRENDER_GATHER_NATIVE", _declare)
 
 
 def reason() -> Optional[str]:
-    """Why the native loop is not used (None when it is)."""
+    """Why the loop is not used (None when it is)."""
     load()
     return _state["reason"]
 

@@ -13,6 +13,7 @@ runs on one thread). The libraries are cached next to the fused stages' packages
 """
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import platform
@@ -20,6 +21,7 @@ import shlex
 import subprocess
 import tempfile
 from pathlib import Path
+from typing import Optional
 
 # what a loop's build or load can raise where it is unavailable (no compiler, a hung one, no
 # library, a missing symbol): the caller falls back to its torch path and reports `failure`
@@ -61,3 +63,23 @@ def build(src: str, name: str) -> str:
                 raise OSError(f"{' '.join(cc)} failed: {first[0] if first else f'exit status {r.returncode}'}")
             os.replace(so, out)  # (atomic: a concurrent process sees the whole file or none)
     return str(out)
+
+
+def load_loop(state: dict, src: str, name: str, switch: str, declare) -> "Optional[ctypes.CDLL]":
+    """The library of loop `src` (built by `build` under `name`, its functions typed by
+    declare(lib)), or None where the environment variable `switch` turns it off or it does not
+    build or load; cached in `state` with the reason it is not used (`state["reason"]`, None when
+    it is). A test empties `state` to load again."""
+    if "lib" in state:
+        return state["lib"]
+    lib, why = None, None
+    if switched_off(switch):
+        why = f"off ({switch}=0)"
+    else:
+        try:
+            lib = ctypes.CDLL(build(src, name))
+            declare(lib)
+        except UNAVAILABLE as exc:
+            lib, why = None, failure(exc)
+    state["lib"], state["reason"] = lib, why
+    return lib

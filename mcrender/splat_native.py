@@ -25,7 +25,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from .native import UNAVAILABLE, build, failure, switched_off
+from .native import load_loop
 
 _SOURCE = r"""
 #include <stdint.h>
@@ -77,22 +77,14 @@ _state: dict = {}
 VP, I64 = ctypes.c_void_p, ctypes.c_int64
 
 
+def _declare(lib) -> None:
+    lib.mc_splat.argtypes = [I64, I64, VP, VP, VP, VP, I64, I64, VP, VP, VP, ctypes.c_int, ctypes.c_int]
+    lib.mc_splat.restype = I64
+
+
 def load():
     """The loop's library, or None where it is off or does not build (`reason()` says why)."""
-    if "lib" in _state:
-        return _state["lib"]
-    lib, why = None, None
-    if switched_off("MCRENDER_SPLAT_NATIVE"):
-        why = "off (MCRENDER_SPLAT_NATIVE=0)"
-    else:
-        try:
-            lib = ctypes.CDLL(build(_SOURCE, "film_splat"))
-            lib.mc_splat.argtypes = [I64, I64, VP, VP, VP, VP, I64, I64, VP, VP, VP, ctypes.c_int, ctypes.c_int]
-            lib.mc_splat.restype = I64
-        except UNAVAILABLE as exc:
-            lib, why = None, failure(exc)
-    _state["lib"], _state["reason"] = lib, why
-    return lib
+    return load_loop(_state, _SOURCE, "film_splat", "MCRENDER_SPLAT_NATIVE", _declare)
 
 
 def reason() -> Optional[str]:

@@ -347,7 +347,7 @@ def test_the_native_splat_steps_aside_when_off_or_when_its_build_fails(monkeypat
         raise subprocess.TimeoutExpired("cc", 120)
 
     for why, setup in (("off (MCRENDER_SPLAT_NATIVE=0)", lambda: monkeypatch.setenv("MCRENDER_SPLAT_NATIVE", "0")),
-                       ("not built (TimeoutExpired", lambda: monkeypatch.setattr(splat_native, "build", hung))):
+                       ("not built (TimeoutExpired", lambda: monkeypatch.setattr(native, "build", hung))):
         monkeypatch.setattr(splat_native, "_state", {})
         setup()
         assert splat_native.load() is None and splat_native.reason().startswith(why)

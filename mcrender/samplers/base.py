@@ -149,7 +149,9 @@ class Sampler(Plugin):
                                "(the next chunk's): use smaller chunks")
         u = splitmix.uniform(self.stream_base, (self.stream << 40) + self.drawn, n, k, self.dtype, self.device)
         self.drawn += n * k
-        return u.clamp_max(ONE_MINUS_EPS) if self.dtype not in (torch.float32, torch.float64) else u
+        # (float32 numbers end at 1 - 2^-24 already; other dtypes as before: a float64 number
+        # above it would round to 1 in float32)
+        return u if self.dtype == torch.float32 else u.clamp_max(ONE_MINUS_EPS)
 
     def _draw(self, k: int, purpose: str, at: Slot) -> Tensor:
         raise NotImplementedError

@@ -29,7 +29,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from ..native import UNAVAILABLE, build, failure, switched_off
+from ..native import load_loop
 
 GAMMA = 0x9E3779B97F4A7C15  # Weyl increment (odd: b + i γ visits every word once in 2^64 steps)
 M1, M2 = 0xBF58476D1CE4E5B9, 0x94D049BB133111EB  # the finaliser's multipliers
@@ -57,27 +57,19 @@ _state: dict = {}
 PARALLEL_MIN = 1 << 14  # numbers below which one thread is faster than waking the others
 
 
+def _declare(lib) -> None:
+    lib.mc_uniform.argtypes = [ctypes.c_uint64, ctypes.c_uint64, ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p,
+                               ctypes.c_int]
+    lib.mc_uniform.restype = None
+
+
 def load():
-    """The native loop (ctypes library), or None where it is switched off or does not build."""
-    if "lib" in _state:
-        return _state["lib"]
-    lib, why = None, None
-    if switched_off("MCRENDER_RNG_NATIVE"):
-        why = "off (MCRENDER_RNG_NATIVE=0)"
-    else:
-        try:
-            lib = ctypes.CDLL(build(_SOURCE, "splitmix"))
-            lib.mc_uniform.argtypes = [ctypes.c_uint64, ctypes.c_uint64, ctypes.c_int64, ctypes.c_void_p,
-                                       ctypes.c_void_p, ctypes.c_int]
-            lib.mc_uniform.restype = None
-        except UNAVAILABLE as exc:
-            lib, why = None, failure(exc)
-    _state["lib"], _state["reason"] = lib, why
-    return lib
+    """The loop's library, or None where it is off or does not build (`reason()` says why)."""
+    return load_loop(_state, _SOURCE, "splitmix", "MCRENDER_RNG_NATIVE", _declare)
 
 
 def reason() -> Optional[str]:
-    """Why the native loop is not used (None when it is)."""
+    """Why the loop is not used (None when it is)."""
     load()
     return _state["reason"]
 

@@ -26,6 +26,11 @@ def uv_matrix(m) -> Tensor:
     raise ParameterError(f"to_uv must be a 3x3 or 4x4 matrix (or 6 numbers), got shape {tuple(t.shape)}")
 
 
+def value_as_float(v: Tensor) -> Tensor:
+    """One value (C,) as a float parameter's: its grey level (C = 1), else its luminance."""
+    return v[0] if v.numel() == 1 else (v * torch.tensor(LUMINANCE, dtype=v.dtype, device=v.device)).sum()
+
+
 class Texture(Plugin):
     """eval(uv (N, 2)) -> (N, C) values, C = `channels`; `mean()` (C,) over [0, 1]²."""
 
@@ -60,7 +65,7 @@ class Texture(Plugin):
     def mean_as(self, ptype: str) -> Tensor:
         v = self.mean()
         if ptype == "float":
-            return v[0] if v.numel() == 1 else (v * torch.tensor(LUMINANCE, dtype=v.dtype, device=v.device)).sum()
+            return value_as_float(v)
         return v.expand(3).clone() if v.numel() == 1 else v
 
     # parameters (tensors) by name; subclasses list theirs

@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 
 from ..registry import TEXTURES, Param
-from .base import LUMINANCE, Texture
+from .base import Texture, value_as_float
 
 
 @TEXTURES.register
@@ -40,13 +40,8 @@ class CheckerboardTexture(Texture):
             return super().eval_as(uv, ptype)
         # (Mitsuba's eval_1: color0 where the halves differ; each colour as one value, as the
         # base class reduces one: its grey value or luminance)
-        return torch.where(self._same_halves(uv), self._value(self.color1, uv), self._value(self.color0, uv))
-
-    @staticmethod
-    def _value(colour, uv):
-        """One colour's float value (its grey level, or its luminance)."""
-        v = colour.to(uv.device)
-        return v[0] if v.numel() == 1 else (v * torch.tensor(LUMINANCE, dtype=v.dtype, device=v.device)).sum()
+        c0, c1 = value_as_float(self.color0.to(uv.device)), value_as_float(self.color1.to(uv.device))
+        return torch.where(self._same_halves(uv), c1, c0)
 
     def mean(self):
         return (self.color0 + self.color1) / 2
