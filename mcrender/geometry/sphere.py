@@ -21,6 +21,7 @@ from torch import Tensor
 from .. import fused
 from ..errors import ParameterError
 from ..vecmath import dot, take
+from . import sphere_native
 
 U32 = 2.0 ** -24
 EPS_K = 64.0  # ulps of |p| + r: the float32 rounding of the re-projected point, with margin
@@ -119,6 +120,9 @@ class SphereSet:
         A float32 test first picks the (ray, sphere) pairs that can meet (`_near`); where they
         are few, the float64 roots are solved for those pairs alone and the nearest per ray is
         kept, else for every ray against every sphere."""
+        if self._native(rays, tmax):  # (the CPU outside traced stages: one native loop)
+            return sphere_native.query(self.center, self.radius, rays.o, rays.d, rays.tmin,
+                                       torch.minimum(rays.tmax, tmax), any_hit=False)
         # (compiled, or inside a stage's trace: one kernel, no pre-test, no data-dependent gathers)
         if self.n <= self.FUSED and (fused.running() or torch.compiler.is_compiling()):
             t, k = _nearest(self, rays.o, rays.d, rays.tmin, torch.minimum(rays.tmax, tmax))
@@ -171,7 +175,16 @@ class SphereSet:
             reach = r + 1e-4 * (oo.sqrt() + r) + 1e-30
             return (perp2 <= reach * reach + 1e-6 * oo) | ~torch.isfinite(perp2)
 
+    def _native(self, rays, tmax: Tensor) -> bool:
+        """Whether the query runs in the native loop (float32 rays on the CPU, not traced)."""
+        return (rays.o.dtype == rays.d.dtype == rays.tmin.dtype == rays.tmax.dtype == tmax.dtype == torch.float32
+                and sphere_native.usable(rays.o))
+
     def occluded(self, rays) -> Tensor:
+        """Whether a sphere blocks each ray's interval (tmin, tmax), (N,) bool."""
+        if self._native(rays, rays.tmax):
+            return sphere_native.query(self.center, self.radius, rays.o, rays.d, rays.tmin, rays.tmax,
+                                       any_hit=True)[1] >= 0
         t, k = self.intersect(rays, rays.tmax)
         return k >= 0
 

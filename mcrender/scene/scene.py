@@ -385,15 +385,25 @@ class Scene:
 
     def _native_loops(self) -> dict:
         """Which CPU loops run native (mcrender.native) and, where not, why: the independent
-        sampler's numbers and the compaction's row gather (the same results either way)."""
+        sampler's numbers, the compaction's row gather and, in scenes with analytic spheres,
+        their ray queries (the same results either way)."""
         from .. import gather_native
+        from ..geometry import sphere_native
         from ..samplers import splitmix
         if self.device.type != "cpu":
-            return {"random_numbers": f"SplitMix64 in torch int64 ops ({self.device.type})",
-                    "compaction": f"torch index_select ({self.device.type})"}
+            out = {"random_numbers": f"SplitMix64 in torch int64 ops ({self.device.type})",
+                   "compaction": f"torch index_select ({self.device.type})"}
+            if self.spheres is not None:
+                out["sphere_queries"] = f"torch float64 ops ({self.device.type})"
+            return out
         rw, gw = splitmix.reason(), gather_native.reason()
-        return {"random_numbers": "SplitMix64, native loop" if rw is None else f"SplitMix64 in torch int64 ops ({rw})",
-                "compaction": "native row gather" if gw is None else f"torch index_select ({gw})"}
+        out = {"random_numbers": "SplitMix64, native loop" if rw is None else f"SplitMix64 in torch int64 ops ({rw})",
+               "compaction": "native row gather" if gw is None else f"torch index_select ({gw})"}
+        if self.spheres is not None:
+            sw = sphere_native.reason()
+            out["sphere_queries"] = "native float64 loop (torch inside traced stages)" if sw is None else \
+                f"torch float64 ops ({sw})"
+        return out
 
     def _stages(self) -> str:
         """How the per-bounce stages run for a render of this scene at its spp (mcrender.fused)."""

@@ -8,6 +8,7 @@ import torch
 
 from mcrender.bsdf import Lambertian
 from mcrender.camera import PerspectiveCamera, look_at
+from mcrender.geometry import sphere_native
 from mcrender.geometry.sphere import (
     AnalyticSphere,
     SphereSet,
@@ -40,13 +41,17 @@ def test_intersection_distances():
     assert abs(float(t[0]) - (10 - math.sqrt(1 - 0.09))) < 2e-3
 
 
-@pytest.mark.parametrize("dense", [0.0, 1.0])
-def test_nearest_of_many_spheres_per_pair_and_for_all_pairs(monkeypatch, dense):
+@pytest.mark.parametrize("path", ["native", "dense", "pairs"])
+def test_nearest_of_many_spheres_per_pair_and_for_all_pairs(monkeypatch, path):
     """Twelve overlapping spheres against rays with tmin / tmax windows: the closest hit and its
-    sphere equal the nearest valid root over every sphere (brute force, float64), both where
-    every pair is solved (dense 0) and where only the pairs that can meet are, then reduced per
-    ray (dense 1)."""
-    monkeypatch.setattr(SphereSet, "DENSE", dense)
+    sphere equal the nearest valid root over every sphere (brute force, float64), in the native
+    loop and in both torch paths: where every pair is solved (dense) and where only the pairs
+    that can meet are, then reduced per ray (pairs)."""
+    if path == "native":
+        assert sphere_native.load() is not None, sphere_native.reason()
+    else:
+        monkeypatch.setattr(sphere_native, "usable", lambda o: False)
+        monkeypatch.setattr(SphereSet, "DENSE", 0.0 if path == "dense" else 1.0)
     spread = 0.1
     g = torch.Generator().manual_seed(11)
     cs = torch.rand(12, 3, generator=g, dtype=torch.float64) * 2 - 1
@@ -217,3 +222,83 @@ def test_sphere_emits_on_its_normal_side_and_takes_similarities_only():
     from mcrender.errors import ParameterError
     with pytest.raises(ParameterError, match="uniform scaling"):
         s.transformed(scale([1.0, 2.0, 1.0]))
+
+
+def _awkward_rays(n: int, seed: int):
+    """Spheres (two of them equal: ties) and rays aimed near them, with NaN and infinite
+    origins, empty and negative intervals, origins inside spheres and on their surfaces."""
+    g = torch.Generator().manual_seed(seed)
+    cs = torch.rand(6, 3, generator=g, dtype=torch.float64) * 4 - 2
+    cs[5] = cs[4]
+    rs = [0.01, 0.1, 0.5, 1.0, 0.3, 0.3]
+    S = SphereSet([AnalyticSphere(c, r) for c, r in zip(cs, rs)], list(range(6)), 0, "cpu")
+    o = torch.randn(n, 3, generator=g) * 4
+    inside = torch.arange(n) % 17 == 0
+    o[inside] = S.center[2] + 0.2 * torch.randn(int(inside.sum()), 3, generator=g)
+    surf = torch.arange(n) % 23 == 0
+    o[surf] = S.center[3] + torch.nn.functional.normalize(torch.randn(int(surf.sum()), 3, generator=g), dim=-1)
+    aim = S.center[torch.randint(0, 6, (n,), generator=g)] + 0.3 * torch.randn(n, 3, generator=g)
+    d = torch.nn.functional.normalize(aim - o, dim=-1)
+    o[:3], o[3] = math.nan, math.inf
+    tmin = torch.where(torch.rand(n, generator=g) < 0.1, -torch.rand(n, generator=g), torch.rand(n, generator=g))
+    tmax = torch.where(torch.rand(n, generator=g) < 0.3, torch.rand(n, generator=g) * 6 - 0.5,
+                       torch.full((n,), math.inf))
+    tmax[4:8] = -1.0
+    return S, Rays(o, d, tmin, tmax), torch.where(torch.rand(n, generator=g) < 0.4,
+                                                   torch.rand(n, generator=g) * 8, torch.full((n,), math.inf))
+
+
+def check_native_spheres(seed: int = 3):
+    """The native loop's nearest hits (t, k) and occlusion equal the torch paths' bit for bit
+    (the same float64 operations), ties at the lowest index, on awkward rays."""
+    S, rays, tri_t = _awkward_rays(6000, seed)
+    t, k = S.intersect(rays, tri_t)
+    occ = S.occluded(rays)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sphere_native, "usable", lambda o: False)
+        for dense in (0.0, 1.0):
+            mp.setattr(SphereSet, "DENSE", dense)
+            t0, k0 = S.intersect(rays, tri_t)
+            assert torch.equal(k, k0) and torch.equal(t, t0), (dense, int((k != k0).sum()))
+            assert torch.equal(occ, S.occluded(rays))
+    lo, hi = S._roots(rays.o, rays.d, 0, S.n)  # (every pair, as the fused stage solves them)
+    ref = S._first(lo, hi, rays.tmin.double()[:, None], torch.minimum(rays.tmax, tri_t).double()[:, None])
+    tref, kref = ref.min(1)
+    assert torch.equal(k, torch.where(torch.isfinite(tref), kref, torch.full_like(kref, -1)))
+    hit = k >= 0
+    assert 0.2 < hit.float().mean() < 0.9 and bool((k == 4).any()) and not bool((k == 5).any())  # (ties: 4)
+    assert not bool(hit[:8].any()) and 0 < int(occ.sum()) < len(occ)
+
+
+def test_the_native_sphere_loop_equals_the_torch_paths():
+    assert sphere_native.load() is not None, sphere_native.reason()
+    check_native_spheres()
+
+
+def test_the_native_sphere_loop_is_thread_independent_and_catches_a_mutant(monkeypatch):
+    """1 and 2 threads give the same bits; a 1% error in the loop's radius (r² taken 2% larger
+    in the near root) fails the check; MCRENDER_SPHERES_NATIVE=0 is obeyed."""
+    S, rays, tri_t = _awkward_rays(3000, 5)
+    n = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = S.intersect(rays, tri_t)
+        torch.set_num_threads(2)
+        two = S.intersect(rays, tri_t)
+    finally:
+        torch.set_num_threads(n)
+    assert all(torch.equal(a, b) for a, b in zip(one, two))
+    mutant = sphere_native._SOURCE.replace("- r * r;", "- 1.02 * r * r;")
+    assert mutant != sphere_native._SOURCE
+    monkeypatch.setattr(sphere_native, "_SOURCE", mutant)
+    monkeypatch.setattr(sphere_native, "_state", {})
+    with pytest.raises(AssertionError):
+        check_native_spheres()
+    monkeypatch.setattr(sphere_native, "_state", {})
+    monkeypatch.setenv("MCRENDER_SPHERES_NATIVE", "0")
+    assert sphere_native.load() is None and not sphere_native.usable(rays.o)
+    assert "MCRENDER_SPHERES_NATIVE=0" in sphere_native.reason()
+    scene = Scene([Shape("ball", AnalyticSphere(torch.zeros(3, dtype=torch.float64), 1.0), "w")],
+                  {"w": Lambertian(0.5)})
+    assert scene.summary()["native_loops"]["sphere_queries"] == \
+        "torch float64 ops (off (MCRENDER_SPHERES_NATIVE=0))"

@@ -1,0 +1,122 @@
+"""Rays against the scene's analytic spheres in one native loop (see mcrender.native): the CPU
+path of `SphereSet.intersect` and `SphereSet.occluded` outside traced stages.
+
+Why: the torch path tests every (ray, sphere) pair in float32, gathers the pairs that can meet
+and solves their roots in float64 (a dozen passes through memory per query); the fused stage
+solves every pair in float64 (29 ns a ray for the three spheres of the Veach scene, measured
+here). The loop solves each pair in registers with the same robust formulas, in the same
+float64 operations (`SphereSet._roots_of`, `_first`), and the occlusion query stops at the
+first sphere that blocks. Rays are split over torch's OpenMP threads; each ray's spheres are
+visited in index order, so ties keep the lowest index and the result does not depend on the
+thread count.
+
+    MCRENDER_SPHERES_NATIVE=0    the torch path everywhere
+"""
+from __future__ import annotations
+
+import ctypes
+from typing import Optional
+
+import torch
+from torch import Tensor
+
+from ..native import load_loop
+
+_SOURCE = r"""
+#include <math.h>
+#include <stdint.h>
+
+/* The first root of ray (o, d) against sphere (c, r) in (tmin, lim), or INFINITY: the roots of
+   SphereSet._roots_of (perpendicular distance instead of b^2 - c, the near root as c / q), then
+   SphereSet._first, operation for operation in float64. */
+static double first_root(const double o[3], const double d[3], const double* c, double r, double tmin,
+                         double lim) {
+  const double oc0 = o[0] - c[0], oc1 = o[1] - c[1], oc2 = o[2] - c[2];
+  const double b = -((oc0 * d[0] + oc1 * d[1]) + oc2 * d[2]);
+  const double p0 = oc0 + b * d[0], p1 = oc1 + b * d[1], p2 = oc2 + b * d[2];
+  const double perp2 = (p0 * p0 + p1 * p1) + p2 * p2;
+  if (perp2 > r * r * 1.000001) return INFINITY;  /* surely a miss: perp > r by far more than rounding */
+  const double perp = sqrt(perp2);
+  const double disc = (r - perp) * (r + perp);
+  if (!(disc >= 0)) return INFINITY;          /* a miss (NaN rays too) */
+  const double cc = ((oc0 * oc0 + oc1 * oc1) + oc2 * oc2) - r * r;
+  const double sq = sqrt(disc);
+  const double q = b + (b >= 0 ? sq : -sq);
+  const double t0 = cc / (q == 0 ? 1e-300 : q), t1 = q;
+  if (t0 != t0 || t1 != t1) return INFINITY;  /* (torch.minimum propagates NaN: no root) */
+  const double lo = t0 < t1 ? t0 : t1, hi = t0 < t1 ? t1 : t0;
+  const double t = lo > tmin ? lo : (hi > tmin ? hi : NAN);
+  return t < lim ? t : INFINITY;
+}
+
+/* For n rays (o, d (n, 3) float32, tmin, lim (n,) float32) and S spheres (c (S, 3) float32, r (S,)
+   float64): the nearest root t_out (n,) float32 (INFINITY: none) and its sphere k_out (n,), -1 for
+   none; with any_hit, k_out is 0 for a blocked ray (the first sphere found) and t_out is unset. */
+void mc_spheres(int64_t n, const float* o, const float* d, const float* tmin, const float* lim, int64_t S,
+                const float* c, const double* r, float* t_out, int64_t* k_out, int any_hit, int nthreads) {
+#pragma omp parallel for schedule(static) num_threads(nthreads)
+  for (int64_t i = 0; i < n; ++i) {
+    const double oi[3] = {o[3 * i], o[3 * i + 1], o[3 * i + 2]};
+    const double di[3] = {d[3 * i], d[3 * i + 1], d[3 * i + 2]};
+    const double t_lo = tmin[i], t_hi = lim[i];
+    double best = INFINITY;
+    int64_t kbest = -1;
+    for (int64_t k = 0; k < S; ++k) {
+      const double ck[3] = {c[3 * k], c[3 * k + 1], c[3 * k + 2]};
+      const double t = first_root(oi, di, ck, r[k], t_lo, t_hi);
+      if (t < best) {
+        best = t; kbest = k;
+        if (any_hit) break;
+      }
+    }
+    k_out[i] = kbest;
+    if (!any_hit) t_out[i] = (float)best;
+  }
+}
+"""
+
+_state: dict = {}
+VP, I64 = ctypes.c_void_p, ctypes.c_int64
+
+
+def _declare(lib) -> None:
+    lib.mc_spheres.argtypes = [I64, VP, VP, VP, VP, I64, VP, VP, VP, VP, ctypes.c_int, ctypes.c_int]
+    lib.mc_spheres.restype = None
+
+
+def load():
+    """The loop's library, or None where it is off or does not build (`reason()` says why)."""
+    return load_loop(_state, _SOURCE, "spheres", "MCRENDER_SPHERES_NATIVE", _declare)
+
+
+def reason() -> Optional[str]:
+    """Why the loop is not used (None when it is)."""
+    load()
+    return _state["reason"]
+
+
+def usable(o: Tensor) -> bool:
+    """Whether rays with origins o go through the loop: on the CPU, not inside a traced stage
+    (the results carry no gradient either way: `SphereSet.interaction` recomputes the point)."""
+    if torch.compiler.is_compiling() or torch.compiler.is_exporting():
+        return False
+    return o.device.type == "cpu" and load() is not None
+
+
+def _f32(x: Tensor) -> Tensor:
+    return x.detach().to(torch.float32).contiguous()
+
+
+def query(center: Tensor, radius: Tensor, o: Tensor, d: Tensor, tmin: Tensor, lim: Tensor, any_hit: bool):
+    """The nearest sphere root of each ray in (tmin, lim): (t (N,) float32, inf on a miss; k (N,)
+    int64, -1 on a miss); any_hit: (None, k) with k >= 0 where a sphere blocks the interval.
+    center (S, 3) float32, radius (S,) float64; o, d (N, 3); tmin, lim (N,) (see `usable`)."""
+    n, S = o.shape[0], center.shape[0]
+    o, d, tmin, lim = _f32(o), _f32(d), _f32(tmin), _f32(lim)
+    c, r = _f32(center), radius.detach().to(torch.float64).contiguous()
+    k = torch.empty(n, dtype=torch.int64)
+    t = None if any_hit else torch.empty(n, dtype=torch.float32)
+    _state["lib"].mc_spheres(n, o.data_ptr(), d.data_ptr(), tmin.data_ptr(), lim.data_ptr(), S, c.data_ptr(),
+                             r.data_ptr(), None if t is None else t.data_ptr(), k.data_ptr(), int(any_hit),
+                             max(1, torch.get_num_threads()))
+    return t, k
