@@ -57,6 +57,27 @@ def test_tail_measures_of_a_flat_and_a_heavy_tailed_stream():
     assert uniform.summary()["settled"]
 
 
+def test_tail_measures_do_not_depend_on_the_chunking():
+    """A heavy-tailed stream added in 9 uneven pieces gives the summary of the stream added at
+    once, and its top fraction is that of a topk over every sample (the pieces' pre-filter
+    against the k-th largest so far drops no sample of the top)."""
+    from mcrender.film import TailStats
+    g = torch.Generator().manual_seed(4)
+    n = 100_000
+    x = torch.rand(n, generator=g, dtype=torch.float64).pow(-1 / 1.5)
+    L = torch.stack([x, 0.5 * x, 2 * x], -1).float()
+    whole, parts = TailStats(n), TailStats(n)
+    whole.add(L)
+    for piece in torch.tensor_split(L, [500, 510, 20_000, 20_001, 50_000, 61_000, 90_000, 99_990]):
+        parts.add(piece)
+    a, b = whole.summary(), parts.summary()
+    xm = L.double().mean(-1)
+    exact = float(torch.topk(xm, whole.k).values.sum() / xm.sum())
+    assert abs(a["top_fraction"] - exact) < 1e-12 * exact and abs(b["top_fraction"] - exact) < 1e-12 * exact
+    assert a["max_sample"] == b["max_sample"] == float(xm.max())
+    assert all(abs(u - v) < 1e-9 * abs(u) for u, v in zip(a["variance_halves"], b["variance_halves"]))
+
+
 def test_render_reports_its_tails():
     res = render(furnace(0.5, 1.0, res=4), {"type": "path", "estimator": "bsdf", "max_depth": 3, "rr": "none"},
                  spp=1024, seed=0)
