@@ -15,6 +15,7 @@ from torch import Tensor
 
 from .errors import ParameterError
 from .filters import FILTER_SAMPLING, make_filter
+from .fused import fused
 from .types import Rays
 
 FOV_AXES = ("x", "y", "diagonal", "smaller", "larger")
@@ -107,20 +108,38 @@ class PerspectiveCamera:
             >>> cam = PerspectiveCamera(look_at([0, 0, 3], [0, 0, 0], [0, 1, 0]), 40, "x", 8, 8)
             >>> r = cam.sample_rays(torch.arange(64), torch.full((64, 2), 0.5))
         """
-        dev = pixel.device
-        px = (pixel % self.width).to(dtype) + jitter[:, 0]
-        py = torch.div(pixel, self.width, rounding_mode="floor").to(dtype) + jitter[:, 1]
         tx = math.tan(math.radians(self.fov_x) / 2)
-        ty = tx * self.height / self.width
-        x = -(2 * px / self.width - 1) * tx  # image right = camera -x (camera +x is left)
-        y = -(2 * py / self.height - 1) * ty
-        d_cam = torch.stack([x, y, torch.ones_like(x)], -1)
-        m = self.to_world.to(device=dev, dtype=dtype)
-        d = d_cam @ m[:3, :3].T
-        d = d / d.norm(dim=-1, keepdim=True)
-        inv_z = d_cam.norm(dim=-1)  # 1 / cos(angle to the optical axis) (for unit dir)
-        # near/far planes are planes of constant camera-z: t = clip / cos
-        o = m[:3, 3].expand_as(d)
-        tmin = self.near_clip * inv_z
-        return Rays(o + d * tmin[:, None], d, torch.zeros_like(tmin),
-                    (self.far_clip - self.near_clip) * inv_z)
+        pinhole = _Pinhole(self.width, self.height, tx, tx * self.height / self.width, self.near_clip, self.far_clip)
+        # (the pose is an argument of the stage, not part of its key: a new pose needs no new package)
+        return _pinhole_rays(pinhole, pixel, jitter, self.to_world.to(device=pixel.device, dtype=dtype))
+
+
+@dataclass(frozen=True)
+class _Pinhole:
+    """What a perspective camera's rays depend on besides the pose: the film size in pixels,
+    tan of the half field of view along x and y, the clip distances."""
+
+    width: int
+    height: int
+    tx: float
+    ty: float
+    near: float
+    far: float
+
+
+@fused
+def _pinhole_rays(cam: _Pinhole, pixel: Tensor, jitter: Tensor, m: Tensor) -> Rays:
+    """Unit-direction world rays (N,) through pixels (N,) at jitters (N, 2), from the near clip
+    plane to the far one, for the camera-to-world matrix m (4, 4) (a fused stage)."""
+    px = (pixel % cam.width).to(m.dtype) + jitter[:, 0]
+    py = torch.div(pixel, cam.width, rounding_mode="floor").to(m.dtype) + jitter[:, 1]
+    x = -(2 * px / cam.width - 1) * cam.tx  # image right = camera -x (camera +x is left)
+    y = -(2 * py / cam.height - 1) * cam.ty
+    d_cam = torch.stack([x, y, torch.ones_like(x)], -1)
+    d = d_cam @ m[:3, :3].T
+    d = d / d.norm(dim=-1, keepdim=True)
+    inv_z = d_cam.norm(dim=-1)  # 1 / cos(angle to the optical axis) (for unit dir)
+    # near/far planes are planes of constant camera-z: t = clip / cos
+    o = m[:3, 3].expand_as(d)
+    tmin = cam.near * inv_z
+    return Rays(o + d * tmin[:, None], d, torch.zeros_like(tmin), (cam.far - cam.near) * inv_z)
