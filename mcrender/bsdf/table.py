@@ -15,6 +15,7 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
+from .. import fused
 from ..shading import ShadingPoint
 from ..types import take
 from .base import BSDF, BSDFSample
@@ -160,7 +161,7 @@ class BSDFTable:
         else:
             how = f"compiled stages: {len(self.units)} masked evaluations per lane"
             if not self.sampling_fuses_well:
-                how += "; BSDF sampling grouped eager (a material's sampling iterates)"
+                how += "; BSDF sampling grouped, one fused stage per unit (a material's sampling iterates)"
         return f"{len(self.units)} ({units}); {how}"
 
     @property
@@ -222,8 +223,25 @@ class BSDFTable:
     def sample(self, sp: ShadingPoint, u1: Tensor, u2: Tensor) -> BSDFSample:
         if sp.rows == 0:
             return BSDFSample.empty(sp.wo)
+        if len(self.units) > 1 and not self.sampling_fuses_well and fused.running():
+            # (compiled renders whose sampling is grouped, not masked in the stages that call it:
+            # each unit's points sampled by a fused stage of that unit alone; the grouping itself
+            # stays eager)
+            groups = sp.groups(self.units.on(sp.mat.device)[0], len(self.units))
+            if groups[0][1] is None:  # (one unit present: all points)
+                return BSDFSample(*_sample_unit(self, groups[0][0], sp, u1, u2))
+            return BSDFSample(*_scatter([(idx, _sample_unit(self, u, sp.index(idx), u1[idx], u2[idx]))
+                                         for u, idx in groups], sp.rows))
 
         def q(b, s, a, c):
             r = b.sample(s, a, c)
             return r.wi, r.weight, r.pdf, r.is_delta, r.eta
         return BSDFSample(*self._apply(sp, q, u1, u2))
+
+
+@fused.fused
+def _sample_unit(table: BSDFTable, u: int, sp: ShadingPoint, u1: Tensor, u2: Tensor):
+    """Unit u of the table sampled at points sp (all of that unit), uniforms u1 (N,), u2 (N, 2):
+    (wi, weight, pdf, is_delta, eta) (a fused stage)."""
+    r = table.units.bsdf(u, sp.mat).sample(sp, u1, u2)
+    return r.wi, r.weight, r.pdf, r.is_delta, r.eta

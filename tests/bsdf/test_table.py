@@ -169,7 +169,7 @@ def test_sampling_fuses_only_without_iterative_samplers():
     assert BSDFTable([build_bsdf(diffuse), build_bsdf({"type": "roughconductor"})]).fuses_well
     t = BSDFTable([build_bsdf(s) for s in (diffuse, {"type": "roughconductor"}, {"type": "diffuse", "reflectance": 0.1})])
     assert t.describe() == ("2 (diffuse x2 merged, roughconductor); compiled stages: 2 masked evaluations per "
-                            "lane; BSDF sampling grouped eager (a material's sampling iterates)")
+                            "lane; BSDF sampling grouped, one fused stage per unit (a material's sampling iterates)")
 
 
 def test_masked_albedo_over_many_albedo_units(monkeypatch):
