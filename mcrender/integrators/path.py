@@ -121,10 +121,8 @@ class PathIntegrator(Integrator):
                     Lp, prev = take(Lp, h), tuple(take(x, h) for x in prev)
             # ---------------------- emission found by the previous direction sample ------
             first = torch.tensor(depth == 0)  # (a CPU scalar: reading it is no device sync)
-            si, Le, mat, frame, wo_local = _arrive(scene, rays, hits, prev, first, weigh)  # (fused)
-            contrib = β * Le
-            stats.check("emission", depth, contrib, idx, technique=direction)
-            Lp = Lp + contrib
+            si, Le, mat, frame, wo_local, Lp, bad_e = _arrive(scene, rays, hits, prev, first, weigh, β, Lp)  # (fused)
+            stats.record("emission", depth, bad_e, idx, technique=direction, x=β * Le if stats.strict else None)
             # ---------------------- continue? ----------------------
             if not self.continues(depth):
                 if self.max_depth < 0:  # the safety cap of "unlimited": drop and count, never truncate
@@ -159,7 +157,7 @@ class PathIntegrator(Integrator):
                 nl = cfg.n_light
                 c_nee, shadow = light_unshadowed(scene, sp.repeat(nl), sampler, cfg, n_light=nl,
                                                  n_dir=1.0 if mis else 0.0)
-                pending = (c_nee, β, None, sp.mat, lambda c: mean_over(c, nl))
+                pending = (c_nee, β, None, sp.mat, (lambda c: mean_over(c, nl)) if nl > 1 else None)
             # ---------------------- sample the continuation; roulette ----------------------
             rr = rr_rule is not None and depth >= self.rr_depth    # roulette at this depth?
             u_dir = sampler.next_1d(m, "lobe", sp.slot), sampler.next_2d(m, "direction", sp.slot)
@@ -190,10 +188,15 @@ class PathIntegrator(Integrator):
             hits, occ = closest_hits_and_occluded(scene, rays if s.numel() else None, shadow)
             if pending is not None:
                 c_nee, β_v, rows_v, mat_v, per_vertex = pending   # (rows_v: None for every row)
-                c = β_v * per_vertex(shadowed(c_nee, occ))
-                stats.check("light_sample", depth, c, idx if rows_v is None else take(idx, rows_v), mat_v,
-                            f"light ({cfg.light})")
-                Lp = Lp + c if rows_v is None else Lp.index_add(0, rows_v, c)
+                if rows_v is None and per_vertex is None:  # (one light sample at every vertex: fused)
+                    Lp, bad_l = _add_light(Lp, β_v, c_nee, occ)
+                    stats.record("light_sample", depth, bad_l, idx, mat_v, f"light ({cfg.light})",
+                                 x=β_v * shadowed(c_nee, occ) if stats.strict else None)
+                else:
+                    c = β_v * (per_vertex or (lambda x: x))(shadowed(c_nee, occ))
+                    stats.check("light_sample", depth, c, idx if rows_v is None else take(idx, rows_v), mat_v,
+                                f"light ({cfg.light})")
+                    Lp = Lp + c if rows_v is None else Lp.index_add(0, rows_v, c)
             if compact:
                 end((~survive).nonzero()[:, 0])
                 idx, Lp = take(idx, s), take(Lp, s)
@@ -219,7 +222,8 @@ class _EmissionWeight(NamedTuple):
 
 
 @fused
-def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight):
+def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight, β: Optional[Tensor] = None,
+            Lp: Optional[Tensor] = None):
     """The vertices the rays found and what they see (a fused stage).
 
     prev: (p, pdf, is_delta, chosen) of the previous vertex: its position, the density of the
@@ -229,6 +233,8 @@ def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight
     depths). hits: Hits, or the Interaction of a scene that only offers `trace`. Returns the
     interaction si, the emission Le (N, 3) MIS-weighted against light sampling from prev, the
     material index, the shading frame and wo in it (built for every lane; the caller compacts).
+    With the paths' throughput β (N, 3) and radiance so far Lp (N, 3): also Lp + β Le and the
+    mask of the rows whose contribution β Le is not finite (N,), for the caller to count.
     """
     si = hits if isinstance(hits, Interaction) else scene.interaction(rays, hits)
     d = rays.d
@@ -247,7 +253,19 @@ def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight
         Le = Le * w[:, None]
     mat = scene.material(si)
     frame = shading_frame(si)
-    return si, Le, mat, frame, frame.to_local(-d)
+    if β is None:
+        return si, Le, mat, frame, frame.to_local(-d)
+    contrib = β * Le
+    return si, Le, mat, frame, frame.to_local(-d), Lp + contrib, nonfinite(contrib)
+
+
+@fused
+def _add_light(Lp: Tensor, β: Tensor, c: Tensor, occluded: Tensor):
+    """The paths' radiance Lp (N, 3) plus their one light sample's contribution β c where its
+    shadow ray is unoccluded (occluded (N,) bool), and the mask of the rows whose contribution
+    is not finite (N,) (a fused stage)."""
+    c = β * shadowed(c, occluded)
+    return Lp + c, nonfinite(c)
 
 
 # (fused where masking the materials is cheap, else grouped by material, eager:

@@ -209,19 +209,22 @@ def test_a_paths_radiance_is_the_in_order_sum_of_its_checked_contributions(case,
     of the contributions the integrator checked for it (the emission found and the light
     samples, at every depth): none lost, added twice or given to another path across the
     compactions (escaped rays, dropped vertices, roulette, one-sample MIS's subsets; with an
-    environment, the escaped rays' vertices are dropped after their emission)."""
+    environment, the escaped rays' vertices are dropped after their emission). Strict, so that
+    the contributions the fused stages add and check are handed to the count with their values."""
     from mcrender.integrators.contract import LiStats
     from mcrender.render import render_chunk
     from mcrender.scene import load_mitsuba
 
     seen = []
-    check = LiStats.check
+    record = LiStats.record
 
-    def recording(self, cause, depth, x, owner, mat=None, technique=""):
-        seen.append((x.detach().clone(), owner.clone()))
-        return check(self, cause, depth, x, owner, mat, technique)
+    def recording(self, cause, depth, bad, owner, mat=None, technique="", x=None):
+        if cause in ("emission", "light_sample"):
+            assert x is not None, cause
+            seen.append((x.detach().clone(), owner.clone()))
+        return record(self, cause, depth, bad, owner, mat, technique, x)
 
-    monkeypatch.setattr(LiStats, "check", recording)
+    monkeypatch.setattr(LiStats, "record", recording)
     from pathlib import Path
     veach = Path(__file__).resolve().parents[1] / "data" / "veach_mis.xml"
     scene = load_mitsuba(str(veach)) if case == "environment" else cornell(res=24)
@@ -229,7 +232,7 @@ def test_a_paths_radiance_is_the_in_order_sum_of_its_checked_contributions(case,
              "one_sample": {"type": "path", "max_depth": 6, "estimator": "mis_onesample"},
              "albedo_rr": {"type": "path", "max_depth": 6, "rr": "albedo", "rr_depth": 1},
              "environment": {"type": "path", "max_depth": 4}}[case]
-    c = render_chunk(scene, make_integrator(integ), 4, 7, 1 << 18, 0)
+    c = render_chunk(scene, make_integrator(integ), 4, 7, 1 << 18, 0, strict=True)
     assert c.invalid == 0 and len(seen) > 4
     ref = torch.zeros_like(c.L)
     for x, owner in seen:
