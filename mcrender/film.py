@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from . import splat_native
-from .filters import splat_window, window_width
+from .filters import splat_axes, splat_window, window_width
 from .fused import fused
 from .integrators.contract import LiStats
 
@@ -172,8 +172,9 @@ class Accumulator:
             step = max(1, self.NATIVE_BLOCK // Q)
             for s0 in range(0, n, step):
                 s1 = min(n, s0 + step)
-                pix, w, slot = _splat_targets(f.rfilter, chunk.pos[s0:s1], *size)
-                splat_native.add(sumT, wmomT, pairsT, pix, w, slot, Ld[s0:s1])
+                cand, fw, own = _splat_axes(f.rfilter, chunk.pos[s0:s1], *size)
+                splat_native.add_axes(sumT, wmomT, pairsT, cand, fw, own, f.width, f.height, f.rfilter.footprint(),
+                                      Ld[s0:s1])
             return
         for s0 in range(0, n, step):
             s1 = min(n, s0 + step)
@@ -296,11 +297,11 @@ class Accumulator:
 
 
 @fused
-def _splat_targets(rfilter, pos: Tensor, width: Tensor, height: Tensor):
-    """splat_window of a piece of samples, for the native loop (a fused stage): pix, w, slot
-    (n, Q) -- width, height: the film size (0-d int64: inputs, so that one package serves
+def _splat_axes(rfilter, pos: Tensor, width: Tensor, height: Tensor):
+    """splat_axes of a piece of samples, for the native loop (a fused stage): cand, f (n, 2, m),
+    own (n, 2) -- width, height: the film size (0-d int64: inputs, so that one package serves
     every resolution)."""
-    return splat_window(rfilter, pos, width, height)
+    return splat_axes(rfilter, pos, width, height)
 
 
 @fused

@@ -204,26 +204,15 @@ def window_width(rfilter: ReconstructionFilter) -> int:
     return max(1, int(math.ceil(2 * rfilter.radius - 1e-9)))
 
 
-def splat_window(rfilter: ReconstructionFilter, pos: Tensor, width: int, height: int):
-    """The pixels a splatted sample can reach, as a fixed window per sample (no compaction).
+def splat_axes(rfilter: ReconstructionFilter, pos: Tensor, width: int, height: int):
+    """The separable half of `splat_window`: per sample and axis, the window's candidate
+    columns (x) and rows (y) and the filter's value at each.
 
-    Along one axis the pixels whose centre lies within the filter's radius of x are the integers
-    in (x - r - 1/2, x + r - 1/2): at most m = ceil(2r) of them, starting at floor(x - r - 1/2) + 1
-    (2 for the tent, where the old ±footprint window held 3). Candidates outside the image get
-    weight 0 (their pixel index is clamped), so every row has m² targets and sums over them
-    need no masks.
-
-    pos: (N, 2) film positions in pixels (x right, y down; pixel (i, j) covers [i, i+1) x [j, j+1)).
-    width, height: ints, or tensors (0-d, int64) where a fused stage takes the film size as an
-    input rather than baking it in.
-    Returns (pix (N, m²) int64, weight (N, m²) float64, slot (N, m²) int64), slot in
-    [0, (2k+1)²) the target's offset from the sample's own pixel, (dy + k) (2k+1) + (dx + k),
-    k = rfilter.footprint().
-
-    Example:
-        >>> pix, w, slot = splat_window(TentFilter(), torch.tensor([[4.3, 3.6]]), 9, 7)
-        >>> pix.shape, float(w.sum())   # 2 x 2 pixels; the tent's weights sum to 1 here
-        (torch.Size([1, 4]), 1.0)
+    pos: (N, 2) film positions; width, height: ints or 0-d int64 tensors (see splat_window).
+    Returns (cand (N, 2, m) int64, unclamped: the image's edge clamps them where they are used;
+    f (N, 2, m) float64, 0 outside the image and at a repeated candidate; own (N, 2) int64, the
+    sample's own pixel). A target (b, a) of the window is pixel (cand[1, b], cand[0, a]) with
+    weight f[1, b] f[0, a] and slot (cand[1, b] - own[1] + k) (2k+1) + (cand[0, a] - own[0] + k).
     """
     k = rfilter.footprint()
     m = window_width(rfilter)
@@ -244,6 +233,33 @@ def splat_window(rfilter: ReconstructionFilter, pos: Tensor, width: int, height:
     if clamp:  # (the clamp repeats the last candidate at the window edge: count it once)
         f = torch.where(torch.cat([torch.ones_like(cand[..., :1], dtype=torch.bool),
                                    cand[..., 1:] != cand[..., :-1]], -1), f, torch.zeros_like(f))
+    return cand, f, own
+
+
+def splat_window(rfilter: ReconstructionFilter, pos: Tensor, width: int, height: int):
+    """The pixels a splatted sample can reach, as a fixed window per sample (no compaction).
+
+    Along one axis the pixels whose centre lies within the filter's radius of x are the integers
+    in (x - r - 1/2, x + r - 1/2): at most m = ceil(2r) of them, starting at floor(x - r - 1/2) + 1
+    (2 for the tent, where the old ±footprint window held 3). Candidates outside the image get
+    weight 0 (their pixel index is clamped), so every row has m² targets and sums over them
+    need no masks. (The window is the product of its two axes, `splat_axes`.)
+
+    pos: (N, 2) film positions in pixels (x right, y down; pixel (i, j) covers [i, i+1) x [j, j+1)).
+    width, height: ints, or tensors (0-d, int64) where a fused stage takes the film size as an
+    input rather than baking it in.
+    Returns (pix (N, m²) int64, weight (N, m²) float64, slot (N, m²) int64), slot in
+    [0, (2k+1)²) the target's offset from the sample's own pixel, (dy + k) (2k+1) + (dx + k),
+    k = rfilter.footprint().
+
+    Example:
+        >>> pix, w, slot = splat_window(TentFilter(), torch.tensor([[4.3, 3.6]]), 9, 7)
+        >>> pix.shape, float(w.sum())   # 2 x 2 pixels; the tent's weights sum to 1 here
+        (torch.Size([1, 4]), 1.0)
+    """
+    k = rfilter.footprint()
+    cand, f, own = splat_axes(rfilter, pos, width, height)
+    m = cand.shape[-1]
     N = pos.shape[0]
     w = (f[:, 1, :, None] * f[:, 0, None, :]).reshape(N, m * m)          # f(y - cy) f(x - cx)
     if torch.is_tensor(width):

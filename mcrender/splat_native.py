@@ -30,35 +30,88 @@ from .native import load_loop
 _SOURCE = r"""
 #include <stdint.h>
 
-/* part 0: sum (3, P) += w L, wmom row 0 += w; with moments also wmom rows 1-3 += w L², row 4 += w².
-   part 1 (moments only): wmom rows 5-7 += w² L, rows 8-10 += w² L², pairs (4, P K) at j K + slot
-   += [w L, w]. pix, w, slot: (n, Q) row-major; L: (n, 3). Entries whose pixel or slot is out of
-   range add nothing and are counted (the caller raises). */
+/* One target j (its footprint slot sl) of weight a of a sample of radiance l, squares s, added
+   to part `which` of the sums. part 0: sum (3, P) += w L, wmom row 0 += w; with moments also wmom
+   rows 1-3 += w L², row 4 += w². part 1 (moments only): wmom rows 5-7 += w² L, rows 8-10 += w² L²,
+   pairs (4, P K) at j K + slot += [w L, w]. Returns 1 where the pixel or slot is out of range
+   (nothing added: counted, and the caller raises). */
+static inline int64_t add_one(int which, int64_t j, int64_t sl, double a, double l0, double l1, double l2,
+                              double s0, double s1, double s2, int64_t P, int64_t K, double* sum, double* wmom,
+                              double* pairs, int moments) {
+  if ((uint64_t)j >= (uint64_t)P || (which && (uint64_t)sl >= (uint64_t)K)) return 1;
+  const double a2 = a * a;
+  if (which == 0) {
+    sum[j] += a * l0; sum[P + j] += a * l1; sum[2 * P + j] += a * l2; wmom[j] += a;
+    if (moments) {
+      wmom[P + j] += a * s0; wmom[2 * P + j] += a * s1; wmom[3 * P + j] += a * s2; wmom[4 * P + j] += a2;
+    }
+  } else {
+    const int64_t PK = P * K, kk = j * K + sl;
+    wmom[5 * P + j] += a2 * l0; wmom[6 * P + j] += a2 * l1; wmom[7 * P + j] += a2 * l2;
+    wmom[8 * P + j] += a2 * s0; wmom[9 * P + j] += a2 * s1; wmom[10 * P + j] += a2 * s2;
+    pairs[kk] += a * l0; pairs[PK + kk] += a * l1; pairs[2 * PK + kk] += a * l2; pairs[3 * PK + kk] += a;
+  }
+  return 0;
+}
+
+/* part `which` of the sums for pix, w, slot (n, Q) row-major, L (n, 3) */
 static int64_t part(int which, int64_t n, int64_t Q, const int64_t* pix, const double* w, const int64_t* slot,
                     const double* L, int64_t P, int64_t K, double* sum, double* wmom, double* pairs, int moments) {
-  const int64_t PK = P * K;
   int64_t bad = 0;
   for (int64_t i = 0; i < n; ++i) {
     const double l0 = L[3 * i], l1 = L[3 * i + 1], l2 = L[3 * i + 2];
     const double s0 = l0 * l0, s1 = l1 * l1, s2 = l2 * l2;
     for (int64_t q = 0; q < Q; ++q) {
-      const int64_t e = i * Q + q, j = pix[e];
-      if ((uint64_t)j >= (uint64_t)P || (which && (uint64_t)slot[e] >= (uint64_t)K)) { ++bad; continue; }
-      const double a = w[e], a2 = a * a;
-      if (which == 0) {
-        sum[j] += a * l0; sum[P + j] += a * l1; sum[2 * P + j] += a * l2; wmom[j] += a;
-        if (moments) {
-          wmom[P + j] += a * s0; wmom[2 * P + j] += a * s1; wmom[3 * P + j] += a * s2; wmom[4 * P + j] += a2;
-        }
-      } else {
-        wmom[5 * P + j] += a2 * l0; wmom[6 * P + j] += a2 * l1; wmom[7 * P + j] += a2 * l2;
-        wmom[8 * P + j] += a2 * s0; wmom[9 * P + j] += a2 * s1; wmom[10 * P + j] += a2 * s2;
-        const int64_t k = j * K + slot[e];
-        pairs[k] += a * l0; pairs[PK + k] += a * l1; pairs[2 * PK + k] += a * l2; pairs[3 * PK + k] += a;
+      const int64_t e = i * Q + q;
+      bad += add_one(which, pix[e], which ? slot[e] : 0, w[e], l0, l1, l2, s0, s1, s2, P, K, sum, wmom, pairs,
+                     moments);
+    }
+  }
+  return bad;
+}
+
+/* part of the sums for separable windows (mcrender.filters.splat_axes): per sample i, candidate
+   columns cand[i, 0, :] and rows cand[i, 1, :] (n, 2, m) with filter values f (n, 2, m), its own
+   pixel own (n, 2); targets in window order (rows b, then columns a), weight f[1, b] f[0, a],
+   pixel clamp(row) W + clamp(column), slot (row - own_y + k)(2k+1) + (column - own_x + k): the
+   targets, weights and order of splat_window. Zero weights add nothing (the sums, never -0,
+   stay as they are). */
+static int64_t part_axes(int which, int64_t n, int64_t m, const int64_t* cand, const double* f, const int64_t* own,
+                         int64_t W, int64_t H, int64_t k, const double* L, int64_t P, int64_t K, double* sum,
+                         double* wmom, double* pairs, int moments) {
+  int64_t bad = 0;
+  const int64_t side = 2 * k + 1;
+  for (int64_t i = 0; i < n; ++i) {
+    const double l0 = L[3 * i], l1 = L[3 * i + 1], l2 = L[3 * i + 2];
+    const double s0 = l0 * l0, s1 = l1 * l1, s2 = l2 * l2;
+    const int64_t *cx = cand + 2 * m * i, *cy = cx + m;
+    const double *fx = f + 2 * m * i, *fy = fx + m;
+    const int64_t ox = own[2 * i], oy = own[2 * i + 1];
+    for (int64_t b = 0; b < m; ++b) {
+      const double wy = fy[b];
+      if (wy == 0) continue;
+      const int64_t y = cy[b], iy = y < 0 ? 0 : (y >= H ? H - 1 : y), dy = y - oy + k;
+      for (int64_t a = 0; a < m; ++a) {
+        const double w = wy * fx[a];
+        if (w == 0) continue;
+        const int64_t x = cx[a], ix = x < 0 ? 0 : (x >= W ? W - 1 : x);
+        bad += add_one(which, iy * W + ix, dy * side + (x - ox + k), w, l0, l1, l2, s0, s1, s2, P, K, sum, wmom,
+                       pairs, moments);
       }
     }
   }
   return bad;
+}
+
+int64_t mc_splat_axes(int64_t n, int64_t m, const int64_t* cand, const double* f, const int64_t* own, int64_t W,
+                      int64_t H, int64_t k, const double* L, int64_t P, int64_t K, double* sum, double* wmom,
+                      double* pairs, int moments, int nthreads) {
+  const int parts = moments ? 2 : 1;
+  int64_t bad[2] = {0, 0};
+#pragma omp parallel for schedule(static, 1) num_threads(nthreads)
+  for (int p = 0; p < parts; ++p)
+    bad[p] = part_axes(p, n, m, cand, f, own, W, H, k, L, P, K, sum, wmom, pairs, moments);
+  return bad[0] > bad[1] ? bad[0] : bad[1];
 }
 
 /* Returns the entries out of range (part 0's count; part 1 also checks the slot). */
@@ -80,6 +133,9 @@ VP, I64 = ctypes.c_void_p, ctypes.c_int64
 def _declare(lib) -> None:
     lib.mc_splat.argtypes = [I64, I64, VP, VP, VP, VP, I64, I64, VP, VP, VP, ctypes.c_int, ctypes.c_int]
     lib.mc_splat.restype = I64
+    lib.mc_splat_axes.argtypes = [I64, I64, VP, VP, VP, I64, I64, I64, VP, I64, I64, VP, VP, VP, ctypes.c_int,
+                                  ctypes.c_int]
+    lib.mc_splat_axes.restype = I64
 
 
 def load():
@@ -128,4 +184,38 @@ def add(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], pix: T
                           ptr(pair_rows), int(moments), max(1, torch.get_num_threads()))
     if bad:  # (as index_add_ would: a window outside the film is a caller's bug, never dropped silently)
         raise IndexError(f"splat_native.add: {bad} (target, sample) entries outside the film's {P} pixels "
+                         f"or {K} footprint slots")
+
+
+def add_axes(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], cand: Tensor, f: Tensor,
+             own: Tensor, width: int, height: int, k: int, L: Tensor) -> None:
+    """`add` for the separable windows of mcrender.filters.splat_axes: cand (n, 2, m) int64,
+    f (n, 2, m) float64, own (n, 2) int64 of a film width x height with footprint k; the same
+    targets, weights, order and sums as `add` of splat_window's (pix, w, slot), without forming
+    the m² targets of each sample in memory."""
+    n = cand.shape[0]
+    P = sum_rows.shape[1]
+    moments = wmom_rows.shape[0] == 11
+    m = cand.shape[2] if cand.dim() == 3 else 0
+    ok = (sum_rows.dtype == wmom_rows.dtype == torch.float64 and sum_rows.is_contiguous() and wmom_rows.is_contiguous()
+          and sum_rows.shape[0] == 3 and wmom_rows.shape == (11 if moments else 1, P) and P == width * height
+          and moments == (pair_rows is not None) and cand.shape == f.shape == (n, 2, m) and own.shape == (n, 2)
+          and L.shape == (n, 3)
+          and (pair_rows is None or (pair_rows.dtype == torch.float64 and pair_rows.is_contiguous()
+                                     and pair_rows.shape[0] == 4 and pair_rows.shape[1] % max(P, 1) == 0)))
+    if not ok:
+        raise ValueError("splat_native.add_axes: sums (3, P), (11 or 1, P), (4, P K) contiguous float64, "
+                         f"P = width x height and cand, f (n, 2, m), own (n, 2), L (n, 3) expected; got "
+                         f"{tuple(sum_rows.shape)}, {tuple(wmom_rows.shape)}, "
+                         f"{None if pair_rows is None else tuple(pair_rows.shape)}, {width}x{height}, "
+                         f"{tuple(cand.shape)}, {tuple(f.shape)}, {tuple(own.shape)}, {tuple(L.shape)}")
+    K = pair_rows.shape[1] // P if moments else 1
+    cand, own = cand.to(torch.int64).contiguous(), own.to(torch.int64).contiguous()
+    f, L = f.to(torch.float64).contiguous(), L.detach().to(torch.float64).contiguous()
+    ptr = lambda t: None if t is None else t.data_ptr()  # noqa: E731
+    bad = load().mc_splat_axes(n, m, ptr(cand), ptr(f), ptr(own), int(width), int(height), int(k), ptr(L), P, K,
+                               ptr(sum_rows), ptr(wmom_rows), ptr(pair_rows), int(moments),
+                               max(1, torch.get_num_threads()))
+    if bad:
+        raise IndexError(f"splat_native.add_axes: {bad} (target, sample) entries outside the film's {P} pixels "
                          f"or {K} footprint slots")

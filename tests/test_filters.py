@@ -356,3 +356,39 @@ def test_the_native_splat_steps_aside_when_off_or_when_its_build_fails(monkeypat
         assert torch.equal(acc.sum, ref.sum) and torch.equal(acc.pairs, ref.pairs)
         monkeypatch.undo()
     assert native.switched_off("MCRENDER_SPLAT_NATIVE") is False
+
+
+@pytest.mark.parametrize("spec", ["tent", "gaussian", "mitchell", "lanczos", {"type": "tent", "radius": 1.2}],
+                         ids=["tent", "gaussian", "mitchell", "lanczos", "tent-1.2"])
+def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
+    """The film's native loop takes each sample's window as its two axes (splat_axes) and forms
+    the m² targets itself: the same sums, bit for bit, as the loop fed splat_window's targets
+    (negative lobes, image borders, the tent's repeated candidate included); a slot outside the
+    footprint raises."""
+    from mcrender.filters import splat_axes
+    if splat_native.load() is None:
+        pytest.skip(f"native splat loop: {splat_native.reason()}")
+    f = make_filter(spec)
+    W, H, n = 11, 6, 2500
+    g = torch.Generator().manual_seed(8)
+    pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
+    pos[:40] = pos[:40].floor() + 1 - 1e-12       # (at a pixel's far edge)
+    L = torch.rand(n, 3, generator=g, dtype=torch.float64) * 2
+    k = f.footprint()
+    K = (2 * k + 1) ** 2
+    P = W * H
+
+    def sums():
+        return (torch.zeros(3, P, dtype=torch.float64), torch.zeros(11, P, dtype=torch.float64),
+                torch.zeros(4, P * K, dtype=torch.float64))
+    a, b = sums(), sums()
+    splat_native.add(*a, *splat_window(f, pos, W, H), L)
+    cand, fw, own = splat_axes(f, pos, W, H)
+    splat_native.add_axes(*b, cand, fw, own, W, H, k, L)
+    for x, y in zip(a, b):
+        assert torch.equal(x, y)
+    assert float(a[1][0].sum()) > 0
+    with pytest.raises(IndexError, match="outside"):
+        splat_native.add_axes(*sums(), cand, fw, own + 2 * k + 1, W, H, k, L)
+    with pytest.raises(ValueError, match="add_axes"):
+        splat_native.add_axes(*sums(), cand, fw, own, W + 1, H, k, L)
