@@ -108,6 +108,7 @@ def test_split_graph_keeps_dtypes_and_edges():
 
 
 def test_split_graph_computes_what_the_graph_computes():
+    torch.manual_seed(0)
     N = 64
     a, b = _rows_input(N, seed=1), _rows_input(N, seed=2)
     w = torch.rand(N, 1)
@@ -130,7 +131,10 @@ def test_split_graph_computes_what_the_graph_computes():
         want, got = ep.module()(*xs), prog.module()(*xs)
         assert len(want) == len(got)
         for i, (x, y) in enumerate(zip(want, got)):
-            _same(x, y, f"output {i}, n={n}")
+            # (the mean of v's row sums its terms in another order: its rounding is relative to
+            # the terms, not to a mean that cancels)
+            atol = 1e-5 * want[1].abs().nan_to_num(0.0, posinf=0.0).amax(-1, keepdim=True) if i == 4 else 0.0
+            _same(x, y, f"output {i}, n={n}", atol=atol)
 
 
 def _swap(out):
