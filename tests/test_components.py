@@ -333,8 +333,9 @@ def _fake_variants(monkeypatch, plan):
 def test_build_times_its_variants_and_keeps_the_fastest(monkeypatch, tmp_path):
     """Each variant timed on the build's inputs (alternated; the minimum counts), the fastest
     stored with every variant's time, the others' libraries removed."""
-    # plain, split, split-vec, split-256, split-scalar
-    _fake_variants(monkeypatch, [(0.02, 1.0), (0.0, 1.0), (0.01, 1.0), (0.015, 1.0), (0.005, 1.0)])
+    # plain, split, split-vec, split-256, split-scalar (20 ms apart: a loaded machine's noise on
+    # the toy's own few ms of eager work once reordered 0 and 5 ms)
+    _fake_variants(monkeypatch, [(0.08, 1.0), (0.0, 1.0), (0.04, 1.0), (0.06, 1.0), (0.02, 1.0)])
     _toy_build(monkeypatch, tmp_path, "all")
     with open(tmp_path / "toyall.out", "rb") as f:
         info = aot.pickle.load(f)
