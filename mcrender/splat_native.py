@@ -70,48 +70,58 @@ static int64_t part(int which, int64_t n, int64_t Q, const int64_t* pix, const d
   return bad;
 }
 
-/* part of the sums for separable windows (mcrender.filters.splat_axes): per sample i, candidate
-   columns cand[i, 0, :] and rows cand[i, 1, :] (n, 2, m) with filter values f (n, 2, m), its own
-   pixel own (n, 2); targets in window order (rows b, then columns a), weight f[1, b] f[0, a],
-   pixel clamp(row) W + clamp(column), slot (row - own_y + k)(2k+1) + (column - own_x + k): the
-   targets, weights and order of splat_window. Zero weights add nothing (the sums, never -0,
-   stay as they are). */
-static int64_t part_axes(int which, int64_t n, int64_t m, const int64_t* cand, const double* f, const int64_t* own,
-                         int64_t W, int64_t H, int64_t k, const double* L, int64_t P, int64_t K, double* sum,
-                         double* wmom, double* pairs, int moments) {
-  int64_t bad = 0;
+/* The sums for separable windows (mcrender.filters.splat_axes) whose target rows lie in
+   [y0, y1): per sample i, candidate columns cand[i, 0, :] and rows cand[i, 1, :] (n, 2, m) with
+   filter values f (n, 2, m), its own pixel own (n, 2); targets in window order (rows b, then
+   columns a), weight f[1, b] f[0, a], pixel clamp(row) W + clamp(column), slot
+   (row - own_y + k)(2k+1) + (column - own_x + k): the targets, weights and order of
+   splat_window, added to part `which` (see add_one). Zero weights add nothing (the sums, never
+   -0, stay as they are). Returns the targets out of range. */
+static int64_t band_axes(int which, int64_t y0, int64_t y1, int64_t n, int64_t m, const int64_t* cand, const double* f,
+                      const int64_t* own, int64_t W, int64_t H, int64_t k, const double* L, int64_t P, int64_t K,
+                      double* sum, double* wmom, double* pairs, int moments) {
   const int64_t side = 2 * k + 1;
+  int64_t bad = 0;
   for (int64_t i = 0; i < n; ++i) {
-    const double l0 = L[3 * i], l1 = L[3 * i + 1], l2 = L[3 * i + 2];
-    const double s0 = l0 * l0, s1 = l1 * l1, s2 = l2 * l2;
     const int64_t *cx = cand + 2 * m * i, *cy = cx + m;
     const double *fx = f + 2 * m * i, *fy = fx + m;
     const int64_t ox = own[2 * i], oy = own[2 * i + 1];
+    const double l0 = L[3 * i], l1 = L[3 * i + 1], l2 = L[3 * i + 2];
+    const double s0 = l0 * l0, s1 = l1 * l1, s2 = l2 * l2;
     for (int64_t b = 0; b < m; ++b) {
       const double wy = fy[b];
-      if (wy == 0) continue;
-      const int64_t y = cy[b], iy = y < 0 ? 0 : (y >= H ? H - 1 : y), dy = y - oy + k;
+      const int64_t y = cy[b], iy = y < 0 ? 0 : (y >= H ? H - 1 : y);
+      if (wy == 0 || iy < y0 || iy >= y1) continue;
+      const int64_t dy = y - oy + k;
       for (int64_t a = 0; a < m; ++a) {
         const double w = wy * fx[a];
         if (w == 0) continue;
-        const int64_t x = cx[a], ix = x < 0 ? 0 : (x >= W ? W - 1 : x);
-        bad += add_one(which, iy * W + ix, dy * side + (x - ox + k), w, l0, l1, l2, s0, s1, s2, P, K, sum, wmom,
-                       pairs, moments);
+        const int64_t x = cx[a], ix = x < 0 ? 0 : (x >= W ? W - 1 : x), j = iy * W + ix, sl = dy * side + (x - ox + k);
+        bad += add_one(which, j, sl, w, l0, l1, l2, s0, s1, s2, P, K, sum, wmom, pairs, moments);
       }
     }
   }
   return bad;
 }
 
+/* The work as tasks (band of the film's image rows, part): each sum is added to by one task,
+   in sample order (the same bits on any thread count); the moments' part, ~3x the other, goes
+   first, one band per thread, so the threads share the work evenly (two tasks, one per part,
+   left one thread waiting for the other). */
 int64_t mc_splat_axes(int64_t n, int64_t m, const int64_t* cand, const double* f, const int64_t* own, int64_t W,
                       int64_t H, int64_t k, const double* L, int64_t P, int64_t K, double* sum, double* wmom,
                       double* pairs, int moments, int nthreads) {
+  const int T = nthreads < 1 ? 1 : (nthreads > H ? (int)(H > 0 ? H : 1) : nthreads);
   const int parts = moments ? 2 : 1;
-  int64_t bad[2] = {0, 0};
-#pragma omp parallel for schedule(static, 1) num_threads(nthreads)
-  for (int p = 0; p < parts; ++p)
-    bad[p] = part_axes(p, n, m, cand, f, own, W, H, k, L, P, K, sum, wmom, pairs, moments);
-  return bad[0] > bad[1] ? bad[0] : bad[1];
+  int64_t bad0 = 0, bad1 = 0;
+#pragma omp parallel for schedule(dynamic, 1) num_threads(T) reduction(+ : bad0, bad1)
+  for (int task = 0; task < parts * T; ++task) {
+    const int which = parts - 1 - task / T, t = task % T;
+    const int64_t b = band_axes(which, H * t / T, H * (t + 1) / T, n, m, cand, f, own, W, H, k, L, P, K, sum, wmom,
+                                pairs, moments);
+    if (which) bad1 += b; else bad0 += b;
+  }
+  return bad0 > bad1 ? bad0 : bad1;
 }
 
 /* Returns the entries out of range (part 0's count; part 1 also checks the slot). */

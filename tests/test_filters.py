@@ -272,8 +272,8 @@ def test_every_splatted_sum_equals_brute_force(spec, film_path):
 
 
 def test_the_native_splat_is_the_same_on_any_thread_count_and_agrees_with_torch():
-    """The native loop sums each of the film's rows on one thread, in sample order: 1 and 2
-    threads give the same bits; torch's path (target by target) the same sums to float64
+    """The native loop sums each of the film's rows on one thread, in sample order: 1, 2 and 3
+    threads (the image's rows cut into as many bands) give the same bits; torch's path (target by target) the same sums to float64
     rounding. With and without the variance layer."""
     if splat_native.load() is None:
         pytest.skip(f"native splat loop: {splat_native.reason()}")
@@ -285,7 +285,7 @@ def test_the_native_splat_is_the_same_on_any_thread_count_and_agrees_with_torch(
     threads = torch.get_num_threads()
     for moments in (True, False):
         films = []
-        for k in (1, 2):
+        for k in (1, 2, 3):
             torch.set_num_threads(k)
             try:
                 acc = Accumulator(W * H, moments=moments, film=spec)
@@ -302,8 +302,8 @@ def test_the_native_splat_is_the_same_on_any_thread_count_and_agrees_with_torch(
             splat_native.usable = usable
         names = ("sum", "wsum") + (("sum2", "w2sum", "w2L", "w2L2", "pairA", "pairB") if moments else ())
         for name in names:
-            a, b, t = (getattr(x, name) for x in (*films, ref))
-            assert torch.equal(a, b), name
+            a, b, c, t = (getattr(x, name) for x in (*films, ref))
+            assert torch.equal(a, b) and torch.equal(a, c), name
             assert torch.allclose(a, t, rtol=1e-13, atol=1e-14), name
 
 
