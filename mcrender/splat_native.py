@@ -166,6 +166,20 @@ def usable(sums: Tensor, L: Tensor) -> bool:
         and load() is not None
 
 
+def _sums_layout(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor]):
+    """(P, moments, K, ok) of a film's sums as `add` and `add_axes` take them: ok says whether
+    they are contiguous float64 of shapes (3, P), (11 or 1, P) and (4, P K) or None."""
+    P = sum_rows.shape[1]
+    moments = wmom_rows.shape[0] == 11
+    ok = (sum_rows.dtype == wmom_rows.dtype == torch.float64 and sum_rows.is_contiguous() and wmom_rows.is_contiguous()
+          and sum_rows.shape[0] == 3 and wmom_rows.shape == (11 if moments else 1, P)
+          and moments == (pair_rows is not None)
+          and (pair_rows is None or (pair_rows.dtype == torch.float64 and pair_rows.is_contiguous()
+                                     and pair_rows.shape[0] == 4 and pair_rows.shape[1] % max(P, 1) == 0)))
+    K = pair_rows.shape[1] // P if moments and ok else 1
+    return P, moments, K, ok
+
+
 def add(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], pix: Tensor, w: Tensor,
         slot: Tensor, L: Tensor) -> None:
     """Add samples to a splatted film's sums in place.
@@ -174,19 +188,13 @@ def add(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], pix: T
     None without moments: contiguous float64 (the film's column-major storage); pix, w, slot
     (n, Q) from splat_window; L (n, 3) the samples' radiance (detached)."""
     n, Q = pix.shape
-    P = sum_rows.shape[1]
-    moments = wmom_rows.shape[0] == 11
-    ok = (sum_rows.dtype == wmom_rows.dtype == torch.float64 and sum_rows.is_contiguous() and wmom_rows.is_contiguous()
-          and sum_rows.shape[0] == 3 and wmom_rows.shape == (11 if moments else 1, P)
-          and moments == (pair_rows is not None) and w.shape == slot.shape == (n, Q) and L.shape == (n, 3)
-          and (pair_rows is None or (pair_rows.dtype == torch.float64 and pair_rows.is_contiguous()
-                                     and pair_rows.shape[0] == 4 and pair_rows.shape[1] % max(P, 1) == 0)))
+    P, moments, K, ok = _sums_layout(sum_rows, wmom_rows, pair_rows)
+    ok = ok and w.shape == slot.shape == (n, Q) and L.shape == (n, 3)
     if not ok:
         raise ValueError("splat_native.add: sums (3, P), (11 or 1, P), (4, P K) contiguous float64 and "
                          f"pix, w, slot (n, Q), L (n, 3) expected; got {tuple(sum_rows.shape)}, "
                          f"{tuple(wmom_rows.shape)}, {None if pair_rows is None else tuple(pair_rows.shape)}, "
                          f"{tuple(pix.shape)}, {tuple(w.shape)}, {tuple(slot.shape)}, {tuple(L.shape)}")
-    K = pair_rows.shape[1] // P if moments else 1
     pix, slot = pix.to(torch.int64).contiguous(), slot.to(torch.int64).contiguous()
     w, L = w.to(torch.float64).contiguous(), L.detach().to(torch.float64).contiguous()
     ptr = lambda t: None if t is None else t.data_ptr()  # noqa: E731
@@ -204,22 +212,16 @@ def add_axes(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], c
     targets, weights, order and sums as `add` of splat_window's (pix, w, slot), without forming
     the m² targets of each sample in memory."""
     n = cand.shape[0]
-    P = sum_rows.shape[1]
-    moments = wmom_rows.shape[0] == 11
     m = cand.shape[2] if cand.dim() == 3 else 0
-    ok = (sum_rows.dtype == wmom_rows.dtype == torch.float64 and sum_rows.is_contiguous() and wmom_rows.is_contiguous()
-          and sum_rows.shape[0] == 3 and wmom_rows.shape == (11 if moments else 1, P) and P == width * height
-          and moments == (pair_rows is not None) and cand.shape == f.shape == (n, 2, m) and own.shape == (n, 2)
-          and L.shape == (n, 3)
-          and (pair_rows is None or (pair_rows.dtype == torch.float64 and pair_rows.is_contiguous()
-                                     and pair_rows.shape[0] == 4 and pair_rows.shape[1] % max(P, 1) == 0)))
+    P, moments, K, ok = _sums_layout(sum_rows, wmom_rows, pair_rows)
+    ok = ok and P == width * height and cand.shape == f.shape == (n, 2, m) and own.shape == (n, 2) \
+        and L.shape == (n, 3)
     if not ok:
         raise ValueError("splat_native.add_axes: sums (3, P), (11 or 1, P), (4, P K) contiguous float64, "
                          f"P = width x height and cand, f (n, 2, m), own (n, 2), L (n, 3) expected; got "
                          f"{tuple(sum_rows.shape)}, {tuple(wmom_rows.shape)}, "
                          f"{None if pair_rows is None else tuple(pair_rows.shape)}, {width}x{height}, "
                          f"{tuple(cand.shape)}, {tuple(f.shape)}, {tuple(own.shape)}, {tuple(L.shape)}")
-    K = pair_rows.shape[1] // P if moments else 1
     cand, own = cand.to(torch.int64).contiguous(), own.to(torch.int64).contiguous()
     f, L = f.to(torch.float64).contiguous(), L.detach().to(torch.float64).contiguous()
     ptr = lambda t: None if t is None else t.data_ptr()  # noqa: E731
