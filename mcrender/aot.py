@@ -85,6 +85,22 @@ AGREE_FRACTION = 1e-3  # a variant is dropped when more of an output's entries t
                        # from the eager stage's beyond float32 rounding
 
 
+def _build_options() -> dict:
+    """Inductor options of every build: kernels read the thread count at run time (mcrender.threads
+    changes it on a shared machine); the C++ wrapper, which only allocates buffers and calls the
+    kernels, compiles at -O0 without line tables (the kernels keep -O3). Per stage of the
+    Cornell box, 2-core AVX2 CPU: the wrapper's g++ 11.6 -> 7.1 s of a ~40 s build; a render's
+    120 package calls are no slower (see README, Speed). Options this torch lacks are left out."""
+    import torch._inductor.config as inductor_config
+    opts = {"cpp.dynamic_threads": True}
+    aoti = inductor_config.aot_inductor
+    if hasattr(aoti, "compile_wrapper_opt_level"):
+        opts["aot_inductor.compile_wrapper_opt_level"] = "O0"
+    if hasattr(aoti, "enable_line_tables"):
+        opts["aot_inductor.enable_line_tables"] = False
+    return opts
+
+
 def variants(device: Optional[torch.device] = None) -> list:
     """The variants a build compiles and times: MCRENDER_AOT_VARIANTS, comma-separated names of
     VARIANTS or `all`; by default DEFAULT_CPU on the CPU (and with no device named), `plain`
@@ -543,7 +559,7 @@ def _compile_variants(ep, names: list, where: Path, tmps: dict, errors: dict, fn
         try:
             prog = components.split_program(ep)[0] if split else ep
             torch._inductor.aoti_compile_and_package(
-                prog, package_path=tmp, inductor_configs={"cpp.dynamic_threads": True, **options})
+                prog, package_path=tmp, inductor_configs={**_build_options(), **options})
         except Exception as exc:  # (another variant may build; none: the first error)
             errors[name] = exc
             with contextlib.suppress(FileNotFoundError):

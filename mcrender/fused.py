@@ -321,11 +321,12 @@ def fused(fn=None, *, when=None):
 
     @functools.wraps(fn)
     def run(*args, **kwargs):
-        if not _state["active"] or torch.is_grad_enabled() or _rows(args) < 2 or torch.compiler.is_compiling() \
+        if not _state["active"] or torch.is_grad_enabled() or torch.compiler.is_compiling() or _rows(args) < 2 \
                 or (when is not None and not when(*args, **kwargs)):
             # (batches of 0 or 1 rows run eager: dynamo specializes those sizes, and a late
             # chunk or the last live path would otherwise compile a graph of its own; a stage
-            # called inside another one's trace is part of that one)
+            # called inside another one's trace is part of that one, and is asked nothing
+            # before: the len() of a batched dataclass would fix the traced batch size)
             return fn(*args, **kwargs)
         if mode() != "jit":
             pkg, leaves = _package(fn, args, kwargs)

@@ -377,6 +377,30 @@ def _fake_compile(prog, package_path, inductor_configs):
     return package_path
 
 
+def test_builds_compile_the_wrapper_fast_and_the_kernels_as_the_variant_says(monkeypatch, tmp_path):
+    """Every build passes inductor the run-time thread count and a -O0 wrapper without line
+    tables (where this torch has those options), with the variant's own options on top."""
+    seen = []
+
+    def record(prog, package_path, inductor_configs):
+        seen.append(dict(inductor_configs))
+        return _fake_compile(prog, package_path, inductor_configs)
+    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", record)
+    monkeypatch.setattr(aot, "load", lambda key, device: key)
+    _toy_build(monkeypatch, tmp_path, "plain")
+    (opts,) = seen
+    assert opts["cpp.dynamic_threads"] is True and "cpp.simdlen" not in opts, opts
+    aoti = torch._inductor.config.aot_inductor
+    if hasattr(aoti, "compile_wrapper_opt_level"):
+        assert opts["aot_inductor.compile_wrapper_opt_level"] == "O0", opts
+    if hasattr(aoti, "enable_line_tables"):
+        assert opts["aot_inductor.enable_line_tables"] is False, opts
+    seen.clear()
+    monkeypatch.setattr(aot, "_fastest", lambda libs, *a: (next(iter(libs)), {}))
+    _toy_build(monkeypatch, tmp_path, "split-scalar")
+    assert seen[0]["cpp.simdlen"] == 1 and seen[0]["cpp.dynamic_threads"] is True, seen
+
+
 def test_a_variant_that_disagrees_with_the_eager_stage_is_dropped(monkeypatch, tmp_path):
     """Each variant's outputs on the build's inputs are checked against the eager stage before
     it is timed: one 1% off is dropped (and said), however fast."""

@@ -2,6 +2,7 @@
 image (same seed, same decisions) in few graphs that are not recompiled per chunk or depth."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -303,6 +304,28 @@ def test_batches_of_one_row_run_eager(monkeypatch):
     with fused.active(True), torch.no_grad():
         assert stage(torch.ones(1, 3)).shape == (1, 3) and stage(torch.ones(0, 3)).shape == (0, 3)
         assert stage(Rays.make(torch.zeros(1, 3), torch.ones(1, 3))).shape == (1, 3)
+
+
+def test_stage_inside_another_stages_trace_asks_its_arguments_nothing(monkeypatch):
+    """A stage called while another one is traced runs as part of that trace, before its
+    arguments are looked at: the len() of a batched dataclass (a ShadingPoint) would turn the
+    traced batch size into a constant, and the outer stage's export would fail (its batch size
+    is dynamic)."""
+    @dataclasses.dataclass
+    class Batch:
+        rows: int = 4
+
+        def __len__(self):
+            raise AssertionError("the nested stage asked its batch for its length")
+
+    @fused.fused
+    def inner(b, x):
+        return x + 1
+
+    monkeypatch.setattr(torch.compiler, "is_compiling", lambda: True)
+    with fused.active(True), torch.no_grad():
+        out = inner(Batch(), torch.ones(4, 3))
+    assert torch.equal(out, torch.full((4, 3), 2.0))
 
 
 class _Context:
