@@ -109,11 +109,14 @@ class PathIntegrator(Integrator):
         cap = None                                     # camera samples voided by the depth cap
         depth = 0
         hits = closest_hits(scene, rays) if n else None  # (later depths: traced with the shadow rays, below)
+        traced = n                                     # rays traced at this depth
+        alive = None  # (rows,) bool: the survivors where the last compaction was left to the one below
         while idx.numel():
-            stats.rays_per_depth.append(idx.numel())
-            live = idx                                 # camera samples of the paths at this depth
+            stats.rays_per_depth.append(traced)
+            live, live_of = idx, alive                 # camera samples of the paths at this depth (where live_of)
             if drop_escaped and isinstance(hits, Hits):
-                hit = hits.valid
+                hit = hits.valid if alive is None else hits.valid & alive
+                alive = None
                 h = hit.nonzero()[:, 0]
                 if h.numel() < hit.numel():
                     end((~hit).nonzero()[:, 0])
@@ -126,6 +129,7 @@ class PathIntegrator(Integrator):
             # ---------------------- continue? ----------------------
             if not self.continues(depth):
                 if self.max_depth < 0:  # the safety cap of "unlimited": drop and count, never truncate
+                    live = live if live_of is None else take(live, live_of.nonzero()[:, 0])
                     stats.count("depth_cap", depth, live.numel())
                     stats.flagged.index_add_(0, live, torch.ones_like(live, dtype=torch.int32))
                     cap = live  # (voided below, once every path's radiance is written)
@@ -179,7 +183,14 @@ class PathIntegrator(Integrator):
                 Lp = torch.where(bad[:, None], nan3, Lp)
             s = survive.nonzero()[:, 0]
             prev = (si.p, bs.pdf, bs.is_delta, pick_dir)
+            traced = s.numel()
             compact = s.numel() < survive.numel()
+            if compact and drop_escaped and s.numel() and isinstance(hits, Hits):
+                # (no environment: the next depth drops the escaped rays' rows anyway, so these
+                # rows go with them, one compaction instead of two; their rays get an empty
+                # interval, no query; Cornell box 16 spp: 14 of 29 gathers a depth fewer)
+                rays = Rays(rays.o, rays.d, rays.tmin, torch.where(survive, rays.tmax, torch.full_like(rays.tmax, -1.0)))
+                compact, alive = False, survive
             if compact:  # (the rows of idx and Lp after the shadow rays' contributions, below)
                 rays, β, η = rays.index(s), take(β, s), take(η, s)
                 prev = tuple(take(x, s) for x in prev)
