@@ -188,7 +188,7 @@ class PathIntegrator(Integrator):
             if compact and drop_escaped and s.numel() and isinstance(hits, Hits):
                 # (no environment: the next depth drops the escaped rays' rows anyway, so these
                 # rows go with them, one compaction instead of two; their rays get an empty
-                # interval, no query; Cornell box 16 spp: 14 of 29 gathers a depth fewer)
+                # interval, no query; Cornell box, 16 spp: 416 row gathers instead of 652)
                 rays = Rays(rays.o, rays.d, rays.tmin, torch.where(survive, rays.tmax, torch.full_like(rays.tmax, -1.0)))
                 compact, alive = False, survive
             if compact:  # (the rows of idx and Lp after the shadow rays' contributions, below)
