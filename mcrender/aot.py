@@ -128,20 +128,32 @@ def cache_dir() -> Path:
 # ------------------------------------------------------------------------------------------
 # flattening: stage arguments and results <-> (spec, tensor leaves)
 # ------------------------------------------------------------------------------------------
+_SLOT: list = []  # (mcrender.samplers.base.Slot, imported at the first flatten: no import cycle)
+_FIELDS: dict = {}  # dataclass type -> its field names (dataclasses.fields per call cost ~5 µs)
+
+
 def _skipped(x) -> bool:
-    from .samplers.base import Slot
-    return isinstance(x, Slot)
+    if not _SLOT:
+        from .samplers.base import Slot
+        _SLOT.append(Slot)
+    return isinstance(x, _SLOT[0])
 
 
 def flatten(x, leaves: list):
     """The structure of x with its tensors appended to `leaves` (in order). Specs are tuples:
     ('T',) a tensor leaf, ('C', value) a plain value, ('NT'|'DC', type, children) named tuples
-    and dataclasses, ('L'|'U', children) lists and tuples, ('D', keys, children) dicts."""
+    and dataclasses, ('L'|'U', children) lists and tuples, ('D', keys, children) dicts.
+    (Every fused stage call flattens its arguments: the checks go from the commonest kind.)"""
     if torch.is_tensor(x):
         leaves.append(x)
         return ("T",)
-    if x is None or isinstance(x, (bool, int, float, str)) or _skipped(x):
-        return ("C", None if _skipped(x) else x)
+    if x is None or isinstance(x, (bool, int, float, str)):
+        return ("C", x)
+    names = _FIELDS.get(type(x))
+    if names is not None:
+        return ("DC", type(x), tuple((f, flatten(getattr(x, f), leaves)) for f in names))
+    if _skipped(x):
+        return ("C", None)
     if isinstance(x, tuple) and hasattr(x, "_fields"):
         return ("NT", type(x), tuple(flatten(v, leaves) for v in x))
     if isinstance(x, (tuple, list)):
@@ -149,7 +161,8 @@ def flatten(x, leaves: list):
     if isinstance(x, dict):
         return ("D", tuple(x.keys()), tuple(flatten(v, leaves) for v in x.values()))
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return ("DC", type(x), tuple((f.name, flatten(getattr(x, f.name), leaves)) for f in dataclasses.fields(x)))
+        names = _FIELDS[type(x)] = tuple(f.name for f in dataclasses.fields(x))
+        return ("DC", type(x), tuple((f, flatten(getattr(x, f), leaves)) for f in names))
     raise TypeError(f"a fused stage's argument or result of type {type(x).__qualname__} cannot be flattened")
 
 
