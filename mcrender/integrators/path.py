@@ -185,7 +185,7 @@ class PathIntegrator(Integrator):
             prev = (si.p, bs.pdf, bs.is_delta, pick_dir)
             traced = s.numel()
             compact = s.numel() < survive.numel()
-            if compact and drop_escaped and s.numel() and isinstance(hits, Hits):
+            if compact and DEFER_ENDED_ROWS and drop_escaped and s.numel() and isinstance(hits, Hits):
                 # (no environment: the next depth drops the escaped rays' rows anyway, so these
                 # rows go with them, one compaction instead of two; their rays get an empty
                 # interval, no query; Cornell box, 16 spp: 416 row gathers instead of 652)
@@ -217,6 +217,13 @@ class PathIntegrator(Integrator):
         if cap is not None:
             L.index_add_(0, cap, nan3.expand(cap.numel(), 3))
         return L, stats.finish()
+
+
+# Without an environment, the rows of paths that end at a vertex leave with the next depth's
+# escaped rays (one compaction a depth; see Li). The same images, rays per depth and counts
+# either way: False (tests, A/B timings) compacts them out before the trace, as the
+# environment's case does.
+DEFER_ENDED_ROWS = True
 
 
 class _EmissionWeight(NamedTuple):

@@ -239,3 +239,46 @@ def test_a_paths_radiance_is_the_in_order_sum_of_its_checked_contributions(case,
         ref.index_add_(0, owner, x)
     assert torch.equal(c.L, ref)
     assert (c.L > 0).any()
+
+
+@pytest.mark.parametrize("integ", [{"type": "path", "max_depth": 7, "rr_depth": 1},
+                                   {"type": "path", "max_depth": -1, "rr_depth": 1}],
+                         ids=["roulette", "unlimited-capped"])
+def test_ended_paths_leaving_with_the_escaped_rays_change_nothing_but_the_gathers(monkeypatch, integ):
+    """Without an environment, the rows of paths that end at a vertex are not gathered out
+    before the trace: their rays get an empty interval and their rows leave with the next
+    depth's escaped rays. The image, the rays per depth (= continuation rays with a non-empty
+    interval handed to the intersector), the discarded counts (the depth cap's included) are
+    those of compacting them out at once, with fewer row gathers."""
+    import mcrender.integrators.base as base
+    import mcrender.integrators.path as path
+    from mcrender import vecmath
+    if integ["max_depth"] < 0:  # (the unlimited case meets the cap with live paths)
+        monkeypatch.setattr(base, "MAX_BOUNCES", 4)
+    scene = cornell(res=12)
+    traced, gathers = [], [0]
+    orig_ho, orig_take = scene.intersect_and_occluded, vecmath.take
+
+    def counting(rays, shadow, distances=True):
+        traced.append(int((rays.tmax >= rays.tmin).sum()))
+        return orig_ho(rays, shadow, distances)
+
+    def take(x, idx):
+        gathers[0] += 1
+        return orig_take(x, idx)
+    monkeypatch.setattr(scene, "intersect_and_occluded", counting)
+    monkeypatch.setattr(path, "take", take)
+    out = {}
+    for defer in (False, True):
+        monkeypatch.setattr(path, "DEFER_ENDED_ROWS", defer)
+        traced.clear()
+        gathers[0] = 0
+        r = render(scene, integ, spp=8, seed=11, chunk_size=1 << 20)
+        out[defer] = (r, list(traced), gathers[0])
+    (a, ta, ga), (b, tb, gb) = out[False], out[True]
+    assert torch.equal(a.image.nan_to_num(-1.0), b.image.nan_to_num(-1.0))
+    assert a.rays_per_depth == b.rays_per_depth and a.discarded == b.discarded and a.invalid == b.invalid
+    assert b.rays_per_depth[1:len(tb) + 1] == tb == ta  # (the rays traced: live paths only)
+    assert gb < ga, (gb, ga)
+    if integ["max_depth"] < 0:
+        assert b.discarded.get("depth_cap@3", 0) > 0, b.discarded
