@@ -75,7 +75,12 @@ VARIANTS = {
     "split-256": (True, {"cpp.simdlen": 256, "cpp.enable_tiling_heuristics": False}),
     # (no vector code: inductor's invalid vector ISA, the C compiler's own code)
     "split-scalar": (True, {"cpp.simdlen": 1}),
+    # (the same code compiled by clang with its parallel loops marked `omp for simd` and
+    # nextafter as bit arithmetic: clang's vector code, mcrender.clang_simd; where clang++ and
+    # its OpenMP are there)
+    "split-clang": (True, {"cpp.simdlen": 1}),
 }
+CLANG = {"split-clang"}  # variants built by mcrender.clang_simd's compiler and code generation
 DEFAULT_CPU = "split-scalar"  # what a CPU build compiles without MCRENDER_AOT_VARIANTS
 FALLBACK = "plain"            # built where none of the variants asked for built and agreed
 TIMING_ROUNDS = 5  # calls of each variant, alternated, on the build's inputs (the minimum counts)
@@ -380,7 +385,12 @@ def load(key: str, device: torch.device) -> Optional[Package]:
     try:  # (another process may prune it between the test above and the load)
         with open(out, "rb") as f:
             info = pickle.load(f)
+        if info.get("variant") in CLANG:
+            from . import clang_simd
+            clang_simd.before_load()
         loader = _loader(lib, device)
+        if info.get("variant") in CLANG:
+            clang_simd.set_threads(torch.get_num_threads())  # (libomp is loaded now)
     except (OSError, RuntimeError, EOFError, pickle.UnpicklingError):
         if lib.exists() and out.exists():
             raise  # (a package that is there and does not load: the caller reports it)
@@ -571,8 +581,9 @@ def _compile_variants(ep, names: list, where: Path, tmps: dict, errors: dict, fn
         tmps[name] = tmp
         try:
             prog = components.split_program(ep)[0] if split else ep
-            torch._inductor.aoti_compile_and_package(
-                prog, package_path=tmp, inductor_configs={**_build_options(), **options})
+            with _codegen(name) as more:
+                torch._inductor.aoti_compile_and_package(
+                    prog, package_path=tmp, inductor_configs={**_build_options(), **options, **more})
         except Exception as exc:  # (another variant may build; none: the first error)
             errors[name] = exc
             with contextlib.suppress(FileNotFoundError):
@@ -590,6 +601,21 @@ def _compile_variants(ep, names: list, where: Path, tmps: dict, errors: dict, fn
     return best, times
 
 
+@contextlib.contextmanager
+def _codegen(name: str):
+    """The code generation of variant `name`: for the CLANG variants, clang_simd's (and its
+    compiler as an inductor option, yielded); else inductor's own (no options)."""
+    if name not in CLANG:
+        yield {}
+        return
+    from . import clang_simd
+    cxx = clang_simd.compiler()
+    if cxx is None:
+        raise RuntimeError(f"the {name!r} variant needs clang++ with OpenMP: {clang_simd.why_not()}")
+    with clang_simd.codegen():
+        yield {"cpp.cxx": (None, cxx)}
+
+
 def _fastest(libs: dict, example: tuple, batched: list, device: torch.device, ref: list,
              errors: dict) -> tuple:
     """The variant whose library runs the example fastest (each called TIMING_ROUNDS times,
@@ -602,7 +628,12 @@ def _fastest(libs: dict, example: tuple, batched: list, device: torch.device, re
     runners = {}
     for name, p in libs.items():
         try:
+            if name in CLANG:
+                from . import clang_simd
+                clang_simd.before_load()
             run = _loader(Path(p), device).boxed_run
+            if name in CLANG:
+                clang_simd.set_threads(torch.get_num_threads())
             _agrees(run(list(example)), ref)
             runners[name] = run
         except Exception as exc:

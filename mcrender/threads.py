@@ -64,6 +64,13 @@ def others_running() -> int:
         return 0
 
 
+def _set_threads(n: int) -> None:
+    """torch's CPU thread count, and libomp's where clang-built packages run (mcrender.clang_simd)."""
+    torch.set_num_threads(n)
+    from . import clang_simd
+    clang_simd.set_threads(n)
+
+
 def adapt(force: bool = False) -> int:
     """Set torch's CPU thread count for the load right now; returns it."""
     st = _state
@@ -72,7 +79,7 @@ def adapt(force: bool = False) -> int:
         st["cores"] = pol if pol != "auto" else _cores()
         st["enabled"] = pol == "auto" and os.path.exists("/proc/loadavg")
         if pol != "auto":
-            torch.set_num_threads(pol)
+            _set_threads(pol)
     n = torch.get_num_threads()
     if st["enabled"] and not st.get("held"):
         now = time.monotonic()
@@ -80,7 +87,7 @@ def adapt(force: bool = False) -> int:
             st["last"] = now
             want = max(1, st["cores"] - others_running())
             if want != n:
-                torch.set_num_threads(want)
+                _set_threads(want)
                 st["changes"] += 1
                 n = want
     st["max"] = n if st["max"] is None else max(st["max"], n)
@@ -128,11 +135,11 @@ def hold(on: bool) -> None:
         adapt()  # (reads the policy once)
         _state["before_hold"] = torch.get_num_threads()
         if _state["enabled"]:  # (a fixed MCRENDER_THREADS, or no /proc: the count is left as it is)
-            torch.set_num_threads(_state["cores"])
+            _set_threads(_state["cores"])
         n = torch.get_num_threads()
         _state.update(max=n, min=n)
     elif not on and _state.get("held"):
-        torch.set_num_threads(_state.pop("before_hold"))
+        _set_threads(_state.pop("before_hold"))
     _state["held"] = bool(on)
 
 

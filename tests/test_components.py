@@ -333,15 +333,18 @@ def _fake_variants(monkeypatch, plan):
 def test_build_times_its_variants_and_keeps_the_fastest(monkeypatch, tmp_path):
     """Each variant timed on the build's inputs (alternated; the minimum counts), the fastest
     stored with every variant's time, the others' libraries removed."""
-    # plain, split, split-vec, split-256, split-scalar (20 ms apart: a loaded machine's noise on
-    # the toy's own few ms of eager work once reordered 0 and 5 ms)
-    _fake_variants(monkeypatch, [(0.08, 1.0), (0.0, 1.0), (0.04, 1.0), (0.06, 1.0), (0.02, 1.0)])
+    # plain, split, split-vec, split-256, split-scalar, split-clang (20 ms apart: a loaded
+    # machine's noise on the toy's own few ms of eager work once reordered 0 and 5 ms; the
+    # clang variant's compiler is named, its build is faked like the others')
+    _fake_variants(monkeypatch, [(0.08, 1.0), (0.0, 1.0), (0.04, 1.0), (0.06, 1.0), (0.02, 1.0), (0.10, 1.0)])
+    from mcrender import clang_simd
+    monkeypatch.setattr(clang_simd, "compiler", lambda: "clang++")
     _toy_build(monkeypatch, tmp_path, "all")
     with open(tmp_path / "toyall.out", "rb") as f:
         info = aot.pickle.load(f)
     t = info["ns_per_row"]
     assert info["variant"] == "split" and set(t) == set(aot.VARIANTS) and not info["failed"], info
-    assert t["split"] < t["split-scalar"] < t["split-vec"] < t["split-256"] < t["plain"], t
+    assert t["split"] < t["split-scalar"] < t["split-vec"] < t["split-256"] < t["plain"] < t["split-clang"], t
     assert sorted(p.name for p in tmp_path.iterdir()) == ["toyall.out", "toyall.pt2"]
 
 
@@ -457,7 +460,7 @@ def test_info_says_how_packages_are_built(monkeypatch):
     scene = load_mitsuba(str(DATA / "cornell_box.xml"))
     monkeypatch.setenv("MCRENDER_COMPILE", "1")
     monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "all")
-    assert "built as plain, split, split-vec, split-256, split-scalar" in scene.summary()["shading_stages"]
+    assert "built as plain, split, split-vec, split-256, split-scalar, split-clang" in scene.summary()["shading_stages"]
     monkeypatch.delenv("MCRENDER_AOT_VARIANTS")
     assert "built as split-scalar;" in scene.summary()["shading_stages"]
     monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "fastest")
