@@ -19,8 +19,8 @@ vectorize the calls to `nextafterf` (the robust ray offsets call it ~11 times a 
 Not the default: measured on the 2-core AVX2 CPU (README, Speed), the Cornell box's light stage
 alone (2^17 rows, the same outputs) takes 31.6 ns per row against 107.7 for `split-scalar`
 (g++), 54.5 against 207.6 on one thread; but in a render 89 against 117 (one thread: 105
-against 208), and clang leaves the other stages' loops scalar (a switch, atomics, loop counts
-it cannot determine) and runs them slower than g++ (Cornell's vertex stage 123 against 84, the
+against 208), and clang leaves the other stages' loops scalar (inductor's index bounds checks,
+which may throw, inside them: deleted, the loops vectorize) and runs them slower than g++ (Cornell's vertex stage 123 against 84, the
 continuation 110 against 73; the Veach scene's stages 39 / 156 / 326 against 35 / 121 / 266 by
 the builds' own timing). `MCRENDER_AOT_VARIANTS=split-scalar,split-clang` builds both and keeps
 the faster per stage.
