@@ -385,12 +385,7 @@ def load(key: str, device: torch.device) -> Optional[Package]:
     try:  # (another process may prune it between the test above and the load)
         with open(out, "rb") as f:
             info = pickle.load(f)
-        if info.get("variant") in CLANG:
-            from . import clang_simd
-            clang_simd.before_load()
-        loader = _loader(lib, device)
-        if info.get("variant") in CLANG:
-            clang_simd.set_threads(torch.get_num_threads())  # (libomp is loaded now)
+        loader = _open(lib, device, info.get("variant"))
     except (OSError, RuntimeError, EOFError, pickle.UnpicklingError):
         if lib.exists() and out.exists():
             raise  # (a package that is there and does not load: the caller reports it)
@@ -398,6 +393,18 @@ def load(key: str, device: torch.device) -> Optional[Package]:
     _in_use.add(key)
     touch([key])
     return Package(loader.boxed_run, info["spec"], key, info["variant"])
+
+
+def _open(lib: Path, device: torch.device, variant: Optional[str]):
+    """The loader of a package's library built as `variant`; a CLANG variant's OpenMP runtime
+    (libomp) is set up before it starts and given torch's thread count once it is loaded."""
+    if variant not in CLANG:
+        return _loader(lib, device)
+    from . import clang_simd
+    clang_simd.before_load()
+    loader = _loader(lib, device)
+    clang_simd.set_threads(torch.get_num_threads())
+    return loader
 
 
 def _loader(lib: Path, device: torch.device):
@@ -628,12 +635,7 @@ def _fastest(libs: dict, example: tuple, batched: list, device: torch.device, re
     runners = {}
     for name, p in libs.items():
         try:
-            if name in CLANG:
-                from . import clang_simd
-                clang_simd.before_load()
-            run = _loader(Path(p), device).boxed_run
-            if name in CLANG:
-                clang_simd.set_threads(torch.get_num_threads())
+            run = _open(Path(p), device, name).boxed_run
             _agrees(run(list(example)), ref)
             runners[name] = run
         except Exception as exc:

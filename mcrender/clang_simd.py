@@ -19,11 +19,11 @@ vectorize the calls to `nextafterf` (the robust ray offsets call it ~11 times a 
 Not the default: measured on the 2-core AVX2 CPU (README, Speed), the Cornell box's light stage
 alone (2^17 rows, the same outputs) takes 31.6 ns per row against 107.7 for `split-scalar`
 (g++), 54.5 against 207.6 on one thread; but in a render 89 against 117 (one thread: 105
-against 208), and clang leaves the other stages' loops scalar (inductor's index bounds checks,
-which may throw, inside them: deleted, the loops vectorize) and runs them slower than g++ (Cornell's vertex stage 123 against 84, the
-continuation 110 against 73; the Veach scene's stages 39 / 156 / 326 against 35 / 121 / 266 by
-the builds' own timing). `MCRENDER_AOT_VARIANTS=split-scalar,split-clang` builds both and keeps
-the faster per stage.
+against 208). clang leaves the other stages' loops scalar (inductor's index bounds checks,
+which may throw, are inside them; deleted, the loops vectorize) and runs them slower than g++:
+Cornell's vertex stage 123 against 84, the continuation 110 against 73, the Veach scene's
+stages 39 / 156 / 326 against 35 / 121 / 266 (the builds' own timing).
+`MCRENDER_AOT_VARIANTS=split-scalar,split-clang` builds both and keeps the faster per stage.
 
 clang's OpenMP runtime is LLVM's libomp, beside torch's libgomp in one process: its threads
 would spin for 200 ms after each kernel while torch's threads compute, so KMP_BLOCKTIME
@@ -127,14 +127,14 @@ def codegen():
         icpp.CppOverrides.nextafter = nextafter
 
 
+_state: dict = {"loaded": False, "lib": None, "warned": False}
+
+
 def before_load() -> None:
     """Call before the first split-clang package runs: libomp's threads sleep at once after a
     kernel (KMP_BLOCKTIME=0) unless the user set otherwise; libomp reads it when it starts."""
     os.environ.setdefault("KMP_BLOCKTIME", "0")
     _state["loaded"] = True
-
-
-_state: dict = {"loaded": False, "lib": None}
 
 
 def set_threads(n: int) -> None:
@@ -150,7 +150,12 @@ def set_threads(n: int) -> None:
                 break
             except OSError:
                 continue
-        if lib is None:
+        if lib is None:  # (said once: the kernels then take libomp's own count, every core)
+            if not _state["warned"]:
+                _state["warned"] = True
+                import warnings
+                warnings.warn(f"mcrender: libomp is not loaded, so split-clang kernels do not take "
+                              f"torch's thread count ({n}); they use every core", RuntimeWarning)
             return
         _state["lib"] = lib
     lib.omp_set_num_threads(ctypes.c_int(int(n)))

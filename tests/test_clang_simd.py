@@ -126,10 +126,19 @@ def test_without_clang_the_variant_says_why(monkeypatch):
         assert more == {}
 
 
-def test_set_threads_does_nothing_before_a_clang_package_loads(monkeypatch):
-    monkeypatch.setattr(clang_simd, "_state", {"loaded": False, "lib": None})
+def test_set_threads_does_nothing_before_a_clang_package_loads_and_says_when_it_cannot(monkeypatch):
+    """No libomp lookup before a split-clang package loads; after, a libomp that cannot be found
+    is said once (the kernels would not take the thread count), not skipped silently."""
+    monkeypatch.setattr(clang_simd, "_state", {"loaded": False, "lib": None, "warned": False})
     clang_simd.set_threads(1)
-    assert clang_simd._state["lib"] is None
+    assert clang_simd._state["lib"] is None and not clang_simd._state["warned"]
+    clang_simd._state["loaded"] = True
+    monkeypatch.setattr(clang_simd.ctypes, "CDLL", lambda *a, **k: (_ for _ in ()).throw(OSError("none")))
+    with pytest.warns(RuntimeWarning, match="libomp is not loaded"):
+        clang_simd.set_threads(1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        clang_simd.set_threads(2)   # (once)
 
 
 def _nx_stage(x, y):
@@ -161,8 +170,8 @@ def test_a_split_clang_package_computes_the_stage_with_vector_loops(monkeypatch,
     for m in (n, 300):
         _, _, lv, _ = aot.args_key(((x[:m], y[:m]), {}), m)
         got, want = pkg(lv), _nx_stage(x[:m], y[:m])
-        assert torch.equal(got[0].view(torch.int32), want[0].view(torch.int32)) or \
-            bool(((got[0] == want[0]) | (got[0].isnan() & want[0].isnan())).all())
+        same_bits = (got[0].view(torch.int32) == want[0].view(torch.int32)) | (got[0].isnan() & want[0].isnan())
+        assert bool(same_bits.all()), int((~same_bits).sum())   # (signed zeros told apart)
         torch.testing.assert_close(got[1], want[1], rtol=1e-6, atol=1e-6, equal_nan=True)
     with zipfile.ZipFile(next(tmp_path.glob("toyclang*.pt2"))) as z:
         src = "".join(z.read(k).decode() for k in z.namelist() if k.endswith("kernel.cpp"))
