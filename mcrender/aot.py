@@ -396,15 +396,9 @@ def load(key: str, device: torch.device) -> Optional[Package]:
 
 
 def _open(lib: Path, device: torch.device, variant: Optional[str]):
-    """The loader of a package's library built as `variant`; a CLANG variant's OpenMP runtime
-    (libomp) is set up before it starts and given torch's thread count once it is loaded."""
-    if variant not in CLANG:
-        return _loader(lib, device)
-    from . import clang_simd
-    clang_simd.before_load()
-    loader = _loader(lib, device)
-    clang_simd.set_threads(torch.get_num_threads())
-    return loader
+    """The loader of a package's library built as `variant` (every variant's kernels, the
+    CLANG variants' included, run on torch's OpenMP threads: mcrender.clang_simd)."""
+    return _loader(lib, device)
 
 
 def _loader(lib: Path, device: torch.device):

@@ -1,40 +1,44 @@
 """Vector code for the fused stages on the CPU: inductor's scalar C++ compiled by clang, its
-parallel loops marked `omp for simd` (the `split-clang` build variant of mcrender.aot).
+parallel loops marked `omp for simd`, run on torch's own OpenMP threads (the `split-clang` build
+variant of mcrender.aot).
 
 Why: inductor's own vector code for the stages spends its time on masks (bool tensors are
 converted and stored lane by lane) and its scalar code passes g++ `-fno-tree-loop-vectorize`.
 Left to the C compiler, the stages' loops still stay scalar: g++ finds no vector type for bool
-loads; clang cannot prove the loop's pointers apart ("cannot identify array bounds") and cannot
-vectorize the calls to `nextafterf` (the robust ray offsets call it ~11 times a row). So a
-`split-clang` build
+loads; clang cannot prove the loop's pointers apart ("cannot identify array bounds"), cannot
+vectorize the calls to `nextafterf` (the robust ray offsets call it ~11 times a row), and gives
+up on loops that hold inductor's index bounds checks (each may throw: an exit from the loop). So
+a `split-clang` build
 
 - marks each parallel loop of a kernel `#pragma omp for simd`: its iterations are independent
   already (`omp for` shares them out between threads in any order), now also within a thread's
   lanes; reduction loops are left as they are;
 - writes nextafter as integer arithmetic on the float's bits (the same value as
   `std::nextafter` for every input: NaN, ±0, subnormals, ±inf; tested against torch.nextafter);
+- checks the indirect indices of those loops after the loop (`defer_index_checks`): each lane
+  ORs its failure into an `omp simd` reduction and reads index 0 instead of an index out of
+  bounds; once the kernel's loops are done, a failure raises the error the check in the loop
+  would have raised (with every bound checked named);
+- runs the kernels on libgomp, torch's OpenMP runtime: clang's code calls LLVM's `__kmpc_*`
+  entry points, which `KMP_GOMP` (a header the kernel includes) serves with libgomp's
+  (GOMP_parallel, static loop shares, barriers, a lock for reductions). So there is one thread
+  pool, torch's, with torch's thread count, instead of libomp's beside it;
 - compiles the kernels with clang (`MCRENDER_CLANG`, else `clang++` or the newest `clang++-N` on
-  the PATH), found once per process together with its OpenMP (a test program is compiled).
+  the PATH), found once per process (a test program with the header is compiled and linked).
 
-Not the default: measured on the 2-core AVX2 CPU (README, Speed), the Cornell box's light stage
-alone (2^17 rows, the same outputs) takes 31.6 ns per row against 107.7 for `split-scalar`
-(g++), 54.5 against 207.6 on one thread; but in a render 89 against 117 (one thread: 105
-against 208). clang leaves the other stages' loops scalar (inductor's index bounds checks,
-which may throw, are inside them; deleted, the loops vectorize) and runs them slower than g++:
-Cornell's vertex stage 123 against 84, the continuation 110 against 73, the Veach scene's
-stages 39 / 156 / 326 against 35 / 121 / 266 (the builds' own timing).
+Where a kernel needs an entry point KMP_GOMP lacks (a dynamic schedule, say), the package does
+not load; the build then reports the variant as not built and keeps another.
+
+Not the default (README, Speed): it needs clang, which the CI machines lack, and the measured
+gains are per stage (see the README's figures).
 `MCRENDER_AOT_VARIANTS=split-scalar,split-clang` builds both and keeps the faster per stage.
-
-clang's OpenMP runtime is LLVM's libomp, beside torch's libgomp in one process: its threads
-would spin for 200 ms after each kernel while torch's threads compute, so KMP_BLOCKTIME
-defaults to 0 here (they sleep at once; a user's setting is kept), and `set_threads` passes
-torch's thread count on to it (mcrender.threads).
 """
 from __future__ import annotations
 
 import contextlib
-import ctypes
+import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -55,13 +59,210 @@ NEXTAFTER = (
     " T r; std::memcpy(&r, &j, sizeof(T));"
     " return (a != a || b != b) ? T(a + b) : ((a == b) ? b : r); } }")
 
+# The LLVM OpenMP entry points that clang's -fopenmp code calls, served by libgomp (torch's
+# OpenMP runtime). Signatures as LLVM's kmp.h declares them. Semantics:
+# - __kmpc_fork_call(loc, argc, microtask, args...): the microtask runs on a GOMP_parallel team
+#   as microtask(&gtid, &btid, args...); it is called through a type of MAX_ARGS pointer
+#   arguments, of which it reads its argc (the x86-64 and AArch64 calling conventions leave the
+#   extra ones to the caller; other targets get no such call: #error below);
+# - static loop shares (__kmpc_for_static_init_*): libomp's partition (schedule 33, chunked:
+#   round robin of `chunk` iterations; every other static kind: one block a thread, balanced);
+# - reductions (__kmpc_reduce*): always the "critical" method (return 1: the caller combines
+#   under a lock, then calls the matching end);
+# - gtid is the thread's number in the team (omp_get_thread_num), which the shim reads anew
+#   wherever libomp would use it.
+KMP_GOMP = r"""// mcrender: LLVM OpenMP entry points (__kmpc_*) served by libgomp (mcrender/clang_simd.py)
+#pragma once
+#if !defined(__x86_64__) && !defined(__aarch64__)
+#error "mcrender's kmp-on-gomp calls: x86-64 and AArch64 only"
+#endif
+#include <cstdarg>
+#include <cstddef>
+#include <cstdint>
+#include <type_traits>
+#include <utility>
+#include <omp.h>
+
+extern "C" {
+void GOMP_parallel(void (*)(void*), void*, unsigned, unsigned);
+void GOMP_barrier(void);
+void GOMP_critical_start(void);
+void GOMP_critical_end(void);
+bool GOMP_single_start(void);
+}
+
+namespace mcrender_kmp {
+using i32 = int32_t;
+constexpr int MAX_ARGS = 256;
+struct Task { void* fn; i32 argc; void* argv[MAX_ARGS] = {}; };
+inline thread_local unsigned next_threads = 0;  // __kmpc_push_num_threads's, for the next fork
+
+template <size_t... I>
+inline void call(void* f, i32* g, i32* b, void** a, std::index_sequence<I...>) {
+  using F = void (*)(i32*, i32*, decltype((void)I, (void*)nullptr)...);
+  reinterpret_cast<F>(f)(g, b, a[I]...);
+}
+
+inline void run(void* p) {
+  Task* t = static_cast<Task*>(p);
+  i32 g = omp_get_thread_num(), b = g;
+  call(t->fn, &g, &b, t->argv, std::make_index_sequence<MAX_ARGS>{});
+}
+
+template <class T, class U>
+inline void static_init(i32 sched, i32* last, T* lower, T* upper, U* stride, U incr, U chunk) {
+  using W = std::make_unsigned_t<T>;
+  if (incr > 0 ? *upper < *lower : *lower < *upper) { if (last) *last = 0; *stride = incr; return; }
+  W trip = incr == 1 ? W(*upper - *lower) + 1 : incr == -1 ? W(*lower - *upper) + 1
+         : incr > 0 ? W(*upper - *lower) / W(incr) + 1 : W(*lower - *upper) / W(-incr) + 1;
+  W nth = W(omp_get_num_threads()), tid = W(omp_get_thread_num());
+  if (sched == 33 && chunk > 0) {
+    U span = chunk * incr;
+    *stride = span * U(nth);
+    *lower = T(*lower + span * U(tid));
+    *upper = T(*lower + span - incr);
+    if (last) *last = tid == ((trip - 1) / W(chunk)) % nth;
+    return;
+  }
+  if (trip < nth) {
+    if (tid < trip) *upper = *lower = T(*lower + U(tid) * incr);
+    else *lower = T(*upper + incr);
+    if (last) *last = tid == trip - 1;
+  } else {
+    W small = trip / nth, extras = trip % nth;
+    *lower = T(*lower + incr * U(tid * small + (tid < extras ? tid : extras)));
+    *upper = T(*lower + U(small) * incr - (tid < extras ? U(0) : incr));
+    if (last) *last = tid == nth - 1;
+  }
+  *stride = U(trip) * incr;
+}
+}  // namespace mcrender_kmp
+
+#define MCRENDER_KMP extern "C" __attribute__((weak, visibility("hidden")))
+MCRENDER_KMP void __kmpc_fork_call(void*, int32_t argc, void* fn, ...) {
+  if (argc < 0 || argc > mcrender_kmp::MAX_ARGS) __builtin_trap();
+  mcrender_kmp::Task t;
+  t.fn = fn;
+  t.argc = argc;
+  va_list ap;
+  va_start(ap, fn);
+  for (int32_t i = 0; i < argc; i++) t.argv[i] = va_arg(ap, void*);
+  va_end(ap);
+  unsigned n = mcrender_kmp::next_threads;
+  mcrender_kmp::next_threads = 0;
+  GOMP_parallel(&mcrender_kmp::run, &t, n, 0);
+}
+MCRENDER_KMP void __kmpc_push_num_threads(void*, int32_t, int32_t n) { mcrender_kmp::next_threads = n > 0 ? unsigned(n) : 0; }
+MCRENDER_KMP int32_t __kmpc_global_thread_num(void*) { return omp_get_thread_num(); }
+MCRENDER_KMP void __kmpc_for_static_init_4(void*, int32_t, int32_t s, int32_t* l, int32_t* lo, int32_t* up, int32_t* st, int32_t inc, int32_t ch) { mcrender_kmp::static_init(s, l, lo, up, st, inc, ch); }
+MCRENDER_KMP void __kmpc_for_static_init_4u(void*, int32_t, int32_t s, int32_t* l, uint32_t* lo, uint32_t* up, int32_t* st, int32_t inc, int32_t ch) { mcrender_kmp::static_init(s, l, lo, up, st, inc, ch); }
+MCRENDER_KMP void __kmpc_for_static_init_8(void*, int32_t, int32_t s, int32_t* l, int64_t* lo, int64_t* up, int64_t* st, int64_t inc, int64_t ch) { mcrender_kmp::static_init(s, l, lo, up, st, inc, ch); }
+MCRENDER_KMP void __kmpc_for_static_init_8u(void*, int32_t, int32_t s, int32_t* l, uint64_t* lo, uint64_t* up, int64_t* st, int64_t inc, int64_t ch) { mcrender_kmp::static_init(s, l, lo, up, st, inc, ch); }
+MCRENDER_KMP void __kmpc_for_static_fini(void*, int32_t) {}
+MCRENDER_KMP void __kmpc_barrier(void*, int32_t) { GOMP_barrier(); }
+MCRENDER_KMP int32_t __kmpc_reduce_nowait(void*, int32_t, int32_t, size_t, void*, void (*)(void*, void*), void*) { GOMP_critical_start(); return 1; }
+MCRENDER_KMP void __kmpc_end_reduce_nowait(void*, int32_t, void*) { GOMP_critical_end(); }
+MCRENDER_KMP int32_t __kmpc_reduce(void*, int32_t, int32_t, size_t, void*, void (*)(void*, void*), void*) { GOMP_critical_start(); return 1; }
+MCRENDER_KMP void __kmpc_end_reduce(void*, int32_t, void*) { GOMP_critical_end(); GOMP_barrier(); }
+MCRENDER_KMP void __kmpc_critical(void*, int32_t, void*) { GOMP_critical_start(); }
+MCRENDER_KMP void __kmpc_end_critical(void*, int32_t, void*) { GOMP_critical_end(); }
+MCRENDER_KMP int32_t __kmpc_single(void*, int32_t) { return GOMP_single_start() ? 1 : 0; }
+MCRENDER_KMP void __kmpc_end_single(void*, int32_t) {}
+MCRENDER_KMP int32_t __kmpc_master(void*, int32_t) { return omp_get_thread_num() == 0; }
+MCRENDER_KMP void __kmpc_end_master(void*, int32_t) {}
+MCRENDER_KMP void __kmpc_serialized_parallel(void*, int32_t) {}
+MCRENDER_KMP void __kmpc_end_serialized_parallel(void*, int32_t) {}
+#undef MCRENDER_KMP
+"""
+
+# Float32 arc functions that vectorize (clang has no vector library call for them): odd
+# polynomials fitted here for the relative error (atan on [0, tan(pi/8)]: 7e-10; asin on
+# [0, 1/2]: 5e-9, both below float32's 6e-8), the reductions of Cephes' atanf / asinf, the
+# special values of std:: (NaN, ±0, ±inf, |x| > 1); float32 evaluation gives ~1-2 ulp (tested
+# against torch on a dense grid). Other types keep std::.
+MATH = r"""
+#include <cmath>
+namespace mcrender_math {
+inline float atan_unit(float a) {  // atan(a), a in [0, 1]
+  const bool big = a > 0.41421356f;
+  const float t = big ? (a - 1.0f) / (a + 1.0f) : a;
+  const float z = t * t;
+  const float p = ((((-0.060824543f * z + 0.10595766f) * z - 0.14243837f) * z + 0.1999849f) * z
+                   - 0.33333316f) * z * t + t;
+  return big ? p + 0.78539816f : p;
+}
+inline float asin_half(float s, float z) {  // asin(s), s in [0, 1/2], z = s * s
+  return ((((0.042115133f * z + 0.02421363f) * z + 0.045462735f) * z + 0.07495361f) * z
+          + 0.1666675f) * z * s + s;
+}
+inline float atan2(float y, float x) {
+  const float ax = std::fabs(x), ay = std::fabs(y);
+  const float mx = ax > ay ? ax : ay, mn = ax > ay ? ay : ax;
+  const bool infs = (ax == INFINITY) & (ay == INFINITY);
+  float r = atan_unit(infs ? 1.0f : (mx == 0.0f ? 0.0f : mn / mx));
+  r = ay > ax ? 1.5707964f - r : r;
+  r = std::signbit(x) ? 3.1415927f - r : r;
+  r = std::copysign(r, y);
+  return (x != x || y != y) ? x + y : r;
+}
+inline float atan(float x) {
+  const float a = std::fabs(x);
+  const float r = a > 1.0f ? 1.5707964f - atan_unit(1.0f / a) : atan_unit(a);
+  return x != x ? x : std::copysign(r, x);
+}
+inline float asin(float x) {
+  const float a = std::fabs(x);
+  const bool big = a > 0.5f;
+  const float z = big ? 0.5f * (1.0f - a) : a * a;
+  const float p = asin_half(big ? std::sqrt(z) : a, z);
+  const float r = std::copysign(big ? 1.5707964f - 2.0f * p : p, x);
+  return (a > 1.0f || x != x) ? NAN : r;
+}
+inline float acos(float x) {
+  const float a = std::fabs(x);
+  const bool big = a > 0.5f;
+  const float z = big ? 0.5f * (1.0f - a) : a * a;
+  const float p = asin_half(big ? std::sqrt(z) : a, z);
+  const float r = big ? (x > 0.0f ? 2.0f * p : 3.1415927f - 2.0f * p) : 1.5707964f - std::copysign(p, x);
+  return (a > 1.0f || x != x) ? NAN : r;
+}
+template <class A, class B> inline auto atan2(A y, B x) { return std::atan2(y, x); }
+template <class A> inline auto atan(A x) { return std::atan(x); }
+template <class A> inline auto asin(A x) { return std::asin(x); }
+template <class A> inline auto acos(A x) { return std::acos(x); }
+}  // namespace mcrender_math
+"""
+# the inductor ops that call MATH's functions (op name -> its arity)
+MATH_OPS = {"atan2": 2, "atan": 1, "asin": 1, "acos": 1}
+
+# compile and link flags of the kernels: OpenMP code generation in clang's front end only
+# (-Xclang -fopenmp: the driver then links no libomp), libgomp linked as g++'s kernels link it;
+# math functions that do not set errno (nothing reads it), so that sqrt, sin, cos, tan, exp,
+# log and pow vectorize, the last five as glibc's vector functions (libmvec: up to 4 ulp)
+OPENMP_PASSTHROUGH = ["-Xclang", "-fopenmp", "-fno-math-errno", "-fveclib=libmvec"]
+OPENMP_LIBS = ["gomp", "mvec"]
+
 _found: dict = {}  # "cxx": the clang++ found (or None), "why": why none
+
+
+def header() -> str:
+    """The path of the kernels' header (KMP_GOMP and MATH) on disk, written once, named by its
+    content's hash."""
+    text = KMP_GOMP + MATH
+    digest = hashlib.sha256(text.encode()).hexdigest()[:16]
+    path = os.path.join(tempfile.gettempdir(), f"mcrender-clang-{os.getuid()}-{digest}.h")
+    if not os.path.exists(path):
+        fd, tmp = tempfile.mkstemp(suffix=".h", dir=os.path.dirname(path))
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    return path
 
 
 def compiler() -> Optional[str]:
     """The clang++ that builds `split-clang` packages, or None (see `why_not`). Looked up once per
     process: MCRENDER_CLANG, else clang++, else the newest clang++-N on the PATH, kept if it
-    compiles and links an OpenMP program."""
+    compiles and links an OpenMP program on libgomp through KMP_GOMP that gives the right sum."""
     if "cxx" not in _found:
         _found["cxx"], _found["why"] = _find()
     return _found["cxx"]
@@ -71,6 +272,22 @@ def why_not() -> str:
     """Why `compiler()` is None ('' when there is one)."""
     compiler()
     return _found["why"]
+
+
+_PROBE = """#include "{header}"
+#include <cstdio>
+int main() {{
+  long n = 0, s = 0;
+  #pragma omp parallel reduction(+:n)
+  n += 1;
+  #pragma omp parallel
+  {{
+    #pragma omp for simd reduction(+:s)
+    for (long i = 0; i < 1000; i++) s += i;
+  }}
+  std::printf("%ld %ld\\n", n > 0 ? 1L : 0L, s);
+}}
+"""
 
 
 def _find() -> tuple:
@@ -84,30 +301,118 @@ def _find() -> tuple:
         return None, (f"MCRENDER_CLANG={named!r} is not on the PATH" if named
                       else "no clang++ on the PATH")
     cxx = cands[0]
-    src = "#include <omp.h>\nint main() { int n = 0;\n#pragma omp parallel reduction(+:n)\n n += 1;\n return n > 0 ? 0 : 1; }\n"
     with tempfile.TemporaryDirectory(prefix="mcrender-clang") as d:
-        f = os.path.join(d, "t.cpp")
+        f, exe = os.path.join(d, "t.cpp"), os.path.join(d, "t")
         with open(f, "w") as fh:
-            fh.write(src)
+            fh.write(_PROBE.format(header=header()))
         try:
-            r = subprocess.run([cxx, "-fopenmp", f, "-o", os.path.join(d, "t")], capture_output=True,
-                               text=True, timeout=60)
+            r = subprocess.run([cxx, "-std=c++17", "-O2", *OPENMP_PASSTHROUGH, f, "-o", exe,
+                                *(f"-l{lib}" for lib in OPENMP_LIBS)], capture_output=True, text=True, timeout=120)
+            if r.returncode != 0:
+                first = (r.stderr.strip().splitlines() or [""])[0][:200]
+                return None, (f"{cxx} does not build an OpenMP program on libgomp (omp.h missing? "
+                              f"libomp's development files give clang one): {first}")
+            out = subprocess.run([exe], capture_output=True, text=True, timeout=60).stdout.split()
         except (OSError, subprocess.SubprocessError) as exc:
             return None, f"{cxx} did not run: {exc}"
-        if r.returncode != 0:
-            first = (r.stderr.strip().splitlines() or [""])[0][:200]
-            return None, f"{cxx} -fopenmp does not build an OpenMP program (libomp's headers missing?): {first}"
+        if out != ["1", "499500"]:
+            return None, f"{cxx}'s OpenMP program on libgomp computed {out}, not ['1', '499500']"
     return cxx, ""
+
+
+# an index bounds check of inductor's C++ (CppKernel.indirect_assert without vectors; the
+# printed bound names the checked variable)
+_CHECK = re.compile(r'^(?P<ind>\s*)AOTI_TORCH_CHECK\((?P<cond>.*), "index out of bounds: '
+                    r'(?P<print>(?:[^"]*?<= )?(?P<var>tmp\d+)(?: < [^"]*)?)"\);\s*$')
+FLAG = "mcrender_index_error"  # the kernel's OR of its deferred checks' failures
+
+
+def defer_index_checks(src: str) -> str:
+    """Move the index bounds checks out of a kernel's `omp for simd` loops (inductor C++ of one
+    kernel function, `KernelGroup.codegen_group`'s text): in each such loop, a check becomes an
+    OR of its failure into FLAG (the loop's `reduction(|:FLAG)`), and the index a failed lane
+    reads becomes 0 (in bounds; that lane's value is never used: the kernel raises); after the
+    kernel's loops, one AOTI_TORCH_CHECK raises the error, naming the bounds checked. Checks
+    outside such loops, and kernels not in inductor's known layout, are left as they are."""
+    lines = src.split("\n")
+    top = [i for i, ln in enumerate(lines) if ln.strip() == "std::atomic<int> inductor_cpu_integer_div_error{0};"]
+    end = [i for i, ln in enumerate(lines) if ln.strip() == "inductor_cpu_integer_div_error_flag = nullptr;"]
+    if len(top) != 1 or len(end) != 1 or end[0] < top[0]:
+        return src
+    out: list = []
+    checked: list = []
+    close = None  # the line that closes the `omp for simd` loop being read
+    i = 0
+    while i < len(lines):
+        ln = lines[i]
+        if close is None and ln.strip().startswith("#pragma omp for simd") and i + 2 < len(lines) \
+                and lines[i + 1].strip().startswith("for(") and lines[i + 2].strip() == "{":
+            ind = lines[i + 2][:len(lines[i + 2]) - len(lines[i + 2].lstrip())]
+            close = ind + "}"
+            body = []
+            j = i + 3
+            while j < len(lines) and lines[j] != close:
+                body.append(lines[j])
+                j += 1
+            if j == len(lines):  # (no closing brace at the loop's depth: not the known layout)
+                return src
+            deferred = [_CHECK.match(b) for b in body]
+            if any(deferred):
+                out += [ln.rstrip() + f" reduction(|:{FLAG})", lines[i + 1], lines[i + 2]]
+                for b, m in zip(body, deferred):
+                    if m is None:
+                        out.append(b)
+                        continue
+                    v = m["var"]
+                    out.append(f"{m['ind']}{{ const bool mcrender_in = {m['cond']}; {FLAG} |= !mcrender_in; "
+                               f"{v} = mcrender_in ? {v} : decltype({v})(0); }}")
+                    checked.append(m["print"])
+            else:
+                out += lines[i:i + 3] + body
+            out.append(close)
+            close = None
+            i = j + 1
+            continue
+        out.append(ln)
+        i += 1
+    if not checked:
+        return src
+    names = ", ".join(dict.fromkeys(checked))
+    if len(names) > 300:
+        names = names[:300] + " ..."
+    k_top = next(k for k, ln in enumerate(out) if ln.strip() == "std::atomic<int> inductor_cpu_integer_div_error{0};")
+    ind = out[k_top][:len(out[k_top]) - len(out[k_top].lstrip())]
+    out.insert(k_top + 1, f"{ind}int {FLAG} = 0;")
+    k_end = next(k for k, ln in enumerate(out) if ln.strip() == "inductor_cpu_integer_div_error_flag = nullptr;")
+    out.insert(k_end, f'{ind}AOTI_TORCH_CHECK(!{FLAG}, "index out of bounds (checked after the loops): {names}");')
+    return "\n".join(out)
+
+
+PREFIX = "#include <torch/csrc/inductor/cpp_prefix.h>"
+
+
+def kernel_source(src: str) -> str:
+    """A kernel function's text for clang: KMP_GOMP included after inductor's prefix, and the
+    index checks of its `omp for simd` loops deferred (`defer_index_checks`)."""
+    src = defer_index_checks(src)
+    if PREFIX in src:
+        src = src.replace(PREFIX, f'{PREFIX}\n#include "{header()}"', 1)
+    return src
 
 
 @contextlib.contextmanager
 def codegen():
-    """While in it, inductor's C++ code generation marks parallel loops `omp for simd` and writes
-    nextafter as bit arithmetic (module docstring). Raises RuntimeError where this torch's
-    inductor lacks the hooks (LoopLevel.lines, CppOverrides.nextafter)."""
+    """While in it, inductor's C++ code generation marks parallel loops `omp for simd`, writes
+    nextafter as bit arithmetic, defers the index checks of those loops and includes KMP_GOMP,
+    and its builds compile OpenMP for libgomp (module docstring). Raises RuntimeError where this
+    torch's inductor lacks the hooks (LoopLevel.lines, CppOverrides.nextafter,
+    KernelGroup.codegen_group, cpp_builder._get_openmp_args)."""
     try:
+        from torch._inductor import cpp_builder
         from torch._inductor.codegen import cpp as icpp
         lines, nextafter = icpp.LoopLevel.lines, icpp.CppOverrides.__dict__["nextafter"]
+        group, openmp = icpp.KernelGroup.codegen_group, cpp_builder._get_openmp_args
+        maths = {op: icpp.CppOverrides.__dict__[op] for op in MATH_OPS}
     except (ImportError, AttributeError, KeyError) as exc:
         raise RuntimeError(f"this torch's inductor has no hook for the split-clang variant: {exc}") from None
 
@@ -118,44 +423,25 @@ def codegen():
             out = [out[0].replace("#pragma omp for", "#pragma omp for simd", 1), *out[1:]]
         return out
 
+    def clang_group(self, name=None):
+        return kernel_source(group(self, name))
+
+    def openmp_args(cpp_compiler):
+        return [], [], [], [], list(OPENMP_LIBS), list(OPENMP_PASSTHROUGH)
+
     icpp.LoopLevel.lines = simd_lines
     icpp.CppOverrides.nextafter = staticmethod(lambda x, y: f"{NEXTAFTER}({x}, {y})")
+    icpp.KernelGroup.codegen_group = clang_group
+    cpp_builder._get_openmp_args = openmp_args
+    for op, arity in MATH_OPS.items():
+        setattr(icpp.CppOverrides, op, staticmethod(
+            (lambda op: lambda *a: f"mcrender_math::{op}({', '.join(str(x) for x in a)})")(op)))
     try:
         yield
     finally:
+        for op, fn in maths.items():
+            setattr(icpp.CppOverrides, op, fn)
         icpp.LoopLevel.lines = lines
         icpp.CppOverrides.nextafter = nextafter
-
-
-_state: dict = {"loaded": False, "lib": None, "warned": False}
-
-
-def before_load() -> None:
-    """Call before the first split-clang package runs: libomp's threads sleep at once after a
-    kernel (KMP_BLOCKTIME=0) unless the user set otherwise; libomp reads it when it starts."""
-    os.environ.setdefault("KMP_BLOCKTIME", "0")
-    _state["loaded"] = True
-
-
-def set_threads(n: int) -> None:
-    """Give libomp (where a split-clang package has loaded it) torch's thread count n, for the
-    kernels this thread calls."""
-    if not _state["loaded"]:
-        return
-    lib = _state["lib"]
-    if lib is None:
-        for name in ("libomp.so.5", "libomp.so"):
-            try:
-                lib = ctypes.CDLL(name, mode=getattr(os, "RTLD_NOLOAD", 4) | ctypes.RTLD_GLOBAL)
-                break
-            except OSError:
-                continue
-        if lib is None:  # (said once: the kernels then take libomp's own count, every core)
-            if not _state["warned"]:
-                _state["warned"] = True
-                import warnings
-                warnings.warn(f"mcrender: libomp is not loaded, so split-clang kernels do not take "
-                              f"torch's thread count ({n}); they use every core", RuntimeWarning)
-            return
-        _state["lib"] = lib
-    lib.omp_set_num_threads(ctypes.c_int(int(n)))
+        icpp.KernelGroup.codegen_group = group
+        cpp_builder._get_openmp_args = openmp

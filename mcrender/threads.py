@@ -65,10 +65,8 @@ def others_running() -> int:
 
 
 def _set_threads(n: int) -> None:
-    """torch's CPU thread count, and libomp's where clang-built packages run (mcrender.clang_simd)."""
+    """torch's CPU thread count (the fused stages' kernels, clang's too, run on torch's threads)."""
     torch.set_num_threads(n)
-    from . import clang_simd
-    clang_simd.set_threads(n)
 
 
 def adapt(force: bool = False) -> int:

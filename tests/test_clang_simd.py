@@ -126,21 +126,6 @@ def test_without_clang_the_variant_says_why(monkeypatch):
         assert more == {}
 
 
-def test_set_threads_does_nothing_before_a_clang_package_loads_and_says_when_it_cannot(monkeypatch):
-    """No libomp lookup before a split-clang package loads; after, a libomp that cannot be found
-    is said once (the kernels would not take the thread count), not skipped silently."""
-    monkeypatch.setattr(clang_simd, "_state", {"loaded": False, "lib": None, "warned": False})
-    clang_simd.set_threads(1)
-    assert clang_simd._state["lib"] is None and not clang_simd._state["warned"]
-    clang_simd._state["loaded"] = True
-    monkeypatch.setattr(clang_simd.ctypes, "CDLL", lambda *a, **k: (_ for _ in ()).throw(OSError("none")))
-    with pytest.warns(RuntimeWarning, match="libomp is not loaded"):
-        clang_simd.set_threads(1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        clang_simd.set_threads(2)   # (once)
-
-
 def _nx_stage(x, y):
     d = torch.nextafter(x, y)
     return d, (x * y).sum(-1, keepdim=True) + d
@@ -176,3 +161,295 @@ def test_a_split_clang_package_computes_the_stage_with_vector_loops(monkeypatch,
     with zipfile.ZipFile(next(tmp_path.glob("toyclang*.pt2"))) as z:
         src = "".join(z.read(k).decode() for k in z.namelist() if k.endswith("kernel.cpp"))
     assert "#pragma omp for simd" in src and "std::nextafter" not in src.replace(clang_simd.NEXTAFTER, "")
+
+
+# ---- the LLVM OpenMP entry points on libgomp (KMP_GOMP), driven directly from a g++ OpenMP
+# program the way clang's code calls them ----
+
+_KMP_PROGRAM = r"""
+#include "HEADER"
+#include <atomic>
+#include <cstdio>
+#include <vector>
+static int failures = 0;
+static void fail(const char* what, long a, long b, long c, long d) {
+  if (failures++ < 5) std::printf("FAIL %s %ld %ld %ld %ld\n", what, a, b, c, d);
+}
+// clang's loop over a thread's share: chunks of `st` apart until past the global bound
+static void share(int sched, long lo0, long up0, long incr, long chunk, int nt) {
+  long trip = incr > 0 ? (up0 >= lo0 ? (up0 - lo0) / incr + 1 : 0) : (lo0 >= up0 ? (lo0 - up0) / -incr + 1 : 0);
+  std::vector<std::atomic<int>> seen(trip + 1);
+  std::atomic<int> lasts{0}, last_did_last{0};
+  #pragma omp parallel num_threads(nt)
+  {
+    int32_t last = 0;
+    int64_t lo = lo0, up = up0, st = 0;
+    __kmpc_for_static_init_8(nullptr, omp_get_thread_num(), sched, &last, &lo, &up, &st, incr, chunk);
+    bool did_last = false;
+    for (int rounds = 0; rounds < 100000; rounds++) {
+      if (incr > 0 ? lo > up0 : lo < up0) break;
+      long ub = incr > 0 ? (up < up0 ? up : up0) : (up > up0 ? up : up0);
+      for (long i = lo; incr > 0 ? i <= ub : i >= ub; i += incr) {
+        long k = (i - lo0) / incr;
+        if (k < 0 || k >= trip || (i - lo0) % incr) fail("outside", sched, lo0, up0, i); else seen[k]++;
+        if (k == trip - 1) did_last = true;
+      }
+      if (sched != 33) break;
+      lo += st; up += st;
+    }
+    if (last) { lasts++; if (did_last) last_did_last++; }
+  }
+  for (long k = 0; k < trip; k++) if (seen[k] != 1) fail("count", sched, nt, k, seen[k]);
+  if (trip > 0 && (lasts != 1 || last_did_last != 1)) fail("last", sched, nt, lasts, last_did_last);
+}
+static std::atomic<int> ran[8], args_ok{0};
+static int64_t total = 0;
+static void micro(int32_t* g, int32_t* b, void* a0, void* a1, void* a2) {
+  ran[*g]++;
+  if (*g != omp_get_thread_num() || *b != *g) fail("gtid", *g, *b, omp_get_thread_num(), 0);
+  if (*(int*)a0 == 7 && *(long*)a1 == 8 && a2 == nullptr) args_ok++;
+  int64_t mine = 0;
+  int32_t last = 0; int64_t lo = 0, up = 999, st = 0;
+  __kmpc_for_static_init_8(nullptr, *g, 34, &last, &lo, &up, &st, 1, 1);
+  for (int64_t i = lo; i <= (up < 999 ? up : 999); i++) mine += i;
+  __kmpc_for_static_fini(nullptr, *g);
+  if (__kmpc_reduce_nowait(nullptr, *g, 1, 8, &mine, nullptr, nullptr) == 1) {
+    total += mine;
+    __kmpc_end_reduce_nowait(nullptr, *g, nullptr);
+  }
+  __kmpc_barrier(nullptr, *g);
+}
+int main() {
+  long cases[][3] = {{0, 99, 1}, {5, 5, 1}, {0, -1, 1}, {10, 0, -3}, {-7, 40, 4}, {0, 2, 1}, {3, 1000, 7}};
+  int threads[] = {1, 2, 3, 5};
+  for (auto& c : cases) for (int nt : threads) {
+    share(34, c[0], c[1], c[2], 0, nt);
+    for (long ch : {1L, 3L, 7L}) share(33, c[0], c[1], c[2], ch, nt);
+  }
+  for (int nt : {1, 2, 3}) {
+    for (auto& r : ran) r = 0;
+    args_ok = 0; total = 0;
+    int a0 = 7; long a1 = 8;
+    __kmpc_push_num_threads(nullptr, 0, nt);
+    __kmpc_fork_call(nullptr, 3, (void*)&micro, &a0, &a1, (void*)nullptr);
+    int n = 0;
+    for (auto& r : ran) { if (r > 1) fail("twice", nt, r, 0, 0); n += r; }
+    if (n != nt || args_ok != nt || total != 499500) fail("fork", nt, n, args_ok, total);
+  }
+  std::printf(failures ? "failed\n" : "ok\n");
+}
+"""
+
+
+def _gxx():
+    return shutil.which("g++") or shutil.which("c++")
+
+
+def _run(tmp_path, name: str, src: str, header_text: str, stdin: bytes = b"") -> bytes:
+    h = tmp_path / f"{name}.h"
+    h.write_text(header_text)
+    f = tmp_path / f"{name}.cpp"
+    f.write_text(src.replace("HEADER", str(h)))
+    exe = tmp_path / name
+    subprocess.run([_gxx(), "-std=c++17", "-O2", "-fopenmp", str(f), "-o", str(exe)], check=True,
+                   capture_output=True)
+    return subprocess.run([str(exe)], check=True, capture_output=True, input=stdin).stdout
+
+
+def test_kmp_entry_points_on_libgomp_share_every_loop_out_once(tmp_path):
+    """KMP_GOMP's static loop shares (libomp's schedules 34 and 33, chunks 1/3/7), on 1, 2, 3
+    and 5 threads, for loops up, down, empty, of one iteration and of strides 1, 3, 4, 7: every
+    iteration once, nothing outside, exactly one thread told it has the last (and it ran it).
+    __kmpc_fork_call runs the microtask once on each of the pushed number of threads, with
+    gtid = the thread's number and the arguments passed; a critical reduction sums right."""
+    if _gxx() is None:
+        pytest.skip("no C++ compiler")
+    out = _run(tmp_path, "kmp", _KMP_PROGRAM, clang_simd.KMP_GOMP).decode()
+    assert out.strip().endswith("ok"), out
+
+
+@pytest.mark.parametrize("mutant", [("(tid < extras ? tid : extras)", "tid"),
+                                    ("*stride = span * U(nth);", "*stride = span;"),
+                                    ("if (last) *last = tid == nth - 1;", "if (last) *last = 1;"),
+                                    ("i32 g = omp_get_thread_num(), b = g;", "i32 g = 0, b = g;")])
+def test_a_wrong_kmp_entry_point_fails_the_check(tmp_path, mutant):
+    """(a lost remainder of the balanced shares, a chunk stride of one thread, every thread told
+    it has the last iteration, gtid 0 on every thread: each fails the program above)"""
+    if _gxx() is None:
+        pytest.skip("no C++ compiler")
+    wrong = clang_simd.KMP_GOMP.replace(*mutant)
+    assert wrong != clang_simd.KMP_GOMP
+    out = _run(tmp_path, "kmpwrong", _KMP_PROGRAM, wrong).decode()
+    assert "failed" in out, out
+
+
+_MATH_PROGRAM = r"""
+#include "HEADER"
+#include <cstdio>
+#include <vector>
+int main() {
+  int n; if (std::fread(&n, 4, 1, stdin) != 1) return 1;
+  std::vector<float> a(n), b(n), out(4 * size_t(n));
+  if (std::fread(a.data(), 4, n, stdin) != size_t(n) || std::fread(b.data(), 4, n, stdin) != size_t(n)) return 1;
+  for (int i = 0; i < n; i++) {
+    out[i] = mcrender_math::atan2(a[i], b[i]);
+    out[n + i] = mcrender_math::atan(a[i]);
+    out[2 * n + i] = mcrender_math::asin(b[i]);
+    out[3 * n + i] = mcrender_math::acos(b[i]);
+  }
+  std::fwrite(out.data(), 4, out.size(), stdout);
+}
+"""
+SPECIAL = [0.0, -0.0, float("inf"), float("-inf"), float("nan"), 1.0, -1.0, 1e-45, -1e-45, 0.5, -0.5,
+           1.0000001, -0.99999994, 3.4028235e38]
+
+
+def _math_errors(tmp_path, header_text: str) -> dict:
+    """Each MATH function's worst error in float32 ulps (against float64 torch), and its NaN and
+    sign mismatches, on 2^20 + 14^2 arguments: wide magnitudes, [-3, 3] and [-1.05, 1.05], every
+    pair of special values."""
+    g = torch.Generator().manual_seed(5)
+    n = 1 << 19
+    wide = lambda: torch.randn(n, generator=g, dtype=torch.float64) * torch.exp(torch.empty(n, dtype=torch.float64).uniform_(-30, 30, generator=g))
+    sp = torch.tensor(SPECIAL, dtype=torch.float64)
+    a = torch.cat([wide(), torch.empty(n, dtype=torch.float64).uniform_(-3, 3, generator=g), sp.repeat_interleave(len(sp))]).float()
+    b = torch.cat([wide(), torch.empty(n, dtype=torch.float64).uniform_(-1.05, 1.05, generator=g), sp.repeat(len(sp))]).float()
+    m = a.numel()
+    raw = _run(tmp_path, "math", _MATH_PROGRAM, "#pragma once\n" + header_text,
+               struct.pack("<i", m) + a.numpy().tobytes() + b.numpy().tobytes())
+    got = torch.frombuffer(bytearray(raw), dtype=torch.float32).reshape(4, m)
+    a64, b64 = a.double(), b.double()
+    refs = {"atan2": torch.atan2(a64, b64), "atan": torch.atan(a64), "asin": torch.asin(b64), "acos": torch.acos(b64)}
+    res = {}
+    for k, (name, ref) in enumerate(refs.items()):
+        r32, x = ref.float(), got[k]
+        ok = ~r32.isnan() & ~x.isnan()
+        ulp = (x[ok].double() - ref[ok]).abs() / torch.nextafter(r32[ok].abs(), torch.tensor(float("inf"))).sub(r32[ok].abs()).double()
+        res[name] = (float(ulp.max()), int((r32.isnan() != x.isnan()).sum()), int((r32[ok].signbit() != x[ok].signbit()).sum()))
+    return res
+
+
+def test_vector_arc_functions_are_within_three_ulps_with_the_special_values_of_std(tmp_path):
+    """MATH's float32 atan2, atan, asin and acos (they vectorize, std::'s do not): at most 3 ulps
+    from the correctly rounded value everywhere tested, NaN exactly where torch gives NaN, and
+    the sign of every result (signed zeros, ±pi) as torch's."""
+    if _gxx() is None:
+        pytest.skip("no C++ compiler")
+    for name, (ulp, nans, signs) in _math_errors(tmp_path, clang_simd.MATH).items():
+        assert ulp <= 3.0 and nans == 0 and signs == 0, (name, ulp, nans, signs)
+
+
+@pytest.mark.parametrize("mutant", [("0.1999849f", "0.2019849f"), ("0.045462735f", "0.045917362f"),
+                                    ("0.1666675f", "0.1683342f"), ("std::signbit(x) ? 3.1415927f - r : r", "x < 0.0f ? 3.1415927f - r : r"),
+                                    ("1.5707964f - std::copysign(p, x)", "1.5707964f - p")])
+def test_a_wrong_arc_function_fails_the_check(tmp_path, mutant):
+    """(a coefficient 1% off in atan and two in asin, atan2 of -0 taken as positive, acos losing
+    the sign of small arguments: each fails the check above)"""
+    if _gxx() is None:
+        pytest.skip("no C++ compiler")
+    wrong = clang_simd.MATH.replace(*mutant)
+    assert wrong != clang_simd.MATH
+    errs = _math_errors(tmp_path, wrong)
+    assert any(ulp > 3.0 or nans or signs for ulp, nans, signs in errs.values()), errs
+
+
+# ---- index checks after the loop ----
+
+_KERNEL = """#include <torch/csrc/inductor/cpp_prefix.h>
+extern "C"  void  kernel(const float* in_ptr0, const int64_t* in_ptr1, float* out_ptr0, const int64_t ks0)
+{
+    std::atomic<int> inductor_cpu_integer_div_error{0};
+    inductor_cpu_integer_div_error_flag = &inductor_cpu_integer_div_error;
+    #pragma omp parallel
+    {
+        int tid = omp_get_thread_num();
+        {
+            #pragma omp for simd
+            for(int64_t x0=static_cast<int64_t>(0L); x0<static_cast<int64_t>(ks0); x0+=static_cast<int64_t>(1L))
+            {
+                {
+                    {
+                        auto tmp0 = in_ptr1[static_cast<int64_t>(x0)];
+                        AOTI_TORCH_CHECK((0 <= tmp0) & (tmp0 < 36L), "index out of bounds: 0 <= tmp0 < 36L");
+                        auto tmp1 = in_ptr0[static_cast<int64_t>(tmp0)];
+                        out_ptr0[static_cast<int64_t>(x0)] = tmp1;
+                    }
+                }
+            }
+        }
+        {
+            #pragma omp for
+            for(int64_t x0=static_cast<int64_t>(0L); x0<static_cast<int64_t>(ks0); x0+=static_cast<int64_t>(1L))
+            {
+                auto tmp2 = in_ptr1[static_cast<int64_t>(x0)];
+                AOTI_TORCH_CHECK(tmp2 < 36L, "index out of bounds: tmp2 < 36L");
+                out_ptr0[static_cast<int64_t>(x0)] += in_ptr0[static_cast<int64_t>(tmp2)];
+            }
+        }
+    }
+    inductor_cpu_integer_div_error_flag = nullptr;
+    inductor_cpu_throw_if_integer_div_error(inductor_cpu_integer_div_error);
+}
+"""
+
+
+def test_index_checks_of_simd_loops_move_after_the_loops():
+    """In an `omp for simd` loop the check becomes the loop's OR reduction and a read of index 0
+    where it fails; after the kernel's loops one check raises, naming the bounds; a check in a
+    loop that is not `omp for simd` stays where it was; text not in inductor's layout is kept."""
+    out = clang_simd.defer_index_checks(_KERNEL)
+    flag = clang_simd.FLAG
+    lines = [ln.strip() for ln in out.splitlines()]
+    assert f"#pragma omp for simd reduction(|:{flag})" in lines
+    assert (f"{{ const bool mcrender_in = (0 <= tmp0) & (tmp0 < 36L); {flag} |= !mcrender_in; "
+            f"tmp0 = mcrender_in ? tmp0 : decltype(tmp0)(0); }}") in lines
+    assert 'AOTI_TORCH_CHECK(tmp2 < 36L, "index out of bounds: tmp2 < 36L");' in lines  # (not simd: kept)
+    assert "#pragma omp for" in lines and lines.count(f"int {flag} = 0;") == 1
+    k = lines.index(f'AOTI_TORCH_CHECK(!{flag}, "index out of bounds (checked after the loops): 0 <= tmp0 < 36L");')
+    assert lines[k + 1] == "inductor_cpu_integer_div_error_flag = nullptr;"
+    assert lines.index(f"int {flag} = 0;") < lines.index("#pragma omp parallel") < k
+    assert clang_simd.defer_index_checks(_KERNEL.replace("std::atomic<int> inductor_cpu_integer_div_error{0};", "")) \
+        == _KERNEL.replace("std::atomic<int> inductor_cpu_integer_div_error{0};", "")
+    no_checks = _KERNEL.replace('AOTI_TORCH_CHECK((0 <= tmp0) & (tmp0 < 36L), "index out of bounds: 0 <= tmp0 < 36L");', "")
+    assert clang_simd.defer_index_checks(no_checks) == no_checks
+    src = clang_simd.kernel_source(_KERNEL)
+    assert src.splitlines()[1] == f'#include "{clang_simd.header()}"'
+
+
+def _gather_stage(table, idx, x):
+    return table[idx] * x + x.sin()
+
+
+@pytest.mark.slow
+def test_a_split_clang_gather_checks_its_indices_after_the_loop_and_runs_on_torchs_threads(monkeypatch, tmp_path):
+    """Where clang++ is there: a split-clang package of a gather gives the eager values; an index
+    out of bounds still raises (checked after the loop, not inside it); its library needs no
+    libomp (the kernels run on libgomp, torch's OpenMP), and its loop is the OR reduction."""
+    if clang_simd.compiler() is None:
+        pytest.skip(f"no clang for the split-clang variant: {clang_simd.why_not()}")
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
+    monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "split-clang")
+    g = torch.Generator().manual_seed(4)
+    n = 4096
+    table = torch.randn(36, generator=g)
+    idx = torch.randint(0, 36, (n,), generator=g)
+    x = torch.randn(n, generator=g)
+    _, spec, leaves, batched = aot.args_key(((table, idx, x), {}), n)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        pkg = aot.build("toygather", lambda _, a, k: _gather_stage(*a, **k), None, spec, leaves, batched)
+    assert pkg.variant == "split-clang"
+    for m in (n, 333):
+        _, _, lv, _ = aot.args_key(((table, idx[:m], x[:m]), {}), m)
+        torch.testing.assert_close(pkg(lv), _gather_stage(table, idx[:m], x[:m]), rtol=1e-5, atol=1e-6)
+    bad = idx.clone()
+    bad[1234] = 36
+    _, _, lv, _ = aot.args_key(((table, bad, x), {}), n)
+    with pytest.raises(Exception, match="index out of bounds"):
+        pkg(lv)
+    with zipfile.ZipFile(next(tmp_path.glob("toygather*.pt2"))) as z:
+        names = z.namelist()
+        src = "".join(z.read(k).decode() for k in names if k.endswith("kernel.cpp"))
+        lib = b"".join(z.read(k) for k in names if k.endswith(".so"))
+    assert f"reduction(|:{clang_simd.FLAG})" in src and "AOTI_TORCH_CHECK((0 <=" not in src
+    assert b"libgomp.so" in lib and b"libomp.so" not in lib

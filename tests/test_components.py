@@ -339,8 +339,6 @@ def test_build_times_its_variants_and_keeps_the_fastest(monkeypatch, tmp_path):
     _fake_variants(monkeypatch, [(0.08, 1.0), (0.0, 1.0), (0.04, 1.0), (0.06, 1.0), (0.02, 1.0), (0.10, 1.0)])
     from mcrender import clang_simd
     monkeypatch.setattr(clang_simd, "compiler", lambda: "clang++")
-    monkeypatch.setattr(clang_simd, "before_load", lambda: None)   # (no libomp setting left behind)
-    monkeypatch.setattr(clang_simd, "set_threads", lambda n: None)
     _toy_build(monkeypatch, tmp_path, "all")
     with open(tmp_path / "toyall.out", "rb") as f:
         info = aot.pickle.load(f)
