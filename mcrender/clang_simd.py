@@ -327,11 +327,61 @@ _CHECK = re.compile(r'^(?P<ind>\s*)AOTI_TORCH_CHECK\((?P<cond>.*), "index out of
 FLAG = "mcrender_index_error"  # the kernel's OR of its deferred checks' failures
 
 
+_ALIAS = re.compile(r"^\s*auto (tmp\d+) = (?:c10::convert<[\w:]+>\((tmp\d+)\)|(tmp\d+));\s*$")
+_DEF = re.compile(r"^\s*auto (tmp\d+) = ")
+_LOAD_INDEX = re.compile(r"\[static_cast<int64_t>\(([^\]]*)\)\]")
+_TMP = re.compile(r"\btmp\d+\b")
+
+
+def _defer_in_loop(body: list) -> Optional[tuple]:
+    """The body of one `omp for simd` loop with its index checks deferred, and the bounds
+    checked; None where it has none, or where a load indexed by a checked value (or any alias
+    of it: inductor checks `auto tmp55 = c10::convert<int64_t>(tmp54)` and may load with tmp53,
+    tmp54 = tmp53) comes before its check (then the loop keeps its checks)."""
+    checks = {k: m for k, m in enumerate(_CHECK.match(b) for b in body) if m}
+    if not checks:
+        return None
+    parent: dict = {}  # the aliases' groups (union-find over `auto a = b;` and conversions)
+
+    def root(v):
+        while parent.get(v, v) != v:
+            v = parent[v]
+        return v
+
+    where: dict = {}  # variable -> the line that defines it
+    for k, b in enumerate(body):
+        d = _DEF.match(b)
+        if d:
+            where[d[1]] = k
+        m = _ALIAS.match(b)
+        if m:
+            parent[root(m[1])] = root(m[2] or m[3])
+    groups: dict = {}
+    for v in where:
+        groups.setdefault(root(v), []).append(v)
+    out, checked = [], []
+    for k, b in enumerate(body):
+        m = checks.get(k)
+        if m is None:
+            out.append(b)
+            continue
+        group = groups.get(root(m["var"]), [m["var"]])
+        for j in range(k):  # (an indirect load before its check would read unchecked)
+            if any(t in group for idx in _LOAD_INDEX.findall(body[j]) for t in _TMP.findall(idx)):
+                return None
+        clamp = " ".join(f"{v} = mcrender_in ? {v} : decltype({v})(0);"
+                         for v in sorted(group, key=where.get) if where.get(v, k) < k)
+        out.append(f"{m['ind']}{{ const bool mcrender_in = {m['cond']}; {FLAG} |= !mcrender_in; {clamp} }}")
+        checked.append(m["print"])
+    return out, checked
+
+
 def defer_index_checks(src: str) -> str:
     """Move the index bounds checks out of a kernel's `omp for simd` loops (inductor C++ of one
     kernel function, `KernelGroup.codegen_group`'s text): in each such loop, a check becomes an
     OR of its failure into FLAG (the loop's `reduction(|:FLAG)`), and the index a failed lane
-    reads becomes 0 (in bounds; that lane's value is never used: the kernel raises); after the
+    reads becomes 0, in the checked value and in each of its aliases defined before the check
+    (in bounds; that lane's value is never used: the kernel raises); after the
     kernel's loops, one AOTI_TORCH_CHECK raises the error, naming the bounds checked. Checks
     outside such loops, and kernels not in inductor's known layout, are left as they are."""
     lines = src.split("\n")
@@ -356,17 +406,10 @@ def defer_index_checks(src: str) -> str:
                 j += 1
             if j == len(lines):  # (no closing brace at the loop's depth: not the known layout)
                 return src
-            deferred = [_CHECK.match(b) for b in body]
-            if any(deferred):
-                out += [ln.rstrip() + f" reduction(|:{FLAG})", lines[i + 1], lines[i + 2]]
-                for b, m in zip(body, deferred):
-                    if m is None:
-                        out.append(b)
-                        continue
-                    v = m["var"]
-                    out.append(f"{m['ind']}{{ const bool mcrender_in = {m['cond']}; {FLAG} |= !mcrender_in; "
-                               f"{v} = mcrender_in ? {v} : decltype({v})(0); }}")
-                    checked.append(m["print"])
+            deferred = _defer_in_loop(body)
+            if deferred is not None:
+                out += [ln.rstrip() + f" reduction(|:{FLAG})", lines[i + 1], lines[i + 2]] + deferred[0]
+                checked += deferred[1]
             else:
                 out += lines[i:i + 3] + body
             out.append(close)

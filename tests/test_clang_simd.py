@@ -369,9 +369,11 @@ extern "C"  void  kernel(const float* in_ptr0, const int64_t* in_ptr1, float* ou
             {
                 {
                     {
-                        auto tmp0 = in_ptr1[static_cast<int64_t>(x0)];
+                        auto tmp7 = in_ptr1[static_cast<int64_t>(x0)];
+                        auto tmp8 = tmp7;
+                        auto tmp0 = c10::convert<int64_t>(tmp8);
                         AOTI_TORCH_CHECK((0 <= tmp0) & (tmp0 < 36L), "index out of bounds: 0 <= tmp0 < 36L");
-                        auto tmp1 = in_ptr0[static_cast<int64_t>(tmp0)];
+                        auto tmp1 = in_ptr0[static_cast<int64_t>(tmp7 + 36L*x0)];
                         out_ptr0[static_cast<int64_t>(x0)] = tmp1;
                     }
                 }
@@ -396,12 +398,15 @@ extern "C"  void  kernel(const float* in_ptr0, const int64_t* in_ptr1, float* ou
 def test_index_checks_of_simd_loops_move_after_the_loops():
     """In an `omp for simd` loop the check becomes the loop's OR reduction and a read of index 0
     where it fails; after the kernel's loops one check raises, naming the bounds; a check in a
-    loop that is not `omp for simd` stays where it was; text not in inductor's layout is kept."""
+    loop that is not `omp for simd` stays where it was, and so do the checks of a loop that loads
+    with a checked value before its check; text not in inductor's layout is kept."""
     out = clang_simd.defer_index_checks(_KERNEL)
     flag = clang_simd.FLAG
     lines = [ln.strip() for ln in out.splitlines()]
     assert f"#pragma omp for simd reduction(|:{flag})" in lines
+    # (the load reads tmp7, of which the checked tmp0 is a conversion: every alias is clamped)
     assert (f"{{ const bool mcrender_in = (0 <= tmp0) & (tmp0 < 36L); {flag} |= !mcrender_in; "
+            f"tmp7 = mcrender_in ? tmp7 : decltype(tmp7)(0); tmp8 = mcrender_in ? tmp8 : decltype(tmp8)(0); "
             f"tmp0 = mcrender_in ? tmp0 : decltype(tmp0)(0); }}") in lines
     assert 'AOTI_TORCH_CHECK(tmp2 < 36L, "index out of bounds: tmp2 < 36L");' in lines  # (not simd: kept)
     assert "#pragma omp for" in lines and lines.count(f"int {flag} = 0;") == 1
@@ -412,6 +417,8 @@ def test_index_checks_of_simd_loops_move_after_the_loops():
         == _KERNEL.replace("std::atomic<int> inductor_cpu_integer_div_error{0};", "")
     no_checks = _KERNEL.replace('AOTI_TORCH_CHECK((0 <= tmp0) & (tmp0 < 36L), "index out of bounds: 0 <= tmp0 < 36L");', "")
     assert clang_simd.defer_index_checks(no_checks) == no_checks
+    early = _KERNEL.replace("auto tmp8 = tmp7;", "auto tmp8 = tmp7; auto tmp9 = in_ptr0[static_cast<int64_t>(tmp8)];")
+    assert "AOTI_TORCH_CHECK((0 <= tmp0)" in clang_simd.defer_index_checks(early)  # (a load before its check: kept)
     src = clang_simd.kernel_source(_KERNEL)
     assert src.splitlines()[1] == f'#include "{clang_simd.header()}"'
 
