@@ -175,11 +175,13 @@ MCRENDER_KMP void __kmpc_end_serialized_parallel(void*, int32_t) {}
 #undef MCRENDER_KMP
 """
 
-# Float32 arc functions that vectorize (clang has no vector library call for them): odd
+# Float32 functions that vectorize (clang 19 has no vector library call for them): odd
 # polynomials fitted here for the relative error (atan on [0, tan(pi/8)]: 7e-10; asin on
 # [0, 1/2]: 5e-9, both below float32's 6e-8), the reductions of Cephes' atanf / asinf, the
-# special values of std:: (NaN, ±0, ±inf, |x| > 1); float32 evaluation gives ~1-2 ulp (tested
-# against torch on a dense grid). Other types keep std::.
+# special values of std:: (NaN, ±0, ±inf, |x| > 1); float32 evaluation gives ~1-3 ulp. erf and
+# log1p are evaluated in double and rounded once: erf as an odd polynomial on [0, 1] (relative
+# error 1.3e-9) and 1 - exp(a fit of log erfc on [1, 4], absolute error 5e-9) beyond; log1p as
+# log(u) x / (u - 1), u = 1 + x. All tested against torch on a dense grid. Other types keep std::.
 MATH = r"""
 #include <cmath>
 namespace mcrender_math {
@@ -226,14 +228,33 @@ inline float acos(float x) {
   const float r = big ? (x > 0.0f ? 2.0f * p : 3.1415927f - 2.0f * p) : 1.5707964f - std::copysign(p, x);
   return (a > 1.0f || x != x) ? NAN : r;
 }
+inline float erf(float xf) {  // in double: |x| <= 1 odd polynomial, else 1 - exp(log erfc fit)
+  const double x = xf, a = std::fabs(x), z = x * x, t = (std::fmin(a, 4.0) - 2.5) / 1.5;
+  const double small = x * ((((((7.845642307202638e-05 * z - 0.0008007641166067198) * z
+      + 0.0051880271272609635) * z - 0.026853645875226206) * z + 0.11283580864720075) * z
+      - 0.37612625389378446) * z + 1.1283791656302853);
+  const double q = ((((((((-2.0931987820826947e-06 * t + 4.139240964295965e-05) * t
+      - 0.00022269310368905337) * t + 0.0008815193353890471) * t - 0.0031940061526749552) * t
+      + 0.010961156274616357) * t - 0.03664651319554402) * t - 2.1237606970522283) * t
+      - 8.02902109526533) * t - 7.806815276850875;
+  const double large = std::copysign(a >= 4.0 ? 1.0 : 1.0 - std::exp(q), x);
+  return xf != xf ? xf : float(a <= 1.0 ? small : large);
+}
+inline float log1p(float xf) {  // in double: log(u) x / (u - 1), u = 1 + x (Goldberg)
+  const double x = xf, u = 1.0 + x;
+  const double r = u == 1.0 ? x : std::log(u) * x / (u - 1.0);
+  return xf == INFINITY ? xf : float(r);
+}
 template <class A, class B> inline auto atan2(A y, B x) { return std::atan2(y, x); }
 template <class A> inline auto atan(A x) { return std::atan(x); }
 template <class A> inline auto asin(A x) { return std::asin(x); }
 template <class A> inline auto acos(A x) { return std::acos(x); }
+template <class A> inline auto erf(A x) { return std::erf(x); }
+template <class A> inline auto log1p(A x) { return std::log1p(x); }
 }  // namespace mcrender_math
 """
 # the inductor ops that call MATH's functions (op name -> its arity)
-MATH_OPS = {"atan2": 2, "atan": 1, "asin": 1, "acos": 1}
+MATH_OPS = {"atan2": 2, "atan": 1, "asin": 1, "acos": 1, "erf": 1, "log1p": 1}
 
 # compile and link flags of the kernels: OpenMP code generation in clang's front end only
 # (-Xclang -fopenmp: the driver then links no libomp), libgomp linked as g++'s kernels link it;

@@ -289,13 +289,15 @@ _MATH_PROGRAM = r"""
 #include <vector>
 int main() {
   int n; if (std::fread(&n, 4, 1, stdin) != 1) return 1;
-  std::vector<float> a(n), b(n), out(4 * size_t(n));
+  std::vector<float> a(n), b(n), out(6 * size_t(n));
   if (std::fread(a.data(), 4, n, stdin) != size_t(n) || std::fread(b.data(), 4, n, stdin) != size_t(n)) return 1;
   for (int i = 0; i < n; i++) {
     out[i] = mcrender_math::atan2(a[i], b[i]);
     out[n + i] = mcrender_math::atan(a[i]);
     out[2 * n + i] = mcrender_math::asin(b[i]);
     out[3 * n + i] = mcrender_math::acos(b[i]);
+    out[4 * n + i] = mcrender_math::erf(a[i]);
+    out[5 * n + i] = mcrender_math::log1p(b[i] * 2.0f - 0.5f + (i % 3 == 0 ? a[i] : 0.0f));
   }
   std::fwrite(out.data(), 4, out.size(), stdout);
 }
@@ -305,8 +307,8 @@ SPECIAL = [0.0, -0.0, float("inf"), float("-inf"), float("nan"), 1.0, -1.0, 1e-4
 
 
 def _math_errors(tmp_path, header_text: str) -> dict:
-    """Each MATH function's worst error in float32 ulps (against float64 torch), and its NaN and
-    sign mismatches, on 2^20 + 14^2 arguments: wide magnitudes, [-3, 3] and [-1.05, 1.05], every
+    """Each MATH function's worst error in float32 ulps (against float64 torch), its NaN and
+    infinity mismatches and its sign mismatches, on 2^20 + 14^2 arguments: wide magnitudes, [-3, 3] and [-1.05, 1.05], every
     pair of special values."""
     g = torch.Generator().manual_seed(5)
     n = 1 << 19
@@ -317,20 +319,24 @@ def _math_errors(tmp_path, header_text: str) -> dict:
     m = a.numel()
     raw = _run(tmp_path, "math", _MATH_PROGRAM, "#pragma once\n" + header_text,
                struct.pack("<i", m) + a.numpy().tobytes() + b.numpy().tobytes())
-    got = torch.frombuffer(bytearray(raw), dtype=torch.float32).reshape(4, m)
+    got = torch.frombuffer(bytearray(raw), dtype=torch.float32).reshape(6, m)
     a64, b64 = a.double(), b.double()
-    refs = {"atan2": torch.atan2(a64, b64), "atan": torch.atan(a64), "asin": torch.asin(b64), "acos": torch.acos(b64)}
+    lp = (b * 2.0 - 0.5 + torch.where(torch.arange(m) % 3 == 0, a, torch.zeros(()))).double()  # (float32, as the program)
+    refs = {"atan2": torch.atan2(a64, b64), "atan": torch.atan(a64), "asin": torch.asin(b64), "acos": torch.acos(b64),
+            "erf": torch.erf(a64), "log1p": torch.log1p(lp)}
     res = {}
     for k, (name, ref) in enumerate(refs.items()):
         r32, x = ref.float(), got[k]
         ok = ~r32.isnan() & ~x.isnan()
-        ulp = (x[ok].double() - ref[ok]).abs() / torch.nextafter(r32[ok].abs(), torch.tensor(float("inf"))).sub(r32[ok].abs()).double()
-        res[name] = (float(ulp.max()), int((r32.isnan() != x.isnan()).sum()), int((r32[ok].signbit() != x[ok].signbit()).sum()))
+        fin = ok & r32.isfinite()
+        ulp = (x[fin].double() - ref[fin]).abs() / torch.nextafter(r32[fin].abs(), torch.tensor(float("inf"))).sub(r32[fin].abs()).double()
+        wrong = int((r32.isnan() != x.isnan()).sum()) + int((ok & r32.isinf() & (x != r32)).sum())
+        res[name] = (float(ulp.max()), wrong, int((r32[ok].signbit() != x[ok].signbit()).sum()))
     return res
 
 
-def test_vector_arc_functions_are_within_three_ulps_with_the_special_values_of_std(tmp_path):
-    """MATH's float32 atan2, atan, asin and acos (they vectorize, std::'s do not): at most 3 ulps
+def test_vector_math_functions_are_within_three_ulps_with_the_special_values_of_std(tmp_path):
+    """MATH's float32 atan2, atan, asin, acos, erf and log1p (they vectorize, std::'s do not): at most 3 ulps
     from the correctly rounded value everywhere tested, NaN exactly where torch gives NaN, and
     the sign of every result (signed zeros, ±pi) as torch's."""
     if _gxx() is None:
@@ -341,10 +347,13 @@ def test_vector_arc_functions_are_within_three_ulps_with_the_special_values_of_s
 
 @pytest.mark.parametrize("mutant", [("0.1999849f", "0.2019849f"), ("0.045462735f", "0.045917362f"),
                                     ("0.1666675f", "0.1683342f"), ("std::signbit(x) ? 3.1415927f - r : r", "x < 0.0f ? 3.1415927f - r : r"),
-                                    ("1.5707964f - std::copysign(p, x)", "1.5707964f - p")])
-def test_a_wrong_arc_function_fails_the_check(tmp_path, mutant):
-    """(a coefficient 1% off in atan and two in asin, atan2 of -0 taken as positive, acos losing
-    the sign of small arguments: each fails the check above)"""
+                                    ("1.5707964f - std::copysign(p, x)", "1.5707964f - p"),
+                                    ("0.11283580864720075", "0.11396416673367276"), ("- 0.03664651319554402", "- 0.03701297832749946"),
+                                    ("u == 1.0 ? x :", "u == 2.0 ? x :"), ("x / (u - 1.0)", "x / u")])
+def test_a_wrong_math_function_fails_the_check(tmp_path, mutant):
+    """(a coefficient 1% off in atan, two in asin and two in erf's two ranges, atan2 of -0 taken
+    as positive, acos losing the sign of small arguments, log1p without its small-argument case
+    or its correction: each fails the check above)"""
     if _gxx() is None:
         pytest.skip("no C++ compiler")
     wrong = clang_simd.MATH.replace(*mutant)
