@@ -81,8 +81,10 @@ VARIANTS = {
     "split-clang": (True, {"cpp.simdlen": 1}),
 }
 CLANG = {"split-clang"}  # variants built by mcrender.clang_simd's compiler and code generation
-DEFAULT_CPU = "split-scalar"  # what a CPU build compiles without MCRENDER_AOT_VARIANTS
-FALLBACK = "plain"            # built where none of the variants asked for built and agreed
+DEFAULT_CPU = "split-scalar"  # what a CPU build compiles without MCRENDER_AOT_VARIANTS ...
+DEFAULT_CPU_CLANG = "split-clang"  # ... where mcrender.clang_simd finds clang++ (README, Speed)
+FALLBACK = "plain"            # built where none of the variants asked for built and agreed (after
+                              # DEFAULT_CPU, where the default split-clang did not)
 TIMING_ROUNDS = 5  # calls of each variant, alternated, on the build's inputs (the minimum counts)
 TIMING_ROWS = 1 << 16  # a smaller batch is repeated to this many rows for the timing (call
                        # overheads would decide otherwise)
@@ -108,8 +110,8 @@ def _build_options() -> dict:
 
 def variants(device: Optional[torch.device] = None) -> list:
     """The variants a build compiles and times: MCRENDER_AOT_VARIANTS, comma-separated names of
-    VARIANTS or `all`; by default DEFAULT_CPU on the CPU (and with no device named), `plain`
-    elsewhere. On devices other than the CPU the first named is built (the choice exists for the
+    VARIANTS or `all`; by default on the CPU (and with no device named) DEFAULT_CPU_CLANG where
+    clang++ is found (mcrender.clang_simd.compiler), else DEFAULT_CPU; `plain` elsewhere. On devices other than the CPU the first named is built (the choice exists for the
     CPU's code generation; nothing was measured elsewhere)."""
     from .errors import ConfigError
     raw = os.environ.get("MCRENDER_AOT_VARIANTS", "").strip().lower()
@@ -122,7 +124,10 @@ def variants(device: Optional[torch.device] = None) -> list:
                           f"{', '.join(VARIANTS)}, got {raw!r}")
     if device is not None and device.type != "cpu":
         return names[:1] or ["plain"]
-    return names or [DEFAULT_CPU]
+    if names:
+        return names
+    from . import clang_simd
+    return [DEFAULT_CPU_CLANG if clang_simd.compiler() is not None else DEFAULT_CPU]
 
 
 def cache_dir() -> Path:
@@ -540,8 +545,12 @@ def build(key: str, fn: Callable, scene, spec, leaves: list, batched: list) -> P
             ref: list = []  # (what the stage computes, eager, to check each variant by)
             best, times = _compile_variants(ep, names, lib.parent, tmps, errors, fn, scene, spec, example,
                                             batched, device, ref)
-            if not tmps and FALLBACK not in names:  # (none built and agreed: the unrewritten graph)
-                best, more = _compile_variants(ep, [FALLBACK], lib.parent, tmps, errors, fn, scene, spec,
+            # (none built and agreed: split-scalar after the default split-clang, then the
+            # unrewritten graph)
+            for fallback in ([DEFAULT_CPU] if names == [DEFAULT_CPU_CLANG] else []) + [FALLBACK]:
+                if tmps or fallback in names:
+                    continue
+                best, more = _compile_variants(ep, [fallback], lib.parent, tmps, errors, fn, scene, spec,
                                                example, batched, device, ref)
                 times = {**times, **more}
             if not tmps:

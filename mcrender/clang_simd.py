@@ -138,7 +138,7 @@ inline void static_init(i32 sched, i32* last, T* lower, T* upper, U* stride, U i
 }
 }  // namespace mcrender_kmp
 
-#define MCRENDER_KMP extern "C" __attribute__((weak, visibility("hidden")))
+#define MCRENDER_KMP extern "C" __attribute__((visibility("hidden")))
 MCRENDER_KMP void __kmpc_fork_call(void*, int32_t argc, void* fn, ...) {
   if (argc < 0 || argc > mcrender_kmp::MAX_ARGS) __builtin_trap();
   mcrender_kmp::Task t;
@@ -181,7 +181,9 @@ MCRENDER_KMP void __kmpc_end_serialized_parallel(void*, int32_t) {}
 # special values of std:: (NaN, ±0, ±inf, |x| > 1); float32 evaluation gives ~1-3 ulp. erf and
 # log1p are evaluated in double and rounded once: erf as an odd polynomial on [0, 1] (relative
 # error 1.3e-9) and 1 - exp(a fit of log erfc on [1, 4], absolute error 5e-9) beyond; log1p as
-# log(u) x / (u - 1), u = 1 + x. All tested against torch on a dense grid. Other types keep std::.
+# log(u) x / (u - 1), u = 1 + x; erfinv as Winitzki's approximation refined by three Newton
+# steps on that erf. All tested against torch on a dense grid. Other types keep std:: (and
+# ATen's calc_erfinv).
 MATH = r"""
 #include <cmath>
 namespace mcrender_math {
@@ -228,8 +230,8 @@ inline float acos(float x) {
   const float r = big ? (x > 0.0f ? 2.0f * p : 3.1415927f - 2.0f * p) : 1.5707964f - std::copysign(p, x);
   return (a > 1.0f || x != x) ? NAN : r;
 }
-inline float erf(float xf) {  // in double: |x| <= 1 odd polynomial, else 1 - exp(log erfc fit)
-  const double x = xf, a = std::fabs(x), z = x * x, t = (std::fmin(a, 4.0) - 2.5) / 1.5;
+inline double erf_d(double x) {  // |x| <= 1 odd polynomial, else 1 - exp(log erfc fit)
+  const double a = std::fabs(x), z = x * x, t = (std::fmin(a, 4.0) - 2.5) / 1.5;
   const double small = x * ((((((7.845642307202638e-05 * z - 0.0008007641166067198) * z
       + 0.0051880271272609635) * z - 0.026853645875226206) * z + 0.11283580864720075) * z
       - 0.37612625389378446) * z + 1.1283791656302853);
@@ -238,7 +240,16 @@ inline float erf(float xf) {  // in double: |x| <= 1 odd polynomial, else 1 - ex
       + 0.010961156274616357) * t - 0.03664651319554402) * t - 2.1237606970522283) * t
       - 8.02902109526533) * t - 7.806815276850875;
   const double large = std::copysign(a >= 4.0 ? 1.0 : 1.0 - std::exp(q), x);
-  return xf != xf ? xf : float(a <= 1.0 ? small : large);
+  return a <= 1.0 ? small : large;
+}
+inline float erf(float x) { return x != x ? x : float(erf_d(x)); }
+inline float erfinv(float yf) {  // in double: Winitzki's approximation, three Newton steps on erf_d
+  const double y = yf, a = std::fabs(y);
+  const double w = std::log((1.0 - a) * (1.0 + a)), b = 4.330746750799873 + 0.5 * w;
+  double x = std::sqrt(std::sqrt(b * b - w / 0.147) - b);
+  for (int k = 0; k < 3; k++) x -= (erf_d(x) - a) / (1.1283791670955126 * std::exp(-x * x));
+  const float r = float(std::copysign(x, y));
+  return (a > 1.0 || yf != yf) ? NAN : (a == 1.0 ? std::copysign(INFINITY, yf) : r);
 }
 inline float log1p(float xf) {  // in double: log(u) x / (u - 1), u = 1 + x (Goldberg)
   const double x = xf, u = 1.0 + x;
@@ -250,11 +261,12 @@ template <class A> inline auto atan(A x) { return std::atan(x); }
 template <class A> inline auto asin(A x) { return std::asin(x); }
 template <class A> inline auto acos(A x) { return std::acos(x); }
 template <class A> inline auto erf(A x) { return std::erf(x); }
+template <class A> inline auto erfinv(A x) { return calc_erfinv(x); }
 template <class A> inline auto log1p(A x) { return std::log1p(x); }
 }  // namespace mcrender_math
 """
 # the inductor ops that call MATH's functions (op name -> its arity)
-MATH_OPS = {"atan2": 2, "atan": 1, "asin": 1, "acos": 1, "erf": 1, "log1p": 1}
+MATH_OPS = {"atan2": 2, "atan": 1, "asin": 1, "acos": 1, "erf": 1, "erfinv": 1, "log1p": 1}
 
 # compile and link flags of the kernels: OpenMP code generation in clang's front end only
 # (-Xclang -fopenmp: the driver then links no libomp), libgomp linked as g++'s kernels link it;

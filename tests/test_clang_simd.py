@@ -1,6 +1,7 @@
 """mcrender.clang_simd: the split-clang build variant's nextafter, loop marking and compiler."""
 from __future__ import annotations
 
+import math
 import shutil
 import struct
 import subprocess
@@ -99,17 +100,20 @@ def _loop(parallel: int, reduction: bool):
 def test_codegen_marks_parallel_loops_simd_and_leaves_reductions_and_restores():
     """Inside codegen(): a parallel loop's pragma becomes `omp for simd`; a parallel reduction
     loop and a serial loop keep theirs; nextafter is the bit expression. After it, inductor's
-    own code generation is back."""
+    own code generation is back (the math functions too)."""
     from torch._inductor.codegen import cpp as icpp
     before = [_loop(1, False).lines(), _loop(1, True).lines(), _loop(0, False).lines()]
     nx = icpp.CppOverrides.nextafter("a", "b")
     with clang_simd.codegen():
         par, red, ser = _loop(1, False).lines(), _loop(1, True).lines(), _loop(0, False).lines()
         assert icpp.CppOverrides.nextafter("a", "b") == f"{clang_simd.NEXTAFTER}(a, b)"
+        assert icpp.CppOverrides.atan2("a", "b") == "mcrender_math::atan2(a, b)"
+        assert icpp.CppOverrides.erfinv("a") == "mcrender_math::erfinv(a)"
     assert par[0] == "#pragma omp for simd" and par[1:] == before[0][1:], par
     assert red == before[1] and ser == before[2], (red, ser)
     assert [_loop(1, False).lines(), _loop(1, True).lines(), _loop(0, False).lines()] == before
     assert icpp.CppOverrides.nextafter("a", "b") == nx == "std::nextafter(a, b)"
+    assert icpp.CppOverrides.atan2("a", "b") == "std::atan2(a, b)" and icpp.CppOverrides.erfinv("a") == "calc_erfinv(a)"
 
 
 def test_without_clang_the_variant_says_why(monkeypatch):
@@ -289,7 +293,7 @@ _MATH_PROGRAM = r"""
 #include <vector>
 int main() {
   int n; if (std::fread(&n, 4, 1, stdin) != 1) return 1;
-  std::vector<float> a(n), b(n), out(6 * size_t(n));
+  std::vector<float> a(n), b(n), out(7 * size_t(n));
   if (std::fread(a.data(), 4, n, stdin) != size_t(n) || std::fread(b.data(), 4, n, stdin) != size_t(n)) return 1;
   for (int i = 0; i < n; i++) {
     out[i] = mcrender_math::atan2(a[i], b[i]);
@@ -298,12 +302,21 @@ int main() {
     out[3 * n + i] = mcrender_math::acos(b[i]);
     out[4 * n + i] = mcrender_math::erf(a[i]);
     out[5 * n + i] = mcrender_math::log1p(b[i] * 2.0f - 0.5f + (i % 3 == 0 ? a[i] : 0.0f));
+    out[6 * n + i] = mcrender_math::erfinv(b[i]);
   }
   std::fwrite(out.data(), 4, out.size(), stdout);
 }
 """
 SPECIAL = [0.0, -0.0, float("inf"), float("-inf"), float("nan"), 1.0, -1.0, 1e-45, -1e-45, 0.5, -0.5,
            1.0000001, -0.99999994, 3.4028235e38]
+
+
+def _erfinv64(y):
+    """erfinv in float64 to its last bits: torch's, refined by two Newton steps on erf."""
+    x = torch.erfinv(y)
+    for _ in range(2):
+        x = torch.where(x.isfinite(), x - (torch.erf(x) - y) / (2 / math.sqrt(math.pi) * torch.exp(-x * x)), x)
+    return x
 
 
 def _math_errors(tmp_path, header_text: str) -> dict:
@@ -319,11 +332,11 @@ def _math_errors(tmp_path, header_text: str) -> dict:
     m = a.numel()
     raw = _run(tmp_path, "math", _MATH_PROGRAM, "#pragma once\n" + header_text,
                struct.pack("<i", m) + a.numpy().tobytes() + b.numpy().tobytes())
-    got = torch.frombuffer(bytearray(raw), dtype=torch.float32).reshape(6, m)
+    got = torch.frombuffer(bytearray(raw), dtype=torch.float32).reshape(7, m)
     a64, b64 = a.double(), b.double()
     lp = (b * 2.0 - 0.5 + torch.where(torch.arange(m) % 3 == 0, a, torch.zeros(()))).double()  # (float32, as the program)
     refs = {"atan2": torch.atan2(a64, b64), "atan": torch.atan(a64), "asin": torch.asin(b64), "acos": torch.acos(b64),
-            "erf": torch.erf(a64), "log1p": torch.log1p(lp)}
+            "erf": torch.erf(a64), "log1p": torch.log1p(lp), "erfinv": _erfinv64(b64)}
     res = {}
     for k, (name, ref) in enumerate(refs.items()):
         r32, x = ref.float(), got[k]
@@ -336,7 +349,8 @@ def _math_errors(tmp_path, header_text: str) -> dict:
 
 
 def test_vector_math_functions_are_within_three_ulps_with_the_special_values_of_std(tmp_path):
-    """MATH's float32 atan2, atan, asin, acos, erf and log1p (they vectorize, std::'s do not): at most 3 ulps
+    """MATH's float32 atan2, atan, asin, acos, erf, erfinv and log1p (they vectorize, std::'s and
+    ATen's do not): at most 3 ulps
     from the correctly rounded value everywhere tested, NaN exactly where torch gives NaN, and
     the sign of every result (signed zeros, ±pi) as torch's."""
     if _gxx() is None:
@@ -349,11 +363,13 @@ def test_vector_math_functions_are_within_three_ulps_with_the_special_values_of_
                                     ("0.1666675f", "0.1683342f"), ("std::signbit(x) ? 3.1415927f - r : r", "x < 0.0f ? 3.1415927f - r : r"),
                                     ("1.5707964f - std::copysign(p, x)", "1.5707964f - p"),
                                     ("0.11283580864720075", "0.11396416673367276"), ("- 0.03664651319554402", "- 0.03701297832749946"),
-                                    ("u == 1.0 ? x :", "u == 2.0 ? x :"), ("x / (u - 1.0)", "x / u")])
+                                    ("u == 1.0 ? x :", "u == 2.0 ? x :"), ("x / (u - 1.0)", "x / u"),
+                                    ("k < 3; k++", "k < 1; k++"), ("a == 1.0 ? std::copysign(INFINITY, yf) : r", "r")])
 def test_a_wrong_math_function_fails_the_check(tmp_path, mutant):
     """(a coefficient 1% off in atan, two in asin and two in erf's two ranges, atan2 of -0 taken
     as positive, acos losing the sign of small arguments, log1p without its small-argument case
-    or its correction: each fails the check above)"""
+    or its correction, erfinv with one Newton step or without its infinities: each fails the
+    check above)"""
     if _gxx() is None:
         pytest.skip("no C++ compiler")
     wrong = clang_simd.MATH.replace(*mutant)

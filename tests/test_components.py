@@ -191,8 +191,12 @@ def test_split_graph_checks_catch_a_wrong_rule(monkeypatch, mutation):
 
 
 def test_variants_setting(monkeypatch):
+    from mcrender import clang_simd
     monkeypatch.delenv("MCRENDER_AOT_VARIANTS", raising=False)
+    monkeypatch.setattr(clang_simd, "compiler", lambda: None)
     assert aot.variants() == aot.variants(torch.device("cpu")) == ["split-scalar"]   # (the CPU's default)
+    monkeypatch.setattr(clang_simd, "compiler", lambda: "clang++")
+    assert aot.variants() == aot.variants(torch.device("cpu")) == ["split-clang"]    # (... where clang is)
     assert aot.variants(torch.device("meta")) == ["plain"]   # (other devices: the unrewritten graph)
     monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "all")
     assert aot.variants() == list(aot.VARIANTS)
@@ -420,6 +424,8 @@ def test_a_variant_that_disagrees_with_the_eager_stage_is_dropped(monkeypatch, t
 def test_the_default_variant_falls_back_to_plain_where_it_disagrees(monkeypatch, tmp_path):
     """The CPU's default builds split-scalar alone; where its outputs are off, the unrewritten
     graph is built instead, with a warning and the reason stored."""
+    from mcrender import clang_simd
+    monkeypatch.setattr(clang_simd, "compiler", lambda: None)
     _fake_variants(monkeypatch, [(0.0, 1.01), (0.0, 1.0)])   # split-scalar: wrong; then plain
     with pytest.warns(RuntimeWarning, match="'split-scalar' variant .* not kept \\('plain' is\\).*differ"):
         _toy_build(monkeypatch, tmp_path, "")
@@ -427,6 +433,26 @@ def test_the_default_variant_falls_back_to_plain_where_it_disagrees(monkeypatch,
         info = aot.pickle.load(f)
     assert info["variant"] == "plain" and set(info["failed"]) == {"split-scalar"}, info
     assert sorted(p.name for p in tmp_path.iterdir()) == ["toy.out", "toy.pt2"]
+
+
+def test_the_default_clang_variant_falls_back_to_split_scalar_then_plain(monkeypatch, tmp_path):
+    """Where clang is there, the default builds split-clang alone; where it is off, split-scalar
+    is built instead (and where that is off too, plain), each said with a warning."""
+    from mcrender import clang_simd
+    monkeypatch.setattr(clang_simd, "compiler", lambda: "clang++")
+    _fake_variants(monkeypatch, [(0.0, 1.01), (0.0, 1.0)])   # split-clang: wrong; then split-scalar
+    with pytest.warns(RuntimeWarning, match="'split-clang' variant .* not kept \\('split-scalar' is\\).*differ"):
+        _toy_build(monkeypatch, tmp_path, "")
+    with open(tmp_path / "toy.out", "rb") as f:
+        info = aot.pickle.load(f)
+    assert info["variant"] == "split-scalar" and set(info["failed"]) == {"split-clang"}, info
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["toy.out", "toy.pt2"]
+    _fake_variants(monkeypatch, [(0.0, 1.01), (0.0, 1.01), (0.0, 1.0)])   # both wrong; then plain
+    with pytest.warns(RuntimeWarning, match="not kept \\('plain' is\\)"):
+        _toy_build(monkeypatch, tmp_path / "b", "")
+    with open(tmp_path / "b" / "toy.out", "rb") as f:
+        info = aot.pickle.load(f)
+    assert info["variant"] == "plain" and set(info["failed"]) == {"split-clang", "split-scalar"}, info
 
 
 def test_agreement_check():
@@ -444,7 +470,9 @@ def test_agreement_check():
 
 def test_the_variant_setting_is_in_the_keys(monkeypatch, tmp_path):
     """A package or a warm marker built under one variant setting is not taken for another
-    (that would ignore the setting); the default and `split-scalar` are one setting."""
+    (that would ignore the setting); the default and `split-scalar` are one setting (without clang)."""
+    from mcrender import clang_simd
+    monkeypatch.setattr(clang_simd, "compiler", lambda: None)
     monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
     keys = {}
     for v in ("", "split-scalar", "plain", "all", "split"):
@@ -462,7 +490,11 @@ def test_info_says_how_packages_are_built(monkeypatch):
     monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "all")
     assert "built as plain, split, split-vec, split-256, split-scalar, split-clang" in scene.summary()["shading_stages"]
     monkeypatch.delenv("MCRENDER_AOT_VARIANTS")
+    from mcrender import clang_simd
+    monkeypatch.setattr(clang_simd, "compiler", lambda: None)
     assert "built as split-scalar;" in scene.summary()["shading_stages"]
+    monkeypatch.setattr(clang_simd, "compiler", lambda: "clang++")
+    assert "built as split-clang;" in scene.summary()["shading_stages"]
     monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "fastest")
     with pytest.raises(ConfigError, match="MCRENDER_AOT_VARIANTS"):
         scene.summary()
