@@ -59,9 +59,9 @@ FORMAT = 2  # bump when the package layout or the flattening changes
 # 19 / 49 / 49 / 32 / 22, 44 / 35 / 44 / 32 / 34, 196 / 153 / 179 / 156 / 119, 48 / 60 / 77 / 66
 # / 42, 34 / 46 / 46 / 34 / 22 (sum 339 plain, 239 split-scalar). With the rows split, most
 # loads of a loop are strided (rows of 3 read per component), which inductor's vector code
-# gathers lane by lane; scalar code loads them as they are. So the CPU's default is
-# `split-scalar`, one build; `plain` is built instead where it does not build or does not agree
-# with the eager stage (said with a warning). MCRENDER_AOT_VARIANTS=all (or a list of names)
+# gathers lane by lane; scalar code loads them as they are. So without clang the CPU's default
+# is `split-scalar`, one build (with clang++, `split-clang`: README, Speed); `plain` is built
+# instead where it does not build or does not agree with the eager stage (said with a warning). MCRENDER_AOT_VARIANTS=all (or a list of names)
 # makes a build compile each variant named, time them on the build's own inputs and keep the
 # fastest (each variant is a whole build, ~15 s per stage: for studies that render a scene many
 # times; the choice is stored with the package).
@@ -75,9 +75,8 @@ VARIANTS = {
     "split-256": (True, {"cpp.simdlen": 256, "cpp.enable_tiling_heuristics": False}),
     # (no vector code: inductor's invalid vector ISA, the C compiler's own code)
     "split-scalar": (True, {"cpp.simdlen": 1}),
-    # (the same code compiled by clang with its parallel loops marked `omp for simd` and
-    # nextafter as bit arithmetic: clang's vector code, mcrender.clang_simd; where clang++ and
-    # its OpenMP are there)
+    # (the same code compiled by clang into vector code, on torch's OpenMP threads:
+    # mcrender.clang_simd; the CPU's default where clang++ is found)
     "split-clang": (True, {"cpp.simdlen": 1}),
 }
 CLANG = {"split-clang"}  # variants built by mcrender.clang_simd's compiler and code generation

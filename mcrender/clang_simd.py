@@ -29,9 +29,11 @@ a `split-clang` build
 Where a kernel needs an entry point KMP_GOMP lacks (a dynamic schedule, say), the package does
 not load; the build then reports the variant as not built and keeps another.
 
-Not the default (README, Speed): it needs clang, which the CI machines lack, and the measured
-gains are per stage (see the README's figures).
-`MCRENDER_AOT_VARIANTS=split-scalar,split-clang` builds both and keeps the faster per stage.
+The CPU's default variant where clang++ is found (mcrender.aot.variants; else split-scalar,
+which is also what a failed or disagreeing split-clang build falls back to). Measured on the
+2-core AVX2 CPU (README, Speed): the Cornell box's packages 0.56-0.76 s per 16-spp render
+against 1.08-1.35 s for split-scalar, its renders 1.20-1.67 s against 1.77-2.49 s; the Veach
+scene about even (its light stage's largest loops stay scalar).
 """
 from __future__ import annotations
 
