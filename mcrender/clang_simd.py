@@ -281,17 +281,28 @@ _found: dict = {}  # "cxx": the clang++ found (or None), "why": why none
 
 
 def header() -> str:
-    """The path of the kernels' header (KMP_GOMP and MATH) on disk, written once, named by its
-    content's hash."""
+    """The path of the kernels' header (KMP_GOMP and MATH) on disk: written once into a
+    directory of this user's only (0700, else a fresh one), named by its content's hash."""
     text = KMP_GOMP + MATH
     digest = hashlib.sha256(text.encode()).hexdigest()[:16]
-    path = os.path.join(tempfile.gettempdir(), f"mcrender-clang-{os.getuid()}-{digest}.h")
+    d = _state.get("dir")
+    if d is None:
+        d = os.path.join(tempfile.gettempdir(), f"mcrender-clang-{os.getuid()}")
+        os.makedirs(d, mode=0o700, exist_ok=True)
+        st = os.stat(d)
+        if st.st_uid != os.getuid() or st.st_mode & 0o077:
+            d = tempfile.mkdtemp(prefix="mcrender-clang-")
+        _state["dir"] = d
+    path = os.path.join(d, f"kernels-{digest}.h")
     if not os.path.exists(path):
-        fd, tmp = tempfile.mkstemp(suffix=".h", dir=os.path.dirname(path))
+        fd, tmp = tempfile.mkstemp(suffix=".h", dir=d)
         with os.fdopen(fd, "w") as f:
             f.write(text)
         os.replace(tmp, path)
     return path
+
+
+_state: dict = {}  # "dir": where header() writes
 
 
 def compiler() -> Optional[str]:
@@ -366,6 +377,7 @@ _ALIAS = re.compile(r"^\s*auto (tmp\d+) = (?:c10::convert<[\w:]+>\((tmp\d+)\)|(t
 _DEF = re.compile(r"^\s*auto (tmp\d+) = ")
 _LOAD_INDEX = re.compile(r"\[static_cast<int64_t>\(([^\]]*)\)\]")
 _TMP = re.compile(r"\btmp\d+\b")
+_POSITIVE_UPPER = re.compile(r"< [1-9]\d*L?$")  # a check's printed upper bound, a literal >= 1
 
 
 def _defer_in_loop(body: list) -> Optional[tuple]:
@@ -376,6 +388,11 @@ def _defer_in_loop(body: list) -> Optional[tuple]:
     checks = {k: m for k, m in enumerate(_CHECK.match(b) for b in body) if m}
     if not checks:
         return None
+    if any(not _POSITIVE_UPPER.search(m["print"]) for m in checks.values()):
+        return None  # (index 0 is in bounds only below a bound of at least 1 known at build time)
+    defined = [d[1] for d in map(_DEF.match, body) if d]
+    if len(defined) != len(set(defined)):
+        return None  # (a name defined twice, in nested scopes: the groups below would mix them)
     parent: dict = {}  # the aliases' groups (union-find over `auto a = b;` and conversions)
 
     def root(v):
@@ -401,9 +418,11 @@ def _defer_in_loop(body: list) -> Optional[tuple]:
             out.append(b)
             continue
         group = groups.get(root(m["var"]), [m["var"]])
-        for j in range(k):  # (an indirect load before its check would read unchecked)
-            if any(t in group for idx in _LOAD_INDEX.findall(body[j]) for t in _TMP.findall(idx)):
-                return None
+        uses = [j for j, b in enumerate(body) if any(t in group for idx in _LOAD_INDEX.findall(b) for t in _TMP.findall(idx))]
+        if not uses or min(uses) < k:
+            # (a load or store before its check would use the index unchecked; one whose index
+            # names none of the group, e.g. `x0 + ks2` checked as tmp3, would not see the clamp)
+            return None
         clamp = " ".join(f"{v} = mcrender_in ? {v} : decltype({v})(0);"
                          for v in sorted(group, key=where.get) if where.get(v, k) < k)
         out.append(f"{m['ind']}{{ const bool mcrender_in = {m['cond']}; {FLAG} |= !mcrender_in; {clamp} }}")
@@ -418,7 +437,10 @@ def defer_index_checks(src: str) -> str:
     reads becomes 0, in the checked value and in each of its aliases defined before the check
     (in bounds; that lane's value is never used: the kernel raises); after the
     kernel's loops, one AOTI_TORCH_CHECK raises the error, naming the bounds checked. Checks
-    outside such loops, and kernels not in inductor's known layout, are left as they are."""
+    outside such loops, and kernels not in inductor's known layout, are left as they are; so are
+    all the checks of a loop where one of them has no literal upper bound >= 1, where a name is
+    defined twice, or where a checked index is used before its check or by no load or store.
+    (A failed lane's stores go to index 0 before the kernel raises.)"""
     lines = src.split("\n")
     top = [i for i, ln in enumerate(lines) if ln.strip() == "std::atomic<int> inductor_cpu_integer_div_error{0};"]
     end = [i for i, ln in enumerate(lines) if ln.strip() == "inductor_cpu_integer_div_error_flag = nullptr;"]
@@ -462,7 +484,7 @@ def defer_index_checks(src: str) -> str:
     ind = out[k_top][:len(out[k_top]) - len(out[k_top].lstrip())]
     out.insert(k_top + 1, f"{ind}int {FLAG} = 0;")
     k_end = next(k for k, ln in enumerate(out) if ln.strip() == "inductor_cpu_integer_div_error_flag = nullptr;")
-    out.insert(k_end, f'{ind}AOTI_TORCH_CHECK(!{FLAG}, "index out of bounds (checked after the loops): {names}");')
+    out.insert(k_end + 1, f'{ind}AOTI_TORCH_CHECK(!{FLAG}, "index out of bounds (checked after the loops): {names}");')
     return "\n".join(out)
 
 

@@ -424,7 +424,9 @@ def test_index_checks_of_simd_loops_move_after_the_loops():
     """In an `omp for simd` loop the check becomes the loop's OR reduction and a read of index 0
     where it fails; after the kernel's loops one check raises, naming the bounds; a check in a
     loop that is not `omp for simd` stays where it was, and so do the checks of a loop that loads
-    with a checked value before its check; text not in inductor's layout is kept."""
+    with a checked value before its check, whose bound is not a literal >= 1, whose load index
+    names none of the checked values, or that defines a name twice; text not in inductor's
+    layout is kept."""
     out = clang_simd.defer_index_checks(_KERNEL)
     flag = clang_simd.FLAG
     lines = [ln.strip() for ln in out.splitlines()]
@@ -436,7 +438,7 @@ def test_index_checks_of_simd_loops_move_after_the_loops():
     assert 'AOTI_TORCH_CHECK(tmp2 < 36L, "index out of bounds: tmp2 < 36L");' in lines  # (not simd: kept)
     assert "#pragma omp for" in lines and lines.count(f"int {flag} = 0;") == 1
     k = lines.index(f'AOTI_TORCH_CHECK(!{flag}, "index out of bounds (checked after the loops): 0 <= tmp0 < 36L");')
-    assert lines[k + 1] == "inductor_cpu_integer_div_error_flag = nullptr;"
+    assert lines[k - 1] == "inductor_cpu_integer_div_error_flag = nullptr;"
     assert lines.index(f"int {flag} = 0;") < lines.index("#pragma omp parallel") < k
     assert clang_simd.defer_index_checks(_KERNEL.replace("std::atomic<int> inductor_cpu_integer_div_error{0};", "")) \
         == _KERNEL.replace("std::atomic<int> inductor_cpu_integer_div_error{0};", "")
@@ -444,6 +446,19 @@ def test_index_checks_of_simd_loops_move_after_the_loops():
     assert clang_simd.defer_index_checks(no_checks) == no_checks
     early = _KERNEL.replace("auto tmp8 = tmp7;", "auto tmp8 = tmp7; auto tmp9 = in_ptr0[static_cast<int64_t>(tmp8)];")
     assert "AOTI_TORCH_CHECK((0 <= tmp0)" in clang_simd.defer_index_checks(early)  # (a load before its check: kept)
+    kept = {  # (each keeps the loop's checks)
+        "a bound not known at build time": _KERNEL.replace("(tmp0 < 36L), \"index out of bounds: 0 <= tmp0 < 36L\"",
+                                                           "(tmp0 < ks1), \"index out of bounds: 0 <= tmp0 < ks1\""),
+        "a bound of 0": _KERNEL.replace("36L", "0L"),
+        "an index that names none of the checked values": _KERNEL.replace("in_ptr0[static_cast<int64_t>(tmp7 + 36L*x0)]",
+                                                                          "in_ptr0[static_cast<int64_t>(x0 + 5L)]"),
+        "a name defined twice": _KERNEL.replace("                        out_ptr0[static_cast<int64_t>(x0)] = tmp1;",
+                                                "                        auto tmp7 = tmp1;\n"
+                                                "                        out_ptr0[static_cast<int64_t>(x0)] = tmp7;"),
+    }
+    for why, text in kept.items():
+        assert text != _KERNEL, why
+        assert "mcrender_in" not in clang_simd.defer_index_checks(text), why
     src = clang_simd.kernel_source(_KERNEL)
     assert src.splitlines()[1] == f'#include "{clang_simd.header()}"'
 
