@@ -381,6 +381,34 @@ _POSITIVE_UPPER = re.compile(r"< [1-9]\d*L?$")  # a check's printed upper bound,
 
 
 def _defer_in_loop(body: list) -> Optional[tuple]:
+    """`_defer_in_block` of each top-level block of a loop's body (inductor writes the nests of
+    an outer-loop fusion as blocks, each with its own temporaries' names from tmp0); None where
+    one of them has checks it cannot defer (then the loop keeps all its checks)."""
+    lines = [b for b in body if b.strip()]
+    base = min((len(b) - len(b.lstrip()) for b in lines), default=0)
+    blocks, cur = [], []
+    for b in body:
+        cur.append(b)
+        if b.strip() == "}" and len(b) - len(b.lstrip()) == base:
+            blocks.append(cur)
+            cur = []
+    if cur:
+        blocks.append(cur)
+    out, checked, any_check = [], [], False
+    for blk in blocks:
+        if not any(_CHECK.match(b) for b in blk):
+            out += blk
+            continue
+        any_check = True
+        got = _defer_in_block(blk)
+        if got is None:
+            return None
+        out += got[0]
+        checked += got[1]
+    return (out, checked) if any_check else None
+
+
+def _defer_in_block(body: list) -> Optional[tuple]:
     """The body of one `omp for simd` loop with its index checks deferred, and the bounds
     checked; None where it has none, or where a load indexed by a checked value (or any alias
     of it: inductor checks `auto tmp55 = c10::convert<int64_t>(tmp54)` and may load with tmp53,
@@ -419,9 +447,15 @@ def _defer_in_loop(body: list) -> Optional[tuple]:
             continue
         group = groups.get(root(m["var"]), [m["var"]])
         uses = [j for j, b in enumerate(body) if any(t in group for idx in _LOAD_INDEX.findall(b) for t in _TMP.findall(idx))]
-        if not uses or min(uses) < k:
-            # (a load or store before its check would use the index unchecked; one whose index
-            # names none of the group, e.g. `x0 + ks2` checked as tmp3, would not see the clamp)
+        first = min((where[v] for v in group if v in where), default=None)
+        rhs = body[first].split("=", 1)[1] if first is not None else ""
+        direct = not (_TMP.search(rhs) or "[" in rhs)  # (no temporary, no load: loop variables)
+        if (uses and min(uses) < k) or (not uses and direct):
+            # (a load or store before its check would use the index unchecked; a checked index
+            # computed from the loop's own variables alone, e.g. `x0 + ks2`, may be loaded by
+            # that expression, which names none of the group and would not see the clamp. A
+            # data-dependent index that no load names is not read: inductor folded its load,
+            # e.g. into a constant of a one-entry table.)
             return None
         clamp = " ".join(f"{v} = mcrender_in ? {v} : decltype({v})(0);"
                          for v in sorted(group, key=where.get) if where.get(v, k) < k)
@@ -439,7 +473,8 @@ def defer_index_checks(src: str) -> str:
     kernel's loops, one AOTI_TORCH_CHECK raises the error, naming the bounds checked. Checks
     outside such loops, and kernels not in inductor's known layout, are left as they are; so are
     all the checks of a loop where one of them has no literal upper bound >= 1, where a name is
-    defined twice, or where a checked index is used before its check or by no load or store.
+    defined twice in one nest, where a checked index is used before its check, or where one is
+    computed from the loop's variables alone and named by no load or store.
     (A failed lane's stores go to index 0 before the kernel raises.)"""
     lines = src.split("\n")
     top = [i for i, ln in enumerate(lines) if ln.strip() == "std::atomic<int> inductor_cpu_integer_div_error{0};"]

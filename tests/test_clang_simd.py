@@ -424,9 +424,10 @@ def test_index_checks_of_simd_loops_move_after_the_loops():
     """In an `omp for simd` loop the check becomes the loop's OR reduction and a read of index 0
     where it fails; after the kernel's loops one check raises, naming the bounds; a check in a
     loop that is not `omp for simd` stays where it was, and so do the checks of a loop that loads
-    with a checked value before its check, whose bound is not a literal >= 1, whose load index
-    names none of the checked values, or that defines a name twice; text not in inductor's
-    layout is kept."""
+    with a checked value before its check, whose bound is not a literal >= 1, that checks an
+    index of the loop's variables alone which no load names, or that defines a name twice in
+    one nest (two nests of a
+    loop, with names of their own, are each deferred); text not in inductor's layout is kept."""
     out = clang_simd.defer_index_checks(_KERNEL)
     flag = clang_simd.FLAG
     lines = [ln.strip() for ln in out.splitlines()]
@@ -450,8 +451,9 @@ def test_index_checks_of_simd_loops_move_after_the_loops():
         "a bound not known at build time": _KERNEL.replace("(tmp0 < 36L), \"index out of bounds: 0 <= tmp0 < 36L\"",
                                                            "(tmp0 < ks1), \"index out of bounds: 0 <= tmp0 < ks1\""),
         "a bound of 0": _KERNEL.replace("36L", "0L"),
-        "an index that names none of the checked values": _KERNEL.replace("in_ptr0[static_cast<int64_t>(tmp7 + 36L*x0)]",
-                                                                          "in_ptr0[static_cast<int64_t>(x0 + 5L)]"),
+        "a direct index that no load names": _KERNEL.replace(
+            "auto tmp7 = in_ptr1[static_cast<int64_t>(x0)];", "auto tmp7 = x0 + 5L;").replace(
+            "in_ptr0[static_cast<int64_t>(tmp7 + 36L*x0)]", "in_ptr0[static_cast<int64_t>(5L + x0)]"),
         "a name defined twice": _KERNEL.replace("                        out_ptr0[static_cast<int64_t>(x0)] = tmp1;",
                                                 "                        auto tmp7 = tmp1;\n"
                                                 "                        out_ptr0[static_cast<int64_t>(x0)] = tmp7;"),
@@ -459,6 +461,18 @@ def test_index_checks_of_simd_loops_move_after_the_loops():
     for why, text in kept.items():
         assert text != _KERNEL, why
         assert "mcrender_in" not in clang_simd.defer_index_checks(text), why
+    # (a data-dependent index that no load names: inductor folded its load; deferred)
+    folded = clang_simd.defer_index_checks(_KERNEL.replace("in_ptr0[static_cast<int64_t>(tmp7 + 36L*x0)]",
+                                                           "in_ptr0[static_cast<int64_t>(36L*x0)]"))
+    assert "mcrender_in" in folded and "AOTI_TORCH_CHECK((0 <= tmp0)" not in folded
+    # two nests in one loop (an outer-loop fusion), each with its own names from tmp0: each
+    # nest's check deferred with its own clamp
+    lines0 = _KERNEL.split("\n")
+    a = lines0.index("                {")
+    b = a + lines0[a:].index("                }")
+    two = "\n".join(lines0[:b + 1] + lines0[a:b + 1] + lines0[b + 1:])
+    out2 = clang_simd.defer_index_checks(two)
+    assert out2.count("tmp7 = mcrender_in ? tmp7 : decltype(tmp7)(0);") == 2 and "AOTI_TORCH_CHECK((0 <=" not in out2
     src = clang_simd.kernel_source(_KERNEL)
     assert src.splitlines()[1] == f'#include "{clang_simd.header()}"'
 
