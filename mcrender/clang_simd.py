@@ -31,9 +31,9 @@ not load; the build then reports the variant as not built and keeps another.
 
 The CPU's default variant where clang++ is found (mcrender.aot.variants; else split-scalar,
 which is also what a failed or disagreeing split-clang build falls back to). Measured on the
-2-core AVX2 CPU (README, Speed): the Cornell box's packages 0.56-0.76 s per 16-spp render
-against 1.08-1.35 s for split-scalar, its renders 1.20-1.67 s against 1.77-2.49 s; the Veach
-scene about even (its light stage's largest loops stay scalar).
+2-core AVX2 CPU (README, Speed): the Cornell box's packages 0.40 s per 16-spp render against
+0.77 s for split-scalar, its renders 0.83-1.05 s against 1.14-1.36 s; the Veach scene even (two
+loops of its light stage stay scalar).
 """
 from __future__ import annotations
 
