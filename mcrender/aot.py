@@ -61,8 +61,8 @@ FORMAT = 2  # bump when the package layout or the flattening changes
 # loads of a loop are strided (rows of 3 read per component), which inductor's vector code
 # gathers lane by lane; scalar code loads them as they are. So without clang the CPU's default
 # is `split-scalar`, one build (with clang++, `split-clang`: README, Speed); `plain` is built
-# instead where it does not build or does not agree with the eager stage (said with a warning). MCRENDER_AOT_VARIANTS=all (or a list of names)
-# makes a build compile each variant named, time them on the build's own inputs and keep the
+# instead where it does not build or does not agree with the eager stage (said with a
+# warning). MCRENDER_AOT_VARIANTS=all (or a list of names) makes a build compile each variant named, time them on the build's own inputs and keep the
 # fastest (each variant is a whole build, ~15 s per stage: for studies that render a scene many
 # times; the choice is stored with the package).
 VARIANTS = {
@@ -110,8 +110,9 @@ def _build_options() -> dict:
 def variants(device: Optional[torch.device] = None) -> list:
     """The variants a build compiles and times: MCRENDER_AOT_VARIANTS, comma-separated names of
     VARIANTS or `all`; by default on the CPU (and with no device named) DEFAULT_CPU_CLANG where
-    clang++ is found (mcrender.clang_simd.compiler), else DEFAULT_CPU; `plain` elsewhere. On devices other than the CPU the first named is built (the choice exists for the
-    CPU's code generation; nothing was measured elsewhere)."""
+    clang++ is found (mcrender.clang_simd.compiler), else DEFAULT_CPU; `plain` elsewhere. On
+    devices other than the CPU the first named is built (the choice exists for the CPU's code
+    generation; nothing was measured elsewhere)."""
     from .errors import ConfigError
     raw = os.environ.get("MCRENDER_AOT_VARIANTS", "").strip().lower()
     names = [v.strip() for v in raw.split(",") if v.strip()]
@@ -389,7 +390,7 @@ def load(key: str, device: torch.device) -> Optional[Package]:
     try:  # (another process may prune it between the test above and the load)
         with open(out, "rb") as f:
             info = pickle.load(f)
-        loader = _open(lib, device, info.get("variant"))
+        loader = _loader(lib, device)
     except (OSError, RuntimeError, EOFError, pickle.UnpicklingError):
         if lib.exists() and out.exists():
             raise  # (a package that is there and does not load: the caller reports it)
@@ -399,13 +400,9 @@ def load(key: str, device: torch.device) -> Optional[Package]:
     return Package(loader.boxed_run, info["spec"], key, info["variant"])
 
 
-def _open(lib: Path, device: torch.device, variant: Optional[str]):
-    """The loader of a package's library built as `variant` (every variant's kernels, the
-    CLANG variants' included, run on torch's OpenMP threads: mcrender.clang_simd)."""
-    return _loader(lib, device)
-
-
 def _loader(lib: Path, device: torch.device):
+    """The loader of a package's library (every variant's kernels, split-clang's too, run on
+    torch's OpenMP threads: mcrender.clang_simd)."""
     index = device.index if device.type == "cuda" and device.index is not None else -1
     return torch._C._aoti.AOTIModelPackageLoader(str(lib), "model", False, 1, index)
 
@@ -637,7 +634,7 @@ def _fastest(libs: dict, example: tuple, batched: list, device: torch.device, re
     runners = {}
     for name, p in libs.items():
         try:
-            run = _open(Path(p), device, name).boxed_run
+            run = _loader(Path(p), device).boxed_run
             _agrees(run(list(example)), ref)
             runners[name] = run
         except Exception as exc:

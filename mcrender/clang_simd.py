@@ -267,8 +267,8 @@ template <class A> inline auto erfinv(A x) { return calc_erfinv(x); }
 template <class A> inline auto log1p(A x) { return std::log1p(x); }
 }  // namespace mcrender_math
 """
-# the inductor ops that call MATH's functions (op name -> its arity)
-MATH_OPS = {"atan2": 2, "atan": 1, "asin": 1, "acos": 1, "erf": 1, "erfinv": 1, "log1p": 1}
+# the inductor ops that call MATH's functions
+MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p")
 
 # compile and link flags of the kernels: OpenMP code generation in clang's front end only
 # (-Xclang -fopenmp: the driver then links no libomp), libgomp linked as g++'s kernels link it;
@@ -409,10 +409,10 @@ def _defer_in_loop(body: list) -> Optional[tuple]:
 
 
 def _defer_in_block(body: list) -> Optional[tuple]:
-    """The body of one `omp for simd` loop with its index checks deferred, and the bounds
-    checked; None where it has none, or where a load indexed by a checked value (or any alias
-    of it: inductor checks `auto tmp55 = c10::convert<int64_t>(tmp54)` and may load with tmp53,
-    tmp54 = tmp53) comes before its check (then the loop keeps its checks)."""
+    """One nest of an `omp for simd` loop with its index checks deferred, and the bounds
+    checked; None where it has none or one that cannot be deferred (`defer_index_checks`).
+    A check's clamp covers the checked value and its aliases: inductor checks
+    `auto tmp55 = c10::convert<int64_t>(tmp54)` and may load with tmp53, tmp54 = tmp53."""
     checks = {k: m for k, m in enumerate(_CHECK.match(b) for b in body) if m}
     if not checks:
         return None
@@ -446,7 +446,8 @@ def _defer_in_block(body: list) -> Optional[tuple]:
             out.append(b)
             continue
         group = groups.get(root(m["var"]), [m["var"]])
-        uses = [j for j, b in enumerate(body) if any(t in group for idx in _LOAD_INDEX.findall(b) for t in _TMP.findall(idx))]
+        uses = [j for j, line in enumerate(body)
+                if any(t in group for idx in _LOAD_INDEX.findall(line) for t in _TMP.findall(idx))]
         first = min((where[v] for v in group if v in where), default=None)
         rhs = body[first].split("=", 1)[1] if first is not None else ""
         direct = not (_TMP.search(rhs) or "[" in rhs)  # (no temporary, no load: loop variables)
@@ -483,14 +484,13 @@ def defer_index_checks(src: str) -> str:
         return src
     out: list = []
     checked: list = []
-    close = None  # the line that closes the `omp for simd` loop being read
     i = 0
     while i < len(lines):
         ln = lines[i]
-        if close is None and ln.strip().startswith("#pragma omp for simd") and i + 2 < len(lines) \
+        if ln.strip().startswith("#pragma omp for simd") and i + 2 < len(lines) \
                 and lines[i + 1].strip().startswith("for(") and lines[i + 2].strip() == "{":
             ind = lines[i + 2][:len(lines[i + 2]) - len(lines[i + 2].lstrip())]
-            close = ind + "}"
+            close = ind + "}"  # (the line that closes the loop)
             body = []
             j = i + 3
             while j < len(lines) and lines[j] != close:
@@ -505,7 +505,6 @@ def defer_index_checks(src: str) -> str:
             else:
                 out += lines[i:i + 3] + body
             out.append(close)
-            close = None
             i = j + 1
             continue
         out.append(ln)
@@ -568,7 +567,7 @@ def codegen():
     icpp.CppOverrides.nextafter = staticmethod(lambda x, y: f"{NEXTAFTER}({x}, {y})")
     icpp.KernelGroup.codegen_group = clang_group
     cpp_builder._get_openmp_args = openmp_args
-    for op, arity in MATH_OPS.items():
+    for op in MATH_OPS:
         setattr(icpp.CppOverrides, op, staticmethod(
             (lambda op: lambda *a: f"mcrender_math::{op}({', '.join(str(x) for x in a)})")(op)))
     try:

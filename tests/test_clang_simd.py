@@ -130,6 +130,14 @@ def test_without_clang_the_variant_says_why(monkeypatch):
         assert more == {}
 
 
+def _split_clang_builds(monkeypatch, tmp_path):
+    """Builds of this test go to tmp_path as split-clang (skipped where there is no clang)."""
+    if clang_simd.compiler() is None:
+        pytest.skip(f"no clang for the split-clang variant: {clang_simd.why_not()}")
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
+    monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "split-clang")
+
+
 def _nx_stage(x, y):
     d = torch.nextafter(x, y)
     return d, (x * y).sum(-1, keepdim=True) + d
@@ -140,10 +148,7 @@ def test_a_split_clang_package_computes_the_stage_with_vector_loops(monkeypatch,
     """Where clang++ with OpenMP is there: a split-clang package of a stage with nextafter and a
     row sum gives the eager stage's bits (nextafter exact, special values included), at the
     build's batch size and another, and its kernels' parallel loops are `omp for simd`."""
-    if clang_simd.compiler() is None:
-        pytest.skip(f"no clang for the split-clang variant: {clang_simd.why_not()}")
-    monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
-    monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "split-clang")
+    _split_clang_builds(monkeypatch, tmp_path)
     g = torch.Generator().manual_seed(3)
     n = 4096
     x = torch.randn(n, 3, generator=g)
@@ -486,10 +491,7 @@ def test_a_split_clang_gather_checks_its_indices_after_the_loop_and_runs_on_torc
     """Where clang++ is there: a split-clang package of a gather gives the eager values; an index
     out of bounds still raises (checked after the loop, not inside it); its library needs no
     libomp (the kernels run on libgomp, torch's OpenMP), and its loop is the OR reduction."""
-    if clang_simd.compiler() is None:
-        pytest.skip(f"no clang for the split-clang variant: {clang_simd.why_not()}")
-    monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
-    monkeypatch.setenv("MCRENDER_AOT_VARIANTS", "split-clang")
+    _split_clang_builds(monkeypatch, tmp_path)
     g = torch.Generator().manual_seed(4)
     n = 4096
     table = torch.randn(36, generator=g)

@@ -334,6 +334,12 @@ def _fake_variants(monkeypatch, plan):
     monkeypatch.setattr(aot, "_loader", _FakeLoader)
 
 
+def _stored(d, name: str) -> dict:
+    """What a (fake) build stored with its package `name` in directory d."""
+    with open(d / f"{name}.out", "rb") as f:
+        return aot.pickle.load(f)
+
+
 def test_build_times_its_variants_and_keeps_the_fastest(monkeypatch, tmp_path):
     """Each variant timed on the build's inputs (alternated; the minimum counts), the fastest
     stored with every variant's time, the others' libraries removed."""
@@ -344,8 +350,7 @@ def test_build_times_its_variants_and_keeps_the_fastest(monkeypatch, tmp_path):
     from mcrender import clang_simd
     monkeypatch.setattr(clang_simd, "compiler", lambda: "clang++")
     _toy_build(monkeypatch, tmp_path, "all")
-    with open(tmp_path / "toyall.out", "rb") as f:
-        info = aot.pickle.load(f)
+    info = _stored(tmp_path, "toyall")
     t = info["ns_per_row"]
     assert info["variant"] == "split" and set(t) == set(aot.VARIANTS) and not info["failed"], info
     assert t["split"] < t["split-scalar"] < t["split-vec"] < t["split-256"] < t["plain"] < t["split-clang"], t
@@ -360,14 +365,12 @@ def test_a_variant_that_does_not_build_is_said_and_the_others_kept(monkeypatch, 
     monkeypatch.setattr(aot, "load", lambda key, device: key)
     with pytest.warns(RuntimeWarning, match="'split' variant .* not kept.*split: no"):
         assert _toy_build(monkeypatch, tmp_path, "split,plain")[0] == "toysplit_plain"
-    with open(tmp_path / "toysplit_plain.out", "rb") as f:
-        info = aot.pickle.load(f)
+    info = _stored(tmp_path, "toysplit_plain")
     assert info["variant"] == "plain" and "split: no" in info["failed"]["split"]
     # (none of those asked for built: plain instead, said)
     with pytest.warns(RuntimeWarning, match="'split' variant .* not kept \\('plain' is\\).*split: no"):
         assert _toy_build(monkeypatch, tmp_path, "split")[0] == "toysplit"
-    with open(tmp_path / "toysplit.out", "rb") as f:
-        info = aot.pickle.load(f)
+    info = _stored(tmp_path, "toysplit")
     assert info["variant"] == "plain" and "split: no" in info["failed"]["split"]
 
     def nothing(prog, package_path, inductor_configs):
@@ -414,8 +417,7 @@ def test_a_variant_that_disagrees_with_the_eager_stage_is_dropped(monkeypatch, t
     _fake_variants(monkeypatch, [(0.01, 1.0), (0.0, 1.01)])   # plain; split: fast and wrong
     with pytest.warns(RuntimeWarning, match="'split' variant .* not kept.*differ from the eager stage"):
         _toy_build(monkeypatch, tmp_path, "plain,split")
-    with open(tmp_path / "toyplain_split.out", "rb") as f:
-        info = aot.pickle.load(f)
+    info = _stored(tmp_path, "toyplain_split")
     assert info["variant"] == "plain" and set(info["ns_per_row"]) == {"plain"}, info
     assert "differ" in info["failed"]["split"]
     assert not list(tmp_path.glob("tmp*"))
@@ -429,8 +431,7 @@ def test_the_default_variant_falls_back_to_plain_where_it_disagrees(monkeypatch,
     _fake_variants(monkeypatch, [(0.0, 1.01), (0.0, 1.0)])   # split-scalar: wrong; then plain
     with pytest.warns(RuntimeWarning, match="'split-scalar' variant .* not kept \\('plain' is\\).*differ"):
         _toy_build(monkeypatch, tmp_path, "")
-    with open(tmp_path / "toy.out", "rb") as f:
-        info = aot.pickle.load(f)
+    info = _stored(tmp_path, "toy")
     assert info["variant"] == "plain" and set(info["failed"]) == {"split-scalar"}, info
     assert sorted(p.name for p in tmp_path.iterdir()) == ["toy.out", "toy.pt2"]
 
@@ -443,15 +444,13 @@ def test_the_default_clang_variant_falls_back_to_split_scalar_then_plain(monkeyp
     _fake_variants(monkeypatch, [(0.0, 1.01), (0.0, 1.0)])   # split-clang: wrong; then split-scalar
     with pytest.warns(RuntimeWarning, match="'split-clang' variant .* not kept \\('split-scalar' is\\).*differ"):
         _toy_build(monkeypatch, tmp_path, "")
-    with open(tmp_path / "toy.out", "rb") as f:
-        info = aot.pickle.load(f)
+    info = _stored(tmp_path, "toy")
     assert info["variant"] == "split-scalar" and set(info["failed"]) == {"split-clang"}, info
     assert sorted(p.name for p in tmp_path.iterdir()) == ["toy.out", "toy.pt2"]
     _fake_variants(monkeypatch, [(0.0, 1.01), (0.0, 1.01), (0.0, 1.0)])   # both wrong; then plain
     with pytest.warns(RuntimeWarning, match="not kept \\('plain' is\\)"):
         _toy_build(monkeypatch, tmp_path / "b", "")
-    with open(tmp_path / "b" / "toy.out", "rb") as f:
-        info = aot.pickle.load(f)
+    info = _stored(tmp_path / "b", "toy")
     assert info["variant"] == "plain" and set(info["failed"]) == {"split-clang", "split-scalar"}, info
 
 
