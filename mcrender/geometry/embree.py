@@ -62,7 +62,8 @@ class EmbreeBackend:
     def describe(self) -> str:
         from . import embree_native
         if self._native is not None:
-            return "embree (native queries; closest and shadow rays in one pass)"
+            size = "8-ray packets" if self._native._packet[0] else "single rays"
+            return f"embree (native queries, {size}; closest and shadow rays in one pass)"
         return f"embree (embreex queries; native loop {self._why or embree_native.reason()})"
 
     def _threads(self) -> int:

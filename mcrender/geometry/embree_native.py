@@ -8,7 +8,9 @@ the calling thread idled; per bounce the closest-hit and the shadow query were t
 Here the loop reads the (N, 3) float32 tensors in place, passes tmin as Embree's tnear, skips
 empty intervals itself, and one call traces a bounce's continuation and shadow rays together,
 on torch's own OpenMP threads (`mc_trace_par`; where the compiler has no OpenMP, the calling
-thread and mcrender's thread pool share the work).
+thread and mcrender's thread pool share the work). Rays go to Embree 8 at a time
+(rtcIntersect8 / rtcOccluded8, consecutive rays, the lanes of empty intervals masked off):
+Embree's packet traversal shares each node's visit among the lanes.
 
 The library is embreex's own Embree 4 (its wheel bundles it); the scene is built through ctypes
 with the same settings embreex uses (robust traversal, default build quality), so hits agree
@@ -17,6 +19,7 @@ with the embreex path (the tests compare them). The structures below follow Embr
 library built with more instance levels still writes inside it.
 
     MCRENDER_EMBREE_NATIVE=0    use the embreex path (the native one is used when it builds)
+    MCRENDER_EMBREE_PACKETS=0   the native loop traces single rays (rtcIntersect1 / rtcOccluded1)
 
 Returns None from `load()` (with `reason()` saying why) where there is no C compiler, no Embree 4
 library next to embreex, or the switch is off; EmbreeBackend then keeps the embreex path.
@@ -27,6 +30,7 @@ import concurrent.futures
 import ctypes
 import glob
 from pathlib import Path
+from typing import Optional
 
 import torch
 
@@ -42,6 +46,16 @@ struct RayHit { struct Ray ray; struct Hit hit; };
 typedef void (*isect_fn)(void*, struct RayHit*, void*);
 typedef void (*occ_fn)(void*, struct Ray*, void*);
 #define INVALID 0xFFFFFFFFu
+/* Packets of 8 (RTCRay8 / RTCHit8 / RTCRayHit8: the same fields, each an array over the lanes;
+   the hit padded past the instance ids and instance primitive ids of any level count) */
+#define K 8
+struct __attribute__((aligned(32))) Ray8 {
+  float ox[K], oy[K], oz[K], tnear[K], dx[K], dy[K], dz[K], time[K], tfar[K]; unsigned mask[K], id[K], flags[K]; };
+struct __attribute__((aligned(32))) Hit8 {
+  float ngx[K], ngy[K], ngz[K], u[K], v[K]; unsigned prim[K], geom[K]; unsigned inst[64][K]; };
+struct RayHit8 { struct Ray8 ray; struct Hit8 hit; };
+typedef void (*isect8_fn)(const int*, void*, struct RayHit8*, void*);
+typedef void (*occ8_fn)(const int*, void*, struct Ray8*, void*);
 
 static inline void set_ray(struct Ray* r, const float* o, const float* d, float tmin, float tmax) {
   r->ox = o[0]; r->oy = o[1]; r->oz = o[2]; r->tnear = tmin > 0.f ? tmin : 0.f;  /* (Embree: tnear >= 0) */
@@ -51,12 +65,71 @@ static inline void set_ray(struct Ray* r, const float* o, const float* d, float 
 
 /* closest hits of rays [cb, ce) and occlusion of rays [ob, oe): one share of one pass.
    t, u, v may be NULL (the caller recomputes them from the primitive). An empty interval
-   (tmax < tmin, or NaN) is a miss / not occluded without a query. Returns the queries made. */
-int64_t mc_trace(void* fi, void* fo, void* scene,
+   (tmax < tmin, or NaN) is a miss / not occluded without a query. Returns the queries made.
+   fi8 / fo8 (rtcIntersect8 / rtcOccluded8, or NULL): consecutive rays traced 8 at a time, the
+   lanes of empty intervals masked off (a packet of none is not traced). */
+static int64_t trace8(isect8_fn fi8, occ8_fn fo8, void* scene,
               const float* co, const float* cd, const float* ctmin, const float* ctmax,
               int64_t cb, int64_t ce, int64_t* prim, float* t, float* u, float* v,
               const float* oo, const float* od, const float* otmin, const float* otmax,
               int64_t ob, int64_t oe, uint8_t* occ) {
+  struct RayHit8 rh;
+  struct Ray8 r;
+  int __attribute__((aligned(32))) valid[K];
+  int64_t queries = 0;
+  for (int64_t b = cb; b < ce; b += K) {
+    const int w = ce - b < K ? (int)(ce - b) : K;
+    int any = 0;
+    for (int k = 0; k < K; ++k) {
+      const int64_t i = b + (k < w ? k : 0);  /* (lanes past the end repeat ray b, masked off) */
+      const int on = k < w && ctmax[i] >= ctmin[i];
+      valid[k] = on ? -1 : 0;
+      any |= on;
+      rh.ray.ox[k] = co[3 * i]; rh.ray.oy[k] = co[3 * i + 1]; rh.ray.oz[k] = co[3 * i + 2];
+      rh.ray.tnear[k] = ctmin[i] > 0.f ? ctmin[i] : 0.f;
+      rh.ray.dx[k] = cd[3 * i]; rh.ray.dy[k] = cd[3 * i + 1]; rh.ray.dz[k] = cd[3 * i + 2];
+      rh.ray.time[k] = 0.f; rh.ray.tfar[k] = ctmax[i]; rh.ray.mask[k] = INVALID; rh.ray.id[k] = 0;
+      rh.ray.flags[k] = 0; rh.hit.geom[k] = INVALID; rh.hit.prim[k] = INVALID; rh.hit.inst[0][k] = INVALID;
+    }
+    if (any) fi8(valid, scene, &rh, 0);
+    for (int k = 0; k < w; ++k) {
+      const int64_t i = b + k;
+      const int hit = valid[k] && rh.hit.geom[k] != INVALID;
+      queries += valid[k] != 0;
+      prim[i] = hit ? (int64_t)rh.hit.prim[k] : -1;
+      if (t) { t[i] = hit ? rh.ray.tfar[k] : 1.f / 0.f; u[i] = hit ? rh.hit.u[k] : 0.f; v[i] = hit ? rh.hit.v[k] : 0.f; }
+    }
+  }
+  for (int64_t b = ob; b < oe; b += K) {
+    const int w = oe - b < K ? (int)(oe - b) : K;
+    int any = 0;
+    for (int k = 0; k < K; ++k) {
+      const int64_t i = b + (k < w ? k : 0);
+      const int on = k < w && otmax[i] > otmin[i];
+      valid[k] = on ? -1 : 0;
+      any |= on;
+      r.ox[k] = oo[3 * i]; r.oy[k] = oo[3 * i + 1]; r.oz[k] = oo[3 * i + 2];
+      r.tnear[k] = otmin[i] > 0.f ? otmin[i] : 0.f;
+      r.dx[k] = od[3 * i]; r.dy[k] = od[3 * i + 1]; r.dz[k] = od[3 * i + 2];
+      r.time[k] = 0.f; r.tfar[k] = otmax[i]; r.mask[k] = INVALID; r.id[k] = 0; r.flags[k] = 0;
+    }
+    if (any) fo8(valid, scene, &r, 0);
+    for (int k = 0; k < w; ++k) {
+      queries += valid[k] != 0;
+      occ[b + k] = valid[k] && r.tfar[k] == -1.f / 0.f;
+    }
+  }
+  return queries;
+}
+
+int64_t mc_trace(void* fi, void* fo, void* fi8, void* fo8, void* scene,
+              const float* co, const float* cd, const float* ctmin, const float* ctmax,
+              int64_t cb, int64_t ce, int64_t* prim, float* t, float* u, float* v,
+              const float* oo, const float* od, const float* otmin, const float* otmax,
+              int64_t ob, int64_t oe, uint8_t* occ) {
+  if (fi8 && fo8)
+    return trace8((isect8_fn)fi8, (occ8_fn)fo8, scene, co, cd, ctmin, ctmax, cb, ce, prim, t, u, v,
+                  oo, od, otmin, otmax, ob, oe, occ);
   struct RayHit rh;
   int64_t queries = 0;
   for (int64_t i = cb; i < ce; ++i) {
@@ -87,7 +160,7 @@ int64_t mc_trace(void* fi, void* fo, void* scene,
    which resolves to the copy torch loaded), whose threads spin-wait after torch's kernels;
    threads of another pool would compete with those spinners for the cores. Tasks of `grain`
    rays, handed out by an atomic counter: closest rays first, then shadow rays. */
-int64_t mc_trace_par(void* fi, void* fo, void* scene,
+int64_t mc_trace_par(void* fi, void* fo, void* fi8, void* fo8, void* scene,
               const float* co, const float* cd, const float* ctmin, const float* ctmax, int64_t n,
               int64_t* prim, float* t, float* u, float* v,
               const float* oo, const float* od, const float* otmin, const float* otmax, int64_t m,
@@ -102,10 +175,10 @@ int64_t mc_trace_par(void* fi, void* fo, void* scene,
       if (j >= nc + no) break;
       if (j < nc) {
         int64_t b = j * grain, e = b + grain < n ? b + grain : n;
-        mine += mc_trace(fi, fo, scene, co, cd, ctmin, ctmax, b, e, prim, t, u, v, oo, od, otmin, otmax, 0, 0, occ);
+        mine += mc_trace(fi, fo, fi8, fo8, scene, co, cd, ctmin, ctmax, b, e, prim, t, u, v, oo, od, otmin, otmax, 0, 0, occ);
       } else {
         int64_t b = (j - nc) * grain, e = b + grain < m ? b + grain : m;
-        mine += mc_trace(fi, fo, scene, co, cd, ctmin, ctmax, 0, 0, prim, t, u, v, oo, od, otmin, otmax, b, e, occ);
+        mine += mc_trace(fi, fo, fi8, fo8, scene, co, cd, ctmin, ctmax, 0, 0, prim, t, u, v, oo, od, otmin, otmax, b, e, occ);
       }
     }
     __atomic_fetch_add(&total, mine, __ATOMIC_RELAXED);
@@ -182,9 +255,9 @@ def _declare(emb, loop):
     emb.rtcAttachGeometry.argtypes, emb.rtcAttachGeometry.restype = [VP, VP], ctypes.c_uint
     emb.rtcSetSceneFlags.argtypes, emb.rtcSetSceneFlags.restype = [VP, ctypes.c_int], None
     emb.rtcGetDeviceError.argtypes, emb.rtcGetDeviceError.restype = [VP], ctypes.c_int
-    loop.mc_trace.argtypes = [VP] * 7 + [I64, I64] + [VP] * 8 + [I64, I64, VP]
+    loop.mc_trace.argtypes = [VP] * 9 + [I64, I64] + [VP] * 8 + [I64, I64, VP]
     loop.mc_trace.restype = I64
-    loop.mc_trace_par.argtypes = [VP] * 7 + [I64] + [VP] * 8 + [I64, VP, ctypes.c_int, I64]
+    loop.mc_trace_par.argtypes = [VP] * 9 + [I64] + [VP] * 8 + [I64, VP, ctypes.c_int, I64]
     loop.mc_trace_par.restype = I64
     loop.mc_openmp.argtypes, loop.mc_openmp.restype = [], ctypes.c_int
 
@@ -198,13 +271,21 @@ class NativeScene:
     """One Embree scene of triangles tri (F, 3, 3) float32, queried by `trace`."""
 
     # (handles and counters of this process: not what a fused stage's trace could bake in)
-    _fingerprint_skip = ("_emb", "_loop", "_fi", "_fo", "_device", "_scene", "queries")
+    _fingerprint_skip = ("_emb", "_loop", "_fi", "_fo", "_packet", "_device", "_scene", "queries")
 
-    def __init__(self, tri: torch.Tensor):
+    def __init__(self, tri: torch.Tensor, packets: Optional[bool] = None):
+        """packets: trace 8 rays at a time (default: unless MCRENDER_EMBREE_PACKETS=0)."""
         emb, loop = load()
         self._emb, self._loop = emb, loop
+        if packets is None:
+            packets = not switched_off("MCRENDER_EMBREE_PACKETS")
         self._fi = ctypes.cast(emb.rtcIntersect1, VP).value
         self._fo = ctypes.cast(emb.rtcOccluded1, VP).value
+        # (8-ray packets: 1.2-1.3x faster than single rays on a bounce's incoherent rays, 1.6x on
+        # camera rays, measured in the Cornell box on an AMD EPYC; 16-ray packets were no faster)
+        self._packet = (None, None)
+        if packets and hasattr(emb, "rtcIntersect8") and hasattr(emb, "rtcOccluded8"):
+            self._packet = (ctypes.cast(emb.rtcIntersect8, VP).value, ctypes.cast(emb.rtcOccluded8, VP).value)
         self._device = emb.rtcNewDevice(None)
         self._scene = None
         self.queries = 0  # Embree queries made (rays with an empty interval are not queried)
@@ -272,14 +353,15 @@ class NativeScene:
         outs = [P(prim), P(t), P(u), P(v)]
 
         def share(cb, ce, ob, oe):
-            return self._loop.mc_trace(self._fi, self._fo, self._scene, *cp, cb, ce, *outs, *op, ob, oe, P(occ))
+            return self._loop.mc_trace(self._fi, self._fo, *self._packet, self._scene, *cp, cb, ce, *outs, *op,
+                                       ob, oe, P(occ))
 
         k = max(1, min(threads, (n + m) // PARALLEL_MIN_RAYS))
         if k == 1:
             queries = share(0, n, 0, m)
         elif self._loop.mc_openmp():
-            queries = self._loop.mc_trace_par(self._fi, self._fo, self._scene, *cp, n, *outs, *op, m, P(occ), k,
-                                              GRAIN)
+            queries = self._loop.mc_trace_par(self._fi, self._fo, *self._packet, self._scene, *cp, n, *outs, *op,
+                                              m, P(occ), k, GRAIN)
         else:  # k shares of the combined work: cut both ranges at the same fractions
             from ..threads import pool
             cn = [n * i // k for i in range(k + 1)]

@@ -293,6 +293,39 @@ def test_embree_native_loop_agrees_with_embreex(monkeypatch):
 
 
 @pytest.mark.skipif(not embree.available(), reason="embreex not installed")
+def test_embree_native_packets_find_what_single_rays_find(monkeypatch):
+    """8-ray packets and single rays give the same triangles, distances, barycentrics and
+    occlusion, and query the same rays: counts not a multiple of 8, empty intervals (masked lanes,
+    whole packets of them) among live rays, tmin > 0; on one thread and on several tasks."""
+    from mcrender.geometry import embree_native
+    if embree_native.load() is None:
+        pytest.skip(f"native Embree loop: {embree_native.reason()}")
+    soup = soup_of(trimesh.creation.icosphere(3))
+    tri = torch.stack([soup.v0, soup.v1, soup.v2], 1)
+    pk, one = embree_native.NativeScene(tri), embree_native.NativeScene(tri, packets=False)
+    assert pk._packet[0] and pk._packet[1] and one._packet == (None, None)
+    n = 30001
+    torch.manual_seed(5)
+    o, d = torch.randn(n, 3) * 0.9, unit(torch.randn(n, 3))  # (inside and out)
+    tmax = torch.where(torch.rand(n) < 0.3, torch.full((n,), -1.0), torch.rand(n) * 4)
+    tmax[800:848] = -1  # (six whole packets of empty intervals)
+    closest = Rays(o, d, torch.rand(n) * 0.5, torch.where(tmax < 0, tmax, torch.full((n,), float("inf"))))
+    shadow = Rays(o, d, torch.full((n,), 0.25), tmax)
+    monkeypatch.setattr(embree_native, "PARALLEL_MIN_RAYS", 1024)
+    for threads in (1, 3):
+        a = pk.trace(closest, shadow, distances=True, threads=threads)
+        b = one.trace(closest, shadow, distances=True, threads=threads)
+        hit = a[0] >= 0
+        assert hit.sum() > 5000 and (~hit & (closest.tmax > 0)).sum() > 2000 and a[4].sum() > 3000
+        assert torch.equal(a[0], b[0]) and torch.equal(a[4], b[4])
+        assert torch.allclose(a[1], b[1], rtol=1e-6) and torch.allclose(a[2], b[2], atol=1e-6)
+        assert torch.allclose(a[3], b[3], atol=1e-6)
+        assert not a[4][800:848].any() and (a[0][800:848] == -1).all()
+    live = int((closest.tmax >= closest.tmin).sum() + (shadow.tmax > shadow.tmin).sum())
+    assert pk.queries == one.queries == 2 * live
+
+
+@pytest.mark.skipif(not embree.available(), reason="embreex not installed")
 def test_embree_native_loop_ignores_torchs_default_dtype_and_falls_back_on_failure(monkeypatch):
     """Under torch.set_default_dtype(float64) the native loop's float32 outputs are still right
     (its buffers are made float32 on the CPU, not with torch's defaults); a scene the native
