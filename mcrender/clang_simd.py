@@ -32,8 +32,10 @@ not load; the build then reports the variant as not built and keeps another.
 The CPU's default variant where clang++ is found (mcrender.aot.variants; else split-scalar,
 which is also what a failed or disagreeing split-clang build falls back to). Measured on the
 2-core AVX2 CPU (README, Speed): the Cornell box's packages 0.40 s per 16-spp render against
-0.77 s for split-scalar, its renders 0.83-1.05 s against 1.14-1.36 s; the Veach scene even (two
-loops of its light stage stay scalar).
+0.77 s for split-scalar, its renders 0.83-1.05 s against 1.14-1.36 s. The Veach scene's
+Beckmann stages (float64 erf, erfinv, log1p, atan2: MATH's double functions, always inlined) have
+vectorized since 2026-12-24: on a 2-core AVX-512 EPYC its packages 0.33-0.38 s per 16-spp render
+against 0.40-0.45 s while those loops were scalar.
 """
 from __future__ import annotations
 
@@ -184,8 +186,9 @@ MCRENDER_KMP void __kmpc_end_serialized_parallel(void*, int32_t) {}
 # log1p are evaluated in double and rounded once: erf as an odd polynomial on [0, 1] (relative
 # error 1.3e-9) and 1 - exp(a fit of log erfc on [1, 4], absolute error 5e-9) beyond; log1p as
 # log(u) x / (u - 1), u = 1 + x; erfinv as Winitzki's approximation refined by three Newton
-# steps on that erf. All tested against torch on a dense grid. Other types keep std:: (and
-# ATen's calc_erfinv).
+# steps on that erf. All tested against torch on a dense grid. Double: atan2, atan, erf, erfinv and
+# log1p (the Beckmann sampler's float64 math) within 1-3 ulps of double (below). Other types
+# (and double asin, acos) keep std:: (and ATen's calc_erfinv).
 MATH = r"""
 #include <cmath>
 namespace mcrender_math {
@@ -258,6 +261,94 @@ inline float log1p(float xf) {  // in double: log(u) x / (u - 1), u = 1 + x (Gol
   const double r = u == 1.0 ? x : std::log(u) * x / (u - 1.0);
   return xf == INFINITY ? xf : float(r);
 }
+// double: erf within 1 ulp (a Taylor series on [-1, 1]; beyond, 1 - erfc, erfc = exp(-x^2)
+// erfcx(x) with erfcx a Chebyshev series on [1, 6]; 1 from 6 on), erfinv within 3 ulps (Winitzki's
+// approximation, three Halley steps: on erf up to |y| = 1/2, on erfc beyond, where 1 - |y| is
+// exact), log1p as log(u) x / (u - 1), atan from atan(k/4) + atan((a - k/4) / (1 + a k/4))
+// (|t| <= 1/8: its Taylor series to t^19); coefficients computed with mpmath at 50 digits. Always
+// inlined, their loops unrolled: a call or an inner loop left in a stage's loop keeps it scalar
+// (the Veach scene's light stage calls erfinv eight times a row)
+#define MCRENDER_MATH_INLINE inline __attribute__((always_inline))
+MCRENDER_MATH_INLINE double erf_taylor(double x) {  // erf(x), |x| <= 1: x sum_n 2/sqrt(pi) (-x^2)^n / (n! (2n + 1)), n <= 18
+  static constexpr double c[19] = {
+      4.763348040515068e-18, -9.063970842808673e-17, 1.6342614095367152e-15, -2.7835162072109215e-14,
+      4.4632242632864775e-13, -6.7113668551641105e-12, 9.422759064650411e-11, -1.2290555301717928e-09,
+      1.4807192815879218e-08, -1.6365844691234924e-07, 1.6462114365889248e-06, -1.492565035840625e-05,
+      0.00012055332981789664, -0.0008548327023450853, 0.005223977625442188, -0.026866170645131252,
+      0.11283791670955126, -0.37612638903183754, 1.1283791670955126};
+  const double z = x * x;
+  double p = c[0];
+#pragma clang loop unroll(full)
+  for (int k = 1; k < 19; ++k) p = p * z + c[k];
+  return x * p;
+}
+MCRENDER_MATH_INLINE double erfcx_16(double x) {  // erfc(x) exp(x^2), x in [1, 6]: Chebyshev series in 0.4 x - 1.4 (Clenshaw)
+  static constexpr double c[29] = {
+      0.20196598791223083, -0.147884835533987, 0.05188222158351389, -0.017525709964867527,
+      0.005721802417478219, -0.0018109803028142997, 0.0005570714353927344, -0.00016689473052528832,
+      4.878565911493746e-05, -1.3935932859822488e-05, 3.895514595190115e-06, -1.0668392337070025e-06,
+      2.865502572057316e-07, -7.555861081756622e-08, 1.957586342968354e-08, -4.987110132992565e-09,
+      1.2501871239431183e-09, -3.0858852312872416e-10, 7.504484747602075e-11, -1.7990193064432053e-11,
+      4.25347830122088e-12, -9.92315607537652e-13, 2.285294689027943e-13, -5.197545128838963e-14,
+      1.1678402647273797e-14, -2.593300539647079e-15, 5.693144752523706e-16, -1.2360008955300707e-16,
+      2.65449529106721e-17};
+  const double t = 0.4 * x - 1.4, t2 = t + t;
+  double b1 = 0.0, b2 = 0.0;
+#pragma clang loop unroll(full)
+  for (int k = 28; k >= 1; --k) { const double b0 = t2 * b1 - b2 + c[k]; b2 = b1; b1 = b0; }
+  return t * b1 - b2 + c[0];
+}
+MCRENDER_MATH_INLINE double erfc_pos(double a) {  // erfc(a), a >= 0
+  const double c = std::fmin(std::fmax(a, 1.0), 6.0);
+  return a < 1.0 ? 1.0 - erf_taylor(std::fmin(a, 1.0)) : (a >= 6.0 ? 0.0 : std::exp(-c * c) * erfcx_16(c));
+}
+MCRENDER_MATH_INLINE double erf(double x) {
+  const double a = std::fabs(x);
+  const double r = a <= 1.0 ? erf_taylor(x) : std::copysign(1.0 - erfc_pos(a), x);
+  return x != x ? x : r;
+}
+MCRENDER_MATH_INLINE double erfinv(double y) {
+  const double a = std::fabs(y), q = 1.0 - a;
+  const double w = std::log(q * (1.0 + a)), b = 4.330746750799873 + 0.5 * w;
+  double x = std::sqrt(std::sqrt(b * b - w / 0.147) - b);
+#pragma clang loop unroll(full)
+  for (int k = 0; k < 3; k++) {  // Halley: f = erf(x) - |y|, f' = 2/sqrt(pi) e^-x^2, f'' = -2 x f'
+    const double e = std::exp(-x * x), lo = erf_taylor(std::fmin(x, 1.0));
+    const double ec = x < 1.0 ? 1.0 - lo : (x >= 6.0 ? 0.0 : e * erfcx_16(std::fmin(x, 6.0)));  // erfc(x)
+    const double d = (a <= 0.5 ? lo - a : q - ec) / (1.1283791670955126 * e);
+    x -= d / (1.0 + x * d);
+  }
+  return (a > 1.0 || y != y) ? NAN : (a == 1.0 ? std::copysign(INFINITY, y) : std::copysign(x, y));
+}
+MCRENDER_MATH_INLINE double log1p(double x) {
+  const double u = 1.0 + x;
+  const double r = u == 1.0 ? x : std::log(u) * (x / (u - 1.0));
+  return x == INFINITY ? x : r;
+}
+MCRENDER_MATH_INLINE double atan_unit(double a) {  // atan(a), a in [0, 1]
+  const double k = std::floor(4.0 * a + 0.5), c = 0.25 * k;
+  const double t = (a - c) / (1.0 + a * c), z = t * t;
+  const double p = t + t * z * (-1.0 / 3 + z * (1.0 / 5 + z * (-1.0 / 7 + z * (1.0 / 9 + z * (-1.0 / 11
+      + z * (1.0 / 13 + z * (-1.0 / 15 + z * (1.0 / 17 + z * (-1.0 / 19)))))))));
+  const double base = k < 0.5 ? 0.0 : k < 1.5 ? 0.24497866312686414 : k < 2.5 ? 0.4636476090008061
+      : k < 3.5 ? 0.6435011087932844 : 0.7853981633974483;
+  return base + p;
+}
+MCRENDER_MATH_INLINE double atan2(double y, double x) {
+  const double ax = std::fabs(x), ay = std::fabs(y);
+  const double mx = ax > ay ? ax : ay, mn = ax > ay ? ay : ax;
+  const bool infs = (ax == INFINITY) & (ay == INFINITY);
+  double r = atan_unit(infs ? 1.0 : (mx == 0.0 ? 0.0 : mn / mx));
+  r = ay > ax ? 1.5707963267948966 - r : r;
+  r = std::signbit(x) ? 3.141592653589793 - r : r;
+  r = std::copysign(r, y);
+  return (x != x || y != y) ? x + y : r;
+}
+MCRENDER_MATH_INLINE double atan(double x) {
+  const double a = std::fabs(x);
+  const double r = a > 1.0 ? 1.5707963267948966 - atan_unit(1.0 / a) : atan_unit(a);
+  return x != x ? x : std::copysign(r, x);
+}
 template <class A, class B> inline auto atan2(A y, B x) { return std::atan2(y, x); }
 template <class A> inline auto atan(A x) { return std::atan(x); }
 template <class A> inline auto asin(A x) { return std::asin(x); }
@@ -273,7 +364,10 @@ MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p")
 # compile and link flags of the kernels: OpenMP code generation in clang's front end only
 # (-Xclang -fopenmp: the driver then links no libomp), libgomp linked as g++'s kernels link it;
 # math functions that do not set errno (nothing reads it), so that sqrt, sin, cos, tan, exp,
-# log and pow vectorize, the last five as glibc's vector functions (libmvec: up to 4 ulp)
+# log and pow vectorize, the last five as glibc's vector functions (libmvec: up to 4 ulp). (clang 19
+# maps libmvec's 128- and 256-bit functions only: in a 512-bit loop of an AVX-512 CPU it calls the
+# scalar function lane by lane. -mprefer-vector-width=256 avoids that, but made the Veach scene's
+# hit stage 20% slower on an AVX-512 EPYC and its light stage only 5% faster: not passed.)
 OPENMP_PASSTHROUGH = ["-Xclang", "-fopenmp", "-fno-math-errno", "-fveclib=libmvec"]
 OPENMP_LIBS = ["gomp", "mvec"]
 

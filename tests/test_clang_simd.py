@@ -292,6 +292,95 @@ def test_a_wrong_kmp_entry_point_fails_the_check(tmp_path, mutant):
     assert "failed" in out, out
 
 
+_MATH64_PROGRAM = r"""
+#include "HEADER"
+#include <cstdio>
+#include <vector>
+int main() {
+  int n; if (std::fread(&n, 4, 1, stdin) != 1) return 1;
+  std::vector<double> a(n), b(n), out(5 * size_t(n));
+  if (std::fread(a.data(), 8, n, stdin) != size_t(n) || std::fread(b.data(), 8, n, stdin) != size_t(n)) return 1;
+  for (int i = 0; i < n; i++) {
+    out[i] = mcrender_math::atan2(a[i], b[i]);
+    out[n + i] = mcrender_math::atan(a[i]);
+    out[2 * n + i] = mcrender_math::erf(a[i]);
+    out[3 * n + i] = mcrender_math::log1p(b[i]);
+    out[4 * n + i] = mcrender_math::erfinv(b[i]);
+  }
+  std::fwrite(out.data(), 8, out.size(), stdout);
+}
+"""
+SPECIAL64 = [0.0, -0.0, float("inf"), float("-inf"), float("nan"), 1.0, -1.0, 5e-324, -5e-324, 0.5, -0.5,
+             1.0000000000000002, -0.9999999999999999, 1.7976931348623157e308, 6.0, -6.0, 1 - 2.0 ** -53]
+
+
+def _math64_errors(tmp_path, header_text: str) -> dict:
+    """Each double MATH function's worst error in float64 ulps against torch's float64 (itself
+    within 1 ulp), its NaN and infinity mismatches and its sign mismatches, on 2^20 + 17^2
+    arguments: wide magnitudes, [-7, 7] (erf's three ranges), [-1, 1] and tails 1 - 10^-k
+    (erfinv's), every pair of special values."""
+    g = torch.Generator().manual_seed(6)
+    n = 1 << 18
+    f64 = dict(dtype=torch.float64)
+    wide = lambda: torch.randn(n, generator=g, **f64) * torch.exp(torch.empty(n, **f64).uniform_(-300, 300, generator=g))
+    sp = torch.tensor(SPECIAL64, **f64)
+    tails = (1 - 10 ** torch.empty(n, **f64).uniform_(-15.5, -0.3, generator=g)) * torch.where(
+        torch.rand(n, generator=g) < 0.5, -1.0, 1.0).double()
+    a = torch.cat([wide(), torch.empty(n, **f64).uniform_(-7, 7, generator=g), torch.empty(n, **f64).uniform_(-1.5, 1.5, generator=g),
+                   torch.empty(n, **f64).uniform_(-1, 1, generator=g), sp.repeat_interleave(len(sp))])
+    b = torch.cat([wide(), torch.empty(n, **f64).uniform_(-1, 1, generator=g), tails,
+                   torch.empty(n, **f64).uniform_(-1e-3, 1e-3, generator=g), sp.repeat(len(sp))])
+    m = a.numel()
+    raw = _run(tmp_path, "math64", _MATH64_PROGRAM, "#pragma once\n" + header_text,
+               struct.pack("<i", m) + a.numpy().tobytes() + b.numpy().tobytes())
+    got = torch.frombuffer(bytearray(raw), **f64).reshape(5, m)
+    # (torch's float64 log1p flushes a subnormal argument to +0: log1p(x) = x there)
+    refs = {"atan2": torch.atan2(a, b), "atan": torch.atan(a), "erf": torch.erf(a),
+            "log1p": torch.where(b.abs() < 1e-300, b, torch.log1p(b)), "erfinv": torch.erfinv(b)}
+    res = {}
+    for k, (name, ref) in enumerate(refs.items()):
+        x = got[k]
+        ok = ~ref.isnan() & ~x.isnan()
+        fin = ok & ref.isfinite()
+        step = torch.nextafter(ref[fin].abs(), torch.tensor(float("inf"), **f64)) - ref[fin].abs()
+        ulp = (x[fin] - ref[fin]).abs() / step
+        wrong = int((ref.isnan() != x.isnan()).sum()) + int((ok & ref.isinf() & (x != ref)).sum())
+        res[name] = (float(ulp.max()), wrong, int((ref[ok].signbit() != x[ok].signbit()).sum()))
+    return res
+
+
+def test_double_vector_math_functions_are_within_four_ulps_with_the_special_values_of_std(tmp_path):
+    """MATH's float64 atan2, atan, erf, erfinv and log1p (the Beckmann sampler's float64 math:
+    std::'s and ATen's keep its loops scalar): at most 4 ulps of double from torch's everywhere
+    tested (3 measured: atan2 and erfinv), erfinv's tails included, NaN exactly where torch
+    gives NaN, the signs as torch's."""
+    if _gxx() is None:
+        pytest.skip("no C++ compiler")
+    for name, (ulp, nans, signs) in _math64_errors(tmp_path, clang_simd.MATH).items():
+        assert ulp <= 4.0 and nans == 0 and signs == 0, (name, ulp, nans, signs)
+
+
+@pytest.mark.parametrize("mutant", [("-0.37612638903183754", "-0.37988765292215591"),
+                                    ("-0.0018109803028142997", "-0.0018290901058424427"),
+                                    ("(a >= 6.0 ? 0.0", "(a >= 5.0 ? 0.0"),
+                                    ("k < 3; k++", "k < 2; k++"), ("(a <= 0.5 ? lo - a", "(a <= 1.0 ? lo - a"),
+                                    ("x -= d / (1.0 + x * d)", "x -= d"),
+                                    ("0.4636476090008061", "0.4636476090008066"), ("z * (1.0 / 9", "z * (1.0 / 8.91"),
+                                    ("std::log(u) * (x / (u - 1.0))", "std::log(u)"),
+                                    ("r = std::signbit(x) ? 3.141592653589793 - r : r", "r = x < 0.0 ? 3.141592653589793 - r : r")])
+def test_a_wrong_double_math_function_fails_the_check(tmp_path, mutant):
+    """(erf's Taylor and Chebyshev coefficients 1% off, erf taken as 1 from 5 on, erfinv with
+    two Halley steps, Newton steps or on erf where erfc is needed, atan(1/2) 5 ulps off, atan's t^9
+    coefficient 1% off, log1p without its correction, atan2 of -0 taken as positive: each fails
+    the check above)"""
+    if _gxx() is None:
+        pytest.skip("no C++ compiler")
+    wrong = clang_simd.MATH.replace(*mutant)
+    assert wrong != clang_simd.MATH
+    errs = _math64_errors(tmp_path, wrong)
+    assert any(ulp > 4.0 or nans or signs for ulp, nans, signs in errs.values()), errs
+
+
 _MATH_PROGRAM = r"""
 #include "HEADER"
 #include <cstdio>
