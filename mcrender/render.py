@@ -49,7 +49,7 @@ class RenderResult:
     tails: dict = field(default_factory=dict)  # max_sample, top_fraction, variance_halves, settled
     sampler: dict = field(default_factory=dict)  # {type, ..., unslotted: draws outside the pattern}
     threads: dict = field(default_factory=dict)  # CPU threads used: {policy, cores, max, min, changes}
-    variance: Optional[Tensor] = None  # (H, W, 3) variance of each pixel's estimate (see variance_of_mean)
+    variance: Optional[Tensor] = None  # (H, W, 3) variance of each pixel's estimate (variance_of_mean forms it)
     rfilter: dict = field(default_factory=dict)  # the reconstruction filter: {type, radius, ...}
     film: Optional[Accumulator] = field(default=None, repr=False)  # the film's sums (for gradients)
     compile: dict = field(default_factory=dict)  # fused stages: {mode, active, compile_s, graphs, calls}
@@ -65,6 +65,10 @@ class RenderResult:
         render would have (their own is usually lower: measure it over seeds). With a splatting
         filter: the delta-method variance of the weighted pixel mean (see mcrender.film)."""
         if self.variance is not None:
+            return self.variance
+        if self.film is not None and self.film.sum2 is not None:  # (formed on first use: a render
+            # that is not asked for it does not pay for it, ~25 ms for the Veach scene's tent film)
+            self.variance = self.film.variance_of_mean(*self.image.shape[:2])
             return self.variance
         if self.second_moment is None:
             return None
@@ -244,4 +248,4 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     return RenderResult(acc.mean(h, w), acc.second_moment(h, w), spp, dt, acc.samples, acc.invalid,
                         integ.describe(), seed, interrupted, acc.rays_per_depth, dict(acc.discarded),
                         tails.summary(), {**smp, "unslotted": acc.unslotted}, threads.report(),
-                        acc.variance_of_mean(h, w), cam.rfilter.describe(), acc, compile_report)
+                        None, cam.rfilter.describe(), acc, compile_report)
