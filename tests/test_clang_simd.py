@@ -254,14 +254,21 @@ def _gxx():
     return shutil.which("g++") or shutil.which("c++")
 
 
-def _run(tmp_path, name: str, src: str, header_text: str, stdin: bytes = b"") -> bytes:
+def _run(tmp_path, name: str, src: str, header_text: str, stdin: bytes = b"", clang: bool = False) -> bytes:
+    """Compile src (HEADER: header_text) with g++ -O2 -fopenmp, or with clang and the kernels'
+    flags (`clang_simd.OPENMP_PASSTHROUGH`: libmvec's vector exp and log in vectorized loops),
+    run it on stdin and return its output."""
     h = tmp_path / f"{name}.h"
     h.write_text(header_text)
     f = tmp_path / f"{name}.cpp"
     f.write_text(src.replace("HEADER", str(h)))
     exe = tmp_path / name
-    subprocess.run([_gxx(), "-std=c++17", "-O2", "-fopenmp", str(f), "-o", str(exe)], check=True,
-                   capture_output=True)
+    if clang:
+        cmd = [clang_simd.compiler(), "-std=c++17", "-O3", "-march=native", *clang_simd.OPENMP_PASSTHROUGH, str(f),
+               "-o", str(exe), *(f"-l{lib}" for lib in clang_simd.OPENMP_LIBS)]
+    else:
+        cmd = [_gxx(), "-std=c++17", "-O2", "-fopenmp", str(f), "-o", str(exe)]
+    subprocess.run(cmd, check=True, capture_output=True)
     return subprocess.run([str(exe)], check=True, capture_output=True, input=stdin).stdout
 
 
@@ -314,7 +321,7 @@ SPECIAL64 = [0.0, -0.0, float("inf"), float("-inf"), float("nan"), 1.0, -1.0, 5e
              1.0000000000000002, -0.9999999999999999, 1.7976931348623157e308, 6.0, -6.0, 1 - 2.0 ** -53]
 
 
-def _math64_errors(tmp_path, header_text: str) -> dict:
+def _math64_errors(tmp_path, header_text: str, clang: bool = False) -> dict:
     """Each double MATH function's worst error in float64 ulps against torch's float64 (itself
     within 1 ulp), its NaN and infinity mismatches and its sign mismatches, on 2^20 + 17^2
     arguments: wide magnitudes, [-7, 7] (erf's three ranges), [-1, 1] and tails 1 - 10^-k
@@ -332,7 +339,7 @@ def _math64_errors(tmp_path, header_text: str) -> dict:
                    torch.empty(n, **f64).uniform_(-1e-3, 1e-3, generator=g), sp.repeat(len(sp))])
     m = a.numel()
     raw = _run(tmp_path, "math64", _MATH64_PROGRAM, "#pragma once\n" + header_text,
-               struct.pack("<i", m) + a.numpy().tobytes() + b.numpy().tobytes())
+               struct.pack("<i", m) + a.numpy().tobytes() + b.numpy().tobytes(), clang)
     got = torch.frombuffer(bytearray(raw), **f64).reshape(5, m)
     # (torch's float64 log1p flushes a subnormal argument to +0: log1p(x) = x there)
     refs = {"atan2": torch.atan2(a, b), "atan": torch.atan(a), "erf": torch.erf(a),
@@ -360,17 +367,27 @@ def test_double_vector_math_functions_are_within_four_ulps_with_the_special_valu
         assert ulp <= 4.0 and nans == 0 and signs == 0, (name, ulp, nans, signs)
 
 
+def test_double_vector_math_functions_compiled_as_the_kernels_are_within_four_ulps(tmp_path):
+    """The same check, the program compiled by clang with the kernels' flags: its loop
+    vectorized, exp and log libmvec's vector functions where clang maps the loop's vector width
+    to them (up to 4 ulps themselves)."""
+    if clang_simd.compiler() is None:
+        pytest.skip(f"no clang: {clang_simd.why_not()}")
+    for name, (ulp, nans, signs) in _math64_errors(tmp_path, clang_simd.MATH, clang=True).items():
+        assert ulp <= 4.0 and nans == 0 and signs == 0, (name, ulp, nans, signs)
+
+
 @pytest.mark.parametrize("mutant", [("-0.37612638903183754", "-0.37988765292215591"),
                                     ("-0.0018109803028142997", "-0.0018290901058424427"),
                                     ("(a >= 6.0 ? 0.0", "(a >= 5.0 ? 0.0"),
-                                    ("k < 3; k++", "k < 2; k++"), ("(a <= 0.5 ? lo - a", "(a <= 1.0 ? lo - a"),
+                                    ("k < 3; k++) {  // Halley", "k < 2; k++) {  // Halley"), ("(a <= 0.5 ? lo - a", "(a <= 1.0 ? lo - a"),
                                     ("x -= d / (1.0 + x * d)", "x -= d"),
                                     ("0.4636476090008061", "0.4636476090008066"), ("z * (1.0 / 9", "z * (1.0 / 8.91"),
                                     ("std::log(u) * (x / (u - 1.0))", "std::log(u)"),
                                     ("r = std::signbit(x) ? 3.141592653589793 - r : r", "r = x < 0.0 ? 3.141592653589793 - r : r")])
 def test_a_wrong_double_math_function_fails_the_check(tmp_path, mutant):
     """(erf's Taylor and Chebyshev coefficients 1% off, erf taken as 1 from 5 on, erfinv with
-    two Halley steps, Newton steps or on erf where erfc is needed, atan(1/2) 5 ulps off, atan's t^9
+    two Halley steps, Newton steps or on erf where erfc is needed, atan(1/2) 9 ulps off, atan's t^9
     coefficient 1% off, log1p without its correction, atan2 of -0 taken as positive: each fails
     the check above)"""
     if _gxx() is None:
@@ -458,7 +475,7 @@ def test_vector_math_functions_are_within_three_ulps_with_the_special_values_of_
                                     ("1.5707964f - std::copysign(p, x)", "1.5707964f - p"),
                                     ("0.11283580864720075", "0.11396416673367276"), ("- 0.03664651319554402", "- 0.03701297832749946"),
                                     ("u == 1.0 ? x :", "u == 2.0 ? x :"), ("x / (u - 1.0)", "x / u"),
-                                    ("k < 3; k++", "k < 1; k++"), ("a == 1.0 ? std::copysign(INFINITY, yf) : r", "r")])
+                                    ("k < 3; k++) x -=", "k < 1; k++) x -="), ("a == 1.0 ? std::copysign(INFINITY, yf) : r", "r")])
 def test_a_wrong_math_function_fails_the_check(tmp_path, mutant):
     """(a coefficient 1% off in atan, two in asin and two in erf's two ranges, atan2 of -0 taken
     as positive, acos losing the sign of small arguments, log1p without its small-argument case

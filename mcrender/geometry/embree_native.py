@@ -255,6 +255,8 @@ def _declare(emb, loop):
     emb.rtcAttachGeometry.argtypes, emb.rtcAttachGeometry.restype = [VP, VP], ctypes.c_uint
     emb.rtcSetSceneFlags.argtypes, emb.rtcSetSceneFlags.restype = [VP, ctypes.c_int], None
     emb.rtcGetDeviceError.argtypes, emb.rtcGetDeviceError.restype = [VP], ctypes.c_int
+    if hasattr(emb, "rtcGetDeviceProperty"):
+        emb.rtcGetDeviceProperty.argtypes, emb.rtcGetDeviceProperty.restype = [VP, ctypes.c_int], ctypes.c_ssize_t
     loop.mc_trace.argtypes = [VP] * 9 + [I64, I64] + [VP] * 8 + [I64, I64, VP]
     loop.mc_trace.restype = I64
     loop.mc_trace_par.argtypes = [VP] * 9 + [I64] + [VP] * 8 + [I64, VP, ctypes.c_int, I64]
@@ -265,6 +267,7 @@ def _declare(emb, loop):
 # (Embree 4 enums, from rtcore_common.h / rtcore_geometry.h / rtcore_scene.h)
 _GEOMETRY_TRIANGLE, _BUFFER_INDEX, _BUFFER_VERTEX = 0, 0, 1
 _FORMAT_UINT3, _FORMAT_FLOAT3, _SCENE_ROBUST = 0x5003, 0x9003, 1 << 2
+_PROPERTY_NATIVE_RAY8_SUPPORTED = 33  # (rtcore_device.h: rtcIntersect8 / rtcOccluded8 work here)
 
 
 class NativeScene:
@@ -284,13 +287,17 @@ class NativeScene:
         # (8-ray packets: 1.2-1.3x faster than single rays on a bounce's incoherent rays, 1.6x on
         # camera rays, measured in the Cornell box on an AMD EPYC; 16-ray packets were no faster)
         self._packet = (None, None)
-        if packets and hasattr(emb, "rtcIntersect8") and hasattr(emb, "rtcOccluded8"):
-            self._packet = (ctypes.cast(emb.rtcIntersect8, VP).value, ctypes.cast(emb.rtcOccluded8, VP).value)
         self._device = emb.rtcNewDevice(None)
         self._scene = None
         self.queries = 0  # Embree queries made (rays with an empty interval are not queried)
         if not self._device:
             raise OSError("rtcNewDevice failed")
+        # (a library built without ray packets, or a CPU without AVX, still exports rtcIntersect8:
+        # it reports an error and leaves the rays as they are, so the device is asked first)
+        if packets and hasattr(emb, "rtcIntersect8") and hasattr(emb, "rtcOccluded8") \
+                and hasattr(emb, "rtcGetDeviceProperty") \
+                and emb.rtcGetDeviceProperty(self._device, _PROPERTY_NATIVE_RAY8_SUPPORTED):
+            self._packet = (ctypes.cast(emb.rtcIntersect8, VP).value, ctypes.cast(emb.rtcOccluded8, VP).value)
         tri = tri.detach().to("cpu", torch.float32).contiguous()
         F = tri.shape[0]
         # (the scene is owned from its creation: a failure below releases it and the device)

@@ -302,7 +302,9 @@ def test_embree_native_packets_find_what_single_rays_find(monkeypatch):
         pytest.skip(f"native Embree loop: {embree_native.reason()}")
     soup = soup_of(trimesh.creation.icosphere(3))
     tri = torch.stack([soup.v0, soup.v1, soup.v2], 1)
-    pk, one = embree_native.NativeScene(tri), embree_native.NativeScene(tri, packets=False)
+    pk, one = embree_native.NativeScene(tri, packets=True), embree_native.NativeScene(tri, packets=False)
+    if pk._packet == (None, None):
+        pytest.skip("this Embree library or CPU has no 8-ray packets")
     assert pk._packet[0] and pk._packet[1] and one._packet == (None, None)
     n = 30001
     torch.manual_seed(5)
