@@ -367,7 +367,7 @@ MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p")
 # log and pow vectorize, the last five as glibc's vector functions (libmvec: up to 4 ulp). (clang 19
 # maps libmvec's 128- and 256-bit functions only: in a 512-bit loop of an AVX-512 CPU it calls the
 # scalar function lane by lane. -mprefer-vector-width=256 avoids that, but made the Veach scene's
-# hit stage 20% slower on an AVX-512 EPYC and its light stage only 5% faster: not passed.)
+# hit stage 10-25% slower on an AVX-512 EPYC, its light stage no faster: not passed.)
 OPENMP_PASSTHROUGH = ["-Xclang", "-fopenmp", "-fno-math-errno", "-fveclib=libmvec"]
 OPENMP_LIBS = ["gomp", "mvec"]
 
