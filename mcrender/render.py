@@ -19,7 +19,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from . import fused, threads
+from . import fused, malloc, threads
 from .errors import ConfigError, McRenderError, NumericalError
 from .film import Accumulator, ChunkResult, FilmSpec, TailStats
 from .integrators import Integrator, LiStats, make_integrator
@@ -223,6 +223,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     tails = TailStats(P * spp, scene.device)
     interrupted = False
     threads.start_render()
+    malloc.keep_freed_memory()  # (once per process: stage outputs reuse freed pages, mcrender.malloc)
     scene.prepare()
     needs_grad = _needs_graph(scene)
     compiled = fused.decide(P * spp, needs_grad, warm=not needs_grad and fused.is_warm(scene, integ))
