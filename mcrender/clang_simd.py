@@ -204,21 +204,6 @@ inline float asin_half(float s, float z) {  // asin(s), s in [0, 1/2], z = s * s
   return ((((0.042115133f * z + 0.02421363f) * z + 0.045462735f) * z + 0.07495361f) * z
           + 0.1666675f) * z * s + s;
 }
-inline float atan2(float y, float x) {
-  const float ax = std::fabs(x), ay = std::fabs(y);
-  const float mx = ax > ay ? ax : ay, mn = ax > ay ? ay : ax;
-  const bool infs = (ax == INFINITY) & (ay == INFINITY);
-  float r = atan_unit(infs ? 1.0f : (mx == 0.0f ? 0.0f : mn / mx));
-  r = ay > ax ? 1.5707964f - r : r;
-  r = std::signbit(x) ? 3.1415927f - r : r;
-  r = std::copysign(r, y);
-  return (x != x || y != y) ? x + y : r;
-}
-inline float atan(float x) {
-  const float a = std::fabs(x);
-  const float r = a > 1.0f ? 1.5707964f - atan_unit(1.0f / a) : atan_unit(a);
-  return x != x ? x : std::copysign(r, x);
-}
 inline float asin(float x) {
   const float a = std::fabs(x);
   const bool big = a > 0.5f;
@@ -334,21 +319,27 @@ MCRENDER_MATH_INLINE double atan_unit(double a) {  // atan(a), a in [0, 1]
       : k < 3.5 ? 0.6435011087932844 : 0.7853981633974483;
   return base + p;
 }
-MCRENDER_MATH_INLINE double atan2(double y, double x) {
-  const double ax = std::fabs(x), ay = std::fabs(y);
-  const double mx = ax > ay ? ax : ay, mn = ax > ay ? ay : ax;
-  const bool infs = (ax == INFINITY) & (ay == INFINITY);
-  double r = atan_unit(infs ? 1.0 : (mx == 0.0 ? 0.0 : mn / mx));
-  r = ay > ax ? 1.5707963267948966 - r : r;
-  r = std::signbit(x) ? 3.141592653589793 - r : r;
+// atan2 and atan of float and double from their atan_unit (Cephes' reductions; the special values
+// of std::: NaN, ±0, ±inf, the sign of y, ±pi for x = -0)
+template <class T> MCRENDER_MATH_INLINE T atan2_of(T y, T x) {
+  const T ax = std::fabs(x), ay = std::fabs(y);
+  const T mx = ax > ay ? ax : ay, mn = ax > ay ? ay : ax;
+  const bool infs = (ax == T(INFINITY)) & (ay == T(INFINITY));
+  T r = atan_unit(infs ? T(1) : (mx == T(0) ? T(0) : mn / mx));
+  r = ay > ax ? T(1.5707963267948966) - r : r;
+  r = std::signbit(x) ? T(3.141592653589793) - r : r;
   r = std::copysign(r, y);
   return (x != x || y != y) ? x + y : r;
 }
-MCRENDER_MATH_INLINE double atan(double x) {
-  const double a = std::fabs(x);
-  const double r = a > 1.0 ? 1.5707963267948966 - atan_unit(1.0 / a) : atan_unit(a);
+template <class T> MCRENDER_MATH_INLINE T atan_of(T x) {
+  const T a = std::fabs(x);
+  const T r = a > T(1) ? T(1.5707963267948966) - atan_unit(T(1) / a) : atan_unit(a);
   return x != x ? x : std::copysign(r, x);
 }
+MCRENDER_MATH_INLINE float atan2(float y, float x) { return atan2_of(y, x); }
+MCRENDER_MATH_INLINE double atan2(double y, double x) { return atan2_of(y, x); }
+MCRENDER_MATH_INLINE float atan(float x) { return atan_of(x); }
+MCRENDER_MATH_INLINE double atan(double x) { return atan_of(x); }
 template <class A, class B> inline auto atan2(A y, B x) { return std::atan2(y, x); }
 template <class A> inline auto atan(A x) { return std::atan(x); }
 template <class A> inline auto asin(A x) { return std::asin(x); }

@@ -299,6 +299,21 @@ def test_a_wrong_kmp_entry_point_fails_the_check(tmp_path, mutant):
     assert "failed" in out, out
 
 
+def _scores(refs: dict, got) -> dict:
+    """name -> (worst error in ulps of got's dtype against the float64 reference, its NaN and
+    infinity mismatches, its sign mismatches) for each function's row of got."""
+    res = {}
+    for k, (name, ref) in enumerate(refs.items()):
+        r, x = ref.to(got.dtype), got[k]  # (the correctly rounded value in got's precision)
+        ok = ~r.isnan() & ~x.isnan()
+        fin = ok & r.isfinite()
+        step = (torch.nextafter(r[fin].abs(), torch.tensor(float("inf"), dtype=r.dtype)) - r[fin].abs()).double()
+        ulp = (x[fin].double() - ref[fin]).abs() / step
+        wrong = int((r.isnan() != x.isnan()).sum()) + int((ok & r.isinf() & (x != r)).sum())
+        res[name] = (float(ulp.max()), wrong, int((r[ok].signbit() != x[ok].signbit()).sum()))
+    return res
+
+
 _MATH64_PROGRAM = r"""
 #include "HEADER"
 #include <cstdio>
@@ -344,16 +359,7 @@ def _math64_errors(tmp_path, header_text: str, clang: bool = False) -> dict:
     # (torch's float64 log1p flushes a subnormal argument to +0: log1p(x) = x there)
     refs = {"atan2": torch.atan2(a, b), "atan": torch.atan(a), "erf": torch.erf(a),
             "log1p": torch.where(b.abs() < 1e-300, b, torch.log1p(b)), "erfinv": torch.erfinv(b)}
-    res = {}
-    for k, (name, ref) in enumerate(refs.items()):
-        x = got[k]
-        ok = ~ref.isnan() & ~x.isnan()
-        fin = ok & ref.isfinite()
-        step = torch.nextafter(ref[fin].abs(), torch.tensor(float("inf"), **f64)) - ref[fin].abs()
-        ulp = (x[fin] - ref[fin]).abs() / step
-        wrong = int((ref.isnan() != x.isnan()).sum()) + int((ok & ref.isinf() & (x != ref)).sum())
-        res[name] = (float(ulp.max()), wrong, int((ref[ok].signbit() != x[ok].signbit()).sum()))
-    return res
+    return _scores(refs, got)
 
 
 def test_double_vector_math_functions_are_within_four_ulps_with_the_special_values_of_std(tmp_path):
@@ -384,7 +390,7 @@ def test_double_vector_math_functions_compiled_as_the_kernels_are_within_four_ul
                                     ("x -= d / (1.0 + x * d)", "x -= d"),
                                     ("0.4636476090008061", "0.4636476090008066"), ("z * (1.0 / 9", "z * (1.0 / 8.91"),
                                     ("std::log(u) * (x / (u - 1.0))", "std::log(u)"),
-                                    ("r = std::signbit(x) ? 3.141592653589793 - r : r", "r = x < 0.0 ? 3.141592653589793 - r : r")])
+                                    ("std::signbit(x) ? T(3.141592653589793) - r : r", "x < T(0) ? T(3.141592653589793) - r : r")])
 def test_a_wrong_double_math_function_fails_the_check(tmp_path, mutant):
     """(erf's Taylor and Chebyshev coefficients 1% off, erf taken as 1 from 5 on, erfinv with
     two Halley steps, Newton steps or on erf where erfc is needed, atan(1/2) 9 ulps off, atan's t^9
@@ -448,15 +454,7 @@ def _math_errors(tmp_path, header_text: str) -> dict:
     lp = (b * 2.0 - 0.5 + torch.where(torch.arange(m) % 3 == 0, a, torch.zeros(()))).double()  # (float32, as the program)
     refs = {"atan2": torch.atan2(a64, b64), "atan": torch.atan(a64), "asin": torch.asin(b64), "acos": torch.acos(b64),
             "erf": torch.erf(a64), "log1p": torch.log1p(lp), "erfinv": _erfinv64(b64)}
-    res = {}
-    for k, (name, ref) in enumerate(refs.items()):
-        r32, x = ref.float(), got[k]
-        ok = ~r32.isnan() & ~x.isnan()
-        fin = ok & r32.isfinite()
-        ulp = (x[fin].double() - ref[fin]).abs() / torch.nextafter(r32[fin].abs(), torch.tensor(float("inf"))).sub(r32[fin].abs()).double()
-        wrong = int((r32.isnan() != x.isnan()).sum()) + int((ok & r32.isinf() & (x != r32)).sum())
-        res[name] = (float(ulp.max()), wrong, int((r32[ok].signbit() != x[ok].signbit()).sum()))
-    return res
+    return _scores(refs, got)
 
 
 def test_vector_math_functions_are_within_three_ulps_with_the_special_values_of_std(tmp_path):
@@ -471,7 +469,7 @@ def test_vector_math_functions_are_within_three_ulps_with_the_special_values_of_
 
 
 @pytest.mark.parametrize("mutant", [("0.1999849f", "0.2019849f"), ("0.045462735f", "0.045917362f"),
-                                    ("0.1666675f", "0.1683342f"), ("std::signbit(x) ? 3.1415927f - r : r", "x < 0.0f ? 3.1415927f - r : r"),
+                                    ("0.1666675f", "0.1683342f"), ("std::signbit(x) ? T(3.141592653589793) - r : r", "x < T(0) ? T(3.141592653589793) - r : r"),
                                     ("1.5707964f - std::copysign(p, x)", "1.5707964f - p"),
                                     ("0.11283580864720075", "0.11396416673367276"), ("- 0.03664651319554402", "- 0.03701297832749946"),
                                     ("u == 1.0 ? x :", "u == 2.0 ? x :"), ("x / (u - 1.0)", "x / u"),
