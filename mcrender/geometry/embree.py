@@ -62,7 +62,13 @@ class EmbreeBackend:
     def describe(self) -> str:
         from . import embree_native
         if self._native is not None:
-            size = "8-ray packets" if self._native._packet[0] else "single rays"
+            nat = self._native
+            if nat.all_pairs:
+                from .allpairs_native import limit
+                return (f"embree backend, all pairs instead (native loop: {nat._tris.F} triangles, every ray "
+                        f"against each, {nat.lanes} vector lanes; used up to {limit(nat.lanes)}; "
+                        "closest and shadow rays in one pass)")
+            size = "8-ray packets" if nat._packet[0] else "single rays"
             return f"embree (native queries, {size}; closest and shadow rays in one pass)"
         return f"embree (embreex queries; native loop {self._why or embree_native.reason()})"
 

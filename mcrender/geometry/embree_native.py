@@ -10,7 +10,10 @@ empty intervals itself, and one call traces a bounce's continuation and shadow r
 on torch's own OpenMP threads (`mc_trace_par`; where the compiler has no OpenMP, the calling
 thread and mcrender's thread pool share the work). Rays go to Embree 8 at a time
 (rtcIntersect8 / rtcOccluded8, consecutive rays, the lanes of empty intervals masked off):
-Embree's packet traversal shares each node's visit among the lanes.
+Embree's packet traversal shares each node's visit among the lanes. A mesh of a few dozen
+triangles skips Embree altogether: the same loop tests every ray against every triangle, 16 rays
+a SIMD sweep (`allpairs_native`: up to 6 triangles per vector lane, ~4x faster than Embree's
+query there).
 
 The library is embreex's own Embree 4 (its wheel bundles it); the scene is built through ctypes
 with the same settings embreex uses (robust traversal, default build quality), so hits agree
@@ -20,6 +23,7 @@ library built with more instance levels still writes inside it.
 
     MCRENDER_EMBREE_NATIVE=0    use the embreex path (the native one is used when it builds)
     MCRENDER_EMBREE_PACKETS=0   the native loop traces single rays (rtcIntersect1 / rtcOccluded1)
+    MCRENDER_ALL_PAIRS=0        small meshes are queried through Embree too
 
 Returns None from `load()` (with `reason()` saying why) where there is no C compiler, no Embree 4
 library next to embreex, or the switch is off; EmbreeBackend then keeps the embreex path.
@@ -35,9 +39,11 @@ from typing import Optional
 import torch
 
 from ..native import UNAVAILABLE, build, failure, switched_off
+from . import allpairs_native
 
 _SOURCE = r"""
 #include <stdint.h>
+#include <math.h>
 struct __attribute__((aligned(16))) Ray {
   float ox, oy, oz, tnear, dx, dy, dz, time, tfar; unsigned mask, id, flags; };
 struct __attribute__((aligned(16))) Hit {
@@ -122,11 +128,17 @@ static int64_t trace8(isect8_fn fi8, occ8_fn fo8, void* scene,
   return queries;
 }
 
+""" + allpairs_native.SOURCE + r"""
+/* One share of a pass: Embree's queries, or all pairs where no Embree function is given and
+   `scene` is a Tris (mcrender.geometry.allpairs_native). */
 int64_t mc_trace(void* fi, void* fo, void* fi8, void* fo8, void* scene,
               const float* co, const float* cd, const float* ctmin, const float* ctmax,
               int64_t cb, int64_t ce, int64_t* prim, float* t, float* u, float* v,
               const float* oo, const float* od, const float* otmin, const float* otmax,
               int64_t ob, int64_t oe, uint8_t* occ) {
+  if (!fi)
+    return all_pairs((const struct Tris*)scene, co, cd, ctmin, ctmax, cb, ce, 1, prim, t, u, v, 0) +
+           all_pairs((const struct Tris*)scene, oo, od, otmin, otmax, ob, oe, 0, 0, 0, 0, 0, occ);
   if (fi8 && fo8)
     return trace8((isect8_fn)fi8, (occ8_fn)fo8, scene, co, cd, ctmin, ctmax, cb, ce, prim, t, u, v,
                   oo, od, otmin, otmax, ob, oe, occ);
@@ -228,7 +240,10 @@ def load():
                 why = "no Embree 4 library next to embreex"
             else:
                 emb = ctypes.CDLL(path)
-                loop = ctypes.CDLL(build(_SOURCE, "embree_trace"))
+                try:
+                    loop = ctypes.CDLL(build(_SOURCE, "embree_trace"))
+                except OSError:  # (a compiler or platform without target_clones: one plain build)
+                    loop = ctypes.CDLL(build("#define MC_NO_CLONES 1\n" + _SOURCE, "embree_trace"))
                 _declare(emb, loop)
                 libs = (emb, loop)
         except UNAVAILABLE as exc:
@@ -262,6 +277,7 @@ def _declare(emb, loop):
     loop.mc_trace_par.argtypes = [VP] * 9 + [I64] + [VP] * 8 + [I64, VP, ctypes.c_int, I64]
     loop.mc_trace_par.restype = I64
     loop.mc_openmp.argtypes, loop.mc_openmp.restype = [], ctypes.c_int
+    loop.mc_lanes.argtypes, loop.mc_lanes.restype = [], ctypes.c_int
 
 
 # (Embree 4 enums, from rtcore_common.h / rtcore_geometry.h / rtcore_scene.h)
@@ -274,22 +290,36 @@ class NativeScene:
     """One Embree scene of triangles tri (F, 3, 3) float32, queried by `trace`."""
 
     # (handles and counters of this process: not what a fused stage's trace could bake in)
-    _fingerprint_skip = ("_emb", "_loop", "_fi", "_fo", "_packet", "_device", "_scene", "queries")
+    _fingerprint_skip = ("_emb", "_loop", "_fi", "_fo", "_packet", "_device", "_scene", "queries", "_soa",
+                         "_tris", "all_pairs", "lanes")
 
-    def __init__(self, tri: torch.Tensor, packets: Optional[bool] = None):
-        """packets: trace 8 rays at a time (default: unless MCRENDER_EMBREE_PACKETS=0)."""
+    def __init__(self, tri: torch.Tensor, packets: Optional[bool] = None, all_pairs: Optional[bool] = None):
+        """packets: trace 8 rays at a time (default: unless MCRENDER_EMBREE_PACKETS=0).
+        all_pairs: test every ray against every triangle instead of querying Embree (default:
+        for meshes of at most allpairs_native.limit(lanes) triangles, unless MCRENDER_ALL_PAIRS=0)."""
         emb, loop = load()
         self._emb, self._loop = emb, loop
+        self._device = self._scene = None
+        self.queries = 0  # rays queried (rays with an empty interval are not)
+        self.lanes = loop.mc_lanes()  # (the vector lanes of the all-pairs code on this CPU)
+        F = tri.shape[0]
+        if all_pairs is None:
+            all_pairs = not switched_off("MCRENDER_ALL_PAIRS") and F <= allpairs_native.limit(self.lanes)
+        self.all_pairs = bool(all_pairs)
+        self._packet = (None, None)
+        if self.all_pairs:  # (no Embree scene: the loop reads the triangles' arrays)
+            self._soa = allpairs_native.layout(tri)
+            self._tris = allpairs_native.Tris(F, self._soa.data_ptr())
+            self._fi = self._fo = None
+            self._scene = ctypes.addressof(self._tris)
+            return
         if packets is None:
             packets = not switched_off("MCRENDER_EMBREE_PACKETS")
         self._fi = ctypes.cast(emb.rtcIntersect1, VP).value
         self._fo = ctypes.cast(emb.rtcOccluded1, VP).value
         # (8-ray packets: 1.2-1.3x faster than single rays on a bounce's incoherent rays, 1.6x on
         # camera rays, measured in the Cornell box on an AMD EPYC; 16-ray packets were no faster)
-        self._packet = (None, None)
         self._device = emb.rtcNewDevice(None)
-        self._scene = None
-        self.queries = 0  # Embree queries made (rays with an empty interval are not queried)
         if not self._device:
             raise OSError("rtcNewDevice failed")
         # (a library built without ray packets, or a CPU without AVX, still exports rtcIntersect8:
@@ -299,7 +329,6 @@ class NativeScene:
                 and emb.rtcGetDeviceProperty(self._device, _PROPERTY_NATIVE_RAY8_SUPPORTED):
             self._packet = (ctypes.cast(emb.rtcIntersect8, VP).value, ctypes.cast(emb.rtcOccluded8, VP).value)
         tri = tri.detach().to("cpu", torch.float32).contiguous()
-        F = tri.shape[0]
         # (the scene is owned from its creation: a failure below releases it and the device)
         self._scene = scene = emb.rtcNewScene(self._device)
         emb.rtcSetSceneFlags(scene, _SCENE_ROBUST)
@@ -323,7 +352,7 @@ class NativeScene:
 
     def __del__(self):
         try:
-            if self._scene:
+            if self._scene and not self.all_pairs:
                 self._emb.rtcReleaseScene(self._scene)
             if self._device:
                 self._emb.rtcReleaseDevice(self._device)

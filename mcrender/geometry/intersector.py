@@ -16,7 +16,8 @@ def make_intersector(v0: Tensor, v1: Tensor, v2: Tensor, backend: str = "auto"):
     """Return an object with `intersect(rays) -> Hits` and `occluded(rays) -> (N,) bool`.
 
     backend: 'auto' (Embree on the CPU when `embreex` is installed; otherwise brute force for
-    <= 16 triangles and the torch BVH above), 'torch', 'bruteforce' or 'embree' (CPU only).
+    <= 16 triangles and the torch BVH above), 'torch', 'bruteforce' or 'embree' (CPU only; its
+    native loop queries a mesh of a few dozen triangles by all pairs, in C: `allpairs_native`).
     All return identical hits (the tests cross-check them).
     """
     if backend not in BACKENDS:

@@ -328,6 +328,68 @@ def test_embree_native_packets_find_what_single_rays_find(monkeypatch):
 
 
 @pytest.mark.skipif(not embree.available(), reason="embreex not installed")
+def test_all_pairs_find_what_embree_finds(monkeypatch):
+    """The all-pairs loop (every ray against every triangle, 16 rays a sweep) and Embree's
+    queries give the same triangles, distances, barycentrics and occlusion, and query the same
+    rays: counts not a multiple of 16, empty intervals among live rays and whole sweeps of them,
+    tmin > 0, rays from inside and outside; one thread and several tasks. (Rays within rounding
+    of a shared edge may find either triangle: at most 1 in 10^4 may differ.)"""
+    from mcrender.geometry import allpairs_native, embree_native
+    if embree_native.load() is None:
+        pytest.skip(f"native Embree loop: {embree_native.reason()}")
+    soup = soup_of(trimesh.creation.icosphere(2))  # (320 triangles: above the limit, forced)
+    tri = torch.stack([soup.v0, soup.v1, soup.v2], 1)
+    ap, emb = embree_native.NativeScene(tri, all_pairs=True), embree_native.NativeScene(tri, all_pairs=False)
+    bare = embree_native.NativeScene(tri, all_pairs=True)
+    assert ap.all_pairs and not emb.all_pairs
+    n = 30001
+    torch.manual_seed(7)
+    o, d = torch.randn(n, 3) * 0.9, unit(torch.randn(n, 3))
+    tmax = torch.where(torch.rand(n) < 0.3, torch.full((n,), -1.0), torch.rand(n) * 4)
+    tmax[1600:1664] = -1  # (four whole sweeps of empty intervals)
+    tmin = torch.rand(n) * 0.5
+    closest = Rays(o, d, tmin, torch.where(tmax < 0, tmax, torch.full((n,), float("inf"))))
+    tmax[2000:2020] = 0.25  # (shadow rays of an empty interval [0.25, 0.25]: not queried)
+    shadow = Rays(o, d, torch.full((n,), 0.25), tmax)
+    monkeypatch.setattr(embree_native, "PARALLEL_MIN_RAYS", 1024)
+    monkeypatch.setattr(embree_native, "GRAIN", 999)
+    for threads in (1, 3):
+        a = ap.trace(closest, shadow, distances=True, threads=threads)
+        b = emb.trace(closest, shadow, distances=True, threads=threads)
+        hit = a[0] >= 0
+        assert hit.sum() > 5000 and (~hit & (closest.tmax > 0)).sum() > 2000 and 3000 < a[4].sum() < n - 3000
+        assert (a[0] != b[0]).sum() <= n // 10000 and (a[4] != b[4]).sum() <= n // 10000
+        m = hit & (a[0] == b[0])
+        assert torch.allclose(a[1][m], b[1][m], rtol=1e-5, atol=1e-6)
+        assert torch.allclose(a[2][m], b[2][m], atol=1e-5) and torch.allclose(a[3][m], b[3][m], atol=1e-5)
+        assert torch.isinf(a[1][~hit]).all() and (a[2][~hit] == 0).all()
+        assert not a[4][1600:1664].any() and (a[0][1600:1664] == -1).all()
+        assert torch.equal(bare.trace(closest, None, threads=threads)[0], a[0])  # (without distances)
+        # (nearer than tmin is not a hit: a ray from outside the sphere that starts past its
+        # near side finds the far side)
+        far = (closest.tmin > 0.3) & hit
+        assert (a[1][far] >= closest.tmin[far]).all()
+    live = int((closest.tmax >= closest.tmin).sum() + (shadow.tmax > shadow.tmin).sum())
+    assert ap.queries == emb.queries == 2 * live
+
+    small = tri[:allpairs_native.limit(ap.lanes)]
+    assert embree_native.NativeScene(small).all_pairs
+    assert not embree_native.NativeScene(tri[:allpairs_native.limit(ap.lanes) + 1]).all_pairs
+    assert "all pairs" in embree.EmbreeBackend(small[:, 0], small[:, 1], small[:, 2]).describe()
+    monkeypatch.setenv("MCRENDER_ALL_PAIRS", "0")
+    assert not embree_native.NativeScene(small).all_pairs
+
+    # built without target_clones (where a compiler or platform lacks them): the baseline vector
+    # code, the same hits (distances to rounding: no fused multiply-adds there)
+    monkeypatch.setattr(embree_native, "_SOURCE", "#define MC_NO_CLONES 1\n" + embree_native._SOURCE)
+    monkeypatch.setattr(embree_native, "_state", {})
+    plain = embree_native.NativeScene(tri, all_pairs=True)
+    assert plain.lanes == 4
+    c = plain.trace(closest, shadow, distances=True, threads=1)
+    assert torch.equal(c[0], a[0]) and torch.equal(c[4], a[4]) and torch.allclose(c[1], a[1], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.skipif(not embree.available(), reason="embreex not installed")
 def test_embree_native_loop_ignores_torchs_default_dtype_and_falls_back_on_failure(monkeypatch):
     """Under torch.set_default_dtype(float64) the native loop's float32 outputs are still right
     (its buffers are made float32 on the CPU, not with torch's defaults); a scene the native

@@ -1,0 +1,156 @@
+"""All pairs for small meshes: every ray against every triangle, 16 rays a SIMD sweep, in C.
+
+A BVH pays for itself by skipping triangles; a mesh of a few dozen triangles has little to skip,
+and every Embree query still pays its ray set-up, its node visits and a branch per node. Here
+each triangle is tested against 16 rays at once (one AVX-512 vector; two of AVX2), with the
+Möller-Trumbore test and no branch: the closest hit of each lane is kept by selects. Its cost is
+linear in the triangle count, so a scene uses it only up to `ALL_PAIRS_PER_LANE` triangles per
+vector lane (`limit`): measured on the Cornell box's recorded bounce rays (36 triangles,
+one thread, 2-core AMD EPYC with AVX-512, g++ 12 -O2), 10.5 ns per ray against 81 ns for
+Embree's single-ray query, 20 ns with the AVX2 code and 49 ns with SSE2; at 72 triangles 19 ns
+(AVX-512) and 39 ns (AVX2) against 80 ns; at 144 triangles 77 ns against 100 ns.
+
+The kernel is C source that `embree_native` compiles into its query loop (`mc_trace` calls it
+where the scene pointer is a `Tris` and no Embree function is given), so the threading and the
+one pass over closest and shadow rays are shared. It is built with `target_clones`
+(AVX-512, AVX2, baseline) where the compiler and the platform have them (x86-64 ELF), so one
+library runs on any CPU of the kind and picks its vector width when it is loaded; `mc_lanes()`
+says which. Elsewhere it is built plainly (the compiler's own vectors).
+
+Hits: t in [max(tmin, 0), tmax] (Embree's interval), u and v the barycentrics of the second and
+third vertices (Embree's), the nearest found kept; an empty interval (tmax < tmin for closest
+rays, tmax <= tmin for shadow rays, or NaN) is a miss without a query, as in Embree's loop.
+Rays exactly on a shared edge may find either triangle (Embree's robust test may find the
+other): the tests compare the two on random rays.
+
+    MCRENDER_ALL_PAIRS=0    never use it (Embree's BVH for every mesh)
+"""
+from __future__ import annotations
+
+import ctypes
+
+import torch
+
+ALL_PAIRS_PER_LANE = 6  # a mesh of at most 6 triangles per vector lane uses all pairs: 96 with
+                        # AVX-512, 48 with AVX2, 24 with SSE2 (from the timings above: at those
+                        # counts all pairs is ~2x faster than Embree's query)
+
+
+class Tris(ctypes.Structure):
+    """The kernel's view of a mesh: F triangles as 9 float32 arrays of F (p0 xyz, e1 xyz,
+    e2 xyz with e1 = p1 - p0, e2 = p2 - p0)."""
+    _fields_ = [("F", ctypes.c_int64), ("soa", ctypes.c_void_p)]
+
+
+def layout(tri: torch.Tensor) -> torch.Tensor:
+    """The kernel's arrays of triangles tri (F, 3, 3): (9, F) float32, contiguous.
+
+    >>> layout(torch.eye(3)[None]).shape
+    torch.Size([9, 1])
+    """
+    tri = tri.detach().to("cpu", torch.float32)
+    p0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    return torch.cat([p0.T, e1.T, e2.T]).contiguous()
+
+
+def limit(lanes: int) -> int:
+    """The most triangles a mesh may have to use all pairs, for the kernel's vector lanes."""
+    return ALL_PAIRS_PER_LANE * lanes
+
+
+SOURCE = r"""
+/* ---- all pairs (mcrender.geometry.allpairs_native) ---- */
+#if defined(__x86_64__) && defined(__ELF__) && !defined(MC_NO_CLONES) && \
+    ((defined(__clang__) && __clang_major__ >= 14) || (!defined(__clang__) && defined(__GNUC__) && __GNUC__ >= 9))
+#define MC_CLONES 1
+#define MC_TARGETS __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#else
+#define MC_CLONES 0
+#define MC_TARGETS
+#endif
+struct Tris { int64_t F; const float* soa; };
+#define AP 16  /* rays per sweep */
+
+/* rays [b, e): closest hits (closest = 1: prim, and t, u, v unless NULL) or occlusion (occ).
+   Each triangle is tested against the 16 rays of a sweep in one vector loop. The loop has no
+   branch: the tests combine with & (not &&), the nearest triangle's index is updated
+   arithmetically, and fminf is not used (each of these kept GCC 12's loop scalar: 10-15x
+   slower). */
+MC_TARGETS
+static int64_t all_pairs(const struct Tris* T, const float* o, const float* d, const float* tmin,
+                         const float* tmax, int64_t b, int64_t e, int closest,
+                         int64_t* prim, float* t, float* u, float* v, uint8_t* occ) {
+  const int F = (int)T->F;
+  const float* s = T->soa;
+  int64_t queries = 0;
+  for (int64_t b0 = b; b0 < e; b0 += AP) {
+    const int w = e - b0 < AP ? (int)(e - b0) : AP;
+    float ox[AP], oy[AP], oz[AP], dx[AP], dy[AP], dz[AP], tn[AP], tb[AP];
+    int best[AP];
+    int live = 0;
+    for (int k = 0; k < AP; ++k) {
+      const int64_t i = b0 + (k < w ? k : 0);  /* (lanes past the end repeat ray b0, never hit) */
+      const int on = k < w && (closest ? tmax[i] >= tmin[i] : tmax[i] > tmin[i]);
+      live += on;
+      ox[k] = o[3 * i]; oy[k] = o[3 * i + 1]; oz[k] = o[3 * i + 2];
+      dx[k] = d[3 * i]; dy[k] = d[3 * i + 1]; dz[k] = d[3 * i + 2];
+      tn[k] = tmin[i] > 0.f ? tmin[i] : 0.f;
+      tb[k] = on ? tmax[i] : -1.f / 0.f;  /* (the nearest hit so far bounds the interval) */
+      best[k] = -1;
+    }
+    queries += live;
+    for (int j = 0; live && j < F; ++j) {
+      const float px = s[j], py = s[F + j], pz = s[2 * F + j];
+      const float ax = s[3 * F + j], ay = s[4 * F + j], az = s[5 * F + j];
+      const float bx = s[6 * F + j], by = s[7 * F + j], bz = s[8 * F + j];
+#pragma omp simd
+      for (int k = 0; k < AP; ++k) {
+        /* Moller-Trumbore: h = d x e2, det = e1 . h, q = (o - p0) x e1 */
+        const float hx = dy[k] * bz - dz[k] * by, hy = dz[k] * bx - dx[k] * bz, hz = dx[k] * by - dy[k] * bx;
+        const float det = ax * hx + ay * hy + az * hz;
+        const float inv = 1.f / det;
+        const float sx = ox[k] - px, sy = oy[k] - py, sz = oz[k] - pz;
+        const float uu = (sx * hx + sy * hy + sz * hz) * inv;
+        const float qx = sy * az - sz * ay, qy = sz * ax - sx * az, qz = sx * ay - sy * ax;
+        const float vv = (dx[k] * qx + dy[k] * qy + dz[k] * qz) * inv;
+        const float tt = (bx * qx + by * qy + bz * qz) * inv;
+        const int hit = (det != 0.f) & (uu >= 0.f) & (vv >= 0.f) & (uu + vv <= 1.f) &
+                        (tt >= tn[k]) & (tt <= tb[k]);
+        tb[k] = hit ? tt : tb[k];
+        best[k] = best[k] ^ ((best[k] ^ j) & -hit);  /* (= j where hit) */
+      }
+    }
+    for (int k = 0; k < w; ++k) {
+      const int64_t i = b0 + k;
+      if (!closest) { occ[i] = best[k] >= 0; continue; }
+      prim[i] = best[k];
+      if (!t) continue;
+      if (best[k] < 0) { t[i] = 1.f / 0.f; u[i] = v[i] = 0.f; continue; }
+      /* the barycentrics of the hit, by the same test on its triangle (same operations, same bits) */
+      const int j = best[k];
+      const float px = s[j], py = s[F + j], pz = s[2 * F + j];
+      const float ax = s[3 * F + j], ay = s[4 * F + j], az = s[5 * F + j];
+      const float bx = s[6 * F + j], by = s[7 * F + j], bz = s[8 * F + j];
+      const float hx = dy[k] * bz - dz[k] * by, hy = dz[k] * bx - dx[k] * bz, hz = dx[k] * by - dy[k] * bx;
+      const float inv = 1.f / (ax * hx + ay * hy + az * hz);
+      const float sx = ox[k] - px, sy = oy[k] - py, sz = oz[k] - pz;
+      const float qx = sy * az - sz * ay, qy = sz * ax - sx * az, qz = sx * ay - sy * ax;
+      t[i] = tb[k];
+      u[i] = (sx * hx + sy * hy + sz * hz) * inv;
+      v[i] = (dx[k] * qx + dy[k] * qy + dz[k] * qz) * inv;
+    }
+  }
+  return queries;
+}
+
+/* the vector lanes of the all-pairs code this CPU runs (the clone its loader picked) */
+int mc_lanes(void) {
+#if MC_CLONES
+  __builtin_cpu_init();
+  if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
+      __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512dq")) return 16;
+  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return 8;
+#endif
+  return 4;
+}
+"""
