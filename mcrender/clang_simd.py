@@ -393,7 +393,9 @@ _state: dict = {}  # "dir": where header() writes
 def compiler() -> Optional[str]:
     """The clang++ that builds `split-clang` packages, or None (see `why_not`). Looked up once per
     process: MCRENDER_CLANG, else clang++, else the newest clang++-N on the PATH, kept if it
-    compiles and links an OpenMP program on libgomp through KMP_GOMP that gives the right sum."""
+    compiles and links an OpenMP program on libgomp through KMP_GOMP that gives the right sum.
+    A compiler that passed is remembered on disk (`_probe_record`), since the probe takes ~0.3 s
+    of every process and the variant it decides is part of every package's key."""
     if "cxx" not in _found:
         _found["cxx"], _found["why"] = _find()
     return _found["cxx"]
@@ -432,6 +434,9 @@ def _find() -> tuple:
         return None, (f"MCRENDER_CLANG={named!r} is not on the PATH" if named
                       else "no clang++ on the PATH")
     cxx = cands[0]
+    record = _probe_record(cxx)
+    if record is not None and record.exists():
+        return cxx, ""
     with tempfile.TemporaryDirectory(prefix="mcrender-clang") as d:
         f, exe = os.path.join(d, "t.cpp"), os.path.join(d, "t")
         with open(f, "w") as fh:
@@ -448,7 +453,42 @@ def _find() -> tuple:
             return None, f"{cxx} did not run: {exc}"
         if out != ["1", "499500"]:
             return None, f"{cxx}'s OpenMP program on libgomp computed {out}, not ['1', '499500']"
+    if record is not None:
+        with contextlib.suppress(OSError):
+            record.parent.mkdir(parents=True, exist_ok=True)
+            record.write_text(cxx + "\n")
     return cxx, ""
+
+
+def _probe_record(cxx: str):
+    """The file that says `cxx` passed the probe (a Path, None where the compiler cannot be
+    read): named by the compiler binary (its real path, size and modification time), the probe
+    with its header and flags, and the libgomp torch loaded; a compiler replaced or upgraded, or
+    a changed probe, is probed again. Only a pass is remembered: a failing compiler is probed
+    in each process (a fix, such as installing libomp's headers, leaves the binary as it is)."""
+    from pathlib import Path
+
+    from .aot import cache_dir
+    try:
+        real = os.path.realpath(cxx)
+        st = os.stat(real)
+    except OSError:
+        return None
+    h = hashlib.blake2b(digest_size=10)
+    for part in (real, st.st_size, st.st_mtime_ns, _PROBE, KMP_GOMP, MATH, OPENMP_PASSTHROUGH, OPENMP_LIBS,
+                 _gomp_path()):
+        h.update(repr(part).encode() + b"\0")
+    return Path(cache_dir()) / "native" / f"clang-probe-{h.hexdigest()}.ok"
+
+
+def _gomp_path() -> str:
+    """The libgomp this process has loaded (torch's), '' where none is found."""
+    with contextlib.suppress(OSError):
+        with open("/proc/self/maps") as f:
+            for line in f:
+                if "libgomp" in line:
+                    return line.split()[-1]
+    return ""
 
 
 # an index bounds check of inductor's C++ (CppKernel.indirect_assert without vectors; the

@@ -19,7 +19,7 @@ from typing import Optional
 import torch
 from torch import Tensor
 
-from . import fused, malloc, threads
+from . import collector, fused, malloc, threads
 from .errors import ConfigError, McRenderError, NumericalError
 from .film import Accumulator, ChunkResult, FilmSpec, TailStats
 from .integrators import Integrator, LiStats, make_integrator
@@ -250,3 +250,6 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
                         integ.describe(), seed, interrupted, acc.rays_per_depth, dict(acc.discarded),
                         tails.summary(), {**smp, "unslotted": acc.unslotted}, threads.report(),
                         None, cam.rfilter.describe(), acc, compile_report)
+
+
+collector.freeze_imports()  # (the imports' objects off the cyclic collector: mcrender.collector)

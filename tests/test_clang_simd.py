@@ -130,6 +130,42 @@ def test_without_clang_the_variant_says_why(monkeypatch):
         assert more == {}
 
 
+def test_a_compiler_that_passed_the_probe_is_not_probed_again(monkeypatch, tmp_path):
+    """The probe (an OpenMP program built and run, ~0.3 s) runs once per compiler binary: a pass
+    is remembered in the package directory, so a later process finds the compiler without
+    running anything; a binary changed since is probed again, and a failing one every time."""
+    if clang_simd.compiler() is None:
+        pytest.skip(f"no clang: {clang_simd.why_not()}")
+    real = clang_simd.compiler()
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path / "aot"))
+    wrapper = tmp_path / "clang++-wrapped"
+    wrapper.write_text(f'#!/bin/sh\nexec {real} "$@"\n')
+    wrapper.chmod(0o755)
+    monkeypatch.setenv("MCRENDER_CLANG", str(wrapper))
+    runs = []
+    real_run = subprocess.run
+
+    def counted(*a, **k):
+        runs.append(a[0][0])
+        return real_run(*a, **k)
+    monkeypatch.setattr(clang_simd.subprocess, "run", counted)
+
+    def fresh():  # (a new process: nothing found yet)
+        monkeypatch.setattr(clang_simd, "_found", {})
+        runs.clear()
+        return clang_simd.compiler()
+    assert fresh() == str(wrapper) and len(runs) == 2  # (built, run)
+    assert fresh() == str(wrapper) and runs == []
+    st = wrapper.stat()
+    import os
+    os.utime(wrapper, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # (the binary changed)
+    assert fresh() == str(wrapper) and len(runs) == 2
+    assert fresh() == str(wrapper) and runs == []
+    wrapper.write_text("#!/bin/sh\nexit 1\n")  # (a compiler that fails: probed each time)
+    for _ in range(2):
+        assert fresh() is None and len(runs) == 1 and "does not build" in clang_simd.why_not()
+
+
 def _split_clang_builds(monkeypatch, tmp_path):
     """Builds of this test go to tmp_path as split-clang (skipped where there is no clang)."""
     if clang_simd.compiler() is None:

@@ -14,7 +14,7 @@ from typing import Dict, List, Optional
 import torch
 from torch import Tensor
 
-from .. import malloc, threads
+from .. import collector, malloc, threads
 from ..bsdf import BSDF, BSDFTable
 from ..camera import PerspectiveCamera
 from ..errors import McRenderError, ParameterError
@@ -365,6 +365,7 @@ class Scene:
             "film_accumulation": None if self.camera is None else self._film_accumulation(),
             "native_loops": self._native_loops(),
             "malloc": malloc.report(),
+            "garbage_collector": collector.report(),
             "integrator": self.integrator,
             "spp": self.spp,
             "sampler": self.sampler,

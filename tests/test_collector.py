@@ -1,0 +1,44 @@
+"""mcrender.collector: the imports' objects frozen off Python's cyclic collector, once."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+PROBE = """
+import gc, sys, weakref
+class Node: pass
+gc.disable()  # (so that no collection during the imports frees the early cycle first)
+early = Node(); early.me = early; seen_early = weakref.ref(early); del early  # (a cycle from before)
+import mcrender.render
+gc.enable()
+from mcrender import collector
+late = Node(); late.me = late; seen_late = weakref.ref(late); del late      # (a cycle from after)
+gc.collect()
+print(gc.get_freeze_count(), seen_early() is not None, seen_late() is not None, collector.report())
+"""
+
+
+def _run(env_value):
+    import os
+    env = {k: v for k, v in os.environ.items() if k != "MCRENDER_GC_FREEZE"}
+    if env_value is not None:
+        env["MCRENDER_GC_FREEZE"] = env_value
+    out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    frozen, early, late, report = out.stdout.strip().split(" ", 3)
+    return int(frozen), early == "True", late == "True", report
+
+
+def test_importing_the_renderer_freezes_the_objects_alive_then():
+    """The objects alive when mcrender.render is imported (torch's among them: ~10^5 or more)
+    leave the collector's view: a cycle made before the import is never freed (the documented
+    cost), one made after is collected as usual; `report` says how many were frozen."""
+    frozen, early, late, report = _run(None)
+    assert frozen > 50_000 and early and not late
+    # (the count then: objects of it freed by their reference counts since leave the generation)
+    assert report.startswith("the ") and int(report.split()[1]) >= frozen and "gc.freeze" in report
+
+
+def test_the_switch_leaves_the_collector_as_it_is():
+    frozen, early, late, report = _run("0")
+    assert frozen == 0 and not early and not late and "MCRENDER_GC_FREEZE=0" in report
