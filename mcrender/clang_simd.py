@@ -254,6 +254,30 @@ inline float log1p(float xf) {  // in double: log(u) x / (u - 1), u = 1 + x (Gol
 // inlined, their loops unrolled: a call or an inner loop left in a stage's loop keeps it scalar
 // (the Veach scene's light stage calls erfinv eight times a row)
 #define MCRENDER_MATH_INLINE inline __attribute__((always_inline))
+// exp within 1 ulp: x = k ln2 + r with |r| <= ln2 / 2 (Cody and Waite's two-part ln2, from
+// fdlibm), exp(r) its Taylor series to r^13 (the remainder below 0.05 ulp; 1 + r added last,
+// with the rounding error of that sum carried), 2^k applied as two
+// exact powers of two so that a subnormal result is rounded once; x clamped to [-746, 710],
+// where the arithmetic itself gives 0 and inf. (std::exp in a 512-bit loop is a scalar call per
+// lane: clang 19 maps only libmvec's 128- and 256-bit functions)
+MCRENDER_MATH_INLINE double exp(double x) {
+  const double xc = std::fmin(std::fmax(x, -746.0), 710.0);
+  const double k = std::rint(xc * 1.4426950408889634);
+  const double r = (xc - k * 6.93147180369123816490e-01) - k * 1.90821492927058770002e-10;
+  static constexpr double c[12] = {
+      1.6059043836821613e-10, 2.08767569878681e-09, 2.505210838544172e-08, 2.755731922398589e-07,
+      2.7557319223985893e-06, 2.48015873015873e-05, 0.0001984126984126984, 0.001388888888888889,
+      0.008333333333333333, 0.041666666666666664, 0.16666666666666666, 0.5};
+  double q = c[0];
+#pragma clang loop unroll(full)
+  for (int j = 1; j < 12; ++j) q = q * r + c[j];
+  // 1 + r + r^2 q: 1 + r split into its rounded sum and the exact error of that (|r| < 1)
+  const double h = 1.0 + r, p = h + (((1.0 - h) + r) + r * r * q);
+  const double k1 = std::floor(0.5 * k), k2 = k - k1;  // (each in [-538, 513]: normal powers)
+  const double s1 = __builtin_bit_cast(double, (long long)(k1 + 1023.0) << 52);
+  const double s2 = __builtin_bit_cast(double, (long long)(k2 + 1023.0) << 52);
+  return x != x ? x : (p * s1) * s2;
+}
 MCRENDER_MATH_INLINE double erf_taylor(double x) {  // erf(x), |x| <= 1: x sum_n 2/sqrt(pi) (-x^2)^n / (n! (2n + 1)), n <= 18
   static constexpr double c[19] = {
       4.763348040515068e-18, -9.063970842808673e-17, 1.6342614095367152e-15, -2.7835162072109215e-14,
@@ -285,7 +309,7 @@ MCRENDER_MATH_INLINE double erfcx_16(double x) {  // erfc(x) exp(x^2), x in [1, 
 }
 MCRENDER_MATH_INLINE double erfc_pos(double a) {  // erfc(a), a >= 0
   const double c = std::fmin(std::fmax(a, 1.0), 6.0);
-  return a < 1.0 ? 1.0 - erf_taylor(std::fmin(a, 1.0)) : (a >= 6.0 ? 0.0 : std::exp(-c * c) * erfcx_16(c));
+  return a < 1.0 ? 1.0 - erf_taylor(std::fmin(a, 1.0)) : (a >= 6.0 ? 0.0 : exp(-c * c) * erfcx_16(c));
 }
 MCRENDER_MATH_INLINE double erf(double x) {
   const double a = std::fabs(x);
@@ -298,7 +322,7 @@ MCRENDER_MATH_INLINE double erfinv(double y) {
   double x = std::sqrt(std::sqrt(b * b - w / 0.147) - b);
 #pragma clang loop unroll(full)
   for (int k = 0; k < 3; k++) {  // Halley: f = erf(x) - |y|, f' = 2/sqrt(pi) e^-x^2, f'' = -2 x f'
-    const double e = std::exp(-x * x), lo = erf_taylor(std::fmin(x, 1.0));
+    const double e = exp(-x * x), lo = erf_taylor(std::fmin(x, 1.0));
     const double ec = x < 1.0 ? 1.0 - lo : (x >= 6.0 ? 0.0 : e * erfcx_16(std::fmin(x, 6.0)));  // erfc(x)
     const double d = (a <= 0.5 ? lo - a : q - ec) / (1.1283791670955126 * e);
     x -= d / (1.0 + x * d);
@@ -347,10 +371,11 @@ template <class A> inline auto acos(A x) { return std::acos(x); }
 template <class A> inline auto erf(A x) { return std::erf(x); }
 template <class A> inline auto erfinv(A x) { return calc_erfinv(x); }
 template <class A> inline auto log1p(A x) { return std::log1p(x); }
+template <class A> inline auto exp(A x) { return std::exp(x); }
 }  // namespace mcrender_math
 """
 # the inductor ops that call MATH's functions
-MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p")
+MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p", "exp")
 
 # compile and link flags of the kernels: OpenMP code generation in clang's front end only
 # (-Xclang -fopenmp: the driver then links no libomp), libgomp linked as g++'s kernels link it;

@@ -356,7 +356,7 @@ _MATH64_PROGRAM = r"""
 #include <vector>
 int main() {
   int n; if (std::fread(&n, 4, 1, stdin) != 1) return 1;
-  std::vector<double> a(n), b(n), out(5 * size_t(n));
+  std::vector<double> a(n), b(n), out(6 * size_t(n));
   if (std::fread(a.data(), 8, n, stdin) != size_t(n) || std::fread(b.data(), 8, n, stdin) != size_t(n)) return 1;
   for (int i = 0; i < n; i++) {
     out[i] = mcrender_math::atan2(a[i], b[i]);
@@ -364,6 +364,7 @@ int main() {
     out[2 * n + i] = mcrender_math::erf(a[i]);
     out[3 * n + i] = mcrender_math::log1p(b[i]);
     out[4 * n + i] = mcrender_math::erfinv(b[i]);
+    out[5 * n + i] = mcrender_math::exp(a[i] * 107.0);
   }
   std::fwrite(out.data(), 8, out.size(), stdout);
 }
@@ -391,18 +392,20 @@ def _math64_errors(tmp_path, header_text: str, clang: bool = False) -> dict:
     m = a.numel()
     raw = _run(tmp_path, "math64", _MATH64_PROGRAM, "#pragma once\n" + header_text,
                struct.pack("<i", m) + a.numpy().tobytes() + b.numpy().tobytes(), clang)
-    got = torch.frombuffer(bytearray(raw), **f64).reshape(5, m)
+    got = torch.frombuffer(bytearray(raw), **f64).reshape(6, m)
     # (torch's float64 log1p flushes a subnormal argument to +0: log1p(x) = x there)
     refs = {"atan2": torch.atan2(a, b), "atan": torch.atan(a), "erf": torch.erf(a),
-            "log1p": torch.where(b.abs() < 1e-300, b, torch.log1p(b)), "erfinv": torch.erfinv(b)}
+            "log1p": torch.where(b.abs() < 1e-300, b, torch.log1p(b)), "erfinv": torch.erfinv(b),
+            "exp": torch.exp(a * 107.0)}  # (107 a: [-749, 749] from [-7, 7], both ends included)
     return _scores(refs, got)
 
 
 def test_double_vector_math_functions_are_within_four_ulps_with_the_special_values_of_std(tmp_path):
-    """MATH's float64 atan2, atan, erf, erfinv and log1p (the Beckmann sampler's float64 math:
+    """MATH's float64 atan2, atan, erf, erfinv, log1p and exp (the Beckmann sampler's float64 math:
     std::'s and ATen's keep its loops scalar): at most 4 ulps of double from torch's everywhere
-    tested (3 measured: atan2 and erfinv), erfinv's tails included, NaN exactly where torch
-    gives NaN, the signs as torch's."""
+    tested (measured with g++: atan2 3, atan 2, erf 2, log1p 2, erfinv 4, exp 1), erfinv's tails
+    and exp's subnormal and overflowing results included, NaN exactly where torch gives NaN, the
+    signs as torch's."""
     if _gxx() is None:
         pytest.skip("no C++ compiler")
     for name, (ulp, nans, signs) in _math64_errors(tmp_path, clang_simd.MATH).items():
@@ -426,12 +429,17 @@ def test_double_vector_math_functions_compiled_as_the_kernels_are_within_four_ul
                                     ("x -= d / (1.0 + x * d)", "x -= d"),
                                     ("0.4636476090008061", "0.4636476090008066"), ("z * (1.0 / 9", "z * (1.0 / 8.91"),
                                     ("std::log(u) * (x / (u - 1.0))", "std::log(u)"),
-                                    ("std::signbit(x) ? T(3.141592653589793) - r : r", "x < T(0) ? T(3.141592653589793) - r : r")])
+                                    ("std::signbit(x) ? T(3.141592653589793) - r : r", "x < T(0) ? T(3.141592653589793) - r : r"),
+                                    ("1.90821492927058770002e-10", "1.90821492927058770002e-9"),
+                                    ("2.505210838544172e-08", "2.530262946928614e-08"),
+                                    ("std::fmax(x, -746.0)", "std::fmax(x, -740.0)"),
+                                    ("k1 = std::floor(0.5 * k), k2 = k - k1", "k1 = k, k2 = 0.0")])
 def test_a_wrong_double_math_function_fails_the_check(tmp_path, mutant):
     """(erf's Taylor and Chebyshev coefficients 1% off, erf taken as 1 from 5 on, erfinv with
     two Halley steps, Newton steps or on erf where erfc is needed, atan(1/2) 9 ulps off, atan's t^9
-    coefficient 1% off, log1p without its correction, atan2 of -0 taken as positive: each fails
-    the check above)"""
+    coefficient 1% off, log1p without its correction, atan2 of -0 taken as positive; exp with the
+    low part of ln2 10x off, its r^11 coefficient 1% off, clamped at -740 (the subnormal results
+    lost), 2^k as one power (out of range below 2^-1022): each fails the check above)"""
     if _gxx() is None:
         pytest.skip("no C++ compiler")
     wrong = clang_simd.MATH.replace(*mutant)
