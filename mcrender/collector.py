@@ -1,12 +1,12 @@
 """Python's cyclic garbage collector kept off the objects of the imports (`gc.freeze`).
 
-Why: importing torch and mcrender leaves ~10^6 objects that live as long as the process. Each
-full collection of the cyclic collector walks all of them: now and then during a render, and
-twice as the interpreter exits, where it took 0.3-0.4 s of every `mcrender render` process
-(2-core AMD EPYC; Mitsuba's whole process outside its renders takes ~0.25 s). When
-`mcrender.render` is imported, the objects alive then are moved to the collector's permanent
-generation (`gc.freeze()`, once per process): collections walk only what was made after, and a
-process exits in ~0.1 s.
+Why: importing torch and mcrender leaves ~2.5 x 10^5 objects the collector tracks, which live
+as long as the process. Each full collection walks all of them: now and then during a render,
+and as the interpreter exits, where that took 0.29-0.50 s after a Cornell render (2-core AMD
+EPYC; Mitsuba's whole process outside its renders takes ~0.25 s). When `mcrender.render` is
+imported, the objects alive then are moved to the collector's permanent generation
+(`gc.freeze()`, once per process): collections walk only what was made after, and the exit
+takes 0.12-0.15 s.
 
 The cost: a reference cycle among the objects alive at that import is never freed (objects
 without cycles still are, by their reference counts). These are the imports' module objects,

@@ -1,5 +1,6 @@
 """Small C loops built once per machine with the system C compiler and called through ctypes
-on torch's own CPU buffers: the Embree query loop (`mcrender.geometry.embree_native`), the
+on torch's own CPU buffers: the Embree query loop (`mcrender.geometry.embree_native`, with its
+all-pairs kernel for small meshes, `mcrender.geometry.allpairs_native`), the
 splatting film's accumulation (`mcrender.splat_native`), the independent sampler's numbers
 (`mcrender.samplers.splitmix`), `take`'s row gather (`mcrender.gather_native`) and the analytic
 spheres' ray queries (`mcrender.geometry.sphere_native`).
