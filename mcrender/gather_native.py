@@ -21,6 +21,9 @@ from .native import load_loop
 _SOURCE = r"""
 #include <stdint.h>
 #include <string.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
 #define ROW(B) memcpy(dst + (B) * i, src + (B) * j, (B))
 /* dst[i] = src[idx[i]] for rows of rb bytes; rows whose index is outside [0, rows) are left
    unwritten and counted (the caller raises) */
@@ -44,6 +47,41 @@ int64_t mc_gather(const char* src, int64_t rows, const int64_t* idx, int64_t n, 
   }
   return bad;
 }
+
+/* The indices of the nonzero bytes of m (n), ascending, into out (n + nthreads entries); returns
+   their count. Each thread counts its block, then writes its indices after those of the blocks
+   before it, without a branch: every index is written, and the write position advances where
+   the byte is nonzero (the block's last writes past its share go to a slot of its own after n). */
+int64_t mc_nonzero(const uint8_t* m, int64_t n, int64_t* out, int nthreads) {
+  enum { MAXT = 256 };
+  int64_t cnt[MAXT + 1];
+  const int T = nthreads < 1 ? 1 : (nthreads > MAXT ? MAXT : nthreads);
+  int used = 1;
+  for (int k = 0; k <= MAXT; ++k) cnt[k] = 0;
+#pragma omp parallel num_threads(T)
+  {
+    int t = 0, nt = 1;
+#ifdef _OPENMP
+    t = omp_get_thread_num(); nt = omp_get_num_threads();
+#endif
+    const int64_t b = n * t / nt, e = n * (t + 1) / nt;
+    int64_t c = 0;
+    for (int64_t i = b; i < e; ++i) c += m[i] != 0;
+    cnt[t + 1] = c;
+    if (t == 0) used = nt;
+#pragma omp barrier
+    int64_t off = 0;
+    for (int k = 0; k < t; ++k) off += cnt[k + 1];
+    const int64_t lim = off + c, spare = n + t;
+    for (int64_t i = b; i < e; ++i) {
+      out[off < lim ? off : spare] = i;
+      off += m[i] != 0;
+    }
+  }
+  int64_t total = 0;
+  for (int k = 0; k < used; ++k) total += cnt[k + 1];
+  return total;
+}
 """
 
 _state: dict = {}
@@ -54,6 +92,8 @@ def _declare(lib) -> None:
     lib.mc_gather.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
                               ctypes.c_void_p, ctypes.c_int]
     lib.mc_gather.restype = ctypes.c_int64
+    lib.mc_nonzero.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int]
+    lib.mc_nonzero.restype = ctypes.c_int64
 
 
 def load():
@@ -88,3 +128,24 @@ def rows(x: Tensor, idx: Tensor) -> Tensor:
     if bad:
         raise IndexError(f"take: {bad} of {idx.shape[0]} indices outside [0, {x.shape[0]})")
     return out
+
+
+NONZERO_MIN = 1 << 12  # shorter masks stay with torch's nonzero
+
+
+def nonzero_rows(mask: Tensor) -> Tensor:
+    """mask.nonzero()[:, 0] for a 1-D bool mask: (count,) int64, ascending. On the CPU (mask
+    large enough, the loop built, not inside a traced stage) one native pass on torch's threads;
+    the result is then a view of a buffer of len(mask) + threads entries.
+
+    >>> nonzero_rows(torch.tensor([False, True, True]))
+    tensor([1, 2])
+    """
+    if (mask.device.type != "cpu" or mask.dtype != torch.bool or mask.ndim != 1 or mask.shape[0] < NONZERO_MIN
+            or torch.compiler.is_compiling() or torch.compiler.is_exporting() or load() is None):
+        return mask.nonzero()[:, 0]
+    m = mask.contiguous()
+    k = max(1, torch.get_num_threads())
+    out = torch.empty(m.shape[0] + k, dtype=torch.int64)
+    count = _state["lib"].mc_nonzero(m.data_ptr(), m.shape[0], out.data_ptr(), k)
+    return out[:count]

@@ -20,6 +20,7 @@ from torch import Tensor
 from .samplers.base import Slot
 from .sampling.frame import Frame
 from .types import Interaction, take
+from .vecmath import rows_where
 
 
 def shading_frame(si: Interaction) -> Frame:
@@ -99,6 +100,6 @@ class ShadingPoint:
                 unit = unit_of[self.mat]
                 present = (torch.bincount(unit, minlength=n_units) > 0).nonzero()[:, 0].tolist()
                 g = [(present[0], None)] if len(present) == 1 else \
-                    [(k, (unit == k).nonzero()[:, 0]) for k in present]
+                    [(k, rows_where(unit == k)) for k in present]
             cache[key] = (unit_of, g)  # (unit_of kept alive: its id stays its own)
         return cache[key][1]

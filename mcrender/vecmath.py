@@ -28,6 +28,18 @@ def take(x: Tensor, idx) -> Tensor:
     return x[idx]
 
 
+def rows_where(mask: Tensor) -> Tensor:
+    """The indices of the True rows of a 1-D bool mask, ascending: mask.nonzero()[:, 0] (on the
+    CPU one native pass on torch's threads, ~5x faster than torch's for 2^18 rows; see
+    gather_native.nonzero_rows).
+
+    Example:
+        >>> rows_where(torch.tensor([True, False, True]))
+        tensor([0, 2])
+    """
+    return gather_native.nonzero_rows(mask)
+
+
 def nonfinite_rows(x: Tensor) -> Tensor:
     """(N,) bool: the rows of x (N, C, ...) that hold a NaN or an infinity ((N,) or 0-d x: its
     entries).

@@ -63,3 +63,28 @@ def test_native_gather_equals_index_select_and_raises_out_of_range():
     assert not G.usable(w, idx) and not G.usable(x.t(), idx[:10]) and not G.usable(x, idx[:10])
     take(w, idx).sum().backward()
     assert torch.equal(w.grad.sum(-1), torch.bincount(idx, minlength=n).float() * 3)
+
+
+def test_native_nonzero_equals_torchs_on_every_thread_count(monkeypatch):
+    """rows_where (one native pass: each thread counts its block, then writes its indices after
+    the blocks before it) equals mask.nonzero()[:, 0]: densities 0 to 1, runs of True across the
+    threads' block edges, lengths not a multiple of anything, 1 to 7 threads; masks it does not
+    take (short, not bool, not 1-D, other devices) go to torch's."""
+    from mcrender import gather_native as G
+    from mcrender.vecmath import rows_where
+    if G.load() is None:
+        pytest.skip(f"native gather: {G.reason()}")
+    g = torch.Generator().manual_seed(3)
+    masks = [torch.rand(n, generator=g) < p for n in (G.NONZERO_MIN, 4099, 65537, 262144) for p in (0.0, 0.03, 0.5, 0.97, 1.0)]
+    runs = torch.zeros(100003, dtype=torch.bool)
+    runs[30000:70000] = True  # (one run over the middle: every block edge of 2-7 threads falls in it)
+    masks.append(runs)
+    for k in (1, 2, 3, 7):
+        monkeypatch.setattr(torch, "get_num_threads", lambda k=k: k)
+        for _ in range(3):  # (several passes: the threads' order of arrival varies)
+            for m in masks:
+                got = rows_where(m)
+                assert got.dtype == torch.int64 and torch.equal(got, m.nonzero()[:, 0]), (k, m.shape, int(m.sum()))
+    short = torch.rand(G.NONZERO_MIN - 1, generator=g) < 0.5
+    assert torch.equal(rows_where(short), short.nonzero()[:, 0])
+    assert torch.equal(rows_where(torch.tensor([0, 2, 0, 5] * 2000)), torch.arange(1, 8000, 2))  # (int: torch's)

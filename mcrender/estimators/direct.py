@@ -21,7 +21,7 @@ from ..fused import fused
 from ..geometry.interaction import spawn_ray, spawn_ray_to
 from ..shading import ShadingPoint
 from ..types import Interaction, Rays
-from ..vecmath import nonfinite_rows
+from ..vecmath import nonfinite_rows, rows_where
 from .config import EstimatorConfig, estimator_config
 from .heuristics import mis_weight
 from .techniques import eval_with_direction_pdf, fuses_bsdf_stages, sample_direction
@@ -198,8 +198,8 @@ def _one_sample(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig) -> Tenso
     cl = cfg.light_prob
     pick_light = sampler.next_1d(n, "technique", sp.slot) < cl
     out = sp.wo.new_zeros(n, 3)
-    li = pick_light.nonzero()[:, 0]
-    di = (~pick_light).nonzero()[:, 0]
+    li = rows_where(pick_light)
+    di = rows_where(~pick_light)
     nl, nd = li.numel() > 0, di.numel() > 0
     # (as in estimate_direct: the light rows' numbers first, then the direction rows'; their
     # shadow and direction rays traced in one pass)

@@ -11,6 +11,7 @@ from ..registry import INTEGRATORS
 from ..samplers.base import Slot
 from ..shading import ShadingPoint
 from ..types import take
+from ..vecmath import rows_where
 from .base import Integrator, depth_param, estimator_param
 from .contract import LiStats
 from .path import _arrive, _EmissionWeight
@@ -41,7 +42,7 @@ class DirectIntegrator(Integrator):
         if not self.continues(0):
             return L, stats.finish()
         # ---------------------- direct lighting at the first hit ----------------------
-        idx = si.valid.nonzero()[:, 0]
+        idx = rows_where(si.valid)
         if idx.numel():
             sp = ShadingPoint(si.index(idx), take(-rays.d, idx), take(mat, idx), frame.index(idx),
                               take(wo_local, idx), Slot.of(idx, 0))

@@ -13,6 +13,7 @@ from ..estimators.techniques import sample_direction
 from ..registry import INTEGRATORS, Param
 from ..samplers.base import Slot
 from ..shading import ShadingPoint
+from ..vecmath import rows_where
 from .base import Integrator, depth_param, estimator_param
 from .contract import LiStats
 
@@ -56,7 +57,7 @@ class DistributionIntegrator(Integrator):
         # emission behind delta lobes is invisible to light sampling: the branches collect it
         collect_delta = cfg.dir_samples == 0
         while self.continues(depth):
-            k = si.valid.nonzero()[:, 0]
+            k = rows_where(si.valid)
             if k.numel() == 0:
                 break
             si, wo, β, owner, copy = si.index(k), wo[k], β[k], owner[k], copy[k]

@@ -32,6 +32,7 @@ from ..registry import INTEGRATORS, Param
 from ..samplers.base import Slot
 from ..shading import ShadingPoint, shading_frame
 from ..types import Hits, Interaction, Rays, take
+from ..vecmath import rows_where
 from .base import RR_RULES, Integrator, depth_param, estimator_param
 from .contract import LiStats, maybe_any
 from .roulette import roulette
@@ -117,9 +118,9 @@ class PathIntegrator(Integrator):
             if drop_escaped and isinstance(hits, Hits):
                 hit = hits.valid if alive is None else hits.valid & alive
                 alive = None
-                h = hit.nonzero()[:, 0]
+                h = rows_where(hit)
                 if h.numel() < hit.numel():
-                    end((~hit).nonzero()[:, 0])
+                    end(rows_where(~hit))
                     rays, hits, β, η, idx = rays.index(h), hits.index(h), take(β, h), take(η, h), take(idx, h)
                     Lp, prev = take(Lp, h), tuple(take(x, h) for x in prev)
             # ---------------------- emission found by the previous direction sample ------
@@ -129,18 +130,18 @@ class PathIntegrator(Integrator):
             # ---------------------- continue? ----------------------
             if not self.continues(depth):
                 if self.max_depth < 0:  # the safety cap of "unlimited": drop and count, never truncate
-                    live = live if live_of is None else take(live, live_of.nonzero()[:, 0])
+                    live = live if live_of is None else take(live, rows_where(live_of))
                     stats.count("depth_cap", depth, live.numel())
                     stats.flagged.index_add_(0, live, torch.ones_like(live, dtype=torch.int32))
                     cap = live  # (voided below, once every path's radiance is written)
                 break
             keep = si.valid & (β.detach().amax(-1) > 0)
-            k = keep.nonzero()[:, 0]
+            k = rows_where(keep)
             if k.numel() == 0:
                 break
             wo = -rays.d
             if k.numel() < keep.numel():
-                end((~keep).nonzero()[:, 0])
+                end(rows_where(~keep))
                 si, wo, β, η, idx, mat = si.index(k), take(wo, k), take(β, k), take(η, k), take(idx, k), take(mat, k)
                 frame, wo_local, Lp = frame.index(k), take(wo_local, k), take(Lp, k)
             sp = ShadingPoint(si, wo, mat, frame, wo_local, Slot.of(idx, depth))
@@ -154,7 +155,7 @@ class PathIntegrator(Integrator):
             pending = shadow = None
             if nee and one:
                 pick_dir = sampler.next_1d(m, "technique", sp.slot) >= c_l
-                sub = (~pick_dir).nonzero()[:, 0]
+                sub = rows_where(~pick_dir)
                 c_nee, shadow = light_unshadowed(scene, sp.index(sub), sampler, cfg, n_light=c_l, n_dir=c_d)
                 pending = (c_nee, take(β, sub), sub, take(sp.mat, sub), lambda c: c / c_l)
             elif nee:
@@ -181,7 +182,7 @@ class PathIntegrator(Integrator):
             # a non-finite throughput or roulette probability ends the path and voids its sample
             if maybe_any(bad):
                 Lp = torch.where(bad[:, None], nan3, Lp)
-            s = survive.nonzero()[:, 0]
+            s = rows_where(survive)
             prev = (si.p, bs.pdf, bs.is_delta, pick_dir)
             traced = s.numel()
             compact = s.numel() < survive.numel()
@@ -209,7 +210,7 @@ class PathIntegrator(Integrator):
                                 f"light ({cfg.light})")
                     Lp = Lp + c if rows_v is None else Lp.index_add(0, rows_v, c)
             if compact:
-                end((~survive).nonzero()[:, 0])
+                end(rows_where(~survive))
                 idx, Lp = take(idx, s), take(Lp, s)
             depth += 1
         if idx.numel():  # (the paths still live where the loop stopped)

@@ -15,7 +15,7 @@ from ..errors import ParameterError
 from ..geometry.mesh import TriangleSoup
 from ..geometry.sphere import pdf_sphere, sample_sphere
 from ..types import Interaction, take
-from ..vecmath import dot
+from ..vecmath import dot, rows_where
 from .area import SAMPLING_MODES, AreaEmitter, pdf_triangles, sample_triangles
 from .base import LightSample
 from .environment import ConstantEnvironment
@@ -92,7 +92,7 @@ class LightSet:
                 if torch.compiler.is_compiling():  # (no data-dependent sizes: every lane, where)
                     L = torch.where((em == k)[:, None], e.texture.eval_as(uv, "rgb").to(L.dtype), L)
                     continue
-                rows = (em == k).nonzero()[:, 0]
+                rows = rows_where(em == k)
                 if rows.numel():
                     L = L.index_put((rows,), e.texture.eval_as(uv[rows], "rgb").to(L.dtype))
         return L
@@ -149,10 +149,10 @@ class LightSet:
             for k, v in vals.items():  # (a plugin's float64 values are cast to the batch's dtype)
                 out[k] = out[k].index_put((idx,), v.to(out[k].dtype) if v.dtype != out[k].dtype else v)
 
-        tri = (kind == KIND_TRI).nonzero()[:, 0]
+        tri = rows_where(kind == KIND_TRI)
         if tri.numel():
             put(tri, self._sample_tris(si.p[tri], sel.ref[e[tri]], pmf[tri], u[tri], mode))
-        pts = (kind == KIND_POINT).nonzero()[:, 0]
+        pts = rows_where(kind == KIND_POINT)
         if pts.numel():
             if self._stacked:  # point lights only: one batched gather
                 j = sel.ref[e[pts]]
@@ -165,10 +165,10 @@ class LightSet:
                     sub = pts[j == k]
                     r = self.points[k].sample_from(si.p[sub])
                     put(sub, {**r, "weight": r["weight"] / pmf[sub][:, None], "pdf": r["pdf"] * pmf[sub]})
-        env = (kind == KIND_ENV).nonzero()[:, 0]
+        env = rows_where(kind == KIND_ENV)
         if env.numel():
             put(env, self.env.sample(u[env], pmf[env]))
-        sph = (kind == KIND_SPHERE).nonzero()[:, 0] if self.sphere_emitters else pts[:0]
+        sph = rows_where(kind == KIND_SPHERE) if self.sphere_emitters else pts[:0]
         if sph.numel():
             k = sel.ref[e[sph]]
             S = self.spheres
@@ -222,7 +222,7 @@ class LightSet:
         if sel.n_elements == 0:  # (no lights: nothing is sampled)
             return firsts
         for k in (KIND_TRI, KIND_POINT, KIND_ENV, KIND_SPHERE):
-            rows = (sel.kind == k).nonzero()[:, 0]
+            rows = rows_where(sel.kind == k)
             if rows.numel():
                 firsts[k] = sel.ref[rows[0]]
         return firsts
@@ -265,13 +265,13 @@ class LightSet:
                     p = pdf_sphere(xs.detach(), hit.p.detach(), hit.ng.detach(), S.center[k], S.radius[k], pmf, mode)
                     out = torch.where(on_sphere, p, out)
                 return out
-            idx = on_tri.nonzero()[:, 0]
+            idx = rows_where(on_tri)
             if idx.numel():
                 pmf = self.selector.dist.pmf(elem[idx]).to(wi.dtype)
                 v0, v1, v2 = (v.detach() for v in self._tri(prim[idx]))
                 p = pdf_triangles(xs[idx].detach(), wi[idx], hit.p[idx].detach(), v0, v1, v2, pmf, mode)
                 out = out.index_put((idx,), p)
-            sidx = ((elem >= 0) & (prim >= F)).nonzero()[:, 0] if self.sphere_emitters else idx[:0]
+            sidx = rows_where((elem >= 0) & (prim >= F)) if self.sphere_emitters else idx[:0]
             if sidx.numel():
                 S, k = self.spheres, prim[sidx] - F
                 pmf = self.selector.dist.pmf(elem[sidx]).to(wi.dtype)

@@ -24,6 +24,7 @@ from ..geometry.mesh import Mesh, TriangleSoup
 from ..geometry.sphere import AnalyticSphere, SphereSet
 from ..lights import AreaEmitter, ConstantEnvironment, LightSet, PointLight
 from ..types import Hits, Interaction, Rays, take
+from ..vecmath import rows_where
 
 
 @dataclass
@@ -294,7 +295,7 @@ class Scene:
         else:
             si = Interaction.miss(rays.rows, rays.o.device, rays.o.dtype)
         k = torch.where(on_sphere, hits.prim - F, torch.full_like(hits.prim, -1))
-        rows = None if torch.compiler.is_compiling() else on_sphere.nonzero()[:, 0]
+        rows = None if torch.compiler.is_compiling() else rows_where(on_sphere)
         if rows is not None and rows.numel() < 0.5 * len(rays):  # the sphere hits alone, scattered
             sub = self.spheres.interaction(rays.index(rows), take(hits.t, rows), take(k, rows))
             base = (si.p, si.ng, si.uv, si.eps, si.shape, si.dpdu if si.dpdu is not None else torch.zeros_like(si.p))
