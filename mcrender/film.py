@@ -35,6 +35,19 @@ from .fused import fused
 from .integrators.contract import LiStats
 
 
+def _runs(first: int, n: int, P: int) -> list:
+    """The samples (first + i) mod P, i < n, as runs of consecutive pixels: (i, pixel, length).
+    A chunk of the render loop covers its pixels in order, so its sums are dense slice adds
+    (one per pass over the image) instead of index_add_'s walk of the index: Cornell box, 2^18
+    samples, 2^16 pixels, float64: ~4x faster (see README, Speed)."""
+    out, i, p = [], 0, first % P if P else 0
+    while i < n and P:
+        m = min(P - p, n - i)
+        out.append((i, p, m))
+        i, p = i + m, 0
+    return out
+
+
 @dataclass
 class ChunkResult:
     """pix: (n,) pixel of each sample; L: (n, 3) radiance (dropped samples are 0);
@@ -45,6 +58,7 @@ class ChunkResult:
     invalid: int
     stats: LiStats
     pos: Optional[Tensor] = None  # (n, 2) film positions in pixels (for splatting filters)
+    first: Optional[int] = None  # s0 where pix = (s0 + arange(n)) mod P (the render loop's order)
 
 
 @dataclass(frozen=True)
@@ -119,14 +133,25 @@ class Accumulator:
 
     def add(self, chunk: ChunkResult) -> None:
         L = chunk.L.to(torch.float64)
+        runs = None if chunk.first is None or L.requires_grad else _runs(chunk.first, L.shape[0], self.n_pixels)
         if self.weighted:
             self._add_weighted(chunk, L)
+        elif runs is not None:  # (the same additions in the same order as index_add_: the same bits)
+            Ld2 = L * L if self.sum2 is not None else None
+            for i, p, m in runs:
+                self.sum[p:p + m] += L[i:i + m]
+                if Ld2 is not None:
+                    self.sum2[p:p + m] += Ld2[i:i + m]
         else:
             self.sum = self.sum.index_add(0, chunk.pix, L)
             if self.sum2 is not None:
                 Ld = L.detach()
                 self.sum2.index_add_(0, chunk.pix, Ld * Ld)
-        self.count.index_add_(0, chunk.pix, torch.ones_like(self.count[:1]).expand(chunk.pix.shape[0]))
+        if runs is not None:
+            for i, p, m in runs:
+                self.count[p:p + m] += 1
+        else:
+            self.count.index_add_(0, chunk.pix, torch.ones_like(self.count[:1]).expand(chunk.pix.shape[0]))
         self.samples += int(chunk.pix.shape[0])
         self.invalid += int(chunk.invalid)
         self.unslotted += int(chunk.stats.unslotted)

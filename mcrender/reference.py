@@ -180,7 +180,7 @@ def render_reference(scene, scene_path, spp: int, integrator=None, seed: int = 0
                 chunk = render_chunk(scene, integ, spp, rseed, chunk_size, k, sampler="independent")
                 part = Accumulator(P, "cpu", moments=True, film=film)
                 cpu = lambda t: None if t is None else t.cpu()  # noqa: E731
-                part.add(ChunkResult(chunk.pix.cpu(), chunk.L.cpu(), chunk.invalid, chunk.stats, cpu(chunk.pos)))
+                part.add(ChunkResult(chunk.pix.cpu(), chunk.L.cpu(), chunk.invalid, chunk.stats, cpu(chunk.pos), chunk.first))
                 ck.save_chunk(k, part, time.perf_counter() - t0, wd.rank, wd.main)
                 done_now += 1
                 if bar is not None:

@@ -141,7 +141,7 @@ def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int
     pos = None
     if FilmSpec.of(cam) is not None:  # film position of each sample (splatting filters)
         pos = torch.stack([(pix % cam.width).to(jitter.dtype), (pix // cam.width).to(jitter.dtype)], -1) + jitter
-    return ChunkResult(pix, L, invalid, stats, pos)
+    return ChunkResult(pix, L, invalid, stats, pos, first=s0)
 
 
 def film_jitter(cam, u: Tensor):

@@ -1,0 +1,39 @@
+"""mcrender.film: the per-pixel film's sums."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from mcrender.film import Accumulator, ChunkResult, _runs
+from mcrender.integrators import LiStats
+
+
+def test_runs_cover_the_samples_in_order():
+    """(i, pixel, length) runs: consecutive samples, wrapping at P, covering all n once."""
+    assert _runs(0, 10, 4) == [(0, 0, 4), (4, 0, 4), (8, 0, 2)]
+    assert _runs(6, 5, 4) == [(0, 2, 2), (2, 0, 3)]
+    assert _runs(3, 1, 4) == [(0, 3, 1)] and _runs(0, 0, 4) == []
+
+
+@pytest.mark.parametrize("moments", [True, False])
+def test_a_chunk_in_render_order_adds_the_same_bits_as_index_add(moments):
+    """A chunk whose pixels are (first + i) mod P (the render loop's) is added by dense slices:
+    sums, squares and counts bit for bit those of index_add_ (the same additions in the same
+    order), for chunks shorter than the image, several passes, and starts off a pass; a chunk
+    with an autograd graph keeps index_add (differentiable)."""
+    P = 1000
+    g = torch.Generator().manual_seed(1)
+    a, b = Accumulator(P, moments=moments), Accumulator(P, moments=moments)
+    for s0, n in ((0, 2500), (2500, 7), (2507, 1000), (3507, 493), (4000, 3333)):
+        L = torch.randn(n, 3, generator=g, dtype=torch.float64) * 10 ** torch.randint(-3, 4, (n, 1), generator=g)
+        pix = torch.arange(s0, s0 + n) % P
+        a.add(ChunkResult(pix, L, 0, LiStats(), first=s0))
+        b.add(ChunkResult(pix, L, 0, LiStats()))
+    assert torch.equal(a.sum, b.sum) and torch.equal(a.count, b.count) and a.samples == b.samples
+    assert not moments or torch.equal(a.sum2, b.sum2)
+    assert a.count.sum() == 2500 + 7 + 1000 + 493 + 3333
+    x = torch.randn(50, 3, dtype=torch.float64, requires_grad=True)
+    c = Accumulator(P)
+    c.add(ChunkResult(torch.arange(50), x, 0, LiStats(), first=0))
+    c.sum.sum().backward()
+    assert torch.equal(x.grad, torch.ones_like(x))
