@@ -28,6 +28,19 @@ def take(x: Tensor, idx) -> Tensor:
     return x[idx]
 
 
+def put(dst: Tensor, idx: Tensor, src: Tensor) -> Tensor:
+    """dst[idx] = src for a 1-D int64 idx, in place, returned (index_copy_; on the CPU one native
+    row copy: gather_native.put_rows; differentiable through index_copy_ otherwise).
+
+    Example:
+        >>> put(torch.zeros(3, 2), torch.tensor([1]), torch.ones(1, 2))
+        tensor([[0., 0.],
+                [1., 1.],
+                [0., 0.]])
+    """
+    return gather_native.put_rows(dst, idx, src)
+
+
 def rows_where(mask: Tensor) -> Tensor:
     """The indices of the True rows of a 1-D bool mask, ascending: mask.nonzero()[:, 0] (on the
     CPU one native pass on torch's threads, ~5x faster than torch's for 2^18 rows; see

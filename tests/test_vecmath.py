@@ -88,3 +88,28 @@ def test_native_nonzero_equals_torchs_on_every_thread_count(monkeypatch):
     short = torch.rand(G.NONZERO_MIN - 1, generator=g) < 0.5
     assert torch.equal(rows_where(short), short.nonzero()[:, 0])
     assert torch.equal(rows_where(torch.tensor([0, 2, 0, 5] * 2000)), torch.arange(1, 8000, 2))  # (int: torch's)
+
+
+def test_native_put_equals_index_copy_and_raises_out_of_range():
+    """vecmath.put (one native row copy on the CPU) equals index_copy_ for rows of every size
+    the loop has a case for (and others), raises IndexError for an index out of range before
+    writing a row it may not, and keeps index_copy_ (differentiable) for tensors with a graph."""
+    from mcrender import gather_native as G
+    from mcrender.vecmath import put
+    if G.load() is None:
+        pytest.skip(f"native gather: {G.reason()}")
+    g = torch.Generator().manual_seed(4)
+    n = 90000
+    idx = torch.randperm(n, generator=g)[:70000]
+    for dst in (torch.zeros(n, 3), torch.zeros(n, dtype=torch.float64), torch.zeros(n, 2, dtype=torch.int64),
+                torch.zeros(n, dtype=torch.bool), torch.zeros(n, 3, 3), torch.zeros(n, 5)):
+        src = (torch.randn((70000,) + dst.shape[1:], generator=g) * 5).to(dst.dtype)
+        got = put(dst.clone(), idx, src)
+        assert torch.equal(got, dst.clone().index_copy_(0, idx, src)), (dst.dtype, dst.shape)
+    for bad in (torch.cat([idx, torch.tensor([n])]), torch.cat([idx, torch.tensor([-1])])):
+        with pytest.raises(IndexError):
+            put(torch.zeros(n, 3), bad, torch.ones(bad.shape[0], 3))
+    x = torch.randn(70000, 3, requires_grad=True)
+    y = put(torch.zeros(n, 3), idx, x)
+    y.sum().backward()
+    assert torch.equal(x.grad, torch.ones_like(x))

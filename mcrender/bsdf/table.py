@@ -18,6 +18,7 @@ from torch import Tensor
 from .. import fused
 from ..shading import ShadingPoint
 from ..types import take
+from ..vecmath import put
 from .base import BSDF, BSDFSample
 
 # compiled stages evaluate up to this many materials on every lane (beyond it, the grouped eager
@@ -28,12 +29,16 @@ MASKED_CHEAP = 4
 
 
 def _scatter(parts, n: int):
-    """Assemble per-group results [(idx, value tuple)] into full-length tensors."""
+    """Assemble per-group results [(idx, value tuple)] into full-length tensors (rows of no
+    group stay 0). Each group's rows are copied in place into one buffer per value (vecmath.put:
+    a native row copy on the CPU, else index_copy_, differentiable): an out-of-place index_put copied the whole buffer for every group (Veach
+    scene, 16 spp: 60 calls, 20 ms)."""
     out = None
     for idx, vals in parts:
         if out is None:
             out = [v.new_zeros((n,) + v.shape[1:]) for v in vals]
-        out = [o.index_put((idx,), v) for o, v in zip(out, vals)]
+        for o, v in zip(out, vals):
+            put(o, idx, v.to(o.dtype))
     return out
 
 
@@ -195,7 +200,7 @@ class BSDFTable:
         parts = []
         for u, idx in groups:
             s = sp.index(idx)
-            parts.append((idx, query(units.bsdf(u, s.mat), s, *(a[idx] for a in args))))
+            parts.append((idx, query(units.bsdf(u, s.mat), s, *(take(a, idx) for a in args))))
         return tuple(_scatter(parts, sp.rows))
 
     def eval(self, sp: ShadingPoint, wi: Tensor) -> Tensor:
@@ -230,7 +235,7 @@ class BSDFTable:
             groups = sp.groups(self.units.on(sp.mat.device)[0], len(self.units))
             if groups[0][1] is None:  # (one unit present: all points)
                 return BSDFSample(*_sample_unit(self, groups[0][0], sp, u1, u2))
-            return BSDFSample(*_scatter([(idx, _sample_unit(self, u, sp.index(idx), u1[idx], u2[idx]))
+            return BSDFSample(*_scatter([(idx, _sample_unit(self, u, sp.index(idx), take(u1, idx), take(u2, idx)))
                                          for u, idx in groups], sp.rows))
 
         def q(b, s, a, c):

@@ -32,7 +32,7 @@ from ..registry import INTEGRATORS, Param
 from ..samplers.base import Slot
 from ..shading import ShadingPoint, shading_frame
 from ..types import Hits, Interaction, Rays, take
-from ..vecmath import rows_where
+from ..vecmath import put, rows_where
 from .base import RR_RULES, Integrator, depth_param, estimator_param
 from .contract import LiStats, maybe_any
 from .roulette import roulette
@@ -105,7 +105,7 @@ class PathIntegrator(Integrator):
         def end(rows: Tensor) -> None:
             # the paths at these rows end: their radiance is final (each camera sample's path
             # ends once, so writing it equals adding it: the same bits, without index_add_)
-            L.index_copy_(0, take(idx, rows), take(Lp, rows))
+            put(L, take(idx, rows), take(Lp, rows))
 
         cap = None                                     # camera samples voided by the depth cap
         depth = 0
@@ -216,7 +216,7 @@ class PathIntegrator(Integrator):
                 idx, Lp = take(idx, s), take(Lp, s)
             depth += 1
         if idx.numel():  # (the paths still live where the loop stopped)
-            L.index_copy_(0, idx, Lp)
+            put(L, idx, Lp)
         if cap is not None:
             L.index_add_(0, cap, nan3.expand(cap.numel(), 3))
         return L, stats.finish()
