@@ -21,7 +21,7 @@ from torch import Tensor
 
 from . import collector, fused, malloc, threads
 from .errors import ConfigError, McRenderError, NumericalError
-from .film import Accumulator, ChunkResult, FilmSpec, TailStats
+from .film import Accumulator, ChunkResult, FilmSpec, TailStats, _runs
 from .integrators import Integrator, LiStats, make_integrator
 from .samplers import make_sampler, sampler_spec
 from .samplers.base import Slot
@@ -116,9 +116,8 @@ def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int
     P = cam.width * cam.height
     s0, s1 = chunk_range(scene, spp, chunk_size, k)
     dev = scene.device
-    sid = torch.arange(s0, s1, device=dev)
-    pix = sid % P
-    smp = make_sampler(scene.sampler if sampler is None else sampler, seed, k, dev).start(pix, sid // P, spp)
+    pix, number = chunk_pixels(s0, s1, P, dev)
+    smp = make_sampler(scene.sampler if sampler is None else sampler, seed, k, dev).start(pix, number, spp)
     u = smp.next_2d(s1 - s0, "camera", Slot.camera(s1 - s0, dev))
     jitter, weight = film_jitter(cam, u)
     rays = cam.sample_rays(pix, jitter)
@@ -140,8 +139,41 @@ def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int
         L = L * weight[:, None].to(L.dtype)
     pos = None
     if FilmSpec.of(cam) is not None:  # film position of each sample (splatting filters)
-        pos = torch.stack([(pix % cam.width).to(jitter.dtype), (pix // cam.width).to(jitter.dtype)], -1) + jitter
+        pos = _pixel_xy(s0, s1, cam.width, cam.height, dev, jitter.dtype) + jitter
     return ChunkResult(pix, L, invalid, stats, pos, first=s0)
+
+
+def chunk_pixels(s0: int, s1: int, P: int, device):
+    """(pixel, sample number) of samples s0 <= s < s1: (s mod P, s div P), each (n,) int64,
+    built from the chunk's runs of consecutive pixels (film._runs): aranges and constants, no
+    integer division of every sample (~1.5 ns each on the CPU: 0.5 ms a 2^18-sample chunk).
+
+    >>> chunk_pixels(3, 7, 4, "cpu")
+    (tensor([3, 0, 1, 2]), tensor([0, 1, 1, 1]))
+    """
+    runs = _runs(s0, s1 - s0, P)
+    if not runs:
+        return torch.zeros(0, dtype=torch.int64, device=device), torch.zeros(0, dtype=torch.int64, device=device)
+    pix = [torch.arange(p, p + m, device=device) for _, p, m in runs]
+    num = [torch.full((m,), (s0 + i) // P, dtype=torch.int64, device=device) for i, _, m in runs]
+    return (pix[0], num[0]) if len(runs) == 1 else (torch.cat(pix), torch.cat(num))
+
+
+_XY: dict = {}  # (width, height, device, dtype) -> (P, 2) pixel coordinates (x, y) of the film
+
+
+def _pixel_xy(s0: int, s1: int, W: int, H: int, device, dtype) -> Tensor:
+    """(n, 2) (x, y) of the pixels of samples s0 <= s < s1 (slices of a per-film table)."""
+    key = (W, H, str(device), dtype)
+    xy = _XY.get(key)
+    if xy is None:
+        i = torch.arange(W * H, device=device)
+        xy = _XY[key] = torch.stack([(i % W).to(dtype), (i // W).to(dtype)], -1)
+        if len(_XY) > 8:  # (a few films at most: drop the oldest)
+            _XY.pop(next(iter(_XY)))
+    runs = _runs(s0, s1 - s0, W * H)
+    parts = [xy[p:p + m] for _, p, m in runs]
+    return parts[0] if len(parts) == 1 else torch.cat(parts) if parts else xy[:0]
 
 
 def film_jitter(cam, u: Tensor):

@@ -37,3 +37,19 @@ def test_a_chunk_in_render_order_adds_the_same_bits_as_index_add(moments):
     c.add(ChunkResult(torch.arange(50), x, 0, LiStats(), first=0))
     c.sum.sum().backward()
     assert torch.equal(x.grad, torch.ones_like(x))
+
+
+def test_chunk_pixels_and_film_positions_are_the_divisions_they_replace():
+    """render.chunk_pixels (pixel s mod P and sample number s div P of each sample, from the
+    chunk's runs) and render._pixel_xy ((x, y) of each sample's pixel, slices of one table)
+    equal the integer divisions, for chunks inside one pass, across passes, off a pass's start,
+    of one sample and of none, on films whose width is not a power of 2."""
+    from mcrender.render import _pixel_xy, chunk_pixels
+    for s0, s1, W, H in ((0, 262144, 256, 256), (5, 262149, 384, 256), (98300, 98310, 384, 256), (3, 7, 2, 2),
+                         (0, 0, 2, 2), (10, 11, 2, 2), (7, 7 + 3 * 35 + 4, 7, 5)):
+        P = W * H
+        sid = torch.arange(s0, s1)
+        pix, num = chunk_pixels(s0, s1, P, "cpu")
+        assert torch.equal(pix, sid % P) and torch.equal(num, sid // P), (s0, s1, P)
+        ref = torch.stack([(sid % P % W).double(), (sid % P // W).double()], -1)
+        assert torch.equal(_pixel_xy(s0, s1, W, H, "cpu", torch.float64), ref), (s0, s1, W, H)
