@@ -169,7 +169,7 @@ def _pixel_xy(s0: int, s1: int, W: int, H: int, device, dtype) -> Tensor:
     if xy is None:
         i = torch.arange(W * H, device=device)
         xy = _XY[key] = torch.stack([(i % W).to(dtype), (i // W).to(dtype)], -1)
-        if len(_XY) > 8:  # (a few films at most: drop the oldest)
+        if len(_XY) > 2:  # (two films at most: 8 bytes a pixel each; the oldest goes)
             _XY.pop(next(iter(_XY)))
     runs = _runs(s0, s1 - s0, W * H)
     parts = [xy[p:p + m] for _, p, m in runs]
