@@ -61,8 +61,9 @@ def cause_key(cause: str, depth: int) -> str:
 def maybe_any(mask: Tensor) -> bool:
     """Whether mask may hold a True: read on the CPU (no device to wait for: a whole-batch
     scatter of zeros costs more than the test), always True on an accelerator (reading it
-    would be a host-device sync inside the bounce loop)."""
-    return mask.device.type != "cpu" or bool(mask.any())
+    would be a host-device sync inside the bounce loop). (On the CPU torch's count_nonzero of
+    2^18 bools takes ~33 us, its any() ~110 us.)"""
+    return mask.device.type != "cpu" or bool(torch.count_nonzero(mask))
 
 
 @dataclass
@@ -108,8 +109,9 @@ class LiStats:
                technique: str = "", x: Optional[Tensor] = None) -> Tensor:
         """`check` with the mask of bad rows (M,) already computed (by a fused stage); x, the
         values, only names the first bad one in strict mode."""
-        self.count(cause, depth, bad.sum())
-        if self.flagged is not None and owner.numel() and maybe_any(bad):
+        n = bad.sum()
+        self.count(cause, depth, n)
+        if self.flagged is not None and owner.numel() and (bad.device.type != "cpu" or bool(n)):
             self.flagged.index_add_(0, owner, bad.to(torch.int32))
         if self.strict and bool(bad.any()):
             i = int(bad.nonzero()[0, 0])
