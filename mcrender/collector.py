@@ -8,9 +8,10 @@ imported, the objects alive then are moved to the collector's permanent generati
 (`gc.freeze()`, once per process): collections walk only what was made after, and the exit
 takes 0.12-0.15 s.
 
-The cost: a reference cycle among the objects alive at that import is never freed (objects
-without cycles still are, by their reference counts). These are the imports' module objects,
-and whatever a program made before importing mcrender.
+A full collection runs first (~0.1 s, once), so that only live objects are frozen. The cost: a
+reference cycle among the objects alive at that import that later becomes garbage is never
+freed (objects without cycles still are, by their reference counts). These are the imports'
+module objects, and whatever a program made before importing mcrender.
 
     MCRENDER_GC_FREEZE=0    leave the collector as it is
 
@@ -32,6 +33,7 @@ def freeze_imports() -> str:
     if switched_off("MCRENDER_GC_FREEZE"):
         why = "as it is (MCRENDER_GC_FREEZE=0)"
     else:
+        gc.collect()  # (so that no garbage of the imports is frozen: ~0.1 s, once)
         gc.freeze()
         why = f"the {gc.get_freeze_count()} objects alive at mcrender's import frozen (gc.freeze)"
     _state["report"] = why

@@ -34,6 +34,8 @@ from .filters import splat_axes, splat_window, window_width
 from .fused import fused
 from .integrators.contract import LiStats
 
+MAX_RUNS = 8  # a chunk of more runs than this (a film smaller than an eighth of it) takes index_add_
+
 
 def _runs(first: int, n: int, P: int) -> list:
     """The samples (first + i) mod P, i < n, as runs of consecutive pixels: (i, pixel, length).
@@ -134,6 +136,8 @@ class Accumulator:
     def add(self, chunk: ChunkResult) -> None:
         L = chunk.L.to(torch.float64)
         runs = None if chunk.first is None or L.requires_grad else _runs(chunk.first, L.shape[0], self.n_pixels)
+        if runs is not None and len(runs) > MAX_RUNS:  # (a small film: many short runs, index_add_ is faster)
+            runs = None
         if self.weighted:
             self._add_weighted(chunk, L)
         elif runs is not None:  # (the same additions in the same order as index_add_: the same bits)

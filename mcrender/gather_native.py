@@ -159,7 +159,8 @@ NONZERO_MIN = 1 << 12  # shorter masks stay with torch's nonzero
 def nonzero_rows(mask: Tensor) -> Tensor:
     """mask.nonzero()[:, 0] for a 1-D bool mask: (count,) int64, ascending. On the CPU (mask
     large enough, the loop built, not inside a traced stage) one native pass on torch's threads;
-    the result is then a view of a buffer of len(mask) + threads entries.
+    the result is then a view of a buffer of len(mask) + threads entries (a copy where it is
+    shorter than half the mask).
 
     >>> nonzero_rows(torch.tensor([False, True, True]))
     tensor([1, 2])
@@ -171,7 +172,8 @@ def nonzero_rows(mask: Tensor) -> Tensor:
     k = max(1, torch.get_num_threads())
     out = torch.empty(m.shape[0] + k, dtype=torch.int64)
     count = _state["lib"].mc_nonzero(m.data_ptr(), m.shape[0], out.data_ptr(), k)
-    return out[:count]
+    # (a short result is copied out, so that it does not hold the whole buffer)
+    return out[:count].clone() if count < m.shape[0] // 2 else out[:count]
 
 
 def put_rows(dst: Tensor, idx: Tensor, src: Tensor) -> Tensor:
@@ -196,5 +198,7 @@ def put_rows(dst: Tensor, idx: Tensor, src: Tensor) -> Tensor:
                                    max(1, torch.get_num_threads()))
         if bad:
             raise IndexError(f"put_rows: {bad} of {idx.shape[0]} indices outside [0, {dst.shape[0]})")
+        if not dst.is_inference():  # (as index_copy_ does: a tensor saved for backward is now stale)
+            torch.autograd.graph.increment_version(dst)
         return dst
     return dst.index_copy_(0, idx, src)

@@ -31,10 +31,11 @@ def _run(env_value):
 
 def test_importing_the_renderer_freezes_the_objects_alive_then():
     """The objects alive when mcrender.render is imported (torch's among them: ~10^5 or more)
-    leave the collector's view: a cycle made before the import is never freed (the documented
-    cost), one made after is collected as usual; `report` says how many were frozen."""
+    leave the collector's view after a full collection: a cycle that was garbage before the
+    import is freed then, not frozen, and one made after is collected as usual; `report` says
+    how many were frozen."""
     frozen, early, late, report = _run(None)
-    assert frozen > 50_000 and early and not late
+    assert frozen > 50_000 and not early and not late
     # (the count then: objects of it freed by their reference counts since leave the generation)
     assert report.startswith("the ") and int(report.split()[1]) >= frozen and "gc.freeze" in report
 
