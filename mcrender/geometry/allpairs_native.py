@@ -7,10 +7,9 @@ watertight test of Woop, Benthin and Wald (as Embree's robust mode and mcrender'
 backends: a ray through a shared edge finds one of its triangles) and no branch: the closest
 hit of each lane is kept by selects. Its cost is linear in the triangle count, so a scene uses
 it only up to `ALL_PAIRS_PER_LANE` triangles per vector lane (`limit`). Measured on the Cornell
-box's recorded bounce rays (36 triangles, one thread, 2-core AMD EPYC with AVX-512, g++ 12 -O2,
-in one slow phase of the machine): 44-46 ns per ray (t, u, v included) against 75 ns for
-Embree's single-ray query, 34 against 42 ns per camera ray; with two threads 22.8 against 37.6
-ns. (Möller-Trumbore, tried first, took 10.5 ns per bounce ray in a faster phase, a third of
+box's recorded rays (36 triangles, one thread, 2-core AMD EPYC with AVX-512, g++ 12 -O2, in one
+slow phase of the machine; the triangle only): 38 ns per bounce ray against 84 ns for Embree's
+single-ray query, 33 against 46 ns per camera ray; with t, u and v, 55 against 86 ns. (Möller-Trumbore, tried first, took 10.5 ns per bounce ray in a faster phase, a third of
 this, but missed both triangles for 13-16% of rays aimed at shared edges and 20% at vertices:
 not used.)
 
@@ -114,6 +113,7 @@ static int64_t all_pairs(const struct Tris* T, const float* o, const float* d, c
   MC_NOCONTRACT_BODY
   const int F = (int)T->F;
   const float* s = T->soa;
+  const int uv = closest && t != 0;  /* (the barycentrics asked for) */
   int64_t queries = 0;
   /* the live rays of [b, e) in order of their permutation class (a counting sort) */
   const int64_t n = e - b;
@@ -148,7 +148,7 @@ static int64_t all_pairs(const struct Tris* T, const float* o, const float* d, c
     for (int64_t q0 = start[c]; q0 < start[c + 1]; q0 += AP) {
       const int w = start[c + 1] - q0 < AP ? (int)(start[c + 1] - q0) : AP;
       float ox[AP], oy[AP], oz[AP], sx[AP], sy[AP], sz[AP], tn[AP], tb[AP], Vb[AP], Wb[AP], Db[AP];
-      int best[AP], zero[AP];
+      int best[AP];
       for (int k = 0; k < AP; ++k) {
         const int64_t i = order[q0 + (k < w ? k : 0)];  /* (lanes past the end repeat a ray, never hit) */
         const float* oi = o + 3 * i, * di = d + 3 * i;
@@ -165,32 +165,40 @@ static int64_t all_pairs(const struct Tris* T, const float* o, const float* d, c
         const float p1x = s[(3 + X) * F + j], p1y = s[(3 + Y) * F + j], p1z = s[(3 + Z) * F + j];
         const float p2x = s[(6 + X) * F + j], p2y = s[(6 + Y) * F + j], p2z = s[(6 + Z) * F + j];
         int any_zero = 0;
-#pragma omp simd reduction(|:any_zero)
-        for (int k = 0; k < AP; ++k) {
-          const float az = p0z - oz[k], bz = p1z - oz[k], cz = p2z - oz[k];
-          const float Ax = (p0x - ox[k]) - sx[k] * az, Ay = (p0y - oy[k]) - sy[k] * az;
-          const float Bx = (p1x - ox[k]) - sx[k] * bz, By = (p1y - oy[k]) - sy[k] * bz;
-          const float Cx = (p2x - ox[k]) - sx[k] * cz, Cy = (p2y - oy[k]) - sy[k] * cz;
-          const float U = Cx * By - Cy * Bx, V = Ax * Cy - Ay * Cx, W = Bx * Ay - By * Ax;
-          const int pos = (U > 0.f) | (V > 0.f) | (W > 0.f), neg = (U < 0.f) | (V < 0.f) | (W < 0.f);
-          /* an edge function of exactly 0 where the others do not already decide a miss (and
-             not all three: a triangle seen edge-on): decided again in double, below */
-          const int redo = ((U == 0.f) | (V == 0.f) | (W == 0.f)) & !(pos & neg) & (pos | neg);
-          const float det = U + V + W;
-          const float Tt = sz[k] * (U * az + V * bz + W * cz);
-          const float sg = det < 0.f ? -1.f : 1.f, ad = det * sg, tt = (Tt * sg) / ad;
-          const int hit = !(pos & neg) & !redo & (det != 0.f) & (tt >= tn[k]) & (tt <= tb[k]);
-          tb[k] = hit ? tt : tb[k];
-          Vb[k] = hit ? V : Vb[k];
-          Wb[k] = hit ? W : Wb[k];
-          Db[k] = hit ? det : Db[k];
-          best[k] = best[k] ^ ((best[k] ^ j) & -hit);  /* (= j where hit) */
-          zero[k] = redo;
-          any_zero |= redo;
+        /* (two copies of the loop: without distances, the barycentrics' selects are left out) */
+#define AP_SWEEP(UV)                                                                              \
+        _Pragma("omp simd reduction(|:any_zero)")                                                \
+        for (int k = 0; k < AP; ++k) {                                                            \
+          const float az = p0z - oz[k], bz = p1z - oz[k], cz = p2z - oz[k];                        \
+          const float Ax = (p0x - ox[k]) - sx[k] * az, Ay = (p0y - oy[k]) - sy[k] * az;            \
+          const float Bx = (p1x - ox[k]) - sx[k] * bz, By = (p1y - oy[k]) - sy[k] * bz;            \
+          const float Cx = (p2x - ox[k]) - sx[k] * cz, Cy = (p2y - oy[k]) - sy[k] * cz;            \
+          const float U = Cx * By - Cy * Bx, V = Ax * Cy - Ay * Cx, W = Bx * Ay - By * Ax;         \
+          const int pos = (U > 0.f) | (V > 0.f) | (W > 0.f), neg = (U < 0.f) | (V < 0.f) | (W < 0.f); \
+          /* an edge function of exactly 0 where the others do not already decide a miss (and   \
+             not all three: a triangle seen edge-on): decided again in double, below */           \
+          const int redo = ((U == 0.f) | (V == 0.f) | (W == 0.f)) & !(pos & neg) & (pos | neg);  \
+          const float det = U + V + W;                                                            \
+          const float Tt = sz[k] * (U * az + V * bz + W * cz);                                    \
+          const float sg = det < 0.f ? -1.f : 1.f, ad = det * sg, tt = (Tt * sg) / ad;            \
+          const int hit = !(pos & neg) & !redo & (det != 0.f) & (tt >= tn[k]) & (tt <= tb[k]);    \
+          tb[k] = hit ? tt : tb[k];                                                               \
+          if (UV) { Vb[k] = hit ? V : Vb[k]; Wb[k] = hit ? W : Wb[k]; Db[k] = hit ? det : Db[k]; } \
+          best[k] = best[k] ^ ((best[k] ^ j) & -hit);  /* (= j where hit) */                     \
+          any_zero |= redo;                                                                       \
         }
+        if (uv) { AP_SWEEP(1) } else { AP_SWEEP(0) }
+#undef AP_SWEEP
         if (any_zero) {  /* (rare: a ray through an edge or a vertex, in float) */
           for (int k = 0; k < AP; ++k) {
-            if (!zero[k]) continue;
+            /* (the same float operations as the loop, uncontracted: the same values) */
+            const float az = p0z - oz[k], bz = p1z - oz[k], cz = p2z - oz[k];
+            const float Ax = (p0x - ox[k]) - sx[k] * az, Ay = (p0y - oy[k]) - sy[k] * az;
+            const float Bx = (p1x - ox[k]) - sx[k] * bz, By = (p1y - oy[k]) - sy[k] * bz;
+            const float Cx = (p2x - ox[k]) - sx[k] * cz, Cy = (p2y - oy[k]) - sy[k] * cz;
+            const float U0 = Cx * By - Cy * Bx, V0 = Ax * Cy - Ay * Cx, W0 = Bx * Ay - By * Ax;
+            const int pos0 = U0 > 0.f || V0 > 0.f || W0 > 0.f, neg0 = U0 < 0.f || V0 < 0.f || W0 < 0.f;
+            if (!((U0 == 0.f || V0 == 0.f || W0 == 0.f) && !(pos0 && neg0) && (pos0 || neg0))) continue;
             const double P[3][3] = {{(double)p0x - ox[k], (double)p0y - oy[k], (double)p0z - oz[k]},
                                     {(double)p1x - ox[k], (double)p1y - oy[k], (double)p1z - oz[k]},
                                     {(double)p2x - ox[k], (double)p2y - oy[k], (double)p2z - oz[k]}};
@@ -204,7 +212,7 @@ static int64_t all_pairs(const struct Tris* T, const float* o, const float* d, c
             const float W = (float)(X2[1] * Y2[0] - Y2[1] * X2[0]);
             const int pos = (U > 0.f) | (V > 0.f) | (W > 0.f), neg = (U < 0.f) | (V < 0.f) | (W < 0.f);
             const float det = U + V + W;
-            const float Tt = sz[k] * (U * (p0z - oz[k]) + V * (p1z - oz[k]) + W * (p2z - oz[k]));
+            const float Tt = sz[k] * (U * az + V * bz + W * cz);
             const float sg = det < 0.f ? -1.f : 1.f, ad = det * sg, tt = (Tt * sg) / ad;
             if (!(pos & neg) && det != 0.f && tt >= tn[k] && tt <= tb[k]) {
               tb[k] = tt; Vb[k] = V; Wb[k] = W; Db[k] = det; best[k] = j;
