@@ -12,8 +12,8 @@ thread and mcrender's thread pool share the work). Rays go to Embree 8 at a time
 (rtcIntersect8 / rtcOccluded8, consecutive rays, the lanes of empty intervals masked off):
 Embree's packet traversal shares each node's visit among the lanes. A mesh of a few dozen
 triangles skips Embree altogether: the same loop tests every ray against every triangle, 16 rays
-a SIMD sweep with the watertight test (`allpairs_native`: up to 4 triangles per vector lane,
-~1.7x faster than Embree's query there).
+a SIMD sweep (`allpairs_native`: up to 6 triangles per vector lane, ~4x faster than Embree's
+query there; not watertight, unlike Embree's robust queries: see there).
 
 The library is embreex's own Embree 4 (its wheel bundles it); the scene is built through ctypes
 with the same settings embreex uses (robust traversal, default build quality), so hits agree
@@ -44,7 +44,7 @@ from . import allpairs_native
 _SOURCE = r"""
 #include <stdint.h>
 #include <math.h>
-#include <stdlib.h>
+
 struct __attribute__((aligned(16))) Ray {
   float ox, oy, oz, tnear, dx, dy, dz, time, tfar; unsigned mask, id, flags; };
 struct __attribute__((aligned(16))) Hit {
