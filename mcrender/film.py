@@ -37,7 +37,7 @@ from .integrators.contract import LiStats
 MAX_RUNS = 8  # a chunk of more runs than this (a film smaller than an eighth of it) takes index_add_
 
 
-def _runs(first: int, n: int, P: int) -> list:
+def pixel_runs(first: int, n: int, P: int) -> list:
     """The samples (first + i) mod P, i < n, as runs of consecutive pixels: (i, pixel, length).
     A chunk of the render loop covers its pixels in order, so its sums are dense slice adds
     (one per pass over the image) instead of index_add_'s walk of the index: Cornell box, 2^18
@@ -135,7 +135,7 @@ class Accumulator:
 
     def add(self, chunk: ChunkResult) -> None:
         L = chunk.L.to(torch.float64)
-        runs = None if chunk.first is None or L.requires_grad else _runs(chunk.first, L.shape[0], self.n_pixels)
+        runs = None if chunk.first is None or L.requires_grad else pixel_runs(chunk.first, L.shape[0], self.n_pixels)
         if runs is not None and len(runs) > MAX_RUNS:  # (a small film: many short runs, index_add_ is faster)
             runs = None
         if self.weighted:

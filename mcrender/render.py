@@ -21,7 +21,7 @@ from torch import Tensor
 
 from . import collector, fused, malloc, threads
 from .errors import ConfigError, McRenderError, NumericalError
-from .film import Accumulator, ChunkResult, FilmSpec, TailStats, _runs
+from .film import Accumulator, ChunkResult, FilmSpec, TailStats, pixel_runs
 from .integrators import Integrator, LiStats, make_integrator
 from .samplers import make_sampler, sampler_spec
 from .samplers.base import Slot
@@ -145,13 +145,13 @@ def render_chunk(scene, integrator, spp: int, seed: int, chunk_size: int, k: int
 
 def chunk_pixels(s0: int, s1: int, P: int, device):
     """(pixel, sample number) of samples s0 <= s < s1: (s mod P, s div P), each (n,) int64,
-    built from the chunk's runs of consecutive pixels (film._runs): aranges and constants, no
+    built from the chunk's runs of consecutive pixels (film.pixel_runs): aranges and constants, no
     integer division of every sample (~1.5 ns each on the CPU: 0.5 ms a 2^18-sample chunk).
 
     >>> chunk_pixels(3, 7, 4, "cpu")
     (tensor([3, 0, 1, 2]), tensor([0, 1, 1, 1]))
     """
-    runs = _runs(s0, s1 - s0, P)
+    runs = pixel_runs(s0, s1 - s0, P)
     if not runs:
         return torch.zeros(0, dtype=torch.int64, device=device), torch.zeros(0, dtype=torch.int64, device=device)
     pix = [torch.arange(p, p + m, device=device) for _, p, m in runs]
@@ -171,7 +171,7 @@ def _pixel_xy(s0: int, s1: int, W: int, H: int, device, dtype) -> Tensor:
         xy = _XY[key] = torch.stack([(i % W).to(dtype), (i // W).to(dtype)], -1)
         if len(_XY) > 2:  # (two films at most: 8 bytes a pixel each; the oldest goes)
             _XY.pop(next(iter(_XY)))
-    runs = _runs(s0, s1 - s0, W * H)
+    runs = pixel_runs(s0, s1 - s0, W * H)
     parts = [xy[p:p + m] for _, p, m in runs]
     return parts[0] if len(parts) == 1 else torch.cat(parts) if parts else xy[:0]
 

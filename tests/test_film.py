@@ -4,15 +4,15 @@ from __future__ import annotations
 import pytest
 import torch
 
-from mcrender.film import Accumulator, ChunkResult, _runs
+from mcrender.film import Accumulator, ChunkResult, pixel_runs
 from mcrender.integrators import LiStats
 
 
 def test_runs_cover_the_samples_in_order():
     """(i, pixel, length) runs: consecutive samples, wrapping at P, covering all n once."""
-    assert _runs(0, 10, 4) == [(0, 0, 4), (4, 0, 4), (8, 0, 2)]
-    assert _runs(6, 5, 4) == [(0, 2, 2), (2, 0, 3)]
-    assert _runs(3, 1, 4) == [(0, 3, 1)] and _runs(0, 0, 4) == []
+    assert pixel_runs(0, 10, 4) == [(0, 0, 4), (4, 0, 4), (8, 0, 2)]
+    assert pixel_runs(6, 5, 4) == [(0, 2, 2), (2, 0, 3)]
+    assert pixel_runs(3, 1, 4) == [(0, 3, 1)] and pixel_runs(0, 0, 4) == []
 
 
 @pytest.mark.parametrize("moments", [True, False])
