@@ -460,8 +460,11 @@ def _find() -> tuple:
                       else "no clang++ on the PATH")
     cxx = cands[0]
     record = _probe_record(cxx)
-    if record is not None and record.exists():
-        return cxx, ""
+    try:
+        if record is not None and record.exists():
+            return cxx, ""
+    except OSError:  # (a directory that cannot be read: probe, as without a record)
+        record = None
     with tempfile.TemporaryDirectory(prefix="mcrender-clang") as d:
         f, exe = os.path.join(d, "t.cpp"), os.path.join(d, "t")
         with open(f, "w") as fh:
