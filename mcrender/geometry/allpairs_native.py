@@ -8,7 +8,8 @@ linear in the triangle count, so a scene uses it only up to `ALL_PAIRS_PER_LANE`
 vector lane (`limit`): measured on the Cornell box's recorded bounce rays (36 triangles,
 one thread, 2-core AMD EPYC with AVX-512, g++ 12 -O2), 10.5 ns per ray against 81 ns for
 Embree's single-ray query, 20 ns with the AVX2 code and 49 ns with SSE2; at 72 triangles 19 ns
-(AVX-512) and 39 ns (AVX2) against 80 ns; at 144 triangles 77 ns against 100 ns.
+(AVX-512) and 39 ns (AVX2) against 80 ns; at 144 triangles 77 ns against 100 ns (before the
+rays near an edge went to Embree, below).
 
 The kernel is C source that `embree_native` compiles into its query loop (`mc_trace` calls it
 where the scene pointer is a `Tris` and no Embree function is given), so the threading and the
@@ -21,14 +22,16 @@ Hits: t in [max(tmin, 0), tmax] (Embree's interval), u and v the barycentrics of
 third vertices (Embree's), the nearest found kept; an empty interval (tmax < tmin for closest
 rays, tmax <= tmin for shadow rays, or NaN) is a miss without a query, as in Embree's loop.
 
-Not watertight: Möller-Trumbore in float32 lets a ray within rounding of a shared edge miss
-both triangles. Of rays aimed (in float64, then rounded) at points of an icosphere's shared
-edges, 13-16% missed both; of rays aimed at its vertices, 20%; Embree's robust test missed
-0-1 of 1920 and 0 of 642. Random rays (610k recorded in the Cornell box) found the same
-triangles as Embree's but for one. The watertight test of Woop, Benthin and Wald, with pbrt's
-bound on t's rounding error (without it, rays leaving a large plane found it again), was tried
-in this loop: as robust as Embree's at edges, but 2x slower than Embree's query here, so it
-is not used. `MCRENDER_ALL_PAIRS=0` gives Embree's robust queries for every mesh.
+Edges: Möller-Trumbore in float32 is not watertight: a ray within rounding of a shared edge may
+miss both triangles (of rays aimed at points of an icosphere's shared edges, in float64 then
+rounded, 13-16% did; of rays aimed at its vertices, 20%). So a ray that comes within AP_NEAR
+(1e-4 in barycentric units) of a triangle it does not hit, nearer than its nearest hit so far,
+is answered by Embree's robust (watertight) query of the same triangles instead: 0-1 of 1920
+edge rays and 0 of 642 vertex rays then miss, as with Embree alone. The extra test costs: the
+Cornell box's bounce rays took 27 ns with it against 16 without (Embree's query: 91), one
+slow phase of the machine. The watertight test of Woop, Benthin and Wald inside the loop was also tried:
+without pbrt's bound on t's rounding error, rays leaving a 100-unit plane hit it again; with
+it, the loop was slower than Embree's query.
 
     MCRENDER_ALL_PAIRS=0    never use it (Embree's BVH for every mesh)
 """
@@ -46,7 +49,8 @@ ALL_PAIRS_PER_LANE = 6  # a mesh of at most 6 triangles per vector lane uses all
 class Tris(ctypes.Structure):
     """The kernel's view of a mesh: F triangles as 9 float32 arrays of F (p0 xyz, e1 xyz,
     e2 xyz with e1 = p1 - p0, e2 = p2 - p0)."""
-    _fields_ = [("F", ctypes.c_int64), ("soa", ctypes.c_void_p)]
+    _fields_ = [("F", ctypes.c_int64), ("soa", ctypes.c_void_p), ("fi", ctypes.c_void_p), ("fo", ctypes.c_void_p),
+                ("scene", ctypes.c_void_p)]
 
 
 def layout(tri: torch.Tensor) -> torch.Tensor:
@@ -75,7 +79,10 @@ SOURCE = r"""
 #define MC_CLONES 0
 #define MC_TARGETS
 #endif
-struct Tris { int64_t F; const float* soa; };
+/* fi, fo, scene: Embree's rtcIntersect1 / rtcOccluded1 and its scene of the same triangles, which
+   answer the rays that pass within AP_NEAR of an edge (see all_pairs) */
+struct Tris { int64_t F; const float* soa; void* fi; void* fo; void* scene; };
+#define AP_NEAR 1e-4f  /* barycentric margin of the rays that Embree's robust test answers */
 #define AP 16  /* rays per sweep */
 
 /* rays [b, e): closest hits (closest = 1: prim, and t, u, v unless NULL) or occlusion (occ).
@@ -93,7 +100,7 @@ static int64_t all_pairs(const struct Tris* T, const float* o, const float* d, c
   for (int64_t b0 = b; b0 < e; b0 += AP) {
     const int w = e - b0 < AP ? (int)(e - b0) : AP;
     float ox[AP], oy[AP], oz[AP], dx[AP], dy[AP], dz[AP], tn[AP], tb[AP];
-    int best[AP];
+    int best[AP], near[AP];
     int live = 0;
     for (int k = 0; k < AP; ++k) {
       const int64_t i = b0 + (k < w ? k : 0);  /* (lanes past the end repeat ray b0, never hit) */
@@ -104,6 +111,7 @@ static int64_t all_pairs(const struct Tris* T, const float* o, const float* d, c
       tn[k] = tmin[i] > 0.f ? tmin[i] : 0.f;
       tb[k] = on ? tmax[i] : -1.f / 0.f;  /* (the nearest hit so far bounds the interval) */
       best[k] = -1;
+      near[k] = 0;
     }
     queries += live;
     for (int j = 0; live && j < F; ++j) {
@@ -121,14 +129,36 @@ static int64_t all_pairs(const struct Tris* T, const float* o, const float* d, c
         const float qx = sy * az - sz * ay, qy = sz * ax - sx * az, qz = sx * ay - sy * ax;
         const float vv = (dx[k] * qx + dy[k] * qy + dz[k] * qz) * inv;
         const float tt = (bx * qx + by * qy + bz * qz) * inv;
+        /* (within AP_NEAR of the triangle, nearer than the nearest so far, not a hit: where
+           Moller-Trumbore's float rounding may open a crack between two triangles) */
+        const int close = (det != 0.f) & (uu >= -AP_NEAR) & (vv >= -AP_NEAR) & (uu + vv <= 1.f + AP_NEAR) &
+                          (tt >= tn[k]) & (tt <= tb[k]);
         const int hit = (det != 0.f) & (uu >= 0.f) & (vv >= 0.f) & (uu + vv <= 1.f) &
                         (tt >= tn[k]) & (tt <= tb[k]);
         tb[k] = hit ? tt : tb[k];
         best[k] = best[k] ^ ((best[k] ^ j) & -hit);  /* (= j where hit) */
+        near[k] |= close & !hit;
       }
     }
     for (int k = 0; k < w; ++k) {
       const int64_t i = b0 + k;
+      if (near[k] && T->fi) {  /* (a ray near an edge: Embree's robust, watertight answer) */
+        if (closest) {
+          struct RayHit rh;
+          set_ray(&rh.ray, o + 3 * i, d + 3 * i, tmin[i], tmax[i]);
+          rh.hit.geom = INVALID; rh.hit.prim = INVALID; rh.hit.inst[0] = INVALID;
+          ((isect_fn)T->fi)(T->scene, &rh, 0);
+          const int h = rh.hit.geom != INVALID;
+          prim[i] = h ? (int64_t)rh.hit.prim : -1;
+          if (t) { t[i] = h ? rh.ray.tfar : 1.f / 0.f; u[i] = h ? rh.hit.u : 0.f; v[i] = h ? rh.hit.v : 0.f; }
+        } else {
+          struct Ray r;
+          set_ray(&r, o + 3 * i, d + 3 * i, tmin[i], tmax[i]);
+          ((occ_fn)T->fo)(T->scene, &r, 0);
+          occ[i] = r.tfar == -1.f / 0.f;
+        }
+        continue;
+      }
       if (!closest) { occ[i] = best[k] >= 0; continue; }
       prim[i] = best[k];
       if (!t) continue;

@@ -12,8 +12,8 @@ thread and mcrender's thread pool share the work). Rays go to Embree 8 at a time
 (rtcIntersect8 / rtcOccluded8, consecutive rays, the lanes of empty intervals masked off):
 Embree's packet traversal shares each node's visit among the lanes. A mesh of a few dozen
 triangles skips Embree altogether: the same loop tests every ray against every triangle, 16 rays
-a SIMD sweep (`allpairs_native`: up to 6 triangles per vector lane, ~4x faster than Embree's
-query there; not watertight, unlike Embree's robust queries: see there).
+a SIMD sweep (`allpairs_native`: up to 6 triangles per vector lane, 2-3x faster than Embree's
+query there; the rays it nearly hits near an edge are given to Embree's robust query).
 
 The library is embreex's own Embree 4 (its wheel bundles it); the scene is built through ctypes
 with the same settings embreex uses (robust traversal, default build quality), so hits agree
@@ -292,7 +292,7 @@ class NativeScene:
 
     # (handles and counters of this process: not what a fused stage's trace could bake in)
     _fingerprint_skip = ("_emb", "_loop", "_fi", "_fo", "_packet", "_device", "_scene", "queries", "_soa",
-                         "_tris", "all_pairs", "lanes")
+                         "_tris", "all_pairs", "lanes", "_target", "_fi_loop")
 
     def __init__(self, tri: torch.Tensor, packets: Optional[bool] = None, all_pairs: Optional[bool] = None):
         """packets: trace 8 rays at a time (default: unless MCRENDER_EMBREE_PACKETS=0).
@@ -308,12 +308,6 @@ class NativeScene:
             all_pairs = not switched_off("MCRENDER_ALL_PAIRS") and F <= allpairs_native.limit(self.lanes)
         self.all_pairs = bool(all_pairs)
         self._packet = (None, None)
-        if self.all_pairs:  # (no Embree scene: the loop reads the triangles' arrays)
-            self._soa = allpairs_native.layout(tri)
-            self._tris = allpairs_native.Tris(F, self._soa.data_ptr())
-            self._fi = self._fo = None
-            self._scene = ctypes.addressof(self._tris)
-            return
         if packets is None:
             packets = not switched_off("MCRENDER_EMBREE_PACKETS")
         self._fi = ctypes.cast(emb.rtcIntersect1, VP).value
@@ -350,10 +344,18 @@ class NativeScene:
         err = emb.rtcGetDeviceError(self._device)
         if err:
             raise OSError(f"Embree scene build failed (error {err})")
+        self._target = scene  # (what the loop queries)
+        if self.all_pairs:  # (the loop reads the triangles' arrays; Embree answers rays near an edge)
+            self._soa = allpairs_native.layout(tri)
+            self._tris = allpairs_native.Tris(F, self._soa.data_ptr(), self._fi, self._fo, scene)
+            self._target = ctypes.addressof(self._tris)
+            self._fi_loop = None
+        else:
+            self._fi_loop = self._fi
 
     def __del__(self):
         try:
-            if self._scene and not self.all_pairs:
+            if self._scene:
                 self._emb.rtcReleaseScene(self._scene)
             if self._device:
                 self._emb.rtcReleaseDevice(self._device)
@@ -390,15 +392,15 @@ class NativeScene:
         outs = [P(prim), P(t), P(u), P(v)]
 
         def share(cb, ce, ob, oe):
-            return self._loop.mc_trace(self._fi, self._fo, *self._packet, self._scene, *cp, cb, ce, *outs, *op,
-                                       ob, oe, P(occ))
+            return self._loop.mc_trace(self._fi_loop, self._fo, *self._packet, self._target, *cp, cb, ce, *outs,
+                                       *op, ob, oe, P(occ))
 
         k = max(1, min(threads, (n + m) // PARALLEL_MIN_RAYS))
         if k == 1:
             queries = share(0, n, 0, m)
         elif self._loop.mc_openmp():
-            queries = self._loop.mc_trace_par(self._fi, self._fo, *self._packet, self._scene, *cp, n, *outs, *op,
-                                              m, P(occ), k, GRAIN)
+            queries = self._loop.mc_trace_par(self._fi_loop, self._fo, *self._packet, self._target, *cp, n, *outs,
+                                              *op, m, P(occ), k, GRAIN)
         else:  # k shares of the combined work: cut both ranges at the same fractions
             from ..threads import pool
             cn = [n * i // k for i in range(k + 1)]

@@ -372,6 +372,22 @@ def test_all_pairs_find_what_embree_finds(monkeypatch):
     live = int((closest.tmax >= closest.tmin).sum() + (shadow.tmax > shadow.tmin).sum())
     assert ap.queries == emb.queries == 2 * live
 
+    # watertight where it matters: rays aimed at points of shared edges and at vertices find a
+    # triangle as often as with Embree's robust test (Moller-Trumbore alone missed 13-16% of the
+    # edge rays and 20% of the vertex rays; the rays it nearly hits are answered by Embree)
+    mesh = trimesh.creation.icosphere(2)
+    v = torch.tensor(mesh.vertices, dtype=torch.float32)
+    e = torch.tensor(mesh.edges_unique)
+    s = torch.rand(len(e), 1, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    aim = torch.cat([v[e[:, 0]].double() + s * (v[e[:, 1]].double() - v[e[:, 0]].double()), v.double()])
+    src = torch.randn(len(aim), 3, generator=torch.Generator().manual_seed(3), dtype=torch.float64) * 0.3
+    dd = (aim - src) / (aim - src).norm(dim=-1, keepdim=True)
+    aimed = Rays(src.float(), dd.float(), torch.zeros(len(aim)), torch.full((len(aim),), float("inf")))
+    misses = int((ap.trace(aimed, None)[0] < 0).sum())
+    assert misses <= int((emb.trace(aimed, None)[0] < 0).sum()) + 1, misses
+    blocked = ap.trace(None, Rays(src.float(), dd.float(), torch.zeros(len(aim)), torch.full((len(aim),), 5.0)))[4]
+    assert int((~blocked).sum()) <= misses + 1
+
     small = tri[:allpairs_native.limit(ap.lanes)]
     assert embree_native.NativeScene(small).all_pairs
     assert not embree_native.NativeScene(tri[:allpairs_native.limit(ap.lanes) + 1]).all_pairs
