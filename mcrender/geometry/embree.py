@@ -66,8 +66,8 @@ class EmbreeBackend:
             if nat.all_pairs:
                 from .allpairs_native import limit
                 return (f"embree backend, all pairs instead (native loop: {nat._tris.F} triangles, every ray "
-                        f"against each, {nat.lanes} vector lanes; used up to {limit(nat.lanes)}; "
-                        "closest and shadow rays in one pass)")
+                        f"against each, {nat.lanes} vector lanes; used up to {limit(nat.lanes)}; rays near an "
+                        "edge answered by Embree's robust query; closest and shadow rays in one pass)")
             size = "8-ray packets" if nat._packet[0] else "single rays"
             return f"embree (native queries, {size}; closest and shadow rays in one pass)"
         return f"embree (embreex queries; native loop {self._why or embree_native.reason()})"
