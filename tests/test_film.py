@@ -35,6 +35,7 @@ def test_a_chunk_in_render_order_adds_the_same_bits_as_index_add(moments):
     x = torch.randn(50, 3, dtype=torch.float64, requires_grad=True)
     c = Accumulator(P)
     c.add(ChunkResult(torch.arange(50), x, 0, LiStats(), first=0))
+    assert "IndexAdd" in type(c.sum.grad_fn).__name__  # (the differentiable path, not slice adds)
     c.sum.sum().backward()
     assert torch.equal(x.grad, torch.ones_like(x))
 

@@ -88,6 +88,8 @@ def test_native_nonzero_equals_torchs_on_every_thread_count(monkeypatch):
     short = torch.rand(G.NONZERO_MIN - 1, generator=g) < 0.5
     assert torch.equal(rows_where(short), short.nonzero()[:, 0])
     assert torch.equal(rows_where(torch.tensor([0, 2, 0, 5] * 2000)), torch.arange(1, 8000, 2))  # (int: torch's)
+    wide = torch.rand(5000, 2, generator=g) < 0.5  # (not 1-D: torch's)
+    assert torch.equal(rows_where(wide), wide.nonzero()[:, 0])
 
 
 def test_native_put_equals_index_copy_and_raises_out_of_range():
