@@ -13,6 +13,17 @@ reference cycle among the objects alive at that import that later becomes garbag
 freed (objects without cycles still are, by their reference counts). These are the imports'
 module objects, and whatever a program made before importing mcrender.
 
+Torch's own import, the largest part (~1 s, ~1.7 x 10^5 objects), runs with the collector
+paused when the `mcrender` package is the first to import it (`import_torch`): the three or so
+full collections that ran during it (0.16 s measured, each walking everything imported so far)
+do not run, and its objects are frozen straight after, without the full collection (0.14 s) that
+would find its garbage first. A process that imports mcrender first starts ~0.2-0.3 s sooner
+(1.10-1.27 s against 1.35-1.74 s to import mcrender.render, alternated, 2-core AMD EPYC). The
+cost: the ~7000 objects that torch's import leaves in reference cycles, garbage already (0.65 MB
+by sys.getsizeof), are frozen with the rest and never freed. What the program made before is
+collected first (little: torch is not imported yet); where torch was imported before mcrender,
+or the collector is off, torch's import is left as it was.
+
     MCRENDER_GC_FREEZE=0    leave the collector as it is
 
 `report()` says what was done; `mcrender info` prints it.
@@ -20,10 +31,26 @@ module objects, and whatever a program made before importing mcrender.
 from __future__ import annotations
 
 import gc
+import sys
 
 from .native import switched_off
 
 _state: dict = {}
+
+
+def import_torch() -> None:
+    """Import torch with the collector paused and freeze its objects (see the module docstring);
+    nothing where torch is imported already, the collector is disabled or MCRENDER_GC_FREEZE=0."""
+    if "torch" in sys.modules or not gc.isenabled() or switched_off("MCRENDER_GC_FREEZE"):
+        return
+    gc.collect()  # (the program's garbage from before: torch's objects are not there yet)
+    gc.disable()
+    try:
+        import torch  # noqa: F401
+    finally:
+        gc.freeze()
+        gc.enable()
+    _state["torch"] = gc.get_freeze_count()
 
 
 def freeze_imports() -> str:
@@ -36,6 +63,8 @@ def freeze_imports() -> str:
         gc.collect()  # (so that no garbage of the imports is frozen: ~0.1 s, once)
         gc.freeze()
         why = f"the {gc.get_freeze_count()} objects alive at mcrender's import frozen (gc.freeze)"
+        if "torch" in _state:
+            why += f"; torch imported with the collector paused, its {_state['torch']} objects frozen uncollected"
     _state["report"] = why
     return why
 

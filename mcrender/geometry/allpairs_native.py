@@ -29,7 +29,13 @@ rounded, 13-16% did; of rays aimed at its vertices, 20%). So a ray that comes wi
 is answered by Embree's robust (watertight) query of the same triangles instead: 0-1 of 1920
 edge rays and 0 of 642 vertex rays then miss, as with Embree alone. The extra test costs: the
 Cornell box's bounce rays took 27 ns with it against 16 without (Embree's query: 91), one
-slow phase of the machine. The watertight test of Woop, Benthin and Wald inside the loop was also tried:
+slow phase of the machine.
+
+The sweep's loop: the inside test is the least of u, v and 1 - u - v against 0 (three compares
+instead of six, and the margin's test the same value against -AP_NEAR), and the nearest hit so
+far enters the test of the next triangle through one compare and one select only. Bounce rays
+of the Cornell box, kernel alone, one thread: 25.4-25.8 against 32.6-33.1 ns for closest hits
+(with t, u, v), 15.7-16.3 against 22.0-22.7 ns for shadow rays (alternated, three rounds). The watertight test of Woop, Benthin and Wald inside the loop was also tried:
 without pbrt's bound on t's rounding error, rays leaving a 100-unit plane hit it again; with
 it, the loop was slower than Embree's query.
 
@@ -109,7 +115,7 @@ static int64_t all_pairs(const struct Tris* T, const float* o, const float* d, c
       ox[k] = o[3 * i]; oy[k] = o[3 * i + 1]; oz[k] = o[3 * i + 2];
       dx[k] = d[3 * i]; dy[k] = d[3 * i + 1]; dz[k] = d[3 * i + 2];
       tn[k] = tmin[i] > 0.f ? tmin[i] : 0.f;
-      tb[k] = on ? tmax[i] : -1.f / 0.f;  /* (the nearest hit so far bounds the interval) */
+      tb[k] = on ? tmax[i] : -INFINITY;  /* (the nearest hit so far bounds the interval) */
       best[k] = -1;
       near[k] = 0;
     }
@@ -131,13 +137,19 @@ static int64_t all_pairs(const struct Tris* T, const float* o, const float* d, c
         const float tt = (bx * qx + by * qy + bz * qz) * inv;
         /* (within AP_NEAR of the triangle, nearer than the nearest so far, not a hit: where
            Moller-Trumbore's float rounding may open a crack between two triangles) */
-        const int close = (det != 0.f) & (uu >= -AP_NEAR) & (vv >= -AP_NEAR) & (uu + vv <= 1.f + AP_NEAR) &
-                          (tt >= tn[k]) & (tt <= tb[k]);
-        const int hit = (det != 0.f) & (uu >= 0.f) & (vv >= 0.f) & (uu + vv <= 1.f) &
-                        (tt >= tn[k]) & (tt <= tb[k]);
-        tb[k] = hit ? tt : tb[k];
-        best[k] = best[k] ^ ((best[k] ^ j) & -hit);  /* (= j where hit) */
-        near[k] |= close & !hit;
+        /* the least of the three barycentrics, u, v and 1 - u - v: the triangle's inside where it
+           is >= 0 (NaN where u or v is: 1 - u - v is NaN then, and the last select keeps it) */
+        const float m0 = uu < vv ? uu : vv, w0 = 1.f - (uu + vv), m = m0 < w0 ? m0 : w0;
+        const int front = (det != 0.f) & (tt >= tn[k]);
+        const int in = front & (m >= 0.f);
+        const int close = front & (m >= -AP_NEAR) & !in;
+        /* (the nearest so far enters one compare and one select, the only chain from triangle to
+           triangle; GCC had tested it first, then the others masked by it, one after another) */
+        const float tc = in ? tt : INFINITY;
+        const int nearer = tc <= tb[k];
+        best[k] = best[k] ^ ((best[k] ^ j) & -(in & nearer));  /* (= j where hit) */
+        near[k] |= close & (tt <= tb[k]);
+        tb[k] = nearer ? tc : tb[k];
       }
     }
     for (int k = 0; k < w; ++k) {
