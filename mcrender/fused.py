@@ -54,13 +54,13 @@ from .errors import ConfigError
 AUTO_MIN_SAMPLES = 1 << 25
 _ON, _OFF = ("1", "on", "true", "yes"), ("0", "off", "false", "no")
 _state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None,
-          "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "swept": 0, "scene_keys": None,
+          "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "swept": 0, "warm_ups": 0, "scene_keys": None,
           "used": set(), "variants": {}}
 # (used: keys of the packages the current render ran; variants: key -> its aot variant)
 _packages: dict = {}   # stage key -> loaded aot.Package (this process)
 _failed: dict = {}     # stage key -> why it could not be exported or compiled ahead of time
 _built_shapes: set = set()  # structure keys of the packages this process built
-_warmed: set = set()   # (stage, argument text, id(context)) whose first call ran eager
+_warmed: set = set()   # (stage, argument text, id(context)) whose first call was made (see _package)
 
 
 def _compile_errors() -> tuple:
@@ -234,17 +234,26 @@ def _package(fn, args, kwargs):
         text, spec, leaves, batched = aot.args_key((rest, kwargs), _rows(args))
         if not leaves:
             return None, None
-        # the first call of this stage with these arguments for this context runs eager: what
-        # the stage builds lazily (albedo tables, constants of textured BSDFs) then exists as
-        # real tensors before a trace would bake fakes of them
+        # before the first trace of this stage with these arguments for this context it runs
+        # eager once, its result unused: what the stage builds lazily (albedo tables, constants
+        # of textured BSDFs) then exists as real tensors before a trace would bake fakes of
+        # them. Not where its package is on disk to load (no trace then: the eager call cost a
+        # warm process 0.1-0.3 s). Either way the call's result is the package's, so a render
+        # has the same bits whether its packages were built or loaded
         first = (fn, text, id(ctx))
-        if first not in _warmed:
-            _warmed.add(first)
-            if _state["scene_keys"] is not None:
-                _state["scene_keys"].pop(id(ctx), None)
-            return None, "eager"
-        content, structure = _scene_keys(ctx)
+        warm_up = first not in _warmed and not aot.exists(_stage_key(fn, _scene_keys(ctx)[0], text,
+                                                                       leaves[0].device))
+        _warmed.add(first)
     except Exception as exc:  # (arguments or a context the keys cannot take: no package)
+        return _no_package(fn, None, exc)
+    if warm_up:  # (outside the try: an error of the stage itself is the caller's)
+        _state["warm_ups"] += 1
+        fn(*args, **kwargs)
+        if _state["scene_keys"] is not None:
+            _state["scene_keys"].pop(id(ctx), None)
+    try:
+        content, structure = _scene_keys(ctx)
+    except Exception as exc:
         return _no_package(fn, None, exc)
     key = _stage_key(fn, content, text, leaves[0].device)
     pkg = _packages.get(key)
@@ -330,8 +339,6 @@ def fused(fn=None, *, when=None):
             return fn(*args, **kwargs)
         if mode() != "jit":
             pkg, leaves = _package(fn, args, kwargs)
-            if leaves == "eager":  # (see _package: a first call, run eager)
-                return fn(*args, **kwargs)
             if pkg is not None:
                 _state["calls"] += 1
                 _state["aot_calls"] += 1
@@ -371,14 +378,15 @@ def fused(fn=None, *, when=None):
 
 def reset_report() -> None:
     _state.update(compile_s=0.0, graphs=0, calls=0, built=0, loaded=0, aot_calls=0, fallback={}, swept=0,
-                  used=set(), variants={})
+                  warm_ups=0, used=set(), variants={})
 
 
 def report() -> dict:
     """What the last renders compiled: mode, whether stages ran compiled, the seconds spent
     building or loading packages and in calls that compiled a torch.compile graph, the
     packages built and loaded, the graphs made, the compiled calls (of them from packages:
-    aot_calls), how many of the packages run are of each build variant (`aot_variants`, see
+    aot_calls), the eager calls before a package was first built (`eager_warm_ups`, see
+    _package), how many of the packages run are of each build variant (`aot_variants`, see
     mcrender.aot.VARIANTS) and, where a stage could not be compiled ahead of time, why
     (`aot_fallback`)."""
     out = {"mode": mode(), "active": _state["active"], "compile_s": round(_state["compile_s"], 3),
@@ -388,6 +396,8 @@ def report() -> dict:
         out["aot_fallback"] = dict(_state["fallback"])  # stage -> why it has no package
     if _state["variants"]:  # how many of the packages run are of each variant (mcrender.aot)
         out["aot_variants"] = dict(sorted(collections.Counter(_state["variants"].values()).items()))
+    if _state["warm_ups"]:
+        out["eager_warm_ups"] = _state["warm_ups"]
     if _state["swept"]:
         out["aot_swept"] = _state["swept"]  # stage calls of a changed scene run by torch.compile
     if _state["unavailable"] is not None:

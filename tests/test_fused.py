@@ -124,6 +124,8 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     c = res.compile
     assert c["active"] and c["packages_built"] + c["packages_loaded"] == 5 and c["graphs"] == 0, c
     assert c["aot_calls"] == c["calls"] > 0 and "aot_fallback" not in c, c
+    # (a stage runs eager once before its package is built, not before one is loaded)
+    assert c.get("eager_warm_ups", 0) == c["packages_built"], c
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
     assert res.discarded == ref.discarded and res.rays_per_depth == ref.rays_per_depth
     again = render(scene, {**INTEG, "max_depth": 8}, spp=2, seed=4, chunk_size=700)
@@ -137,6 +139,7 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     loaded = json.loads(out.stdout.strip().splitlines()[-1])
     assert loaded["active"] and loaded["packages_loaded"] == 5 and loaded["packages_built"] == 0, loaded
+    assert "eager_warm_ups" not in loaded and loaded["aot_calls"] == c["aot_calls"], loaded
     assert loaded["compile_s"] < 2.0, loaded  # (loading: milliseconds; a re-trace would take seconds)
     np.testing.assert_array_equal(np.load(tmp_path / "loaded.npy"), np.load(tmp_path / "compiled.npy"))
     # the render's marker lists its packages: with one of them gone, the setting is not warm
@@ -281,7 +284,6 @@ def test_without_a_compiler_auto_falls_back_to_eager_and_says_so(monkeypatch):
     monkeypatch.setattr(fused, "_warmed", set())
     monkeypatch.setenv("MCRENDER_COMPILE", "1")
     with fused.active(True), torch.no_grad(), pytest.raises(ConfigError, match="MCRENDER_COMPILE=1"):
-        stage(torch.ones(2))  # (a stage's first call runs eager: see fused._package)
         stage(torch.ones(2))
     monkeypatch.setenv("MCRENDER_COMPILE", "auto")
     monkeypatch.setattr(fused, "_failed", {})
@@ -352,10 +354,11 @@ def test_changed_context_values_get_no_stale_package(monkeypatch, tmp_path):
     ctx, x = _Context(2.0), torch.arange(6.0).reshape(3, 2)
     fused.reset_report()
     with fused.active(True), torch.no_grad():
-        assert torch.equal(_scaled(ctx, x), x * 2 + 1)  # (a first call runs eager)
-        assert fused.report()["packages_built"] == 0
+        # (the first call runs the stage eager once, then builds and runs its package)
         assert torch.equal(_compiled(lambda: _scaled(ctx, x)), x * 2 + 1)
-    assert fused.report()["packages_built"] == 1
+        assert fused.report()["packages_built"] == 1 and fused.report()["aot_calls"] == 1
+        assert torch.equal(_scaled(ctx, x), x * 2 + 1)
+    assert fused.report()["packages_built"] == 1 and fused.report()["aot_calls"] == 2
     ctx.k.fill_(3.0)
     with fused.active(True), torch.no_grad():
         assert torch.equal(_scaled(ctx, x), x * 3 + 1)
@@ -421,7 +424,7 @@ def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
 @shares_cornell_packages
 def test_albedo_roulette_builds_its_lazy_tables_before_export(monkeypatch, tmp_path, aot_dir):
     """Albedo roulette reads the rough metal's albedo table, built lazily at its first use: a
-    stage's first call runs eager, so the table exists as real values before export traces the
+    stage runs eager once before its package is built, so the table exists as real values before export traces the
     stage (a table built inside the trace would be a fake tensor). Same image as eager."""
     scene = _cornell_with_sphere(tmp_path, res=12)
     integ = {"type": "path", "max_depth": 5, "rr": "albedo", "rr_depth": 1}
