@@ -186,9 +186,12 @@ MCRENDER_KMP void __kmpc_end_serialized_parallel(void*, int32_t) {}
 # log1p are evaluated in double and rounded once: erf as an odd polynomial on [0, 1] (relative
 # error 1.3e-9) and 1 - exp(a fit of log erfc on [1, 4], absolute error 5e-9) beyond; log1p as
 # log(u) x / (u - 1), u = 1 + x; erfinv as Winitzki's approximation refined by three Newton
-# steps on that erf. All tested against torch on a dense grid. Double: atan2, atan, erf, erfinv and
-# log1p (the Beckmann sampler's float64 math) within 1-3 ulps of double (below). Other types
-# (and double asin, acos) keep std:: (and ATen's calc_erfinv).
+# steps on that erf. All tested against torch on a dense grid. Double: atan2, atan, erf, erfinv,
+# log1p, exp and log (the Beckmann sampler's float64 math) within 1-4 ulps of double (below).
+# Other types (and double asin, acos, sin, cos) keep std:: (and ATen's calc_erfinv). (A double
+# sin and cos by Cody and Waite's reduction was 14x faster than std:: in a 512-bit loop, but only
+# without the branch to std:: for large arguments, which its reduction cannot take; with the
+# branch, clang's predicated loop lost most of it: not used.)
 MATH = r"""
 #include <cmath>
 namespace mcrender_math {
@@ -278,6 +281,29 @@ MCRENDER_MATH_INLINE double exp(double x) {
   const double s2 = __builtin_bit_cast(double, (long long)(k2 + 1023.0) << 52);
   return x != x ? x : (p * s1) * s2;
 }
+// log within 1 ulp (also inside erfinv and log1p: std::log in a 512-bit loop is a scalar call per
+// lane, 4x slower in a loop of its own): x = 2^e (1 + f) with 1 + f in [sqrt(1/2), sqrt(2)), log(1 + f) = 2 atanh(s),
+// s = f / (2 + f), written f - f^2/2 + s (f^2/2 + R(s^2)) so that f enters exactly, R the series
+// of 2 atanh(s) / s - 2 to s^26 (its remainder below 10^-20); e ln2 from the two parts of ln2 of
+// exp's reduction; subnormal x scaled by 2^54 first; 0, negative, inf and NaN as std::log.
+MCRENDER_MATH_INLINE double log(double x) {
+  const bool sub = x < 2.2250738585072014e-308;
+  const double xs = sub ? x * 18014398509481984.0 : x;
+  const long long b = __builtin_bit_cast(long long, xs);
+  long long e = ((b >> 52) & 0x7ff) - 1023 - (sub ? 54 : 0);
+  long long mb = (b & 0xfffffffffffffLL) | 0x3ff0000000000000LL;  // 1 + f in [1, 2)
+  const bool half = mb > 0x3ff6a09e667f3bcdLL;                     // above sqrt(2): halve it
+  mb -= half ? (1LL << 52) : 0;
+  e += half ? 1 : 0;
+  const double f = __builtin_bit_cast(double, mb) - 1.0, s = f / (2.0 + f), z = s * s, hf = 0.5 * f * f;
+  const double R = z * (0.6666666666666666 + z * (0.4 + z * (0.2857142857142857 + z * (0.2222222222222222
+      + z * (0.18181818181818182 + z * (0.15384615384615385 + z * (0.13333333333333333 + z * (0.11764705882352941
+      + z * (0.10526315789473684 + z * (0.09523809523809523 + z * (0.08695652173913043 + z * (0.08
+      + z * 0.07407407407407407))))))))))));
+  const double dk = (double)e;
+  const double r = dk * 6.93147180369123816490e-01 + (f - (hf - (s * (hf + R) + dk * 1.90821492927058770002e-10)));
+  return x > 0.0 ? (x == INFINITY ? x : r) : (x == 0.0 ? -INFINITY : (x != x ? x : NAN));
+}
 MCRENDER_MATH_INLINE double erf_taylor(double x) {  // erf(x), |x| <= 1: x sum_n 2/sqrt(pi) (-x^2)^n / (n! (2n + 1)), n <= 18
   static constexpr double c[19] = {
       4.763348040515068e-18, -9.063970842808673e-17, 1.6342614095367152e-15, -2.7835162072109215e-14,
@@ -318,7 +344,7 @@ MCRENDER_MATH_INLINE double erf(double x) {
 }
 MCRENDER_MATH_INLINE double erfinv(double y) {
   const double a = std::fabs(y), q = 1.0 - a;
-  const double w = std::log(q * (1.0 + a)), b = 4.330746750799873 + 0.5 * w;
+  const double w = log(q * (1.0 + a)), b = 4.330746750799873 + 0.5 * w;
   double x = std::sqrt(std::sqrt(b * b - w / 0.147) - b);
 #pragma clang loop unroll(full)
   for (int k = 0; k < 3; k++) {  // Halley: f = erf(x) - |y|, f' = 2/sqrt(pi) e^-x^2, f'' = -2 x f'
@@ -331,7 +357,7 @@ MCRENDER_MATH_INLINE double erfinv(double y) {
 }
 MCRENDER_MATH_INLINE double log1p(double x) {
   const double u = 1.0 + x;
-  const double r = u == 1.0 ? x : std::log(u) * (x / (u - 1.0));
+  const double r = u == 1.0 ? x : log(u) * (x / (u - 1.0));
   return x == INFINITY ? x : r;
 }
 MCRENDER_MATH_INLINE double atan_unit(double a) {  // atan(a), a in [0, 1]
@@ -372,10 +398,11 @@ template <class A> inline auto erf(A x) { return std::erf(x); }
 template <class A> inline auto erfinv(A x) { return calc_erfinv(x); }
 template <class A> inline auto log1p(A x) { return std::log1p(x); }
 template <class A> inline auto exp(A x) { return std::exp(x); }
+template <class A> inline auto log(A x) { return std::log(x); }
 }  // namespace mcrender_math
 """
 # the inductor ops that call MATH's functions
-MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p", "exp")
+MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p", "exp", "log")
 
 # compile and link flags of the kernels: OpenMP code generation in clang's front end only
 # (-Xclang -fopenmp: the driver then links no libomp), libgomp linked as g++'s kernels link it;

@@ -356,7 +356,7 @@ _MATH64_PROGRAM = r"""
 #include <vector>
 int main() {
   int n; if (std::fread(&n, 4, 1, stdin) != 1) return 1;
-  std::vector<double> a(n), b(n), out(6 * size_t(n));
+  std::vector<double> a(n), b(n), out(8 * size_t(n));
   if (std::fread(a.data(), 8, n, stdin) != size_t(n) || std::fread(b.data(), 8, n, stdin) != size_t(n)) return 1;
   for (int i = 0; i < n; i++) {
     out[i] = mcrender_math::atan2(a[i], b[i]);
@@ -365,6 +365,8 @@ int main() {
     out[3 * n + i] = mcrender_math::log1p(b[i]);
     out[4 * n + i] = mcrender_math::erfinv(b[i]);
     out[5 * n + i] = mcrender_math::exp(a[i] * 107.0);
+    out[6 * n + i] = mcrender_math::log(std::fabs(b[i]) * (i % 5 == 0 ? -1.0 : 1.0));
+    out[7 * n + i] = mcrender_math::log(std::fabs(a[i]) * 1e-300);
   }
   std::fwrite(out.data(), 8, out.size(), stdout);
 }
@@ -390,21 +392,25 @@ def _math64_errors(tmp_path, header_text: str, clang: bool = False) -> dict:
     b = torch.cat([wide(), torch.empty(n, **f64).uniform_(-1, 1, generator=g), tails,
                    torch.empty(n, **f64).uniform_(-1e-3, 1e-3, generator=g), sp.repeat(len(sp))])
     m = a.numel()
+    sign = torch.where(torch.arange(m) % 5 == 0, -1.0, 1.0).double()
     raw = _run(tmp_path, "math64", _MATH64_PROGRAM, "#pragma once\n" + header_text,
                struct.pack("<i", m) + a.numpy().tobytes() + b.numpy().tobytes(), clang)
-    got = torch.frombuffer(bytearray(raw), **f64).reshape(6, m)
+    got = torch.frombuffer(bytearray(raw), **f64).reshape(8, m)
     # (torch's float64 log1p flushes a subnormal argument to +0: log1p(x) = x there)
     refs = {"atan2": torch.atan2(a, b), "atan": torch.atan(a), "erf": torch.erf(a),
             "log1p": torch.where(b.abs() < 1e-300, b, torch.log1p(b)), "erfinv": torch.erfinv(b),
-            "exp": torch.exp(a * 107.0)}  # (107 a: [-749, 749] from [-7, 7], both ends included)
+            "exp": torch.exp(a * 107.0),  # (107 a: [-749, 749] from [-7, 7], both ends included)
+            "log": torch.log(b.abs() * sign),  # (negative, zero, subnormal, huge arguments among them)
+            "log_small": torch.log(a.abs() * 1e-300)}  # (down to subnormals)
     return _scores(refs, got)
 
 
 def test_double_vector_math_functions_are_within_four_ulps_with_the_special_values_of_std(tmp_path):
-    """MATH's float64 atan2, atan, erf, erfinv, log1p and exp (the Beckmann sampler's float64 math:
-    std::'s and ATen's keep its loops scalar): at most 4 ulps of double from torch's everywhere
-    tested (measured with g++: atan2 3, atan 2, erf 2, log1p 2, erfinv 4, exp 1), erfinv's tails
-    and exp's subnormal and overflowing results included, NaN exactly where torch gives NaN, the
+    """MATH's float64 atan2, atan, erf, erfinv, log1p, exp and log (the Beckmann sampler's float64
+    math: std::'s and ATen's keep its loops scalar): at most 4 ulps of double from torch's everywhere
+    tested (measured with g++: atan2 3, atan 2, erf 2, log1p 2, erfinv 4, exp 1, log 1), erfinv's
+    tails, exp's subnormal and overflowing results and log's subnormal, zero and negative arguments
+    included, NaN exactly where torch gives NaN, the
     signs as torch's."""
     if _gxx() is None:
         pytest.skip("no C++ compiler")
@@ -428,18 +434,24 @@ def test_double_vector_math_functions_compiled_as_the_kernels_are_within_four_ul
                                     ("k < 3; k++) {  // Halley", "k < 2; k++) {  // Halley"), ("(a <= 0.5 ? lo - a", "(a <= 1.0 ? lo - a"),
                                     ("x -= d / (1.0 + x * d)", "x -= d"),
                                     ("0.4636476090008061", "0.4636476090008066"), ("z * (1.0 / 9", "z * (1.0 / 8.91"),
-                                    ("std::log(u) * (x / (u - 1.0))", "std::log(u)"),
+                                    ("log(u) * (x / (u - 1.0))", "log(u)"),
                                     ("std::signbit(x) ? T(3.141592653589793) - r : r", "x < T(0) ? T(3.141592653589793) - r : r"),
                                     ("1.90821492927058770002e-10", "1.90821492927058770002e-9"),
                                     ("2.505210838544172e-08", "2.530262946928614e-08"),
                                     ("std::fmax(x, -746.0)", "std::fmax(x, -740.0)"),
-                                    ("k1 = std::floor(0.5 * k), k2 = k - k1", "k1 = k, k2 = 0.0")])
+                                    ("k1 = std::floor(0.5 * k), k2 = k - k1", "k1 = k, k2 = 0.0"),
+                                    ("z * (0.4 + z", "z * (0.404 + z"), ("e += half ? 1 : 0;", "e += 0;"),
+                                    ("- (sub ? 54 : 0)", "- (sub ? 53 : 0)"),
+                                    ("(f - (hf - (s * (hf + R)", "(f - (hf * 1.01 - (s * (hf + R)"),
+                                    ("(x == 0.0 ? -INFINITY", "(x == 0.0 ? INFINITY")])
 def test_a_wrong_double_math_function_fails_the_check(tmp_path, mutant):
     """(erf's Taylor and Chebyshev coefficients 1% off, erf taken as 1 from 5 on, erfinv with
     two Halley steps, Newton steps or on erf where erfc is needed, atan(1/2) 9 ulps off, atan's t^9
     coefficient 1% off, log1p without its correction, atan2 of -0 taken as positive; exp with the
     low part of ln2 10x off, its r^11 coefficient 1% off, clamped at -740 (the subnormal results
-    lost), 2^k as one power (out of range below 2^-1022): each fails the check above)"""
+    lost), 2^k as one power (out of range below 2^-1022); log with its z^2 coefficient 1% off,
+    1 + f halved above sqrt(2) without its exponent's step, subnormals scaled wrongly,
+    f^2/2 1% off, log(0) = +inf: each fails the check above)"""
     if _gxx() is None:
         pytest.skip("no C++ compiler")
     wrong = clang_simd.MATH.replace(*mutant)
