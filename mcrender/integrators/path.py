@@ -125,7 +125,8 @@ class PathIntegrator(Integrator):
                     Lp, prev = take(Lp, h), tuple(take(x, h) for x in prev)
             # ---------------------- emission found by the previous direction sample ------
             first = torch.tensor(depth == 0)  # (a CPU scalar: reading it is no device sync)
-            si, Le, mat, frame, wo_local, Lp, bad_e = _arrive(scene, rays, hits, prev, first, weigh, β, Lp)  # (fused)
+            si, Le, mat, frame, wo_local, Lp, bad_e, keep, wo = _arrive(scene, rays, hits, prev, first, weigh, β,
+                                                                         Lp)  # (fused)
             stats.record("emission", depth, bad_e, idx, technique=direction, x=β * Le if stats.strict else None)
             # ---------------------- continue? ----------------------
             if not self.continues(depth):
@@ -135,13 +136,9 @@ class PathIntegrator(Integrator):
                     stats.flagged.index_add_(0, live, torch.ones_like(live, dtype=torch.int32))
                     cap = live  # (voided below, once every path's radiance is written)
                 break
-            b = β.detach()  # (its largest channel, NaN if one is: amax over a last dimension of 3 is
-            # torch's slow path on the CPU: 309 against 194 us for 2^18 rows)
-            keep = si.valid & (torch.maximum(torch.maximum(b[:, 0], b[:, 1]), b[:, 2]) > 0)
-            k = rows_where(keep)
+            k = rows_where(keep)  # (keep: a valid vertex and some β > 0, from _arrive)
             if k.numel() == 0:
                 break
-            wo = -rays.d
             if k.numel() < keep.numel():
                 end(rows_where(~keep))
                 si, wo, β, η, idx, mat = si.index(k), take(wo, k), take(β, k), take(η, k), take(idx, k), take(mat, k)
@@ -173,14 +170,12 @@ class PathIntegrator(Integrator):
             # the throughput rule runs at every depth with q = 1 before rr_depth (one graph); the
             # albedo rule only where it applies (a BSDF need not know its albedo otherwise)
             rule = rr_rule if rr or rr_rule == "throughput" else None
-            bs, β, η, bad_w, bad_pdf, bad_q, survive, rays = _continue(
+            bs, β, η, bad_w, bad_pdf, bad_q, bad, survive, rays = _continue(
                 scene, sp, direction, u_dir, β, η, rule, torch.tensor(rr), u_rr)  # (fused)
             stats.record("bsdf_weight", depth, bad_w, idx, sp.mat, direction, β)
             stats.record("bsdf_pdf", depth, bad_pdf, idx, sp.mat, direction, bs.pdf)
-            bad = bad_w | bad_pdf
             if rr:  # (a throughput already counted as non-finite is not counted again)
                 stats.record("roulette", depth, bad_q, idx, sp.mat, self.rr)
-                bad = bad | bad_q
             # a non-finite throughput or roulette probability ends the path and voids its sample
             if maybe_any(bad):
                 Lp = torch.where(bad[:, None], nan3, Lp)
@@ -190,9 +185,9 @@ class PathIntegrator(Integrator):
             compact = s.numel() < survive.numel()
             if compact and DEFER_ENDED_ROWS and drop_escaped and s.numel() and isinstance(hits, Hits):
                 # (no environment: the next depth drops the escaped rays' rows anyway, so these
-                # rows go with them, one compaction instead of two; their rays get an empty
-                # interval, no query; Cornell box, 16 spp: 416 row gathers instead of 652)
-                rays = Rays(rays.o, rays.d, rays.tmin, torch.where(survive, rays.tmax, torch.full_like(rays.tmax, -1.0)))
+                # rows go with them, one compaction instead of two; their rays have an empty
+                # interval from _continue, no query; Cornell box, 16 spp: 416 row gathers
+                # instead of 652)
                 compact, alive = False, survive
             if compact:  # (the rows of idx and Lp after the shadow rays' contributions, below)
                 rays, β, η = rays.index(s), take(β, s), take(η, s)
@@ -254,8 +249,9 @@ def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight
     depths). hits: Hits, or the Interaction of a scene that only offers `trace`. Returns the
     interaction si, the emission Le (N, 3) MIS-weighted against light sampling from prev, the
     material index, the shading frame and wo in it (built for every lane; the caller compacts).
-    With the paths' throughput β (N, 3) and radiance so far Lp (N, 3): also Lp + β Le and the
-    mask of the rows whose contribution β Le is not finite (N,), for the caller to count.
+    With the paths' throughput β (N, 3) and radiance so far Lp (N, 3): also Lp + β Le, the
+    mask of the rows whose contribution β Le is not finite (N,), for the caller to count, the
+    rows whose path goes on (a valid vertex and β > 0 in some channel, NaN included) and wo = -d.
     """
     si = hits if isinstance(hits, Interaction) else scene.interaction(rays, hits)
     d = rays.d
@@ -277,7 +273,10 @@ def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight
     if β is None:
         return si, Le, mat, frame, frame.to_local(-d)
     contrib = β * Le
-    return si, Le, mat, frame, frame.to_local(-d), Lp + contrib, nonfinite(contrib)
+    b = β.detach()  # (its largest channel, NaN if one is: two elementwise maxima, not amax(-1))
+    keep = si.valid & (torch.maximum(torch.maximum(b[:, 0], b[:, 1]), b[:, 2]) > 0)
+    wo = -d
+    return si, Le, mat, frame, frame.to_local(wo), Lp + contrib, nonfinite(contrib), keep, wo
 
 
 @fused
@@ -301,7 +300,8 @@ def _continue(scene, sp: ShadingPoint, direction: str, u_dir, β: Tensor, η: Te
     this depth (else q = 1); u_rr: its uniforms (N,).
     Returns the BSDF sample, the new throughput and IOR product, the masks of non-finite
     weights, pdfs and roulette probabilities (each counted only where the previous ones were
-    finite), the survivors and the continuation rays."""
+    finite) and their union, the survivors and the continuation rays (an empty interval,
+    tmax = -1, where the path ends: no intersector work if the caller keeps their rows)."""
     q = None                                   # survival probability (None: no roulette rule)
     if rule == "albedo":
         q = scene.bsdf_table.albedo(sp).amax(-1).clamp(0, 1)
@@ -322,4 +322,6 @@ def _continue(scene, sp: ShadingPoint, direction: str, u_dir, β: Tensor, η: Te
         bad_q = torch.zeros_like(bad)
         survive = torch.ones_like(bad)
     survive = survive & (bs.pdf > 0) & (β.detach().amax(-1) > 0) & ~bad
-    return bs, β, η, bad_w, bad_pdf, bad_q, survive, spawn_ray(sp.si, bs.wi)
+    rays = spawn_ray(sp.si, bs.wi)
+    rays = Rays(rays.o, rays.d, rays.tmin, torch.where(survive, rays.tmax, torch.full_like(rays.tmax, -1.0)))
+    return bs, β, η, bad_w, bad_pdf, bad_q, bad, survive, rays
