@@ -282,10 +282,11 @@ MCRENDER_MATH_INLINE double exp(double x) {
   return x != x ? x : (p * s1) * s2;
 }
 // log within 1 ulp (also inside erfinv and log1p: std::log in a 512-bit loop is a scalar call per
-// lane, 4x slower in a loop of its own): x = 2^e (1 + f) with 1 + f in [sqrt(1/2), sqrt(2)), log(1 + f) = 2 atanh(s),
-// s = f / (2 + f), written f - f^2/2 + s (f^2/2 + R(s^2)) so that f enters exactly, R the series
-// of 2 atanh(s) / s - 2 to s^26 (its remainder below 10^-20); e ln2 from the two parts of ln2 of
-// exp's reduction; subnormal x scaled by 2^54 first; 0, negative, inf and NaN as std::log.
+// lane, 4x slower in a loop of its own): x = 2^e (1 + f) with 1 + f in [sqrt(1/2), sqrt(2)),
+// log(1 + f) = 2 atanh(s), s = f / (2 + f), written f - f^2/2 + s (f^2/2 + R(s^2)) so that f
+// enters exactly, R the series of 2 atanh(s) / s - 2 to s^26 (its remainder below 10^-20); e ln2
+// from the two parts of ln2 of exp's reduction; subnormal x scaled by 2^54 first; 0, negative,
+// inf and NaN as std::log.
 MCRENDER_MATH_INLINE double log(double x) {
   const bool sub = x < 2.2250738585072014e-308;
   const double xs = sub ? x * 18014398509481984.0 : x;

@@ -17,8 +17,9 @@ Torch's own import, the largest part (~1 s, ~1.7 x 10^5 objects), runs with the 
 paused when the `mcrender` package is the first to import it (`import_torch`): the three or so
 full collections that ran during it (0.16 s measured, each walking everything imported so far)
 do not run, and its objects are frozen straight after, without the full collection (0.14 s) that
-would find its garbage first. A process that imports mcrender first starts ~0.2-0.3 s sooner
-(1.10-1.27 s against 1.35-1.74 s to import mcrender.render, alternated, 2-core AMD EPYC). The
+would find its garbage first. A process that imports mcrender first starts ~0.2 s sooner
+(`import mcrender.render`: 0.86-1.40 s, median ~1.0, against 1.05-1.36 s, median ~1.2, six
+alternated processes each, 2-core AMD EPYC). The
 cost: the ~7000 objects that torch's import leaves in reference cycles, garbage already (0.65 MB
 by sys.getsizeof), are frozen with the rest and never freed. What the program made before is
 collected first (little: torch is not imported yet); where torch was imported before mcrender,

@@ -29,15 +29,15 @@ rounded, 13-16% did; of rays aimed at its vertices, 20%). So a ray that comes wi
 is answered by Embree's robust (watertight) query of the same triangles instead: 0-1 of 1920
 edge rays and 0 of 642 vertex rays then miss, as with Embree alone. The extra test costs: the
 Cornell box's bounce rays took 27 ns with it against 16 without (Embree's query: 91), one
-slow phase of the machine.
+slow phase of the machine. The watertight test of Woop, Benthin and Wald inside the loop was
+also tried: without pbrt's bound on t's rounding error, rays leaving a 100-unit plane hit it
+again; with it, the loop was slower than Embree's query.
 
 The sweep's loop: the inside test is the least of u, v and 1 - u - v against 0 (three compares
 instead of six, and the margin's test the same value against -AP_NEAR), and the nearest hit so
 far enters the test of the next triangle through one compare and one select only. Bounce rays
 of the Cornell box, kernel alone, one thread: 25.4-25.8 against 32.6-33.1 ns for closest hits
-(with t, u, v), 15.7-16.3 against 22.0-22.7 ns for shadow rays (alternated, three rounds). The watertight test of Woop, Benthin and Wald inside the loop was also tried:
-without pbrt's bound on t's rounding error, rays leaving a 100-unit plane hit it again; with
-it, the loop was slower than Embree's query.
+(with t, u, v), 15.7-16.3 against 22.0-22.7 ns for shadow rays (alternated, three rounds).
 
     MCRENDER_ALL_PAIRS=0    never use it (Embree's BVH for every mesh)
 """
