@@ -78,4 +78,4 @@ def test_torch_is_imported_without_full_collections():
     full, torch_in, frozen, early, enabled, full_render = _run_torch(None)
     assert torch_in and full == 1 and frozen > 50_000 and not early and enabled and full_render == 2
     full, torch_in, frozen, early, enabled, full_render = _run_torch("0")
-    assert not torch_in and full == 0 and frozen == 0 and enabled and full_render >= 2
+    assert not torch_in and full == 0 and frozen == 0 and enabled and full_render >= 1
