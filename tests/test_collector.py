@@ -18,14 +18,19 @@ print(gc.get_freeze_count(), seen_early() is not None, seen_late() is not None, 
 """
 
 
-def _run(env_value):
+def _probe(code: str, env_value) -> str:
+    """The output of a fresh interpreter running code, MCRENDER_GC_FREEZE set to env_value (or unset)."""
     import os
     env = {k: v for k, v in os.environ.items() if k != "MCRENDER_GC_FREEZE"}
     if env_value is not None:
         env["MCRENDER_GC_FREEZE"] = env_value
-    out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, env=env, timeout=300)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    frozen, early, late, report = out.stdout.strip().split(" ", 3)
+    return out.stdout
+
+
+def _run(env_value):
+    frozen, early, late, report = _probe(PROBE, env_value).strip().split(" ", 3)
     return int(frozen), early == "True", late == "True", report
 
 
@@ -59,13 +64,7 @@ print(len(full))
 
 
 def _run_torch(env_value):
-    import os
-    env = {k: v for k, v in os.environ.items() if k != "MCRENDER_GC_FREEZE"}
-    if env_value is not None:
-        env["MCRENDER_GC_FREEZE"] = env_value
-    out = subprocess.run([sys.executable, "-c", PROBE_TORCH], capture_output=True, text=True, env=env, timeout=300)
-    assert out.returncode == 0, out.stderr[-2000:]
-    full, torch_in, frozen, early, enabled, full_render = out.stdout.split()
+    full, torch_in, frozen, early, enabled, full_render = _probe(PROBE_TORCH, env_value).split()
     return int(full), torch_in == "True", int(frozen), early == "True", enabled == "True", int(full_render)
 
 

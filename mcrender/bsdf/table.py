@@ -31,8 +31,8 @@ MASKED_CHEAP = 4
 def _scatter(parts, n: int):
     """Assemble per-group results [(idx, value tuple)] into full-length tensors (rows of no
     group stay 0). Each group's rows are copied in place into one buffer per value (vecmath.put:
-    a native row copy on the CPU, else index_copy_, differentiable): an out-of-place index_put copied the whole buffer for every group (Veach
-    scene, 16 spp: 60 calls, 20 ms)."""
+    a native row copy on the CPU, else index_copy_, differentiable): an out-of-place index_put
+    copied the whole buffer for every group (Veach scene, 16 spp: 60 calls, 20 ms)."""
     out = None
     for idx, vals in parts:
         if out is None:
