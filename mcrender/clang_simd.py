@@ -361,6 +361,103 @@ MCRENDER_MATH_INLINE double log1p(double x) {
   const double r = u == 1.0 ? x : log(u) * (x / (u - 1.0));
   return x == INFINITY ? x : r;
 }
+// sin and cos of float within 1 ulp (all but a few results correctly rounded), computed in double:
+// |x| = k pi/2 + r, |r| <= pi/4, by Cody and Waite's reduction with pi/2 in three doubles and fused
+// multiply-adds (exact for k < 2^31); from |x| >= 2^30 on, x = M 2^e (M the 24-bit significand) is
+// first taken mod 2 pi as M (2^e mod 2 pi), 2^e mod 2 pi from a table of two doubles per e, so
+// that every float is reduced to a few units of 10^-16; sin r and cos r their Taylor series to r^11
+// and r^12 (remainders below 10^-11, a thousandth of a float's ulp). Why: libmvec's vector sinf and cosf (up to 4 ulp) and libm's
+// scalar ones differ, so a stage's values depended on which rows its threads' vector loops ended
+// on (their scalar remainders): a render's bits changed with the thread count. This code is the
+// same in the vector lanes and in the remainder.
+static constexpr double TWO_E_MOD_2PI_HI[98] = {
+      2.3362938564082705, 4.672587712816541, 3.0619901184534952, 6.1239802369069904,
+      5.964775166634395, 5.646365026089203, 5.009544744998821, 3.7359041828180546,
+      1.188623058456523, 2.377246116913046, 4.754492233826092, 3.2257991604725964,
+      0.1684130137656059, 0.3368260275312118, 0.6736520550624236, 1.3473041101248473,
+      2.6946082202496946, 5.389216440499389, 4.495247573819193, 2.707309840458799,
+      5.414619680917598, 4.546054054655609, 2.8089228021316304, 5.617845604263261,
+      4.952505901346936, 3.621826495514285, 0.960467683848984, 1.920935367697968,
+      3.841870735395936, 1.400556163612285, 2.80111232722457, 5.60222465444914,
+      4.921264001718693, 3.5593426962577985, 0.8355000853360102, 1.6710001706720203,
+      3.3420003413440407, 0.4008153755084947, 0.8016307510169894, 1.6032615020339789,
+      3.2065230040679578, 0.12986070095632937, 0.25972140191265874, 0.5194428038253175,
+      1.038885607650635, 2.07777121530127, 4.15554243060254, 2.0278995540254936,
+      4.055799108050987, 1.8284129089223877, 3.6568258178447755, 1.030466328509965,
+      2.06093265701993, 4.12186531403986, 1.9605453209001322, 3.9210906418002645,
+      1.5589959764209427, 3.1179919528418854, 6.235983905683771, 6.188782504187955,
+      6.094379701196324, 5.905574095213061, 5.527962883246536, 4.772740459313485,
+      3.262295611447383, 0.24140591571517903, 0.48281183143035805, 0.9656236628607161,
+      1.9312473257214322, 3.8624946514428644, 1.4418039957061426, 2.883607991412285,
+      5.76721598282457, 5.251246658469554, 4.219308009759521, 2.1554307123394554,
+      4.310861424678911, 2.338537542178235, 4.67707508435647, 3.0709648615333527,
+      6.141929723066705, 6.000674138953824, 5.718162970728061, 5.153140634276536,
+      4.0230959613734845, 1.7630066155673831, 3.5260132311347663, 0.7688411550899459,
+      1.5376823101798918, 3.0753646203597835, 6.150729240719567, 6.018273174259547,
+      5.753361041339508, 5.223536775499429, 4.1638882438192715, 2.0445911804589567,
+      4.089182360917913, 1.895179414656241};
+static constexpr double TWO_E_MOD_2PI_LO[98] = {
+      -1.360588823872393e-17, -2.721177647744786e-17, 1.4473629706569626e-16, 2.8947259413139253e-16,
+      3.3401582843331437e-16, 4.2310229703715814e-16, -2.869031854552796e-16, 6.944268896009545e-17,
+      -1.0604398190927974e-16, -2.120879638185595e-16, -4.24175927637119e-16, -2.0510279540358334e-16,
+      1.0998864138456587e-17, 2.1997728276913175e-17, 4.399545655382635e-17, 8.79909131076527e-17,
+      1.759818262153054e-16, 3.519636524306108e-16, -4.291804746683743e-16, -2.1511188946609392e-16,
+      -4.3022377893218785e-16, -2.1719849799372113e-16, 2.0885206388321233e-16, 4.1770412776642467e-16,
+      -2.976995239967466e-16, 4.7850011877161456e-17, -3.820703361263207e-17, -7.641406722526414e-17,
+      -1.5282813445052828e-16, -1.0649641888046457e-16, -2.1299283776092915e-16, -4.259856755218583e-16,
+      -2.0872229117306203e-16, -2.1828473232553208e-16, -1.5365009705440884e-17, -3.073001941088177e-17,
+      -6.146003882176354e-17, 2.0728621145807084e-17, 4.145724229161417e-17, 8.291448458322833e-17,
+      1.6582896916645667e-16, 3.4618516565559846e-18, 6.923703313111969e-18, 1.3847406626223939e-17,
+      2.7694813252447877e-17, 5.5389626504895754e-17, 1.1077925300979151e-16, -2.337085380988763e-17,
+      -4.674170761977526e-17, 1.0567643478104146e-16, 2.1135286956208292e-16, -4.426822563033612e-17,
+      -8.853645126067224e-17, -1.7707290252134449e-16, 6.705864990293432e-17, 1.3411729980586864e-16,
+      2.3305239782266665e-17, 4.661047956453333e-17, 9.322095912906666e-17, -5.848744157133731e-17,
+      -3.619042429721453e-16, -8.055942607363592e-17, -4.060482119767425e-16, -1.6884736408283038e-16,
+      -1.3853487814506878e-16, 5.356820577341173e-18, 1.0713641154682347e-17, 2.1427282309364693e-17,
+      4.2854564618729387e-17, 8.570912923745877e-17, -7.351110135455308e-17, -1.4702220270910616e-16,
+      -2.9404440541821233e-16, 5.5160249034229947e-17, -1.3460886176101075e-16, -7.005787350142952e-17,
+      -1.4011574700285904e-16, -8.107164398512609e-17, -1.6214328797025217e-16, -1.2512672591991234e-16,
+      -2.502534518398247e-16, 1.4274215619100522e-16, 4.055495255253981e-17, -1.6381945472439102e-16,
+      3.156101504218726e-16, -5.779826883578811e-17, -1.1559653767157621e-16, -3.203322532256044e-17,
+      -6.406645064512088e-17, -1.2813290129024176e-16, -2.562658025804835e-16, 1.3071745470968757e-16,
+      1.650554958990453e-17, -2.1191826064966158e-16, 2.1941253857133145e-16, 1.9389571731319223e-16,
+      3.8779143462638446e-16, 8.656429957323569e-17};
+// (sin, cos) of float x as doubles, before the rounding to float
+MCRENDER_MATH_INLINE void sincos_f(float xf, double& s_out, double& c_out) {
+  const float af = std::fabs(xf);
+  const unsigned int bits = __builtin_bit_cast(unsigned int, af);
+  const bool huge = af >= 1073741824.0f;  // 2^30
+  const int e = (int)(bits >> 23) - 150;  // af = M 2^e
+  const int ie = e < 7 ? 0 : (e > 104 ? 97 : e - 7);
+  const double M = (double)((bits & 0x7fffffu) | 0x800000u);
+  const double th = TWO_E_MOD_2PI_HI[ie], tl = TWO_E_MOD_2PI_LO[ie];
+  const double ph = M * th, pl = std::fma(M, th, -ph) + M * tl;  // M (2^e mod 2 pi), < 2^27 pi
+  const double y = huge ? ph : (double)af, yl = huge ? pl : 0.0;
+  const double k = std::rint(y * 0.6366197723675814);
+  double r = std::fma(-k, 1.5707963267948966, y);
+  r = std::fma(-k, 6.123233995736766e-17, r);
+  r = std::fma(-k, -1.4973849048591698e-33, r) + yl;
+  const double z = r * r;
+  const double S = r + r * z * (-1.0 / 6 + z * (1.0 / 120 + z * (-1.0 / 5040 + z * (1.0 / 362880
+      + z * (-1.0 / 39916800)))));
+  const double C = 1.0 + z * (-0.5 + z * (1.0 / 24 + z * (-1.0 / 720 + z * (1.0 / 40320 + z * (-1.0 / 3628800
+      + z * (1.0 / 479001600))))));
+  const long long q = (long long)k & 3;
+  const double s = (q & 1) ? C : S, c = (q & 1) ? S : C;
+  s_out = (q & 2) ? -s : s;
+  c_out = ((q + 1) & 2) ? -c : c;
+}
+MCRENDER_MATH_INLINE float sin(float x) {
+  double s, c;
+  sincos_f(x, s, c);
+  const float r = (float)(std::signbit(x) ? -s : s);
+  return x != x ? x : (std::fabs(x) == INFINITY ? NAN : r);  // (sin(-0) = -0 by the sign)
+}
+MCRENDER_MATH_INLINE float cos(float x) {
+  double s, c;
+  sincos_f(x, s, c);
+  return x != x ? x : (std::fabs(x) == INFINITY ? NAN : (float)c);
+}
 MCRENDER_MATH_INLINE double atan_unit(double a) {  // atan(a), a in [0, 1]
   const double k = std::floor(4.0 * a + 0.5), c = 0.25 * k;
   const double t = (a - c) / (1.0 + a * c), z = t * t;
@@ -400,10 +497,12 @@ template <class A> inline auto erfinv(A x) { return calc_erfinv(x); }
 template <class A> inline auto log1p(A x) { return std::log1p(x); }
 template <class A> inline auto exp(A x) { return std::exp(x); }
 template <class A> inline auto log(A x) { return std::log(x); }
+template <class A> inline auto sin(A x) { return std::sin(x); }
+template <class A> inline auto cos(A x) { return std::cos(x); }
 }  // namespace mcrender_math
 """
 # the inductor ops that call MATH's functions
-MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p", "exp", "log")
+MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p", "exp", "log", "sin", "cos")
 
 # compile and link flags of the kernels: OpenMP code generation in clang's front end only
 # (-Xclang -fopenmp: the driver then links no libomp), libgomp linked as g++'s kernels link it;

@@ -79,6 +79,40 @@ _REDUCTIONS = (aten.sum.dim_IntList, aten.mean.dim, aten.amax.default, aten.any.
                aten.linalg_vector_norm.default)
 
 
+_INT_OPS = {aten.add.Tensor: lambda x, y: x + y, aten.add.Scalar: lambda x, y: x + y,
+            aten.sub.Tensor: lambda x, y: x - y, aten.sub.Scalar: lambda x, y: x - y,
+            aten.mul.Tensor: lambda x, y: x * y, aten.mul.Scalar: lambda x, y: x * y,
+            aten.remainder.Scalar: lambda x, y: x % y, aten.remainder.Tensor: lambda x, y: x % y}
+
+
+def _const_ints(x, depth: int = 0):
+    """The values of an int64 index vector that the graph computes from constants alone (an
+    arange and integer arithmetic, as torch.cross's decomposition builds (i + 1) % 3), or None.
+    (Python's % rounds as torch.remainder: the sign of the divisor.)"""
+    if isinstance(x, bool) or depth > 8:
+        return None
+    if isinstance(x, int):
+        return x
+    if not isinstance(x, Node) or x.op != "call_function" or x.kwargs.get("dtype", torch.int64) != torch.int64:
+        return None
+    t, a = x.target, x.args
+    if t in (aten.arange.default, aten.arange.start, aten.arange.start_step) and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in a):
+        return list(range(*a))
+    if t in _INT_OPS and len(a) == 2:
+        u, v = _const_ints(a[0], depth + 1), _const_ints(a[1], depth + 1)
+        if u is None or v is None:
+            return None
+        if isinstance(u, int) and isinstance(v, int):
+            return None  # (a 0-d result: not an index vector)
+        us = u if isinstance(u, list) else [u] * len(v)
+        vs = v if isinstance(v, list) else [v] * len(u)
+        if len(us) != len(vs) or (t in (aten.remainder.Scalar, aten.remainder.Tensor) and 0 in vs):
+            return None
+        return [_INT_OPS[t](i, j) for i, j in zip(us, vs)]
+    return None
+
+
 class _Splitter:
     def __init__(self, graph: Graph):
         self.g = graph
@@ -224,6 +258,15 @@ class _Splitter:
             return self.comps[a[0]] * k
         if t is aten.full_like.default and a[0] in self.comps:
             return [self.op(t, (c,) + tuple(a[1:]), kw) for c in self.comps[a[0]]]
+        if t is aten.index_select.default and _last(a[1]):   # columns picked by constant indices
+            kx = _rows(a[0])
+            p = None if kx is None else self.parts(a[0], kx)
+            idx = _const_ints(a[2])
+            if p is None or not p[1] or not isinstance(idx, list) or len(idx) != k or not all(0 <= i < kx for i in idx):
+                return None
+            return [p[0][i] for i in idx]        # (torch.cross decomposes into these: (i + 1) % 3 ...)
+        if t is aten._to_copy.default and set(kw) <= {"dtype"} and len(a) == 1 and a[0] in self.comps:
+            return [self.op(t, (c,), kw) for c in self.comps[a[0]]]   # (a dtype conversion, entry by entry)
         if t in (aten.index_select.default, aten.index.Tensor):   # rows gathered from a table
             v = _val(a[0])
             if not (isinstance(v, torch.Tensor) and v.ndim == 2 and v.shape[1] == k):
@@ -249,6 +292,8 @@ class _Splitter:
             return None
         if t is aten.select.int:
             return c[a[2]] if _last(a[1]) else None
+        if t is aten.squeeze.dims and len(c) == 1 and list(a[1]) in ([1], [-1]):
+            return c[0]                                    # (an (N, 1) column squeezed)
         if t not in _REDUCTIONS or kw.get("dtype") is not None:
             return None
         if t is aten.linalg_vector_norm.default:
@@ -267,6 +312,9 @@ class _Splitter:
             return self.chain(aten.bitwise_or.Tensor, c) if dtype == torch.bool else None
         if t is aten.amax.default:    # (exact in any dtype)
             return self.chain(aten.maximum.default, c)
+        if t is aten.sum.dim_IntList and dtype == torch.bool:   # (a count: int64, as ATen's)
+            return self.chain(aten.add.Tensor, [self.op(aten._to_copy.default, (p,), {"dtype": torch.int64})
+                                                for p in c])
         if dtype not in (torch.float32, torch.float64):
             return None   # (half precision: ATen accumulates its sums in float32)
         if t is aten.sum.dim_IntList:

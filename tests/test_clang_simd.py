@@ -543,6 +543,85 @@ def test_a_wrong_math_function_fails_the_check(tmp_path, mutant):
     assert any(ulp > 3.0 or nans or signs for ulp, nans, signs in errs.values()), errs
 
 
+_SINCOS_PROGRAM = r"""
+#include "HEADER"
+#include <cstdio>
+#include <vector>
+int main() {
+  int n; if (std::fread(&n, 4, 1, stdin) != 1) return 1;
+  std::vector<float> a(n), out(4 * size_t(n));
+  if (std::fread(a.data(), 4, n, stdin) != size_t(n)) return 1;
+  // the same functions in a vector loop and in a loop kept scalar (as a vector loop's remainder)
+#pragma omp simd
+  for (int i = 0; i < n; i++) { out[i] = mcrender_math::sin(a[i]); out[n + i] = mcrender_math::cos(a[i]); }
+#pragma clang loop vectorize(disable)
+  for (int i = 0; i < n; i++) { out[2 * n + i] = mcrender_math::sin(a[i]); out[3 * n + i] = mcrender_math::cos(a[i]); }
+  std::fwrite(out.data(), 4, out.size(), stdout);
+}
+"""
+
+
+def _sincos_args():
+    """2^19 float arguments: [-8, 8], wide magnitudes up to 3e38, the floats nearest to k pi/2
+    (k up to 10^7: the hardest reductions of that range) and the special values."""
+    g = torch.Generator().manual_seed(9)
+    n = 1 << 17
+    f64 = dict(dtype=torch.float64)
+    wide = torch.where(torch.rand(n, generator=g) < 0.5, -1.0, 1.0).double() * torch.exp2(
+        torch.empty(n, **f64).uniform_(-40, 127.9, generator=g))
+    k = torch.randint(1, 10 ** 7, (n,), generator=g).double()
+    near = torch.cat([(k * math.pi / 2).float(), torch.nextafter((k[: n // 2] * math.pi / 2).float(),
+                                                                torch.tensor(0.0))]).double()
+    sp = torch.tensor(SPECIAL + [1e30, -1e30, 2.0 ** 30, 2.0 ** 30 - 64, 2.0 ** 24, 16777215.0], **f64)
+    return torch.cat([torch.empty(n, **f64).uniform_(-8, 8, generator=g), wide, near[: n + n // 2], sp]).float()
+
+
+def _sincos(tmp_path, header_text: str, clang: bool):
+    a = _sincos_args()
+    raw = _run(tmp_path, "sincos", _SINCOS_PROGRAM, "#pragma once\n" + header_text,
+               struct.pack("<i", a.numel()) + a.numpy().tobytes(), clang)
+    return a, torch.frombuffer(bytearray(raw), dtype=torch.float32).reshape(4, -1)
+
+
+def _check_sincos(tmp_path, header_text: str) -> None:
+    a, got = _sincos(tmp_path, header_text, clang=True)
+    a64 = a.double()
+    for name, (ulp, nans, signs) in _scores({"sin": torch.sin(a64), "cos": torch.cos(a64)}, got[:2]).items():
+        assert ulp <= 1.0 and nans == 0 and signs == 0, (name, ulp, nans, signs)
+    assert torch.equal(got[:2].view(torch.int32), got[2:].view(torch.int32)), "vector and scalar loops differ"
+
+
+def test_float_sin_and_cos_are_within_one_ulp_and_the_same_in_vector_lanes_and_remainders(tmp_path):
+    """MATH's float32 sin and cos: within 1 ulp of the correctly rounded value (torch's float64 of
+    the argument as reference) on arguments up to 3e38, near multiples of pi/2 included, NaN
+    exactly where torch gives NaN, the signs as torch's (sin(-0) = -0); compiled by clang with
+    the kernels' flags, a vector loop gives the bits of a scalar loop (libmvec's vector sinf
+    against libm's scalar one did not: a stage's values changed with the rows its threads' loops
+    ended on)."""
+    if clang_simd.compiler() is None:
+        pytest.skip(f"no clang: {clang_simd.why_not()}")
+    _check_sincos(tmp_path, clang_simd.MATH)
+
+
+@pytest.mark.parametrize("mutant", [("1.0 / 5040", "1.0 / 4990"), ("1.0 / 40320", "1.0 / 39920"),
+                                    ("r = std::fma(-k, 6.123233995736766e-17, r);", ""),
+                                    ("af >= 1073741824.0f", "af >= 3.4e38f"),
+                                    ("4.672587712816541", "4.672587712816546"),
+                                    ("(q & 2) ? -s : s", "(q & 1) ? -s : s"),
+                                    ("(float)(std::signbit(x) ? -s : s)", "(float)s"),
+                                    ("float sin(float x) {", "float sin_unused(float x) {")])
+def test_a_wrong_float_sin_or_cos_fails_the_check(tmp_path, mutant):
+    """(a coefficient 1% off in sin and in cos, the reduction without its second part of pi/2 or
+    without its table, one table entry 3 ulps off, a quadrant's sign wrong, sin of negative arguments positive, sin
+    left to std::sin (libmvec in the vector loop): each fails the check above)"""
+    if clang_simd.compiler() is None:
+        pytest.skip(f"no clang: {clang_simd.why_not()}")
+    wrong = clang_simd.MATH.replace(*mutant)
+    assert wrong != clang_simd.MATH
+    with pytest.raises(AssertionError):
+        _check_sincos(tmp_path, wrong)
+
+
 # ---- index checks after the loop ----
 
 _KERNEL = """#include <torch/csrc/inductor/cpp_prefix.h>

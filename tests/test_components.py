@@ -70,7 +70,9 @@ def toy(a, b, w, uv, idx, table, c3):
     mean = v.mean(-1, keepdim=True)                              # mean keepdim
     z = t[:, 2] + v[:, 0] - g[:, 1]                              # selects
     cum = torch.cumsum(t, -1)                                    # not a rule: reads the row tensor
-    return t, v, m, bad, mean, z, cum, (a > 0).sum(-1), uv[:, 0]
+    cr = (torch.cross(a, b, dim=-1) * w).sum(-1)                 # cross: columns at constant indices
+    d = (a * 2).to(torch.float64)[:, 1] + (uv[:, 1:] * 3).squeeze(-1)   # a dtype conversion, squeeze
+    return t, v, m, bad, mean, z, cum, (a > 0).sum(-1), uv[:, 0], cr, d
 
 
 def toy_dtypes(a, m, i2, c64, z0, r1k, idx):
@@ -119,12 +121,13 @@ def test_split_graph_computes_what_the_graph_computes():
     ex = (a, b, w, uv, idx, table, c3)
     ep = _export(toy, *ex)
     prog, counts = components.split_program(ep)
-    # reduced: the norm, the float sum, amax, any and the three selects
-    assert counts["split"] > 20 and counts["reduced"] == 7, counts
-    # the row tensors rebuilt: the outputs t (also cumsum's input), v and mean (N, 1), and the
-    # comparison a > 0, whose integer sum is not a rule
-    assert counts["stacked"] == 4, counts
+    # reduced: the norm, the float sums (two), amax, any, the four selects, the count of a > 0
+    # and the squeeze
+    assert counts["split"] > 20 and counts["reduced"] == 11, counts
+    # the row tensors rebuilt: the outputs t (also cumsum's input), v and mean (N, 1)
+    assert counts["stacked"] == 3, counts
     assert not _nodes(prog, aten.linalg_vector_norm.default) and not _nodes(prog, aten.amax.default)
+    assert not [n for n in _nodes(prog, aten.index_select.default) if n.args[1] != 0]   # (cross's gathers)
     for n in (7, 64, 1000):   # (the batch size stays dynamic)
         xs = (_rows_input(n, seed=3), _rows_input(n, seed=4), torch.rand(n, 1), torch.rand(n, 2),
               torch.randint(0, 5, (n,)), table, c3)
@@ -134,6 +137,8 @@ def test_split_graph_computes_what_the_graph_computes():
             # (the mean of v's row sums its terms in another order: its rounding is relative to
             # the terms, not to a mean that cancels)
             atol = 1e-5 * want[1].abs().nan_to_num(0.0, posinf=0.0).amax(-1, keepdim=True) if i == 4 else 0.0
+            if i == 9:  # (the cross product's differences cancel: rounding relative to its products)
+                atol = 1e-5 * (xs[0].abs().amax(-1) * xs[1].abs().amax(-1) * xs[2][:, 0].abs()).nan_to_num(0.0, posinf=0.0)
             _same(x, y, f"output {i}, n={n}", atol=atol)
 
 
@@ -152,7 +157,25 @@ MUTATIONS = {
     "amax": ("chain", aten.maximum.default, lambda parts: parts[1:] or parts),
     "select": ("reduce", aten.select.int, None),
     "mean": ("reduce", aten.mean.dim, None),
+    "columns": ("rows", aten.index_select.default, lambda s, out: _swap(out)),
+    "to_copy": ("rows", aten._to_copy.default, lambda s, out: [s.op(aten.mul.Tensor, (out[0], 1.01))] + out[1:]),
+    "squeeze": ("reduce", aten.squeeze.dims, None),
 }
+
+
+def test_constant_indices():
+    """The index vectors the pass evaluates: an arange and integer arithmetic on it (remainder
+    with the divisor's sign, as torch.remainder), nothing computed from an input."""
+    g = torch.fx.Graph()
+    x = g.placeholder("x")
+    r = g.call_function(aten.arange.start_step, (0, 3))
+    shifted = g.call_function(aten.remainder.Scalar, (g.call_function(aten.add.Tensor, (r, 2)), 3))
+    neg = g.call_function(aten.remainder.Scalar, (g.call_function(aten.sub.Tensor, (r, 4)), 3))
+    assert components._const_ints(shifted) == [2, 0, 1]
+    assert components._const_ints(neg) == [2, 0, 1] == [int(v) for v in torch.remainder(torch.arange(3) - 4, 3)]
+    assert components._const_ints(g.call_function(aten.add.Tensor, (r, x))) is None
+    assert components._const_ints(g.call_function(aten.remainder.Scalar, (r, 0))) is None
+    assert components._const_ints(g.call_function(aten.add.Tensor, (2, 3))) is None   # (not a vector)
 
 
 def _mutate(monkeypatch, mutation):
