@@ -506,8 +506,9 @@ MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p", "exp", "l
 
 # compile and link flags of the kernels: OpenMP code generation in clang's front end only
 # (-Xclang -fopenmp: the driver then links no libomp), libgomp linked as g++'s kernels link it;
-# math functions that do not set errno (nothing reads it), so that sqrt, sin, cos, tan, exp,
-# log and pow vectorize, the last five as glibc's vector functions (libmvec: up to 4 ulp). (clang 19
+# math functions that do not set errno (nothing reads it), so that sqrt, tan, exp, log and pow
+# vectorize, the last four as glibc's vector functions (libmvec: up to 4 ulp; MATH's own serve the
+# float32 sin and cos, whose libmvec and libm values differ, and the float64 exp and log). (clang 19
 # maps libmvec's 128- and 256-bit functions only: in a 512-bit loop of an AVX-512 CPU it calls the
 # scalar function lane by lane. -mprefer-vector-width=256 avoids that, but made the Veach scene's
 # hit stage 10-25% slower on an AVX-512 EPYC, its light stage no faster: not passed.)

@@ -12,13 +12,22 @@ hand with (N,) components between a load and a store of (N, 3) rows;
 
 `split(graph)` rewrites an exported graph (core ATen, after `run_decompositions`) that way:
 
-- every (N, K) node (K <= MAX_K, N the dynamic batch size) that an elementwise op, a `cat` or
-  `slice` along the row, an `unsqueeze`, `expand` of a column, `full_like` or a row gather from a
-  small table produces is replaced by K component nodes of shape (N,);
-- reductions along the row (`sum`, 2-norm, `amax`, `any`, `mean`) become chains of component
-  ops, `select` of a component becomes that component;
+- every (N, K) node (K <= MAX_K, N the dynamic batch size) that an elementwise op, a dtype
+  conversion, a `cat` or `slice` along the row, columns picked at constant indices (the
+  `index_select` by `(arange(3) + 1) % 3` that torch.cross decomposes into), an `unsqueeze`,
+  `expand` of a column, `full_like` or a row gather from a small table produces is replaced by K
+  component nodes of shape (N,);
+- reductions along the row (`sum`, counts of a bool row included, 2-norm, `amax`, `any`,
+  `mean`) become chains of component ops, `select` of a component and `squeeze` of an (N, 1)
+  column become that component;
 - any other consumer (a graph output, an op this pass does not know) gets the row tensor back,
   stacked from the components once, so the graph computes what it computed before.
+
+Each such stack is a separate loop of inductor's CPU code writing one column after another
+(its `cat` lowering), read back by strided loads: the constant-index columns, dtype conversions,
+counts and squeezes were the readers left in the renderer's stages, and splitting them too took
+the Cornell box's hit stage from 34-37 to 21-26 ns per row and the Veach scene's light stage
+from 80 to 57 (split-clang, 2-core AVX-512 EPYC, alternated processes).
 
 The values are the same operations on the same numbers, except that a row sum adds its entries
 left to right and a 2-norm is sqrt(sum of squares), which can round an ulp away from ATen's
