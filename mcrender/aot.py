@@ -149,30 +149,34 @@ def _skipped(x) -> bool:
     return isinstance(x, _SLOT[0])
 
 
-def flatten(x, leaves: list):
+def flatten(x, leaves: list, consts: Optional[list] = None):
     """The structure of x with its tensors appended to `leaves` (in order). Specs are tuples:
     ('T',) a tensor leaf, ('C', value) a plain value, ('NT'|'DC', type, children) named tuples
     and dataclasses, ('L'|'U', children) lists and tuples, ('D', keys, children) dicts.
+    consts: where given, the plain values are appended to it too (in order: `args_key` tells
+    True from 1 and -0.0 from 0.0 by them, which compare equal inside a spec).
     (Every fused stage call flattens its arguments: the checks go from the commonest kind.)"""
     if torch.is_tensor(x):
         leaves.append(x)
         return ("T",)
     if x is None or isinstance(x, (bool, int, float, str)):
+        if consts is not None:
+            consts.append(x)
         return ("C", x)
     names = _FIELDS.get(type(x))
     if names is not None:
-        return ("DC", type(x), tuple((f, flatten(getattr(x, f), leaves)) for f in names))
+        return ("DC", type(x), tuple((f, flatten(getattr(x, f), leaves, consts)) for f in names))
     if _skipped(x):
         return ("C", None)
     if isinstance(x, tuple) and hasattr(x, "_fields"):
-        return ("NT", type(x), tuple(flatten(v, leaves) for v in x))
+        return ("NT", type(x), tuple(flatten(v, leaves, consts) for v in x))
     if isinstance(x, (tuple, list)):
-        return ("U" if isinstance(x, tuple) else "L", tuple(flatten(v, leaves) for v in x))
+        return ("U" if isinstance(x, tuple) else "L", tuple(flatten(v, leaves, consts) for v in x))
     if isinstance(x, dict):
-        return ("D", tuple(x.keys()), tuple(flatten(v, leaves) for v in x.values()))
+        return ("D", tuple(x.keys()), tuple(flatten(v, leaves, consts) for v in x.values()))
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
         names = _FIELDS[type(x)] = tuple(f.name for f in dataclasses.fields(x))
-        return ("DC", type(x), tuple((f, flatten(getattr(x, f), leaves)) for f in names))
+        return ("DC", type(x), tuple((f, flatten(getattr(x, f), leaves, consts)) for f in names))
     raise TypeError(f"a fused stage's argument or result of type {type(x).__qualname__} cannot be flattened")
 
 
@@ -342,15 +346,31 @@ def fingerprint(obj) -> tuple[str, str, set]:
     return h.hexdigest(), hs.hexdigest(), modules
 
 
+_ARGS_TEXTS: dict = {}  # (spec, its plain values' types and reprs, leaves' metadata) -> key text
+_ARGS_TEXTS_MAX = 1 << 12  # (emptied when full: a stage called with ever new constants)
+
+
 def args_key(args, n: int) -> tuple[str, object, list, list]:
     """(key text, spec, leaves, batched flags) of a stage's arguments (after the scene); n: the
-    batch size (leaves whose first dimension is n are batched: dynamic in the package)."""
+    batch size (leaves whose first dimension is n are batched: dynamic in the package). The text
+    is made once per structure, constants and leaf metadata (the Cornell box's stage calls,
+    ~30 nodes each: 28 against 40 µs a call; the lookup's key is exact: the constants enter it
+    with their types and reprs, so True, 1 and 1.0 and -0.0 and 0.0 stay apart)."""
     leaves: list = []
-    spec = flatten(tuple(args), leaves)
+    consts: list = []
+    spec = flatten(tuple(args), leaves, consts)
     batched = [t.ndim > 0 and t.shape[0] == n for t in leaves]
-    meta = ";".join(f"{t.dtype}{'B' if b else tuple(t.shape[:1])}{tuple(t.shape[1:])}{t.device.type}"
-                    for t, b in zip(leaves, batched))
-    return _spec_text(spec) + "|" + meta, spec, leaves, batched
+    look = (spec, tuple(c if type(c) in (int, str) or c is None else (type(c), repr(c)) for c in consts),
+            tuple((t.dtype, b, t.shape[1:] if b else t.shape, t.device.type) for t, b in zip(leaves, batched)))
+    text = _ARGS_TEXTS.get(look)
+    if text is None:
+        meta = ";".join(f"{t.dtype}{'B' if b else tuple(t.shape[:1])}{tuple(t.shape[1:])}{t.device.type}"
+                        for t, b in zip(leaves, batched))
+        text = _spec_text(spec) + "|" + meta
+        if len(_ARGS_TEXTS) >= _ARGS_TEXTS_MAX:
+            _ARGS_TEXTS.clear()
+        _ARGS_TEXTS[look] = text
+    return text, spec, leaves, batched
 
 
 # ------------------------------------------------------------------------------------------

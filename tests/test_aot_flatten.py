@@ -43,3 +43,25 @@ def test_flatten_round_trip_and_repeated_calls_give_the_same_spec():
 def test_flatten_refuses_what_it_cannot_take():
     with pytest.raises(TypeError, match="cannot be flattened"):
         aot.flatten((object(),), [])
+
+
+def test_args_key_texts_are_made_once_and_keep_equal_values_of_other_types_apart(monkeypatch):
+    """args_key's text is looked up by the spec, its plain values' types and reprs and the
+    leaves' metadata: arguments that compare equal but differ in type or sign (1, True, 1.0;
+    0.0, -0.0), in a leaf's dtype or shape, or in whether it is batched get the texts written out
+    afresh for them, and a repeated structure is not written out again."""
+    monkeypatch.setattr(aot, "_ARGS_TEXTS", {})
+    x = torch.ones(5, 3)
+    texts = {}
+    for c in (1, True, 1.0, 0.0, -0.0, False, 0, None, "1"):
+        texts[repr(c)] = aot.args_key(((x, c), {}), 5)[0]
+    assert len(set(texts.values())) == len(texts), texts
+    for c in (1, True, 1.0, 0.0, -0.0, False, 0, None, "1"):   # (from the cache: the same texts)
+        assert aot.args_key(((x, c), {}), 5)[0] == texts[repr(c)]
+    written = []
+    monkeypatch.setattr(aot, "_spec_text", lambda spec, f=aot._spec_text: written.append(1) or f(spec))
+    base = aot.args_key(((x, 2), {}), 5)[0]
+    assert aot.args_key(((torch.zeros(7, 3), 2), {}), 7)[0] == base and len(written) == 1  # (batched: any N)
+    others = [aot.args_key(((x.double(), 2), {}), 5)[0], aot.args_key(((torch.ones(5, 2), 2), {}), 5)[0],
+              aot.args_key(((x, 2), {}), 4)[0]]   # dtype, width, not batched
+    assert len({base, *others}) == 4 and len(written) == 4
