@@ -5,8 +5,8 @@ on two cores spend most of their time waiting for a descheduled partner (measure
 19x its time alone). A single thread per process has no partner to wait for. So while a render
 runs, `adapt()` (called at every batch of ray queries, at most every CHECK_S seconds) counts the
 runnable threads of *other* processes (/proc/loadavg minus this process's own running threads)
-and sets torch's thread count to the cores they leave free, at least 1; when they stop, it goes
-back up. `MCRENDER_THREADS=N` fixes the count (no adapting); `MCRENDER_THREADS=auto` is the
+and sets torch's thread count to the cores they leave free, at least 1 (a step down only where
+they are still there RECHECK_S later); when they stop, it goes back up. `MCRENDER_THREADS=N` fixes the count (no adapting); `MCRENDER_THREADS=auto` is the
 default. Linux only (elsewhere the count is left as torch set it).
 
     >>> from mcrender import threads
@@ -21,6 +21,11 @@ import time
 import torch
 
 CHECK_S = 0.05
+# A step down is taken only if the other threads are still there this much later: read once, a
+# quiet 2-core machine showed one at ~3% of a render's checks (nearly every render's first), gone
+# a millisecond later (no other process's thread was runnable then), and each cost the render
+# ~50 ms on one thread (the next check); a real competitor is still there.
+RECHECK_S = 0.002
 _state = {"last": 0.0, "max": None, "min": None, "changes": 0, "cores": None, "enabled": None}
 
 
@@ -84,6 +89,9 @@ def adapt(force: bool = False) -> int:
         if force or now - st["last"] >= CHECK_S:
             st["last"] = now
             want = max(1, st["cores"] - others_running())
+            if want < n:  # (confirmed a moment later: see RECHECK_S)
+                time.sleep(RECHECK_S)
+                want = max(want, st["cores"] - others_running())
             if want != n:
                 _set_threads(want)
                 st["changes"] += 1

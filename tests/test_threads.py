@@ -30,6 +30,21 @@ def test_steps_aside_while_others_compute(fresh, monkeypatch):
     assert threads.report() == {"policy": "auto", "cores": 4, "max": 4, "min": 1, "changes": 3}
 
 
+def test_a_passing_thread_is_no_competitor(fresh, monkeypatch):
+    """A step down needs the other threads still there a moment later (RECHECK_S): a runnable
+    thread seen once (a kernel thread's moment, a thread of ours leaving the run queue between
+    the reads) leaves the count as it is; one seen twice takes the cores it needs."""
+    monkeypatch.delenv("MCRENDER_THREADS", raising=False)
+    monkeypatch.setattr(threads, "_cores", lambda: 2)
+    seen = iter([0, 1, 0, 1, 1])
+    monkeypatch.setattr(threads, "others_running", lambda: next(seen))
+    threads.start_render()
+    assert torch.get_num_threads() == 2
+    assert threads.adapt(force=True) == 2      # (1, then 0: passing)
+    assert threads.adapt(force=True) == 1      # (1, then 1: a competitor)
+    assert threads.report()["changes"] == 1
+
+
 def test_fixed_count_and_bad_value(fresh, monkeypatch):
     monkeypatch.setenv("MCRENDER_THREADS", "1")
     monkeypatch.setattr(threads, "others_running", lambda: 0)
