@@ -6,8 +6,9 @@ on two cores spend most of their time waiting for a descheduled partner (measure
 runs, `adapt()` (called at every batch of ray queries, at most every CHECK_S seconds) counts the
 runnable threads of *other* processes (/proc/loadavg minus this process's own running threads)
 and sets torch's thread count to the cores they leave free, at least 1 (a step down only where
-they are still there RECHECK_S later); when they stop, it goes back up. `MCRENDER_THREADS=N` fixes the count (no adapting); `MCRENDER_THREADS=auto` is the
-default. Linux only (elsewhere the count is left as torch set it).
+they are still there RECHECK_S later); when they stop, it goes back up. `MCRENDER_THREADS=N`
+fixes the count (no adapting); `MCRENDER_THREADS=auto` is the default. Linux only (elsewhere
+the count is left as torch set it).
 
     >>> from mcrender import threads
     >>> threads.adapt()          # cheap: a clock read, and a /proc read every CHECK_S seconds
