@@ -153,8 +153,8 @@ def flatten(x, leaves: list, consts: Optional[list] = None):
     """The structure of x with its tensors appended to `leaves` (in order). Specs are tuples:
     ('T',) a tensor leaf, ('C', value) a plain value, ('NT'|'DC', type, children) named tuples
     and dataclasses, ('L'|'U', children) lists and tuples, ('D', keys, children) dicts.
-    consts: where given, the plain values are appended to it too (in order: `args_key` tells
-    True from 1 and -0.0 from 0.0 by them, which compare equal inside a spec).
+    consts: where given, the plain values and dict keys are appended to it too (in order:
+    `args_key` tells True from 1 and -0.0 from 0.0 by them, which compare equal inside a spec).
     (Every fused stage call flattens its arguments: the checks go from the commonest kind.)"""
     if torch.is_tensor(x):
         leaves.append(x)
@@ -173,6 +173,8 @@ def flatten(x, leaves: list, consts: Optional[list] = None):
     if isinstance(x, (tuple, list)):
         return ("U" if isinstance(x, tuple) else "L", tuple(flatten(v, leaves, consts) for v in x))
     if isinstance(x, dict):
+        if consts is not None:  # (the keys too: {1: t} and {True: t} compare equal)
+            consts.extend(x.keys())
         return ("D", tuple(x.keys()), tuple(flatten(v, leaves, consts) for v in x.values()))
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
         names = _FIELDS[type(x)] = tuple(f.name for f in dataclasses.fields(x))
@@ -354,8 +356,9 @@ def args_key(args, n: int) -> tuple[str, object, list, list]:
     """(key text, spec, leaves, batched flags) of a stage's arguments (after the scene); n: the
     batch size (leaves whose first dimension is n are batched: dynamic in the package). The text
     is made once per structure, constants and leaf metadata (the Cornell box's stage calls,
-    ~30 nodes each: 28 against 40 µs a call; the lookup's key is exact: the constants enter it
-    with their types and reprs, so True, 1 and 1.0 and -0.0 and 0.0 stay apart)."""
+    ~30 nodes each: 28 against 40 µs a call; the lookup's key is exact: the constants and dict
+    keys enter it with their types and reprs, so True, 1 and 1.0 and -0.0 and 0.0 stay apart; a
+    NaN made anew at each call never equals itself, so it only misses)."""
     leaves: list = []
     consts: list = []
     spec = flatten(tuple(args), leaves, consts)

@@ -442,7 +442,7 @@ MCRENDER_MATH_INLINE void sincos_f(float xf, double& s_out, double& c_out) {
       + z * (-1.0 / 39916800)))));
   const double C = 1.0 + z * (-0.5 + z * (1.0 / 24 + z * (-1.0 / 720 + z * (1.0 / 40320 + z * (-1.0 / 3628800
       + z * (1.0 / 479001600))))));
-  const long long q = (long long)k & 3;
+  const long long q = (long long)(k == k ? k : 0.0) & 3;  // (NaN: no cast of NaN to an integer)
   const double s = (q & 1) ? C : S, c = (q & 1) ? S : C;
   s_out = (q & 2) ? -s : s;
   c_out = ((q + 1) & 2) ? -c : c;

@@ -108,7 +108,7 @@ def _const_ints(x, depth: int = 0):
     if t in (aten.arange.default, aten.arange.start, aten.arange.start_step) and all(
             isinstance(v, int) and not isinstance(v, bool) for v in a):
         return list(range(*a))
-    if t in _INT_OPS and len(a) == 2:
+    if t in _INT_OPS and len(a) == 2 and not x.kwargs:   # (no alpha: add(x, y, alpha=2) is x + 2 y)
         u, v = _const_ints(a[0], depth + 1), _const_ints(a[1], depth + 1)
         if u is None or v is None:
             return None

@@ -58,6 +58,8 @@ def test_args_key_texts_are_made_once_and_keep_equal_values_of_other_types_apart
     assert len(set(texts.values())) == len(texts), texts
     for c in (1, True, 1.0, 0.0, -0.0, False, 0, None, "1"):   # (from the cache: the same texts)
         assert aot.args_key(((x, c), {}), 5)[0] == texts[repr(c)]
+    keyed = {repr(k): aot.args_key((({k: x},), {}), 5)[0] for k in (1, True, 1.0, 0.0, -0.0)}   # (dict keys)
+    assert len(set(keyed.values())) == len(keyed), keyed
     written = []
     monkeypatch.setattr(aot, "_spec_text", lambda spec, f=aot._spec_text: written.append(1) or f(spec))
     base = aot.args_key(((x, 2), {}), 5)[0]

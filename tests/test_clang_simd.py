@@ -292,7 +292,8 @@ def _gxx():
 
 def _run(tmp_path, name: str, src: str, header_text: str, stdin: bytes = b"", clang: bool = False) -> bytes:
     """Compile src (HEADER: header_text) with g++ -O2 -fopenmp, or with clang and the kernels'
-    flags (`clang_simd.OPENMP_PASSTHROUGH`: libmvec's vector exp and log in vectorized loops),
+    flags (inductor's -O3 -march=native -fno-trapping-math -ffp-contract=off, then
+    `clang_simd.OPENMP_PASSTHROUGH`: libmvec's vector functions in vectorized loops),
     run it on stdin and return its output."""
     h = tmp_path / f"{name}.h"
     h.write_text(header_text)
@@ -300,7 +301,8 @@ def _run(tmp_path, name: str, src: str, header_text: str, stdin: bytes = b"", cl
     f.write_text(src.replace("HEADER", str(h)))
     exe = tmp_path / name
     if clang:
-        cmd = [clang_simd.compiler(), "-std=c++17", "-O3", "-march=native", *clang_simd.OPENMP_PASSTHROUGH, str(f),
+        cmd = [clang_simd.compiler(), "-std=c++17", "-O3", "-march=native", "-fno-trapping-math", "-ffp-contract=off",
+               *clang_simd.OPENMP_PASSTHROUGH, str(f),
                "-o", str(exe), *(f"-l{lib}" for lib in clang_simd.OPENMP_LIBS)]
     else:
         cmd = [_gxx(), "-std=c++17", "-O2", "-fopenmp", str(f), "-o", str(exe)]
@@ -563,7 +565,7 @@ int main() {
 
 def _sincos_args():
     """2^19 float arguments: [-8, 8], wide magnitudes up to 3e38, the floats nearest to k pi/2
-    (k up to 10^7: the hardest reductions of that range) and the special values."""
+    and their neighbours towards 0 (random k up to 10^7) and the special values."""
     g = torch.Generator().manual_seed(9)
     n = 1 << 17
     f64 = dict(dtype=torch.float64)
@@ -601,6 +603,23 @@ def test_float_sin_and_cos_are_within_one_ulp_and_the_same_in_vector_lanes_and_r
     if clang_simd.compiler() is None:
         pytest.skip(f"no clang: {clang_simd.why_not()}")
     _check_sincos(tmp_path, clang_simd.MATH)
+
+
+def test_the_sin_table_holds_two_to_the_e_mod_two_pi_to_its_last_bits():
+    """Each entry of MATH's table (hi, lo) is 2^e mod 2 pi, e = 7 ... 104, split into the nearest
+    double and the nearest double to the rest (against mpmath at 400 bits): an entry one ulp off
+    in its low part changes a huge argument's result by ~1e-9 only, which the ulp check above
+    would rarely see."""
+    mp = pytest.importorskip("mpmath")
+    mp.mp.prec = 400
+    def table(name):
+        body = clang_simd.MATH.split(f"{name}[98] = {{", 1)[1].split("}", 1)[0]
+        return [float(v) for v in body.replace("\n", " ").split(",")]
+    hi, lo = table("TWO_E_MOD_2PI_HI"), table("TWO_E_MOD_2PI_LO")
+    assert len(hi) == len(lo) == 98
+    for i, (h, lw) in enumerate(zip(hi, lo)):
+        t = mp.fmod(mp.mpf(2) ** (i + 7), 2 * mp.pi)
+        assert h == float(t) and lw == float(t - h), i
 
 
 @pytest.mark.parametrize("mutant", [("1.0 / 5040", "1.0 / 4990"), ("1.0 / 40320", "1.0 / 39920"),

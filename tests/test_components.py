@@ -70,8 +70,8 @@ def toy(a, b, w, uv, idx, table, c3):
     mean = v.mean(-1, keepdim=True)                              # mean keepdim
     z = t[:, 2] + v[:, 0] - g[:, 1]                              # selects
     cum = torch.cumsum(t, -1)                                    # not a rule: reads the row tensor
-    cr = (torch.cross(a, b, dim=-1) * w).sum(-1)                 # cross: columns at constant indices
-    d = (a * 2).to(torch.float64)[:, 1] + (uv[:, 1:] * 3).squeeze(-1)   # a dtype conversion, squeeze
+    cr = (torch.cross(a, b, dim=-1) * c3 * w).sum(-1)            # cross: columns at constant indices
+    d = (a * 2).to(torch.float64)[:, 0] + (uv[:, 1:] * 3).squeeze(-1)   # a dtype conversion, squeeze
     return t, v, m, bad, mean, z, cum, (a > 0).sum(-1), uv[:, 0], cr, d
 
 
@@ -138,7 +138,7 @@ def test_split_graph_computes_what_the_graph_computes():
             # the terms, not to a mean that cancels)
             atol = 1e-5 * want[1].abs().nan_to_num(0.0, posinf=0.0).amax(-1, keepdim=True) if i == 4 else 0.0
             if i == 9:  # (the cross product's differences cancel: rounding relative to its products)
-                atol = 1e-5 * (xs[0].abs().amax(-1) * xs[1].abs().amax(-1) * xs[2][:, 0].abs()).nan_to_num(0.0, posinf=0.0)
+                atol = 2e-5 * (xs[0].abs().amax(-1) * xs[1].abs().amax(-1) * xs[2][:, 0].abs()).nan_to_num(0.0, posinf=0.0)
             _same(x, y, f"output {i}, n={n}", atol=atol)
 
 
@@ -157,7 +157,7 @@ MUTATIONS = {
     "amax": ("chain", aten.maximum.default, lambda parts: parts[1:] or parts),
     "select": ("reduce", aten.select.int, None),
     "mean": ("reduce", aten.mean.dim, None),
-    "columns": ("rows", aten.index_select.default, lambda s, out: _swap(out)),
+    "columns": ("rows", aten.index_select.default, lambda s, out: _swap(out), lambda n: n.args[1] != 0),
     "to_copy": ("rows", aten._to_copy.default, lambda s, out: [s.op(aten.mul.Tensor, (out[0], 1.01))] + out[1:]),
     "squeeze": ("reduce", aten.squeeze.dims, None),
 }
@@ -176,17 +176,18 @@ def test_constant_indices():
     assert components._const_ints(g.call_function(aten.add.Tensor, (r, x))) is None
     assert components._const_ints(g.call_function(aten.remainder.Scalar, (r, 0))) is None
     assert components._const_ints(g.call_function(aten.add.Tensor, (2, 3))) is None   # (not a vector)
+    assert components._const_ints(g.call_function(aten.add.Tensor, (r, 1), {"alpha": 2})) is None
 
 
 def _mutate(monkeypatch, mutation):
     S = components._Splitter
-    where, target, change = MUTATIONS[mutation]
+    where, target, change, *cond = MUTATIONS[mutation]   # (cond: which nodes of the target, e.g. columns only)
     if where == "rows":
         orig = S.rows
 
         def rows(self, n, k):
             out = orig(self, n, k)
-            if n.target is target and out is not None and len(out) > 1:
+            if n.target is target and out is not None and len(out) > 1 and (not cond or cond[0](n)):
                 out = change(self, out)
             return out
         monkeypatch.setattr(S, "rows", rows)

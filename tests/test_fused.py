@@ -113,7 +113,7 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     image to float tolerance with the same discarded counts; a second render with another
     chunk size, more depths and another spp builds nothing new; another
     process loads the packages (auto then compiles even this small render) and gives the same
-    image."""
+    image, on one thread and on two."""
     scene = _cornell_with_sphere(tmp_path)
     monkeypatch.setenv("MCRENDER_AOT_DIR", str(aot_dir))
     monkeypatch.setenv("MCRENDER_COMPILE", "0")
@@ -141,6 +141,11 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     assert loaded["active"] and loaded["packages_loaded"] == 5 and loaded["packages_built"] == 0, loaded
     assert "eager_warm_ups" not in loaded and loaded["aot_calls"] == c["aot_calls"], loaded
     assert loaded["compile_s"] < 2.0, loaded  # (loading: milliseconds; a re-trace would take seconds)
+    np.testing.assert_array_equal(np.load(tmp_path / "loaded.npy"), np.load(tmp_path / "compiled.npy"))
+    # (and on two threads, the same bits: no value depends on where a thread's share of a loop ends)
+    (tmp_path / "loaded.npy").unlink()
+    subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                   env={**env, "MCRENDER_THREADS": "2"})
     np.testing.assert_array_equal(np.load(tmp_path / "loaded.npy"), np.load(tmp_path / "compiled.npy"))
     # the render's marker lists its packages: with one of them gone, the setting is not warm
     monkeypatch.setenv("MCRENDER_COMPILE", "auto")

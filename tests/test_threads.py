@@ -38,6 +38,7 @@ def test_a_passing_thread_is_no_competitor(fresh, monkeypatch):
     monkeypatch.setattr(threads, "_cores", lambda: 2)
     seen = iter([0, 1, 0, 1, 1])
     monkeypatch.setattr(threads, "others_running", lambda: next(seen))
+    torch.set_num_threads(2)   # (start_render then makes no step down: the sequence is the adapts')
     threads.start_render()
     assert torch.get_num_threads() == 2
     assert threads.adapt(force=True) == 2      # (1, then 0: passing)

@@ -93,8 +93,8 @@ def _visible_slopes(theta: Tensor, u: Tensor):
     b = hi - (1 + hi) * torch.pow(1 - u1, fit)  # a good first guess
     # safeguarded Newton (bisection when a step leaves the bracket) from the fitted guess: 5 steps
     # reach 1e-10 relative error in the slope over θ in [1e-4, π/2 - 1e-4] and u1 in
-    # [1e-6, 1 - 1e-7] (measured against 12 steps on 2^20 pairs, the ends included; 4 steps:
-    # 7.5e-7, 6: 2e-11), far below the float32 normal it becomes
+    # [1e-6, 1 - 1e-7] (measured against 12 steps on 2^20 random pairs and the domain's ends;
+    # 4 steps: 7.5e-7), far below the float32 normal it becomes
     for _ in range(5):
         b = torch.where((b >= lo) & (b <= hi), b, 0.5 * (lo + hi))
         x = torch.erfinv(b.clamp(-1 + 1e-15, 1 - 1e-15))
