@@ -25,7 +25,9 @@ CHECK_S = 0.05
 # A step down is taken only if the other threads are still there this much later: read once, a
 # quiet 2-core machine showed one at ~3% of a render's checks (nearly every render's first), gone
 # a millisecond later (no other process's thread was runnable then), and each cost the render
-# ~50 ms on one thread (the next check); a real competitor is still there.
+# ~50 ms on one thread (the next check); a real competitor is still there. (In the machine's slow
+# phases 1-2 checks a render still saw one both times, while a scan of every thread right after
+# found this process's own only: a kernel thread's work, most likely; those steps remain.)
 RECHECK_S = 0.002
 _state = {"last": 0.0, "max": None, "min": None, "changes": 0, "cores": None, "enabled": None}
 
