@@ -365,11 +365,11 @@ MCRENDER_MATH_INLINE double log1p(double x) {
 // |x| = k pi/2 + r, |r| <= pi/4, by Cody and Waite's reduction with pi/2 in three doubles and fused
 // multiply-adds (exact for k < 2^31); from |x| >= 2^30 on, x = M 2^e (M the 24-bit significand) is
 // first taken mod 2 pi as M (2^e mod 2 pi), 2^e mod 2 pi from a table of two doubles per e, so
-// that every float is reduced to a few units of 10^-16; sin r and cos r their Taylor series to r^11
-// and r^12 (remainders below 10^-11, a thousandth of a float's ulp). Why: libmvec's vector sinf and cosf (up to 4 ulp) and libm's
-// scalar ones differ, so a stage's values depended on which rows its threads' vector loops ended
-// on (their scalar remainders): a render's bits changed with the thread count. This code is the
-// same in the vector lanes and in the remainder.
+// that every float is reduced to a few units of 10^-16; sin r and cos r their Taylor series to
+// r^11 and r^12 (remainders below 10^-11, a thousandth of a float's ulp). Why: libmvec's vector
+// sinf and cosf (up to 4 ulp) and libm's scalar ones differ, so a stage's values depended on
+// which rows its threads' vector loops ended on (their scalar remainders): a render's bits
+// changed with the thread count. This code is the same in the vector lanes and the remainder.
 static constexpr double TWO_E_MOD_2PI_HI[98] = {
       2.3362938564082705, 4.672587712816541, 3.0619901184534952, 6.1239802369069904,
       5.964775166634395, 5.646365026089203, 5.009544744998821, 3.7359041828180546,
@@ -431,7 +431,7 @@ MCRENDER_MATH_INLINE void sincos_f(float xf, double& s_out, double& c_out) {
   const int ie = e < 7 ? 0 : (e > 104 ? 97 : e - 7);
   const double M = (double)((bits & 0x7fffffu) | 0x800000u);
   const double th = TWO_E_MOD_2PI_HI[ie], tl = TWO_E_MOD_2PI_LO[ie];
-  const double ph = M * th, pl = std::fma(M, th, -ph) + M * tl;  // M (2^e mod 2 pi), < 2^27 pi
+  const double ph = M * th, pl = std::fma(M, th, -ph) + M * tl;  // M (2^e mod 2 pi), < 2^25 pi
   const double y = huge ? ph : (double)af, yl = huge ? pl : 0.0;
   const double k = std::rint(y * 0.6366197723675814);
   double r = std::fma(-k, 1.5707963267948966, y);
