@@ -187,8 +187,8 @@ MCRENDER_KMP void __kmpc_end_serialized_parallel(void*, int32_t) {}
 # error 1.3e-9) and 1 - exp(a fit of log erfc on [1, 4], absolute error 5e-9) beyond; log1p as
 # log(u) x / (u - 1), u = 1 + x; erfinv as Winitzki's approximation refined by three Newton
 # steps on that erf. All tested against torch on a dense grid. Double: atan2, atan, erf, erfinv,
-# log1p, exp and log (the Beckmann sampler's float64 math) within 1-4 ulps of double (below).
-# Other types (and double asin, acos, sin, cos) keep std:: (and ATen's calc_erfinv). (A double
+# log1p, exp and log (the Beckmann sampler's float64 math), asin and acos within 1-4 ulps of
+# double (below). Other types (and double sin, cos) keep std:: (and ATen's calc_erfinv). (A double
 # sin and cos by Cody and Waite's reduction was 14x faster than std:: in a 512-bit loop, but only
 # without the branch to std:: for large arguments, which its reduction cannot take; with the
 # branch, clang's predicated loop lost most of it: not used.)
@@ -223,7 +223,7 @@ inline float acos(float x) {
   const float r = big ? (x > 0.0f ? 2.0f * p : 3.1415927f - 2.0f * p) : 1.5707964f - std::copysign(p, x);
   return (a > 1.0f || x != x) ? NAN : r;
 }
-inline double erf_d(double x) {  // |x| <= 1 odd polynomial, else 1 - exp(log erfc fit)
+inline __attribute__((always_inline)) double erf_d(double x) {  // |x| <= 1 odd polynomial, else 1 - exp(log erfc fit)
   const double a = std::fabs(x), z = x * x, t = (std::fmin(a, 4.0) - 2.5) / 1.5;
   const double small = x * ((((((7.845642307202638e-05 * z - 0.0008007641166067198) * z
       + 0.0051880271272609635) * z - 0.026853645875226206) * z + 0.11283580864720075) * z
@@ -236,10 +236,12 @@ inline double erf_d(double x) {  // |x| <= 1 odd polynomial, else 1 - exp(log er
   return a <= 1.0 ? small : large;
 }
 inline float erf(float x) { return x != x ? x : float(erf_d(x)); }
-inline float erfinv(float yf) {  // in double: Winitzki's approximation, three Newton steps on erf_d
+// (always inlined, its steps unrolled: an inner loop left in a loop keeps that loop scalar)
+inline __attribute__((always_inline)) float erfinv(float yf) {  // in double: Winitzki's approximation, three Newton steps on erf_d
   const double y = yf, a = std::fabs(y);
   const double w = std::log((1.0 - a) * (1.0 + a)), b = 4.330746750799873 + 0.5 * w;
   double x = std::sqrt(std::sqrt(b * b - w / 0.147) - b);
+#pragma clang loop unroll(full)
   for (int k = 0; k < 3; k++) x -= (erf_d(x) - a) / (1.1283791670955126 * std::exp(-x * x));
   const float r = float(std::copysign(x, y));
   return (a > 1.0 || yf != yf) ? NAN : (a == 1.0 ? std::copysign(INFINITY, yf) : r);
@@ -364,74 +366,47 @@ MCRENDER_MATH_INLINE double log1p(double x) {
 // sin and cos of float within 1 ulp (all but a few results correctly rounded), computed in double:
 // |x| = k pi/2 + r, |r| <= pi/4, by Cody and Waite's reduction with pi/2 in three doubles and fused
 // multiply-adds (exact for k < 2^31); from |x| >= 2^30 on, x = M 2^e (M the 24-bit significand) is
-// first taken mod 2 pi as M (2^e mod 2 pi), 2^e mod 2 pi from a table of two doubles per e, so
-// that every float is reduced to a few units of 10^-16; sin r and cos r their Taylor series to
-// r^11 and r^12 (remainders below 10^-11, a thousandth of a float's ulp). Why: libmvec's vector
-// sinf and cosf (up to 4 ulp) and libm's scalar ones differ, so a stage's values depended on
-// which rows its threads' vector loops ended on (their scalar remainders): a render's bits
-// changed with the thread count. This code is the same in the vector lanes and the remainder.
-static constexpr double TWO_E_MOD_2PI_HI[98] = {
-      2.3362938564082705, 4.672587712816541, 3.0619901184534952, 6.1239802369069904,
-      5.964775166634395, 5.646365026089203, 5.009544744998821, 3.7359041828180546,
-      1.188623058456523, 2.377246116913046, 4.754492233826092, 3.2257991604725964,
-      0.1684130137656059, 0.3368260275312118, 0.6736520550624236, 1.3473041101248473,
-      2.6946082202496946, 5.389216440499389, 4.495247573819193, 2.707309840458799,
-      5.414619680917598, 4.546054054655609, 2.8089228021316304, 5.617845604263261,
-      4.952505901346936, 3.621826495514285, 0.960467683848984, 1.920935367697968,
-      3.841870735395936, 1.400556163612285, 2.80111232722457, 5.60222465444914,
-      4.921264001718693, 3.5593426962577985, 0.8355000853360102, 1.6710001706720203,
-      3.3420003413440407, 0.4008153755084947, 0.8016307510169894, 1.6032615020339789,
-      3.2065230040679578, 0.12986070095632937, 0.25972140191265874, 0.5194428038253175,
-      1.038885607650635, 2.07777121530127, 4.15554243060254, 2.0278995540254936,
-      4.055799108050987, 1.8284129089223877, 3.6568258178447755, 1.030466328509965,
-      2.06093265701993, 4.12186531403986, 1.9605453209001322, 3.9210906418002645,
-      1.5589959764209427, 3.1179919528418854, 6.235983905683771, 6.188782504187955,
-      6.094379701196324, 5.905574095213061, 5.527962883246536, 4.772740459313485,
-      3.262295611447383, 0.24140591571517903, 0.48281183143035805, 0.9656236628607161,
-      1.9312473257214322, 3.8624946514428644, 1.4418039957061426, 2.883607991412285,
-      5.76721598282457, 5.251246658469554, 4.219308009759521, 2.1554307123394554,
-      4.310861424678911, 2.338537542178235, 4.67707508435647, 3.0709648615333527,
-      6.141929723066705, 6.000674138953824, 5.718162970728061, 5.153140634276536,
-      4.0230959613734845, 1.7630066155673831, 3.5260132311347663, 0.7688411550899459,
-      1.5376823101798918, 3.0753646203597835, 6.150729240719567, 6.018273174259547,
-      5.753361041339508, 5.223536775499429, 4.1638882438192715, 2.0445911804589567,
-      4.089182360917913, 1.895179414656241};
-static constexpr double TWO_E_MOD_2PI_LO[98] = {
-      -1.360588823872393e-17, -2.721177647744786e-17, 1.4473629706569626e-16, 2.8947259413139253e-16,
-      3.3401582843331437e-16, 4.2310229703715814e-16, -2.869031854552796e-16, 6.944268896009545e-17,
-      -1.0604398190927974e-16, -2.120879638185595e-16, -4.24175927637119e-16, -2.0510279540358334e-16,
-      1.0998864138456587e-17, 2.1997728276913175e-17, 4.399545655382635e-17, 8.79909131076527e-17,
-      1.759818262153054e-16, 3.519636524306108e-16, -4.291804746683743e-16, -2.1511188946609392e-16,
-      -4.3022377893218785e-16, -2.1719849799372113e-16, 2.0885206388321233e-16, 4.1770412776642467e-16,
-      -2.976995239967466e-16, 4.7850011877161456e-17, -3.820703361263207e-17, -7.641406722526414e-17,
-      -1.5282813445052828e-16, -1.0649641888046457e-16, -2.1299283776092915e-16, -4.259856755218583e-16,
-      -2.0872229117306203e-16, -2.1828473232553208e-16, -1.5365009705440884e-17, -3.073001941088177e-17,
-      -6.146003882176354e-17, 2.0728621145807084e-17, 4.145724229161417e-17, 8.291448458322833e-17,
-      1.6582896916645667e-16, 3.4618516565559846e-18, 6.923703313111969e-18, 1.3847406626223939e-17,
-      2.7694813252447877e-17, 5.5389626504895754e-17, 1.1077925300979151e-16, -2.337085380988763e-17,
-      -4.674170761977526e-17, 1.0567643478104146e-16, 2.1135286956208292e-16, -4.426822563033612e-17,
-      -8.853645126067224e-17, -1.7707290252134449e-16, 6.705864990293432e-17, 1.3411729980586864e-16,
-      2.3305239782266665e-17, 4.661047956453333e-17, 9.322095912906666e-17, -5.848744157133731e-17,
-      -3.619042429721453e-16, -8.055942607363592e-17, -4.060482119767425e-16, -1.6884736408283038e-16,
-      -1.3853487814506878e-16, 5.356820577341173e-18, 1.0713641154682347e-17, 2.1427282309364693e-17,
-      4.2854564618729387e-17, 8.570912923745877e-17, -7.351110135455308e-17, -1.4702220270910616e-16,
-      -2.9404440541821233e-16, 5.5160249034229947e-17, -1.3460886176101075e-16, -7.005787350142952e-17,
-      -1.4011574700285904e-16, -8.107164398512609e-17, -1.6214328797025217e-16, -1.2512672591991234e-16,
-      -2.502534518398247e-16, 1.4274215619100522e-16, 4.055495255253981e-17, -1.6381945472439102e-16,
-      3.156101504218726e-16, -5.779826883578811e-17, -1.1559653767157621e-16, -3.203322532256044e-17,
-      -6.406645064512088e-17, -1.2813290129024176e-16, -2.562658025804835e-16, 1.3071745470968757e-16,
-      1.650554958990453e-17, -2.1191826064966158e-16, 2.1941253857133145e-16, 1.9389571731319223e-16,
-      3.8779143462638446e-16, 8.656429957323569e-17};
+// first taken mod 2 pi as M (2^e mod 2 pi), so that every float is reduced to a few units of
+// 10^-16. 2^e mod 2 pi is 2 pi frac(2^e / 2 pi): 1/(2 pi) in four doubles (212 bits), each times
+// 2^e exactly, less its nearest integer exactly, the four rests summed in double-double. (Not a
+// table of 2^e mod 2 pi: a table's load carries no mark of the loop's parallel accesses, and
+// then clang vectorized no loop that also gathered, the Veach scene's light stage among them.)
+// sin r and cos r their Taylor series to r^11 and r^12 (remainders below 10^-11, a thousandth of
+// a float's ulp). Why: libmvec's vector sinf and cosf (up to 4 ulp) and libm's scalar ones
+// differ, so a stage's values depended on which rows its threads' vector loops ended on (their
+// scalar remainders): a render's bits changed with the thread count. This code is the same in
+// the vector lanes and the remainder.
+static constexpr double INV_2PI_0 = 0x1.45f306dc9c883p-3, INV_2PI_1 = -0x1.6b01ec5417056p-57,
+    INV_2PI_2 = -0x1.6447e493ad4cep-111, INV_2PI_3 = 0x1.e21c820ff28b2p-165;  // sum: 1/(2 pi)
+MCRENDER_MATH_INLINE double centred_frac(double t) { return t - std::rint(t); }  // exact, in [-1/2, 1/2]
+MCRENDER_MATH_INLINE void two_sum(double a, double b, double& s, double& e) {  // s + e = a + b exactly
+  s = a + b;
+  const double bb = s - a;
+  e = (a - (s - bb)) + (b - bb);
+}
+// 2^e mod 2 pi as th + tl, in [-pi, pi] (up to ~1e-31), e in [7, 104]
+MCRENDER_MATH_INLINE void two_e_mod_2pi(int e, double& th, double& tl) {
+  const double p2 = __builtin_bit_cast(double, (unsigned long long)(e + 1023) << 52);  // 2^e
+  double s, err, s2, e2;
+  two_sum(centred_frac(INV_2PI_0 * p2), centred_frac(INV_2PI_1 * p2), s, err);
+  two_sum(centred_frac(s), centred_frac(INV_2PI_2 * p2), s2, e2);
+  err += e2;
+  two_sum(centred_frac(s2), centred_frac(INV_2PI_3 * p2), s, e2);
+  err += e2;
+  const double fh = centred_frac(s);  // frac(2^e / 2 pi) = fh + err, up to an integer
+  th = 6.283185307179586 * fh;
+  tl = std::fma(6.283185307179586, fh, -th) + (6.283185307179586 * err + 2.4492935982947064e-16 * fh);
+}
 // (sin, cos) of float x as doubles, before the rounding to float
 MCRENDER_MATH_INLINE void sincos_f(float xf, double& s_out, double& c_out) {
   const float af = std::fabs(xf);
   const unsigned int bits = __builtin_bit_cast(unsigned int, af);
   const bool huge = af >= 1073741824.0f;  // 2^30
   const int e = (int)(bits >> 23) - 150;  // af = M 2^e
-  const int ie = e < 7 ? 0 : (e > 104 ? 97 : e - 7);
   const double M = (double)((bits & 0x7fffffu) | 0x800000u);
-  const double th = TWO_E_MOD_2PI_HI[ie], tl = TWO_E_MOD_2PI_LO[ie];
-  const double ph = M * th, pl = std::fma(M, th, -ph) + M * tl;  // M (2^e mod 2 pi), < 2^25 pi
+  double th, tl;
+  two_e_mod_2pi(e < 7 ? 7 : (e > 104 ? 104 : e), th, tl);
+  const double ph = M * th, pl = std::fma(M, th, -ph) + M * tl;  // M (2^e mod 2 pi), |.| < 2^24 pi
   const double y = huge ? ph : (double)af, yl = huge ? pl : 0.0;
   const double k = std::rint(y * 0.6366197723675814);
   double r = std::fma(-k, 1.5707963267948966, y);
@@ -488,6 +463,12 @@ MCRENDER_MATH_INLINE float atan2(float y, float x) { return atan2_of(y, x); }
 MCRENDER_MATH_INLINE double atan2(double y, double x) { return atan2_of(y, x); }
 MCRENDER_MATH_INLINE float atan(float x) { return atan_of(x); }
 MCRENDER_MATH_INLINE double atan(double x) { return atan_of(x); }
+// double asin and acos within 3 ulps, from atan2 and c = sqrt(1 - x^2) (1 - x^2 rounded once, by
+// a fused multiply-add): std::'s have no vector function that clang maps, and a scalar call keeps
+// a loop scalar (the float64 spherical triangle sampling's asin). |x| > 1: c is NaN, so the result.
+MCRENDER_MATH_INLINE double acos_c(double x) { return std::sqrt(std::fma(-x, x, 1.0)); }
+MCRENDER_MATH_INLINE double asin(double x) { return atan2_of(x, acos_c(x)); }
+MCRENDER_MATH_INLINE double acos(double x) { return atan2_of(acos_c(x), x); }
 template <class A, class B> inline auto atan2(A y, B x) { return std::atan2(y, x); }
 template <class A> inline auto atan(A x) { return std::atan(x); }
 template <class A> inline auto asin(A x) { return std::asin(x); }

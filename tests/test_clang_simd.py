@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 import shutil
 import struct
 import subprocess
@@ -358,7 +359,7 @@ _MATH64_PROGRAM = r"""
 #include <vector>
 int main() {
   int n; if (std::fread(&n, 4, 1, stdin) != 1) return 1;
-  std::vector<double> a(n), b(n), out(8 * size_t(n));
+  std::vector<double> a(n), b(n), out(10 * size_t(n));
   if (std::fread(a.data(), 8, n, stdin) != size_t(n) || std::fread(b.data(), 8, n, stdin) != size_t(n)) return 1;
   for (int i = 0; i < n; i++) {
     out[i] = mcrender_math::atan2(a[i], b[i]);
@@ -369,6 +370,8 @@ int main() {
     out[5 * n + i] = mcrender_math::exp(a[i] * 107.0);
     out[6 * n + i] = mcrender_math::log(std::fabs(b[i]) * (i % 5 == 0 ? -1.0 : 1.0));
     out[7 * n + i] = mcrender_math::log(std::fabs(a[i]) * 1e-300);
+    out[8 * n + i] = mcrender_math::asin(b[i]);
+    out[9 * n + i] = mcrender_math::acos(b[i]);
   }
   std::fwrite(out.data(), 8, out.size(), stdout);
 }
@@ -397,20 +400,22 @@ def _math64_errors(tmp_path, header_text: str, clang: bool = False) -> dict:
     sign = torch.where(torch.arange(m) % 5 == 0, -1.0, 1.0).double()
     raw = _run(tmp_path, "math64", _MATH64_PROGRAM, "#pragma once\n" + header_text,
                struct.pack("<i", m) + a.numpy().tobytes() + b.numpy().tobytes(), clang)
-    got = torch.frombuffer(bytearray(raw), **f64).reshape(8, m)
+    got = torch.frombuffer(bytearray(raw), **f64).reshape(10, m)
     # (torch's float64 log1p flushes a subnormal argument to +0: log1p(x) = x there)
     refs = {"atan2": torch.atan2(a, b), "atan": torch.atan(a), "erf": torch.erf(a),
             "log1p": torch.where(b.abs() < 1e-300, b, torch.log1p(b)), "erfinv": torch.erfinv(b),
             "exp": torch.exp(a * 107.0),  # (107 a: [-749, 749] from [-7, 7], both ends included)
             "log": torch.log(b.abs() * sign),  # (negative, zero, subnormal, huge arguments among them)
-            "log_small": torch.log(a.abs() * 1e-300)}  # (down to subnormals)
+            "log_small": torch.log(a.abs() * 1e-300),  # (down to subnormals)
+            "asin": torch.asin(b), "acos": torch.acos(b)}  # (b: [-1, 1], its tails, |b| > 1, specials)
     return _scores(refs, got)
 
 
 def test_double_vector_math_functions_are_within_four_ulps_with_the_special_values_of_std(tmp_path):
-    """MATH's float64 atan2, atan, erf, erfinv, log1p, exp and log (the Beckmann sampler's float64
-    math: std::'s and ATen's keep its loops scalar): at most 4 ulps of double from torch's everywhere
-    tested (measured with g++: atan2 3, atan 2, erf 2, log1p 2, erfinv 4, exp 1, log 1), erfinv's
+    """MATH's float64 atan2, atan, erf, erfinv, log1p, exp, log, asin and acos (the Beckmann
+    sampler's and the spherical triangle's float64 math: std::'s and ATen's keep their loops
+    scalar): at most 4 ulps of double from torch's everywhere tested (measured with g++: atan2 3,
+    atan 2, erf 2, log1p 2, erfinv 4, exp 1, log 1, asin 3, acos 3), erfinv's
     tails, exp's subnormal and overflowing results and log's subnormal, zero and negative arguments
     included, NaN exactly where torch gives NaN, the
     signs as torch's."""
@@ -445,7 +450,9 @@ def test_double_vector_math_functions_compiled_as_the_kernels_are_within_four_ul
                                     ("z * (0.4 + z", "z * (0.404 + z"), ("e += half ? 1 : 0;", "e += 0;"),
                                     ("- (sub ? 54 : 0)", "- (sub ? 53 : 0)"),
                                     ("(f - (hf - (s * (hf + R)", "(f - (hf * 1.01 - (s * (hf + R)"),
-                                    ("(x == 0.0 ? -INFINITY", "(x == 0.0 ? INFINITY")])
+                                    ("(x == 0.0 ? -INFINITY", "(x == 0.0 ? INFINITY"),
+                                    ("std::fma(-x, x, 1.0)", "1.0 - x * x"),
+                                    ("return atan2_of(acos_c(x), x); }", "return 1.5707963267948966 - atan2_of(x, acos_c(x)); }")])
 def test_a_wrong_double_math_function_fails_the_check(tmp_path, mutant):
     """(erf's Taylor and Chebyshev coefficients 1% off, erf taken as 1 from 5 on, erfinv with
     two Halley steps, Newton steps or on erf where erfc is needed, atan(1/2) 9 ulps off, atan's t^9
@@ -453,7 +460,8 @@ def test_a_wrong_double_math_function_fails_the_check(tmp_path, mutant):
     low part of ln2 10x off, its r^11 coefficient 1% off, clamped at -740 (the subnormal results
     lost), 2^k as one power (out of range below 2^-1022); log with its z^2 coefficient 1% off,
     1 + f halved above sqrt(2) without its exponent's step, subnormals scaled wrongly,
-    f^2/2 1% off, log(0) = +inf: each fails the check above)"""
+    f^2/2 1% off, log(0) = +inf; asin's and acos's 1 - x^2 rounded twice, acos as pi/2 - asin:
+    each fails the check above)"""
     if _gxx() is None:
         pytest.skip("no C++ compiler")
     wrong = clang_simd.MATH.replace(*mutant)
@@ -605,33 +613,33 @@ def test_float_sin_and_cos_are_within_one_ulp_and_the_same_in_vector_lanes_and_r
     _check_sincos(tmp_path, clang_simd.MATH)
 
 
-def test_the_sin_table_holds_two_to_the_e_mod_two_pi_to_its_last_bits():
-    """Each entry of MATH's table (hi, lo) is 2^e mod 2 pi, e = 7 ... 104, split into the nearest
-    double and the nearest double to the rest (against mpmath at 400 bits): an entry one ulp off
-    in its low part changes a huge argument's result by ~1e-9 only, which the ulp check above
-    would rarely see."""
+def test_the_sin_reductions_four_parts_of_one_over_two_pi_are_its_last_bits():
+    """MATH's 1/(2 pi) in four doubles: each the nearest double to what the parts before it leave
+    (against mpmath at 400 bits). A last part one ulp off changes a huge argument's result by
+    ~1e-30 only, and the third part's ulp by ~1e-10, which the ulp check above cannot see."""
     mp = pytest.importorskip("mpmath")
     mp.mp.prec = 400
-    def table(name):
-        body = clang_simd.MATH.split(f"{name}[98] = {{", 1)[1].split("}", 1)[0]
-        return [float(v) for v in body.replace("\n", " ").split(",")]
-    hi, lo = table("TWO_E_MOD_2PI_HI"), table("TWO_E_MOD_2PI_LO")
-    assert len(hi) == len(lo) == 98
-    for i, (h, lw) in enumerate(zip(hi, lo)):
-        t = mp.fmod(mp.mpf(2) ** (i + 7), 2 * mp.pi)
-        assert h == float(t) and lw == float(t - h), i
+    rest = 1 / (2 * mp.pi)
+    for j in range(4):
+        text = clang_simd.MATH.split(f"INV_2PI_{j} = ", 1)[1].split(",", 1)[0].split(";", 1)[0]
+        part = float.fromhex(text.strip())
+        assert part == float(rest), (j, text)
+        rest -= part
+    assert abs(rest) < mp.mpf(2) ** -215
 
 
 @pytest.mark.parametrize("mutant", [("1.0 / 5040", "1.0 / 4990"), ("1.0 / 40320", "1.0 / 39920"),
                                     ("r = std::fma(-k, 6.123233995736766e-17, r);", ""),
                                     ("af >= 1073741824.0f", "af >= 3.4e38f"),
-                                    ("4.672587712816541", "4.672587712816546"),
+                                    ("-0x1.6b01ec5417056p-57", "-0x1.6b01ec5417059p-57"),
+                                    ("  err += e2;\n  two_sum", "  two_sum"),
                                     ("(q & 2) ? -s : s", "(q & 1) ? -s : s"),
                                     ("(float)(std::signbit(x) ? -s : s)", "(float)s"),
                                     ("float sin(float x) {", "float sin_unused(float x) {")])
 def test_a_wrong_float_sin_or_cos_fails_the_check(tmp_path, mutant):
     """(a coefficient 1% off in sin and in cos, the reduction without its second part of pi/2 or
-    without its table, one table entry 3 ulps off, a quadrant's sign wrong, sin of negative arguments positive, sin
+    without its reduction mod 2 pi, 1/(2 pi)'s second part 3 ulps off, a rounding error of the
+    sum of its parts dropped, a quadrant's sign wrong, sin of negative arguments positive, sin
     left to std::sin (libmvec in the vector loop): each fails the check above)"""
     if clang_simd.compiler() is None:
         pytest.skip(f"no clang: {clang_simd.why_not()}")
@@ -639,6 +647,59 @@ def test_a_wrong_float_sin_or_cos_fails_the_check(tmp_path, mutant):
     assert wrong != clang_simd.MATH
     with pytest.raises(AssertionError):
         _check_sincos(tmp_path, wrong)
+
+
+def _vector_remarks(tmp_path, header_text: str, ops) -> dict:
+    """Compile, with the kernels' flags, one `omp simd` loop per (function, type) that also
+    gathers through an index array (as the stages' loops do), and return clang's vectorizer
+    verdict per loop: True where it reports the loop vectorized."""
+    loops, where = [], {}
+    for op in ops:
+        for ctype in ("float", "double"):
+            call = f"mcrender_math::{op}(x, x)" if op == "atan2" else f"mcrender_math::{op}(x)"
+            loops.append(f"#pragma omp simd\nfor (long i = 0; i < n; i++) {{ {ctype} x = ({ctype})a[i] + "
+                         f"({ctype})t[3 * j[i] + 2]; o_{ctype}[i] = {call}; }}")
+            where[len(loops)] = (op, ctype)
+    body = "\n".join(loops)
+    src = ('#include "HEADER"\nextern "C" void k(const float* a, const long* j, const float* t, float* o_float, '
+           f'double* o_double, long n) {{\n{body}\n}}\n')
+    h = tmp_path / "vec.h"
+    h.write_text("#pragma once\n#include <cmath>\ntemplate <class T> T calc_erfinv(T x) { return x; }\n" + header_text)
+    f = tmp_path / "vec.cpp"
+    f.write_text(src.replace("HEADER", str(h)))
+    out = subprocess.run([clang_simd.compiler(), "-std=c++17", "-O3", "-march=native", "-fno-trapping-math",
+                          "-ffp-contract=off", *clang_simd.OPENMP_PASSTHROUGH, "-c", str(f), "-o",
+                          str(tmp_path / "vec.o"), "-Rpass=loop-vectorize", "-Rpass-missed=loop-vectorize"],
+                         check=True, capture_output=True, text=True).stderr
+    lines = [int(m.group(1)) for m in re.finditer(r"vec\.cpp:(\d+):\d+: remark: vectorized loop", out)]
+    # clang names a loop by its pragma's line: 3, 5, 7, ... (line 1: the include, 2: the signature)
+    return {key: 3 + 2 * (i - 1) in lines for i, key in where.items()}
+
+
+def test_every_math_function_vectorizes_in_a_loop_that_gathers(tmp_path):
+    """Each of MATH's functions, float and double, in an `omp simd` loop that also gathers through
+    an index: clang vectorizes the loop. (A function that loads from a table (as float sin and cos
+    once did) carries no mark of the loop's parallel accesses; clang then must prove the loop's
+    pointers apart, cannot for the gather, and leaves the whole loop scalar: the Veach scene's
+    light stage ran scalar so.)"""
+    if clang_simd.compiler() is None:
+        pytest.skip(f"no clang: {clang_simd.why_not()}")
+    verdict = _vector_remarks(tmp_path, clang_simd.MATH, clang_simd.MATH_OPS)
+    assert all(verdict.values()), [k for k, v in verdict.items() if not v]
+
+
+def test_a_table_in_a_math_function_fails_the_vectorization_check(tmp_path):
+    """(sin of float reading 2^e mod 2 pi from a table of 98 entries, as it did: its loops stay scalar)"""
+    if clang_simd.compiler() is None:
+        pytest.skip(f"no clang: {clang_simd.why_not()}")
+    table = "static constexpr double TABLE[98] = {" + ", ".join(str(float(i)) for i in range(98)) + "};\n"
+    wrong = clang_simd.MATH.replace("MCRENDER_MATH_INLINE void two_e_mod_2pi(int e, double& th, double& tl) {",
+                                    table + "MCRENDER_MATH_INLINE void two_e_mod_2pi(int e, double& th, double& tl) {"
+                                    "\n  th = TABLE[e - 7]; tl = 0.0; return;")
+    assert wrong != clang_simd.MATH
+    verdict = _vector_remarks(tmp_path, wrong, ["sin", "cos", "exp"])
+    assert not verdict[("sin", "float")] and not verdict[("cos", "float")]
+    assert verdict[("exp", "float")] and verdict[("exp", "double")]
 
 
 # ---- index checks after the loop ----
