@@ -71,10 +71,14 @@ def worker(a):
     params = CASES[a.case][2]
     path = str(scene_file(a.case))
     if a.renderer == "mcrender":
-        import torch
-
+        # mcrender first, as `mcrender render` and any program that starts from mcrender: torch's
+        # import then runs with the cyclic collector paused (mcrender.collector), 0.2-0.35 s
+        # sooner than torch imported first (measured alternated, 2-core AMD EPYC)
         from mcrender.render import render
         from mcrender.scene import load_mitsuba
+
+        # isort: split
+        import torch
         scene = load_mitsuba(path, params=params)
         t0 = time.perf_counter()
         r1 = render(scene, spp=a.spp, seed=a.seed, progress=False)

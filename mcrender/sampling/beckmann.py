@@ -14,6 +14,7 @@ the CDF in the erf domain), p(m | v) = G1(v) max(0, v·m) D(m) / v_z. Computed i
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import torch
 from torch import Tensor
@@ -79,18 +80,23 @@ def beckmann_pdf_normal(m: Tensor, alpha) -> Tensor:
     return beckmann_d(m, alpha) * m[:, 2].clamp_min(0)
 
 
-def _visible_slopes(theta: Tensor, u: Tensor):
+def _visible_slopes(theta: Tensor, u: Tensor, tan_t: Optional[Tensor] = None):
     """Slopes (x, y) of the unit-roughness Beckmann surface seen from elevation θ (from the
-    normal), x along the view: the inverse of the visible-slope CDF, float64 (N,)."""
+    normal; tan_t its tangent, else tan θ), x along the view: the inverse of the visible-slope
+    CDF, float64 (N,). At normal incidence (θ = 0: tan θ = 0, CDF(b) = (1 + b) / 2) the first
+    guess is exact and x = erfinv(2 u1 - 1): the slopes' own 2D Gaussian, no case of its own."""
     u1 = u[:, 0].clamp(1e-6, 1 - 1e-7)
-    tan_t = torch.tan(theta)
+    if tan_t is None:
+        tan_t = torch.tan(theta)
     cot_t = 1.0 / tan_t.clamp_min(1e-300)
     # everything in the erf domain: b = erf(x), CDF(b) = norm (1 + b + tanθ e^{-x²} / √π)
     lo = torch.full_like(u1, -1.0)
     hi = torch.erf(cot_t)
     norm = 1.0 / (1 + hi + INV_SQRT_PI * tan_t * torch.exp(-cot_t * cot_t))
     fit = 1 + theta * (-0.876 + theta * (0.4265 - 0.0594 * theta))
-    b = hi - (1 + hi) * torch.pow(1 - u1, fit)  # a good first guess
+    # a good first guess, (1 - u1)^fit by exp and log1p: a loop of the stage's package stays
+    # vector code (std::pow, like tan, sin and cos of float64, is a scalar call per lane there)
+    b = hi - (1 + hi) * torch.exp(fit * torch.log1p(-u1))
     # safeguarded Newton (bisection when a step leaves the bracket) from the fitted guess: 5 steps
     # reach 1e-10 relative error in the slope over θ in [1e-4, π/2 - 1e-4] and u1 in
     # [1e-6, 1 - 1e-7] (measured against 12 steps on 2^20 random pairs and the domain's ends;
@@ -106,11 +112,7 @@ def _visible_slopes(theta: Tensor, u: Tensor):
     b = torch.where((b >= lo) & (b <= hi), b, 0.5 * (lo + hi))
     sx = torch.erfinv(b.clamp(-1 + 1e-15, 1 - 1e-15))
     sy = torch.erfinv((2 * u[:, 1].clamp(1e-7, 1 - 1e-7) - 1))
-    # normal incidence: the visible slopes are the slopes, a 2D Gaussian
-    r = (-torch.log1p(-u1)).sqrt()
-    phi = 2 * math.pi * u[:, 1]
-    normal = theta < 1e-4
-    return torch.where(normal, r * torch.cos(phi), sx), torch.where(normal, r * torch.sin(phi), sy)
+    return sx, sy
 
 
 def beckmann_sample_visible(v: Tensor, u: Tensor, alpha) -> Tensor:
@@ -122,9 +124,11 @@ def beckmann_sample_visible(v: Tensor, u: Tensor, alpha) -> Tensor:
     vs = vs / vs.norm(dim=-1, keepdim=True).clamp_min(1e-300)
     xy = (vs[:, 0] ** 2 + vs[:, 1] ** 2).sqrt()
     theta = torch.atan2(xy, vs[:, 2])
+    # tan θ as the ratio itself (not tan of the angle), at most tan of π/2 as a double
+    tan_t = (xy / vs[:, 2].clamp_min(1e-300)).clamp_max(1.633123935319537e16)
     cos_p = torch.where(xy > 0, vs[:, 0] / xy.clamp_min(1e-300), torch.ones_like(xy))
     sin_p = torch.where(xy > 0, vs[:, 1] / xy.clamp_min(1e-300), torch.zeros_like(xy))
-    sx, sy = _visible_slopes(theta, ud)
+    sx, sy = _visible_slopes(theta, ud, tan_t)
     # rotate into the view's azimuth, then unstretch
     tx = (cos_p * sx - sin_p * sy) * ax
     ty = (sin_p * sx + cos_p * sy) * ay

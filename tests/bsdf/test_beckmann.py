@@ -75,9 +75,10 @@ def test_anisotropic_frames_follow_dpdu_only_where_needed():
 
 def test_visible_slopes_invert_their_cdf_to_float64_precision():
     """The safeguarded Newton inversion of the visible-slope CDF lands on u1 over the whole
-    domain, grazing views and the ends of u1 included: |CDF(slope) - u1| < 1e-12."""
+    domain, normal incidence (no case of its own), grazing views and the ends of u1 included:
+    |CDF(slope) - u1| < 1e-12."""
     u1 = torch.tensor([1e-6, 1e-4, 1e-2, 0.1, 0.3, 0.5, 0.7, 0.9, 0.99, 1 - 1e-4, 1 - 1e-6, 1 - 1e-7], dtype=torch.float64)
-    th = torch.cat([torch.tensor([2e-4, 1e-3, 0.01]), torch.linspace(0.05, 1.5, 40), torch.tensor([1.56, 1.569, 1.5707])])
+    th = torch.cat([torch.tensor([0.0, 1e-8, 5e-5, 2e-4, 1e-3, 0.01]), torch.linspace(0.05, 1.5, 40), torch.tensor([1.56, 1.569, 1.5707])])
     theta = th.double().repeat_interleave(len(u1))
     u = torch.stack([u1.repeat(len(th)), torch.full_like(theta, 0.3)], -1)
     x = _visible_slopes(theta, u)[0]
