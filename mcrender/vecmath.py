@@ -41,6 +41,21 @@ def put(dst: Tensor, idx: Tensor, src: Tensor) -> Tensor:
     return gather_native.put_rows(dst, idx, src)
 
 
+def add_rows(dst: Tensor, idx: Tensor, src: Tensor) -> Tensor:
+    """dst.index_add(0, idx, src) for idx without repeats (rows_where's): the same bits (one
+    addition per row). Without an autograd graph on the CPU as a native gather, an add and a
+    native put, into dst itself (so dst must be the caller's own): torch's index_add runs on
+    one thread (Veach scene, 2^18 rows of 3 floats: 1.2 ms).
+
+    Example:
+        >>> add_rows(torch.zeros(3), torch.tensor([0, 2]), torch.tensor([1., 2.]))
+        tensor([1., 0., 2.])
+    """
+    if dst.requires_grad or src.requires_grad or dst.device.type != "cpu" or not gather_native.usable(dst, idx):
+        return dst.index_add(0, idx, src)
+    return put(dst, idx, take(dst, idx) + src)
+
+
 def rows_where(mask: Tensor) -> Tensor:
     """The indices of the True rows of a 1-D bool mask, ascending: mask.nonzero()[:, 0] (on the
     CPU one native pass on torch's threads, ~5x faster than torch's for 2^18 rows; see

@@ -406,8 +406,8 @@ def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
     units (the diffuse ones merged, the four Beckmann metals merged), so the light stage fuses;
     direction sampling stays grouped (Beckmann visible-normal sampling iterates:
     `BSDFTable.sampling_fuses_well`), each unit's points sampled by a stage of its own. The
-    camera rays, the first hits, the emission found and the splatted film fuse too (the sphere
-    queries run in their native loop)."""
+    camera rays, the first hits, the direction rays' spawn, the emission found and the splatted
+    film fuse too (the sphere queries run in their native loop)."""
     scene = load_mitsuba(str(VEACH), params={"res_x": "24", "res_y": "16"})
     t = scene.bsdf_table
     assert t.masked_evaluations == 2 and t.fuses_well and not t.sampling_fuses_well
@@ -419,7 +419,7 @@ def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
     res = _compiled(lambda: render(scene, integ, spp=4, seed=7, chunk_size=500))
     c = res.compile
     assert c["aot_calls"] == c["calls"] > 0 and "aot_fallback" not in c and c["graphs"] == 0, c
-    assert c["packages_built"] + c["packages_loaded"] == 7, c
+    assert c["packages_built"] + c["packages_loaded"] == 8, c
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
     # (the fused film rows feed the tent film's variance layer too)
     np.testing.assert_allclose(res.variance_of_mean().numpy(), ref.variance_of_mean().numpy(), rtol=1e-3, atol=1e-7)

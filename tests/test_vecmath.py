@@ -115,3 +115,21 @@ def test_native_put_equals_index_copy_and_raises_out_of_range():
     y = put(torch.zeros(n, 3), idx, x)
     y.sum().backward()
     assert torch.equal(x.grad, torch.ones_like(x))
+
+
+def test_add_rows_is_index_add_bit_for_bit_and_leaves_graphs_to_it():
+    """add_rows (native gather, add, put on the CPU) gives index_add's bits for indices without
+    repeats, large (the native loops) and small (torch's); with a graph it is index_add itself
+    (gradients reach src)."""
+    from mcrender.vecmath import add_rows
+    g = torch.Generator().manual_seed(4)
+    for n in (1 << 16, 40):
+        dst = torch.randn(n, 3, generator=g)
+        idx = torch.nonzero(torch.rand(n, generator=g) < 0.6)[:, 0]
+        src = torch.randn(idx.shape[0], 3, generator=g) * 1e3
+        want = dst.index_add(0, idx, src)
+        got = add_rows(dst.clone(), idx, src)
+        assert torch.equal(got.view(torch.int32), want.view(torch.int32)), n
+    src = torch.randn(idx.shape[0], 3, generator=g, requires_grad=True)
+    add_rows(torch.zeros(n, 3), idx, src).sum().backward()
+    assert torch.equal(src.grad, torch.ones_like(src))

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from ..bsdf.base import BSDFSample
 from ..fused import fused
-from ..geometry.interaction import spawn_ray, spawn_ray_to
+from ..geometry.interaction import offset_point, spawn_ray, spawn_ray_to
 from ..shading import ShadingPoint
 from ..types import Interaction, Rays
 from ..vecmath import nonfinite_rows, rows_where
@@ -46,6 +46,19 @@ def shadow_rays(sp: ShadingPoint, ls) -> Rays:
     f = finite[:, None]
     return Rays(torch.where(f, r.o, r_inf.o), torch.where(f, r.d, r_inf.d),
                 r.tmin, torch.where(finite, r.tmax, r_inf.tmax))
+
+
+@fused
+def _spawn_stage(p: Tensor, ng: Tensor, eps: Tensor, wi: Tensor) -> Rays:
+    """`spawn_ray` for the direction samples as a fused stage (see mcrender.fused): where the
+    directions' sampling runs eager (grouped by BSDF unit), the offset's eight passes (where,
+    nextafter, sign, ...) are one loop."""
+    return Rays.make(offset_point(p, ng, eps, wi), wi)
+
+
+def spawn_direction_rays(si: Interaction, wi: Tensor) -> Rays:
+    """Rays leaving si along the sampled directions wi (N, 3): `spawn_ray`, fused."""
+    return _spawn_stage(si.p, si.ng, si.eps, wi)
 
 
 def closest_hits(scene, rays):
@@ -178,7 +191,7 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
     if nd > 0:
         s2 = sp.repeat(nd)
         bs = sample_direction(scene, s2, cfg.direction, sampler)
-        rays = spawn_ray(s2.si, bs.wi)
+        rays = spawn_direction_rays(s2.si, bs.wi)
     hits, occ = closest_hits_and_occluded(scene, rays, shadow)
     if nl > 0:
         out = out + mean_over(shadowed(c_light, occ), nl)
@@ -209,7 +222,7 @@ def _one_sample(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig) -> Tenso
     if nd:
         s2 = sp.index(di)
         bs = sample_direction(scene, s2, cfg.direction, sampler)
-        rays = spawn_ray(s2.si, bs.wi)
+        rays = spawn_direction_rays(s2.si, bs.wi)
     hits, occ = closest_hits_and_occluded(scene, rays, shadow)
     if nl:
         out = out.index_put((li,), shadowed(c_light, occ) / cl)

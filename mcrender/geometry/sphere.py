@@ -180,6 +180,22 @@ class SphereSet:
         return (rays.o.dtype == rays.d.dtype == rays.tmin.dtype == rays.tmax.dtype == tmax.dtype == torch.float32
                 and sphere_native.usable(rays.o))
 
+    def merged_native(self, rays, t: Tensor, prim: Tensor, u: Tensor, v: Tensor):
+        """The triangle hits (t, prim, u, v) with the nearer spheres in their place (sphere k as
+        primitive k + offset, u = v = 0), in the native loop's one pass: (t, prim, u, v), or None
+        where that loop does not serve these rays (then `intersect` and torch.where's do)."""
+        if t is None or u is None or v is None or not (
+                self._native(rays, t) and prim.dtype == torch.int64 and u.dtype == v.dtype == torch.float32):
+            return None
+        return sphere_native.merge(self.center, self.radius, self.offset, rays.o, rays.d, rays.tmin, rays.tmax,
+                                   t, prim, u, v)
+
+    def occluded_or(self, rays, occ: Tensor) -> Tensor:
+        """occ | `occluded(rays)`; in the native loop, the rays occ marks are not tested again."""
+        if self._native(rays, rays.tmax):
+            return sphere_native.occluded_or(self.center, self.radius, rays.o, rays.d, rays.tmin, rays.tmax, occ)
+        return occ | self.occluded(rays)
+
     def occluded(self, rays) -> Tensor:
         """Whether a sphere blocks each ray's interval (tmin, tmax), (N,) bool."""
         if self._native(rays, rays.tmax):

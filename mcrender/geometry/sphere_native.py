@@ -73,6 +73,57 @@ void mc_spheres(int64_t n, const float* o, const float* d, const float* tmin, co
     if (!any_hit) t_out[i] = (float)best;
   }
 }
+
+/* The closest query merged with the triangle hits (ht, hprim, hu, hv) (n,): each ray's interval
+   ends at min(its tmax, ht) (NaN in either: NaN, as torch.minimum); where a sphere is nearer,
+   its root (as float32), sphere index + offset and u = v = 0, else the triangle hit's own
+   fields: the values of `SceneGeometry._nearer_spheres`' torch.where's, in one pass. */
+void mc_spheres_merge(int64_t n, const float* o, const float* d, const float* tmin, const float* tmax,
+                      int64_t S, const float* c, const double* r, const float* ht, const int64_t* hprim,
+                      const float* hu, const float* hv, int64_t offset, float* t_out, int64_t* prim_out,
+                      float* u_out, float* v_out, int nthreads) {
+#pragma omp parallel for schedule(static) num_threads(nthreads)
+  for (int64_t i = 0; i < n; ++i) {
+    const double oi[3] = {o[3 * i], o[3 * i + 1], o[3 * i + 2]};
+    const double di[3] = {d[3 * i], d[3 * i + 1], d[3 * i + 2]};
+    const float a = tmax[i], h = ht[i];
+    const float lim = (a != a || h != h) ? NAN : (a < h ? a : h);
+    const double t_lo = tmin[i], t_hi = lim;
+    double best = INFINITY;
+    int64_t kbest = -1;
+    for (int64_t k = 0; k < S; ++k) {
+      const double ck[3] = {c[3 * k], c[3 * k + 1], c[3 * k + 2]};
+      const double t = first_root(oi, di, ck, r[k], t_lo, t_hi);
+      if (t < best) { best = t; kbest = k; }
+    }
+    const int hit = kbest >= 0;
+    t_out[i] = hit ? (float)best : h;
+    prim_out[i] = hit ? kbest + offset : hprim[i];
+    u_out[i] = hit ? 0.0f : hu[i];
+    v_out[i] = hit ? 0.0f : hv[i];
+  }
+}
+
+/* occ_out = occ_in | (a sphere blocks the ray's interval (tmin, tmax)): the spheres are not
+   asked where the triangles block already. */
+void mc_spheres_occluded(int64_t n, const float* o, const float* d, const float* tmin, const float* tmax,
+                         int64_t S, const float* c, const double* r, const uint8_t* occ_in, uint8_t* occ_out,
+                         int nthreads) {
+#pragma omp parallel for schedule(static) num_threads(nthreads)
+  for (int64_t i = 0; i < n; ++i) {
+    uint8_t blocked = occ_in[i] != 0;
+    if (!blocked) {
+      const double oi[3] = {o[3 * i], o[3 * i + 1], o[3 * i + 2]};
+      const double di[3] = {d[3 * i], d[3 * i + 1], d[3 * i + 2]};
+      const double t_lo = tmin[i], t_hi = tmax[i];
+      for (int64_t k = 0; k < S && !blocked; ++k) {
+        const double ck[3] = {c[3 * k], c[3 * k + 1], c[3 * k + 2]};
+        blocked = first_root(oi, di, ck, r[k], t_lo, t_hi) < INFINITY;
+      }
+    }
+    occ_out[i] = blocked;
+  }
+}
 """
 
 _state: dict = {}
@@ -82,6 +133,10 @@ VP, I64 = ctypes.c_void_p, ctypes.c_int64
 def _declare(lib) -> None:
     lib.mc_spheres.argtypes = [I64, VP, VP, VP, VP, I64, VP, VP, VP, VP, ctypes.c_int, ctypes.c_int]
     lib.mc_spheres.restype = None
+    lib.mc_spheres_merge.argtypes = [I64, VP, VP, VP, VP, I64, VP, VP, VP, VP, VP, VP, I64, VP, VP, VP, VP, ctypes.c_int]
+    lib.mc_spheres_merge.restype = None
+    lib.mc_spheres_occluded.argtypes = [I64, VP, VP, VP, VP, I64, VP, VP, VP, VP, ctypes.c_int]
+    lib.mc_spheres_occluded.restype = None
 
 
 def load():
@@ -120,3 +175,37 @@ def query(center: Tensor, radius: Tensor, o: Tensor, d: Tensor, tmin: Tensor, li
                              r.data_ptr(), None if t is None else t.data_ptr(), k.data_ptr(), int(any_hit),
                              max(1, torch.get_num_threads()))
     return t, k
+
+
+def merge(center: Tensor, radius: Tensor, offset: int, o: Tensor, d: Tensor, tmin: Tensor, tmax: Tensor,
+          ht: Tensor, hprim: Tensor, hu: Tensor, hv: Tensor):
+    """The triangle hits (ht, hprim, hu, hv) (N,) with the spheres that are nearer put in their
+    place (sphere k as primitive k + offset, u = v = 0): new (t, prim, u, v), in one pass (see
+    `usable`; ht, hu, hv float32, hprim int64)."""
+    n, S = o.shape[0], center.shape[0]
+    o, d, tmin, tmax = _f32(o), _f32(d), _f32(tmin), _f32(tmax)
+    ht, hu, hv = _f32(ht), _f32(hu), _f32(hv)
+    hprim = hprim.detach().to(torch.int64).contiguous()
+    c, r = _f32(center), radius.detach().to(torch.float64).contiguous()
+    t, prim = torch.empty(n, dtype=torch.float32), torch.empty(n, dtype=torch.int64)
+    u, v = torch.empty(n, dtype=torch.float32), torch.empty(n, dtype=torch.float32)
+    _state["lib"].mc_spheres_merge(n, o.data_ptr(), d.data_ptr(), tmin.data_ptr(), tmax.data_ptr(), S, c.data_ptr(),
+                                   r.data_ptr(), ht.data_ptr(), hprim.data_ptr(), hu.data_ptr(), hv.data_ptr(),
+                                   int(offset), t.data_ptr(), prim.data_ptr(), u.data_ptr(), v.data_ptr(),
+                                   max(1, torch.get_num_threads()))
+    return t, prim, u, v
+
+
+def occluded_or(center: Tensor, radius: Tensor, o: Tensor, d: Tensor, tmin: Tensor, tmax: Tensor,
+                occ: Tensor) -> Tensor:
+    """occ | (a sphere blocks each ray's interval (tmin, tmax)), (N,) bool, in one pass; rays
+    that occ marks blocked are not tested against the spheres (see `usable`)."""
+    n, S = o.shape[0], center.shape[0]
+    o, d, tmin, tmax = _f32(o), _f32(d), _f32(tmin), _f32(tmax)
+    c, r = _f32(center), radius.detach().to(torch.float64).contiguous()
+    occ_in = occ.detach().to(torch.bool).contiguous()
+    out = torch.empty(n, dtype=torch.bool)
+    _state["lib"].mc_spheres_occluded(n, o.data_ptr(), d.data_ptr(), tmin.data_ptr(), tmax.data_ptr(), S,
+                                      c.data_ptr(), r.data_ptr(), occ_in.data_ptr(), out.data_ptr(),
+                                      max(1, torch.get_num_threads()))
+    return out

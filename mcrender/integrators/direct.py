@@ -11,7 +11,7 @@ from ..registry import INTEGRATORS
 from ..samplers.base import Slot
 from ..shading import ShadingPoint
 from ..types import take
-from ..vecmath import rows_where
+from ..vecmath import add_rows, rows_where
 from .base import Integrator, depth_param, estimator_param
 from .contract import LiStats
 from .path import _arrive, _EmissionWeight
@@ -48,5 +48,5 @@ class DirectIntegrator(Integrator):
                               take(wo_local, idx), Slot.of(idx, 0))
             c = estimate_direct(scene, sp, sampler, self.estimator)
             stats.check("direct", 1, c, idx, sp.mat, self.estimator.describe())
-            L = L.index_add(0, idx, c)
+            L = add_rows(L, idx, c)  # (L is this function's own: added in place)
         return L, stats.finish()

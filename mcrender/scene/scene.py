@@ -259,6 +259,9 @@ class Scene:
         """The triangle hits h with the analytic spheres that are nearer put in their place."""
         if self.spheres is None:
             return h
+        merged = self.spheres.merged_native(rays, h.t, h.prim, h.u, h.v)  # (one pass on the CPU)
+        if merged is not None:
+            return Hits(*merged)
         t, k = self.spheres.intersect(rays, h.t)  # spheres nearer than the triangle hit
         hit = k >= 0
         return Hits(torch.where(hit, t.to(h.t.dtype), h.t), torch.where(hit, k + self.spheres.offset, h.prim),
@@ -269,7 +272,7 @@ class Scene:
         occ = self.intersector.occluded(rays) if self.intersector is not None else \
             torch.zeros(len(rays), dtype=torch.bool, device=rays.o.device)
         if self.spheres is not None:
-            occ = occ | self.spheres.occluded(rays)
+            occ = self.spheres.occluded_or(rays, occ)
         return occ
 
     def intersect_and_occluded(self, rays: Rays, shadow: Rays, distances: bool = True):
@@ -281,7 +284,7 @@ class Scene:
         threads.adapt()  # a shared machine: see mcrender.threads
         h, occ = self.intersector.closest_and_occluded(rays, shadow, distances or self.spheres is not None)
         if self.spheres is not None:
-            h, occ = self._nearer_spheres(rays, h), occ | self.spheres.occluded(shadow)
+            h, occ = self._nearer_spheres(rays, h), self.spheres.occluded_or(shadow, occ)
         return h, occ
 
     def interaction(self, rays: Rays, hits: Hits) -> Interaction:

@@ -231,7 +231,7 @@ def _awkward_rays(n: int, seed: int):
     cs = torch.rand(6, 3, generator=g, dtype=torch.float64) * 4 - 2
     cs[5] = cs[4]
     rs = [0.01, 0.1, 0.5, 1.0, 0.3, 0.3]
-    S = SphereSet([AnalyticSphere(c, r) for c, r in zip(cs, rs)], list(range(6)), 0, "cpu")
+    S = SphereSet([AnalyticSphere(c, r) for c, r in zip(cs, rs)], list(range(6)), 7, "cpu")  # (after 7 triangles)
     o = torch.randn(n, 3, generator=g) * 4
     inside = torch.arange(n) % 17 == 0
     o[inside] = S.center[2] + 0.2 * torch.randn(int(inside.sum()), 3, generator=g)
@@ -268,6 +268,17 @@ def check_native_spheres(seed: int = 3):
     hit = k >= 0
     assert 0.2 < hit.float().mean() < 0.9 and bool((k == 4).any()) and not bool((k == 5).any())  # (ties: 4)
     assert not bool(hit[:8].any()) and 0 < int(occ.sum()) < len(occ)
+    # merged with the triangle hits, and occlusion or-ed with the triangles', one pass each: the
+    # values of the torch.where's and | they replace (SceneGeometry._nearer_spheres, occluded)
+    g = torch.Generator().manual_seed(seed + 1)
+    n = len(tri_t)
+    prim = torch.where(torch.isfinite(tri_t), torch.randint(0, 50, (n,), generator=g), torch.full((n,), -1))
+    hu, hv = torch.rand(n, generator=g), torch.rand(n, generator=g)
+    mt, mprim, mu, mv = S.merged_native(rays, tri_t, prim, hu, hv)
+    assert torch.equal(mt, torch.where(hit, t, tri_t)) and torch.equal(mprim, torch.where(hit, k + S.offset, prim))
+    assert torch.equal(mu, torch.where(hit, 0.0, hu)) and torch.equal(mv, torch.where(hit, 0.0, hv))
+    tri_occ = torch.rand(n, generator=g) < 0.3
+    assert torch.equal(S.occluded_or(rays, tri_occ), tri_occ | occ)
 
 
 def test_the_native_sphere_loop_equals_the_torch_paths():
@@ -277,7 +288,8 @@ def test_the_native_sphere_loop_equals_the_torch_paths():
 
 def test_the_native_sphere_loop_is_thread_independent_and_catches_a_mutant(monkeypatch):
     """1 and 2 threads give the same bits; a 1% error in the loop's radius (r² taken 2% larger
-    in the near root) fails the check; MCRENDER_SPHERES_NATIVE=0 is obeyed."""
+    in the near root), the merge without the spheres' primitive offset and the occlusion that
+    drops the triangles' each fail the check; MCRENDER_SPHERES_NATIVE=0 is obeyed."""
     S, rays, tri_t = _awkward_rays(3000, 5)
     n = torch.get_num_threads()
     try:
@@ -288,12 +300,14 @@ def test_the_native_sphere_loop_is_thread_independent_and_catches_a_mutant(monke
     finally:
         torch.set_num_threads(n)
     assert all(torch.equal(a, b) for a, b in zip(one, two))
-    mutant = sphere_native._SOURCE.replace("- r * r;", "- 1.02 * r * r;")
-    assert mutant != sphere_native._SOURCE
-    monkeypatch.setattr(sphere_native, "_SOURCE", mutant)
-    monkeypatch.setattr(sphere_native, "_state", {})
-    with pytest.raises(AssertionError):
-        check_native_spheres()
+    for wrong in (("- r * r;", "- 1.02 * r * r;"), ("? kbest + offset :", "? kbest :"),
+                  ("uint8_t blocked = occ_in[i] != 0;", "uint8_t blocked = 0;")):
+        mutant = sphere_native._SOURCE.replace(*wrong)
+        assert mutant != sphere_native._SOURCE
+        monkeypatch.setattr(sphere_native, "_SOURCE", mutant)
+        monkeypatch.setattr(sphere_native, "_state", {})
+        with pytest.raises(AssertionError):
+            check_native_spheres()
     monkeypatch.setattr(sphere_native, "_state", {})
     monkeypatch.setenv("MCRENDER_SPHERES_NATIVE", "0")
     assert sphere_native.load() is None and not sphere_native.usable(rays.o)
