@@ -49,6 +49,26 @@ static double first_root(const double o[3], const double d[3], const double* c, 
   return t < lim ? t : INFINITY;
 }
 
+/* Ray i of (o, d) against the S spheres in index order, interval (t_lo, t_hi): the nearest root
+   (INFINITY: none) and its sphere in *k (-1: none); with any_hit, the first sphere found. */
+static double nearest(const float* o, const float* d, int64_t i, double t_lo, double t_hi, int64_t S,
+                      const float* c, const double* r, int any_hit, int64_t* k_out) {
+  const double oi[3] = {o[3 * i], o[3 * i + 1], o[3 * i + 2]};
+  const double di[3] = {d[3 * i], d[3 * i + 1], d[3 * i + 2]};
+  double best = INFINITY;
+  int64_t kbest = -1;
+  for (int64_t k = 0; k < S; ++k) {
+    const double ck[3] = {c[3 * k], c[3 * k + 1], c[3 * k + 2]};
+    const double t = first_root(oi, di, ck, r[k], t_lo, t_hi);
+    if (t < best) {
+      best = t; kbest = k;
+      if (any_hit) break;
+    }
+  }
+  *k_out = kbest;
+  return best;
+}
+
 /* For n rays (o, d (n, 3) float32, tmin, lim (n,) float32) and S spheres (c (S, 3) float32, r (S,)
    float64): the nearest root t_out (n,) float32 (INFINITY: none) and its sphere k_out (n,), -1 for
    none; with any_hit, k_out is 0 for a blocked ray (the first sphere found) and t_out is unset. */
@@ -56,20 +76,7 @@ void mc_spheres(int64_t n, const float* o, const float* d, const float* tmin, co
                 const float* c, const double* r, float* t_out, int64_t* k_out, int any_hit, int nthreads) {
 #pragma omp parallel for schedule(static) num_threads(nthreads)
   for (int64_t i = 0; i < n; ++i) {
-    const double oi[3] = {o[3 * i], o[3 * i + 1], o[3 * i + 2]};
-    const double di[3] = {d[3 * i], d[3 * i + 1], d[3 * i + 2]};
-    const double t_lo = tmin[i], t_hi = lim[i];
-    double best = INFINITY;
-    int64_t kbest = -1;
-    for (int64_t k = 0; k < S; ++k) {
-      const double ck[3] = {c[3 * k], c[3 * k + 1], c[3 * k + 2]};
-      const double t = first_root(oi, di, ck, r[k], t_lo, t_hi);
-      if (t < best) {
-        best = t; kbest = k;
-        if (any_hit) break;
-      }
-    }
-    k_out[i] = kbest;
+    const double best = nearest(o, d, i, tmin[i], lim[i], S, c, r, any_hit, &k_out[i]);
     if (!any_hit) t_out[i] = (float)best;
   }
 }
@@ -84,18 +91,10 @@ void mc_spheres_merge(int64_t n, const float* o, const float* d, const float* tm
                       float* u_out, float* v_out, int nthreads) {
 #pragma omp parallel for schedule(static) num_threads(nthreads)
   for (int64_t i = 0; i < n; ++i) {
-    const double oi[3] = {o[3 * i], o[3 * i + 1], o[3 * i + 2]};
-    const double di[3] = {d[3 * i], d[3 * i + 1], d[3 * i + 2]};
     const float a = tmax[i], h = ht[i];
     const float lim = (a != a || h != h) ? NAN : (a < h ? a : h);
-    const double t_lo = tmin[i], t_hi = lim;
-    double best = INFINITY;
-    int64_t kbest = -1;
-    for (int64_t k = 0; k < S; ++k) {
-      const double ck[3] = {c[3 * k], c[3 * k + 1], c[3 * k + 2]};
-      const double t = first_root(oi, di, ck, r[k], t_lo, t_hi);
-      if (t < best) { best = t; kbest = k; }
-    }
+    int64_t kbest;
+    const double best = nearest(o, d, i, tmin[i], lim, S, c, r, 0, &kbest);
     const int hit = kbest >= 0;
     t_out[i] = hit ? (float)best : h;
     prim_out[i] = hit ? kbest + offset : hprim[i];
@@ -113,13 +112,9 @@ void mc_spheres_occluded(int64_t n, const float* o, const float* d, const float*
   for (int64_t i = 0; i < n; ++i) {
     uint8_t blocked = occ_in[i] != 0;
     if (!blocked) {
-      const double oi[3] = {o[3 * i], o[3 * i + 1], o[3 * i + 2]};
-      const double di[3] = {d[3 * i], d[3 * i + 1], d[3 * i + 2]};
-      const double t_lo = tmin[i], t_hi = tmax[i];
-      for (int64_t k = 0; k < S && !blocked; ++k) {
-        const double ck[3] = {c[3 * k], c[3 * k + 1], c[3 * k + 2]};
-        blocked = first_root(oi, di, ck, r[k], t_lo, t_hi) < INFINITY;
-      }
+      int64_t k;
+      nearest(o, d, i, tmin[i], tmax[i], S, c, r, 1, &k);
+      blocked = k >= 0;
     }
     occ_out[i] = blocked;
   }
@@ -183,10 +178,8 @@ def merge(center: Tensor, radius: Tensor, offset: int, o: Tensor, d: Tensor, tmi
     place (sphere k as primitive k + offset, u = v = 0): new (t, prim, u, v), in one pass (see
     `usable`; ht, hu, hv float32, hprim int64)."""
     n, S = o.shape[0], center.shape[0]
-    o, d, tmin, tmax = _f32(o), _f32(d), _f32(tmin), _f32(tmax)
-    ht, hu, hv = _f32(ht), _f32(hu), _f32(hv)
-    hprim = hprim.detach().to(torch.int64).contiguous()
-    c, r = _f32(center), radius.detach().to(torch.float64).contiguous()
+    o, d, tmin, tmax, ht, hu, hv, c = map(_f32, (o, d, tmin, tmax, ht, hu, hv, center))
+    hprim, r = hprim.detach().to(torch.int64).contiguous(), radius.detach().to(torch.float64).contiguous()
     t, prim = torch.empty(n, dtype=torch.float32), torch.empty(n, dtype=torch.int64)
     u, v = torch.empty(n, dtype=torch.float32), torch.empty(n, dtype=torch.float32)
     _state["lib"].mc_spheres_merge(n, o.data_ptr(), d.data_ptr(), tmin.data_ptr(), tmax.data_ptr(), S, c.data_ptr(),
