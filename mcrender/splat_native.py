@@ -6,13 +6,16 @@ it adds (w L, w, w L², w², w² L, w² L²) and then scattered them with `index
 the CPU walks its index once per row; with a tent filter that was a quarter of a direct-light
 render's time. The loop here forms the products in registers and adds them where they go.
 
-Order and threads: samples in order, each sample's targets in window order; the film's rows
-are split in two fixed parts, [Σ w L, Σ w, Σ w L², Σ w²] and [Σ w² L, Σ w² L², the per-slot
-pairs (A_jk, B_jk)], one thread each (without the variance layer one part: one thread; at
-most two threads whatever the count). Every row is summed by one thread in the same order
-whatever the thread count, so a render is bit-for-bit the same on 1 or 2 threads. (The torch
-path adds target by target, so the two agree to float64 rounding, not bit for bit.) A target
-outside the film raises IndexError, as index_add_ does.
+Order and threads: the film's image rows are cut into blocks of a few rows (BLOCK_PIXELS
+pixels), one task each, and the samples ordered by their own pixel's row (in sample order
+within a row); a block adds, in that order, the targets inside it of the samples whose window
+can reach it. Every sum is thus added to by one task in the same order (own row, then
+sample) whatever the thread count and the block height, so a render is bit-for-bit the same
+on 1 or 2 threads. Why blocks: a block's sums stay in the core's cache while its samples add
+to them; in the chunk's own order (the film's pixels 2-3 times over) every target's 18 sums
+were fetched from memory anew on each pass over the film. (The torch path adds target by
+target, so the two agree to float64 rounding, not bit for bit.) A target outside the film
+raises IndexError, as index_add_ does.
 
     MCRENDER_SPLAT_NATIVE=0    the torch path (used anyway on other devices, for chunks whose
                                radiance carries an autograd graph, and where the loop does not build)
@@ -29,6 +32,7 @@ from .native import load_loop
 
 _SOURCE = r"""
 #include <stdint.h>
+#include <stdlib.h>
 
 /* One target j (its footprint slot sl) of weight a of a sample of radiance l, squares s, added
    to part `which` of the sums. part 0: sum (3, P) += w L, wmom row 0 += w; with moments also wmom
@@ -36,8 +40,8 @@ _SOURCE = r"""
    pairs (4, P K) at j K + slot += [w L, w]. Returns 1 where the pixel or slot is out of range
    (nothing added: counted, and the caller raises). */
 static inline int64_t add_one(int which, int64_t j, int64_t sl, double a, double l0, double l1, double l2,
-                              double s0, double s1, double s2, int64_t P, int64_t K, double* sum, double* wmom,
-                              double* pairs, int moments) {
+                              double s0, double s1, double s2, int64_t P, int64_t K, double* restrict sum,
+                              double* restrict wmom, double* restrict pairs, int moments) {
   if ((uint64_t)j >= (uint64_t)P || (which && (uint64_t)sl >= (uint64_t)K)) return 1;
   const double a2 = a * a;
   if (which == 0) {
@@ -70,19 +74,21 @@ static int64_t part(int which, int64_t n, int64_t Q, const int64_t* pix, const d
   return bad;
 }
 
-/* The sums for separable windows (mcrender.filters.splat_axes) whose target rows lie in
-   [y0, y1): per sample i, candidate columns cand[i, 0, :] and rows cand[i, 1, :] (n, 2, m) with
-   filter values f (n, 2, m), its own pixel own (n, 2); targets in window order (rows b, then
-   columns a), weight f[1, b] f[0, a], pixel clamp(row) W + clamp(column), slot
-   (row - own_y + k)(2k+1) + (column - own_x + k): the targets, weights and order of
-   splat_window, added to part `which` (see add_one). Zero weights add nothing (the sums, never
-   -0, stay as they are). Returns the targets out of range. */
-static int64_t band_axes(int which, int64_t y0, int64_t y1, int64_t n, int64_t m, const int64_t* cand, const double* f,
-                      const int64_t* own, int64_t W, int64_t H, int64_t k, const double* L, int64_t P, int64_t K,
-                      double* sum, double* wmom, double* pairs, int moments) {
+/* The sums for separable windows (mcrender.filters.splat_axes) of the samples order[b0..b1)
+   whose targets lie in image rows [y0, y1): per sample i, candidate columns cand[i, 0, :] and
+   rows cand[i, 1, :] (n, 2, m) with filter values f (n, 2, m), its own pixel own (n, 2);
+   targets in window order (rows b, then columns a), weight f[1, b] f[0, a], pixel
+   clamp(row) W + clamp(column), slot (row - own_y + k)(2k+1) + (column - own_x + k): the
+   targets, weights and order of splat_window, added to both parts (see add_one). Zero weights
+   add nothing (the sums, never -0, stay as they are). Returns the targets out of range. */
+static int64_t block_axes(int64_t y0, int64_t y1, const int64_t* order, int64_t b0, int64_t b1, int64_t m,
+                          const int64_t* cand, const double* f, const int64_t* own, int64_t W, int64_t H, int64_t k,
+                          const double* L, int64_t P, int64_t K, double* restrict sum, double* restrict wmom,
+                          double* restrict pairs, int moments) {
   const int64_t side = 2 * k + 1;
   int64_t bad = 0;
-  for (int64_t i = 0; i < n; ++i) {
+  for (int64_t o = b0; o < b1; ++o) {
+    const int64_t i = order[o];
     const int64_t *cx = cand + 2 * m * i, *cy = cx + m;
     const double *fx = f + 2 * m * i, *fy = fx + m;
     const int64_t ox = own[2 * i], oy = own[2 * i + 1];
@@ -97,31 +103,59 @@ static int64_t band_axes(int which, int64_t y0, int64_t y1, int64_t n, int64_t m
         const double w = wy * fx[a];
         if (w == 0) continue;
         const int64_t x = cx[a], ix = x < 0 ? 0 : (x >= W ? W - 1 : x), j = iy * W + ix, sl = dy * side + (x - ox + k);
-        bad += add_one(which, j, sl, w, l0, l1, l2, s0, s1, s2, P, K, sum, wmom, pairs, moments);
+        bad += add_one(0, j, sl, w, l0, l1, l2, s0, s1, s2, P, K, sum, wmom, pairs, moments);
+        if (moments) bad += add_one(1, j, sl, w, l0, l1, l2, s0, s1, s2, P, K, sum, wmom, pairs, moments);
       }
     }
   }
   return bad;
 }
 
-/* The work as tasks (band of the film's image rows, part): each sum is added to by one task,
-   in sample order (the same bits on any thread count); the moments' part, ~3x the other, goes
-   first, one band per thread, so the threads share the work evenly (two tasks, one per part,
-   left one thread waiting for the other). */
+/* The work as blocks of `rows` image rows, one task each (dynamic: any thread takes the next).
+   The samples are first ordered by their own (clamped) row, in sample order within a row (a
+   counting sort); a block takes those whose own row lies within k of its rows, whose window
+   can reach it, and adds their targets inside it. So each sum is added to by one task, in the
+   order (own row, sample): the same bits on any thread count and for any block height. Why
+   blocks: a block's sums (50 float64 a pixel with the variance layer) stay in the core's cache
+   while its samples add to them, where the chunk's samples in their own order (the film's
+   pixels 2-3 times over) swept all of the film's ~40 MB each time. Returns the targets out of
+   range, or -1 where the order's memory could not be had (nothing added). */
 int64_t mc_splat_axes(int64_t n, int64_t m, const int64_t* cand, const double* f, const int64_t* own, int64_t W,
                       int64_t H, int64_t k, const double* L, int64_t P, int64_t K, double* sum, double* wmom,
-                      double* pairs, int moments, int nthreads) {
-  const int T = nthreads < 1 ? 1 : (nthreads > H ? (int)(H > 0 ? H : 1) : nthreads);
-  const int parts = moments ? 2 : 1;
-  int64_t bad0 = 0, bad1 = 0;
-#pragma omp parallel for schedule(dynamic, 1) num_threads(T) reduction(+ : bad0, bad1)
-  for (int task = 0; task < parts * T; ++task) {
-    const int which = parts - 1 - task / T, t = task % T;
-    const int64_t b = band_axes(which, H * t / T, H * (t + 1) / T, n, m, cand, f, own, W, H, k, L, P, K, sum, wmom,
-                                pairs, moments);
-    if (which) bad1 += b; else bad0 += b;
+                      double* pairs, int moments, int nthreads, int64_t rows) {
+  if (n <= 0 || H <= 0) return 0;
+  if (rows < 1) rows = 1;
+  int64_t* order = (int64_t*)malloc(sizeof(int64_t) * (size_t)n);
+  int64_t* start = (int64_t*)calloc((size_t)H + 1, sizeof(int64_t));
+  if (!order || !start) { free(order); free(start); return -1; }
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t y = own[2 * i + 1];
+    ++start[(y < 0 ? 0 : (y >= H ? H - 1 : y)) + 1];
   }
-  return bad0 > bad1 ? bad0 : bad1;
+  for (int64_t y = 0; y < H; ++y) start[y + 1] += start[y];
+  {
+    int64_t* next = (int64_t*)malloc(sizeof(int64_t) * (size_t)H);
+    if (!next) { free(order); free(start); return -1; }
+    for (int64_t y = 0; y < H; ++y) next[y] = start[y];
+    for (int64_t i = 0; i < n; ++i) {
+      const int64_t y = own[2 * i + 1];
+      order[next[y < 0 ? 0 : (y >= H ? H - 1 : y)]++] = i;
+    }
+    free(next);
+  }
+  const int64_t blocks = (H + rows - 1) / rows;
+  const int T = nthreads < 1 ? 1 : (nthreads > blocks ? (int)blocks : nthreads);
+  int64_t bad = 0;
+#pragma omp parallel for schedule(dynamic, 1) num_threads(T) reduction(+ : bad)
+  for (int64_t t = 0; t < blocks; ++t) {
+    const int64_t y0 = t * rows, y1 = y0 + rows < H ? y0 + rows : H;
+    const int64_t r0 = y0 - k < 0 ? 0 : y0 - k, r1 = y1 + k > H ? H : y1 + k;
+    bad += block_axes(y0, y1, order, start[r0], start[r1], m, cand, f, own, W, H, k, L, P, K, sum, wmom, pairs,
+                      moments);
+  }
+  free(order);
+  free(start);
+  return bad;
 }
 
 /* Returns the entries out of range (part 0's count; part 1 also checks the slot). */
@@ -137,6 +171,9 @@ int64_t mc_splat(int64_t n, int64_t Q, const int64_t* pix, const double* w, cons
 """
 
 _state: dict = {}
+# pixels of one block of image rows in add_axes (at least one row): with the variance layer's
+# 50 float64 a pixel, 2048 pixels are 0.8 MB, within one core's L2 cache
+BLOCK_PIXELS = 2048
 VP, I64 = ctypes.c_void_p, ctypes.c_int64
 
 
@@ -144,7 +181,7 @@ def _declare(lib) -> None:
     lib.mc_splat.argtypes = [I64, I64, VP, VP, VP, VP, I64, I64, VP, VP, VP, ctypes.c_int, ctypes.c_int]
     lib.mc_splat.restype = I64
     lib.mc_splat_axes.argtypes = [I64, I64, VP, VP, VP, I64, I64, I64, VP, I64, I64, VP, VP, VP, ctypes.c_int,
-                                  ctypes.c_int]
+                                  ctypes.c_int, I64]
     lib.mc_splat_axes.restype = I64
 
 
@@ -227,7 +264,9 @@ def add_axes(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], c
     ptr = lambda t: None if t is None else t.data_ptr()  # noqa: E731
     bad = load().mc_splat_axes(n, m, ptr(cand), ptr(f), ptr(own), int(width), int(height), int(k), ptr(L), P, K,
                                ptr(sum_rows), ptr(wmom_rows), ptr(pair_rows), int(moments),
-                               max(1, torch.get_num_threads()))
+                               max(1, torch.get_num_threads()), max(1, BLOCK_PIXELS // max(int(width), 1)))
+    if bad < 0:
+        raise MemoryError(f"splat_native.add_axes: no memory for the order of {n} samples")
     if bad:
         raise IndexError(f"splat_native.add_axes: {bad} (target, sample) entries outside the film's {P} pixels "
                          f"or {K} footprint slots")

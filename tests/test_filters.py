@@ -272,8 +272,9 @@ def test_every_splatted_sum_equals_brute_force(spec, film_path):
 
 
 def test_the_native_splat_is_the_same_on_any_thread_count_and_agrees_with_torch():
-    """The native loop sums each of the film's rows on one thread, in sample order: 1, 2 and 3
-    threads (the image's rows cut into as many bands) give the same bits; torch's path (target by target) the same sums to float64
+    """The native loop adds to each of the film's sums on one thread, in the order (the
+    sample's own row, sample): 1, 2 and 3 threads and blocks of one row, of 3 rows and of the
+    whole image give the same bits; torch's path (target by target) the same sums to float64
     rounding. With and without the variance layer."""
     if splat_native.load() is None:
         pytest.skip(f"native splat loop: {splat_native.reason()}")
@@ -282,16 +283,18 @@ def test_the_native_splat_is_the_same_on_any_thread_count_and_agrees_with_torch(
     pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
     L = torch.rand(n, 3, generator=g, dtype=torch.float64) * 3
     spec = FilmSpec(make_filter("gaussian"), W, H)
-    threads = torch.get_num_threads()
+    threads, block = torch.get_num_threads(), splat_native.BLOCK_PIXELS
     for moments in (True, False):
         films = []
-        for k in (1, 2, 3):
+        for k, rows in ((1, H), (2, 1), (3, 3), (2, H)):
             torch.set_num_threads(k)
+            splat_native.BLOCK_PIXELS = rows * W
             try:
                 acc = Accumulator(W * H, moments=moments, film=spec)
                 acc.add(_chunk(pos, L, W))
             finally:
                 torch.set_num_threads(threads)
+                splat_native.BLOCK_PIXELS = block
             films.append(acc)
         ref = Accumulator(W * H, moments=moments, film=spec)
         usable = splat_native.usable
@@ -302,9 +305,9 @@ def test_the_native_splat_is_the_same_on_any_thread_count_and_agrees_with_torch(
             splat_native.usable = usable
         names = ("sum", "wsum") + (("sum2", "w2sum", "w2L", "w2L2", "pairA", "pairB") if moments else ())
         for name in names:
-            a, b, c, t = (getattr(x, name) for x in (*films, ref))
-            assert torch.equal(a, b) and torch.equal(a, c), name
-            assert torch.allclose(a, t, rtol=1e-13, atol=1e-14), name
+            a, *others = (getattr(x, name) for x in films)
+            assert all(torch.equal(a, b) for b in others), name
+            assert torch.allclose(a, getattr(ref, name), rtol=1e-13, atol=1e-14), name
 
 
 def test_the_native_splat_refuses_targets_outside_the_film():
@@ -362,7 +365,8 @@ def test_the_native_splat_steps_aside_when_off_or_when_its_build_fails(monkeypat
                          ids=["tent", "gaussian", "mitchell", "lanczos", "tent-1.2"])
 def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
     """The film's native loop takes each sample's window as its two axes (splat_axes) and forms
-    the m² targets itself: the same sums, bit for bit, as the loop fed splat_window's targets
+    the m² targets itself, adding them in the order (the sample's own row, sample): the same
+    sums, bit for bit, as the loop fed splat_window's targets of the samples in that order
     (negative lobes, image borders, the tent's repeated candidate included); a slot outside the
     footprint raises."""
     from mcrender.filters import splat_axes
@@ -382,8 +386,9 @@ def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
         return (torch.zeros(3, P, dtype=torch.float64), torch.zeros(11, P, dtype=torch.float64),
                 torch.zeros(4, P * K, dtype=torch.float64))
     a, b = sums(), sums()
-    splat_native.add(*a, *splat_window(f, pos, W, H), L)
     cand, fw, own = splat_axes(f, pos, W, H)
+    order = torch.sort(own[:, 1].clamp(0, H - 1), stable=True).indices
+    splat_native.add(*a, *splat_window(f, pos[order], W, H), L[order])
     splat_native.add_axes(*b, cand, fw, own, W, H, k, L)
     for x, y in zip(a, b):
         assert torch.equal(x, y)
@@ -392,3 +397,40 @@ def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
         splat_native.add_axes(*sums(), cand, fw, own + 2 * k + 1, W, H, k, L)
     with pytest.raises(ValueError, match="add_axes"):
         splat_native.add_axes(*sums(), cand, fw, own, W + 1, H, k, L)
+
+
+def test_the_native_splat_blocks_catch_a_mutant(monkeypatch):
+    """The blocked loop's two rules, each broken in turn, fail the bit-for-bit check against the
+    window loop in (own row, sample) order: a block that takes only the samples of its own rows
+    (not those within the footprint of them), and samples taken in their chunk order instead of
+    the row order."""
+    from mcrender.filters import splat_axes
+    if splat_native.load() is None:
+        pytest.skip(f"native splat loop: {splat_native.reason()}")
+    f = make_filter("tent")
+    W, H, n = 10, 9, 900
+    g = torch.Generator().manual_seed(3)
+    pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
+    L = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    k = f.footprint()
+    cand, fw, own = splat_axes(f, pos, W, H)
+    order = torch.sort(own[:, 1].clamp(0, H - 1), stable=True).indices
+    P, K = W * H, (2 * k + 1) ** 2
+
+    def same() -> bool:
+        a, b = ((torch.zeros(3, P, dtype=torch.float64), torch.zeros(11, P, dtype=torch.float64),
+                 torch.zeros(4, P * K, dtype=torch.float64)) for _ in range(2))
+        splat_native.add(*a, *splat_window(f, pos[order], W, H), L[order])
+        splat_native.add_axes(*b, cand, fw, own, W, H, k, L)
+        return all(torch.equal(x, y) for x, y in zip(a, b))
+
+    monkeypatch.setattr(splat_native, "BLOCK_PIXELS", 2 * W)
+    assert same()
+    for wrong in (("r0 = y0 - k < 0 ? 0 : y0 - k, r1 = y1 + k > H ? H : y1 + k;", "r0 = y0, r1 = y1;"),
+                  ("const int64_t i = order[o];", "const int64_t i = o;")):
+        mutant = splat_native._SOURCE.replace(*wrong)
+        assert mutant != splat_native._SOURCE
+        monkeypatch.setattr(splat_native, "_SOURCE", mutant)
+        monkeypatch.setattr(splat_native, "_state", {})
+        assert not same(), wrong
+    monkeypatch.undo()
