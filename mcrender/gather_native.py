@@ -69,39 +69,62 @@ int64_t mc_put(char* dst, int64_t rows, const int64_t* idx, int64_t n, int64_t r
   return bad;
 }
 
-/* The indices of the nonzero bytes of m (n), ascending, into out (n + nthreads entries); returns
-   their count. Each thread counts its block, then writes its indices after those of the blocks
-   before it, without a branch: every index is written, and the write position advances where
-   the byte is nonzero (the block's last writes past its share go to a slot of its own after n). */
-int64_t mc_nonzero(const uint8_t* m, int64_t n, int64_t* out, int nthreads) {
-  enum { MAXT = 256 };
-  int64_t cnt[MAXT + 1];
-  const int T = nthreads < 1 ? 1 : (nthreads > MAXT ? MAXT : nthreads);
-  int used = 1;
-  for (int k = 0; k <= MAXT; ++k) cnt[k] = 0;
-#pragma omp parallel num_threads(T)
-  {
-    int t = 0, nt = 1;
-#ifdef _OPENMP
-    t = omp_get_thread_num(); nt = omp_get_num_threads();
-#endif
-    const int64_t b = n * t / nt, e = n * (t + 1) / nt;
-    int64_t c = 0;
-    for (int64_t i = b; i < e; ++i) c += m[i] != 0;
-    cnt[t + 1] = c;
-    if (t == 0) used = nt;
-#pragma omp barrier
-    int64_t off = 0;
-    for (int k = 0; k < t; ++k) off += cnt[k + 1];
-    const int64_t lim = off + c, spare = n + t;
-    for (int64_t i = b; i < e; ++i) {
-      out[off < lim ? off : spare] = i;
-      off += m[i] != 0;
+/* The indices of the nonzero bytes of m (n), ascending, in two passes over NB fixed blocks of
+   the mask (the same blocks on any thread count). mc_count_blocks counts each block's nonzero
+   bytes into cnt (NB) and returns the total; the caller allocates total entries, and
+   mc_fill_blocks writes each block's indices after those of the blocks before it. A dense
+   block writes without a branch, up to its last nonzero byte; a sparse one (under 1/8 nonzero)
+   writes only its indices, skipping 8 zero bytes at a time, so a mask with few rows set costs
+   its count, not len(mask) writes. */
+#define NB 64
+/* how many of the 8 bytes at p are nonzero (any byte values: the high bit of each byte's
+   (low 7 bits + 0x7f) | byte is set exactly where the byte is nonzero) */
+static inline int64_t nonzero_bytes(const uint8_t* p) {
+  uint64_t w;
+  memcpy(&w, p, 8);
+  const uint64_t hi = (((w & 0x7f7f7f7f7f7f7f7fULL) + 0x7f7f7f7f7f7f7f7fULL) | w) & 0x8080808080808080ULL;
+  return (int64_t)(((hi >> 7) * 0x0101010101010101ULL) >> 56);
+}
+int64_t mc_count_blocks(const uint8_t* m, int64_t n, int64_t* cnt, int nthreads) {
+  int64_t total = 0;
+#pragma omp parallel for schedule(static) num_threads(nthreads) reduction(+:total)
+  for (int b = 0; b < NB; ++b) {
+    const int64_t i0 = n * b / NB, i1 = n * (b + 1) / NB;
+    int64_t c = 0, i = i0;
+    for (; i + 8 <= i1; i += 8) c += nonzero_bytes(m + i);
+    for (; i < i1; ++i) c += m[i] != 0;
+    cnt[b] = c;
+    total += c;
+  }
+  return total;
+}
+
+void mc_fill_blocks(const uint8_t* m, int64_t n, const int64_t* cnt, int64_t* out, int nthreads) {
+  int64_t first[NB], total = 0;
+  for (int b = 0; b < NB; ++b) { first[b] = total; total += cnt[b]; }
+#pragma omp parallel for schedule(static) num_threads(nthreads)
+  for (int b = 0; b < NB; ++b) {
+    const int64_t i0 = n * b / NB, i1 = n * (b + 1) / NB;
+    int64_t off = first[b];
+    if (8 * cnt[b] < i1 - i0) {
+      int64_t i = i0;
+      for (; i + 8 <= i1; i += 8)
+        if (nonzero_bytes(m + i))
+          for (int64_t j = i; j < i + 8; ++j)
+            if (m[j]) out[off++] = j;
+      for (; i < i1; ++i)
+        if (m[i]) out[off++] = i;
+    } else if (cnt[b] > 0) {
+      /* without a branch up to the block's last nonzero byte: every index is written and the
+         position advances where the byte is nonzero (no write lands past the block's share) */
+      int64_t last = i1 - 1;
+      while (!m[last]) --last;
+      for (int64_t i = i0; i <= last; ++i) {
+        out[off] = i;
+        off += m[i] != 0;
+      }
     }
   }
-  int64_t total = 0;
-  for (int k = 0; k < used; ++k) total += cnt[k + 1];
-  return total;
 }
 """
 
@@ -113,10 +136,12 @@ def _declare(lib) -> None:
     lib.mc_gather.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64,
                               ctypes.c_void_p, ctypes.c_int]
     lib.mc_gather.restype = ctypes.c_int64
-    lib.mc_nonzero.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int]
+    lib.mc_count_blocks.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int]
+    lib.mc_count_blocks.restype = ctypes.c_int64
+    lib.mc_fill_blocks.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+    lib.mc_fill_blocks.restype = None
     lib.mc_put.argtypes = lib.mc_gather.argtypes
     lib.mc_put.restype = ctypes.c_int64
-    lib.mc_nonzero.restype = ctypes.c_int64
 
 
 def load():
@@ -156,11 +181,13 @@ def rows(x: Tensor, idx: Tensor) -> Tensor:
 NONZERO_MIN = 1 << 12  # shorter masks stay with torch's nonzero
 
 
+NONZERO_BLOCKS = 64  # (NB in the loop's source)
+
+
 def nonzero_rows(mask: Tensor) -> Tensor:
     """mask.nonzero()[:, 0] for a 1-D bool mask: (count,) int64, ascending. On the CPU (mask
-    large enough, the loop built, not inside a traced stage) one native pass on torch's threads;
-    the result is then a view of a buffer of len(mask) + threads entries (a copy where it is
-    shorter than half the mask).
+    large enough, the loop built, not inside a traced stage) two native passes on torch's
+    threads, a count and a fill.
 
     >>> nonzero_rows(torch.tensor([False, True, True]))
     tensor([1, 2])
@@ -170,10 +197,29 @@ def nonzero_rows(mask: Tensor) -> Tensor:
         return mask.nonzero()[:, 0]
     m = mask.contiguous()
     k = max(1, torch.get_num_threads())
-    out = torch.empty(m.shape[0] + k, dtype=torch.int64)
-    count = _state["lib"].mc_nonzero(m.data_ptr(), m.shape[0], out.data_ptr(), k)
-    # (a short result is copied out, so that it does not hold the whole buffer)
-    return out[:count].clone() if count < m.shape[0] // 2 else out[:count]
+    lib = _state["lib"]
+    cnt = torch.empty(NONZERO_BLOCKS, dtype=torch.int64)
+    count = lib.mc_count_blocks(m.data_ptr(), m.shape[0], cnt.data_ptr(), k)
+    out = torch.empty(count, dtype=torch.int64)
+    lib.mc_fill_blocks(m.data_ptr(), m.shape[0], cnt.data_ptr(), out.data_ptr(), k)
+    return out
+
+
+def count_rows(mask: Tensor):
+    """torch.count_nonzero of a 1-D bool mask: on the CPU (mask large enough, the loop built, not
+    inside a traced stage) an int from the native count pass (~3x faster than torch's for 2^18
+    rows), else torch's 0-d tensor (no host-device sync on an accelerator).
+
+    >>> int(count_rows(torch.tensor([False, True, True])))
+    2
+    """
+    if (mask.device.type != "cpu" or mask.dtype != torch.bool or mask.ndim != 1 or mask.shape[0] < NONZERO_MIN
+            or torch.compiler.is_compiling() or torch.compiler.is_exporting() or load() is None):
+        return torch.count_nonzero(mask)
+    m = mask.contiguous()
+    cnt = torch.empty(NONZERO_BLOCKS, dtype=torch.int64)
+    return int(_state["lib"].mc_count_blocks(m.data_ptr(), m.shape[0], cnt.data_ptr(),
+                                             max(1, torch.get_num_threads())))
 
 
 def put_rows(dst: Tensor, idx: Tensor, src: Tensor) -> Tensor:

@@ -68,6 +68,18 @@ def rows_where(mask: Tensor) -> Tensor:
     return gather_native.nonzero_rows(mask)
 
 
+def count_rows(mask: Tensor):
+    """The number of True rows of a 1-D bool mask: an int on the CPU (one native pass on torch's
+    threads, see gather_native.count_rows), torch.count_nonzero's 0-d tensor elsewhere (no
+    host-device sync).
+
+    Example:
+        >>> int(count_rows(torch.tensor([True, False, True])))
+        2
+    """
+    return gather_native.count_rows(mask)
+
+
 def nonfinite_rows(x: Tensor) -> Tensor:
     """(N,) bool: the rows of x (N, C, ...) that hold a NaN or an infinity ((N,) or 0-d x: its
     entries).

@@ -66,10 +66,11 @@ def test_native_gather_equals_index_select_and_raises_out_of_range():
 
 
 def test_native_nonzero_equals_torchs_on_every_thread_count(monkeypatch):
-    """rows_where (one native pass: each thread counts its block, then writes its indices after
-    the blocks before it) equals mask.nonzero()[:, 0]: densities 0 to 1, runs of True across the
-    threads' block edges, lengths not a multiple of anything, 1 to 7 threads; masks it does not
-    take (short, not bool, not 1-D, other devices) go to torch's."""
+    """rows_where (two native passes over 64 blocks: a count, then each block's indices written
+    after those of the blocks before it, sparse blocks by a branch, dense ones without) equals
+    mask.nonzero()[:, 0]: densities 0 to 1 (both kinds of block), runs of True across block
+    edges, lengths not a multiple of anything, 1 to 7 threads; masks it does not take (short,
+    not bool, not 1-D, other devices) go to torch's."""
     from mcrender import gather_native as G
     from mcrender.vecmath import rows_where
     if G.load() is None:

@@ -15,7 +15,7 @@ from torch import Tensor
 
 from ..errors import NumericalError
 from ..types import Interaction, Rays
-from ..vecmath import nonfinite_rows
+from ..vecmath import count_rows, nonfinite_rows
 
 
 @runtime_checkable
@@ -62,8 +62,8 @@ def maybe_any(mask: Tensor) -> bool:
     """Whether mask may hold a True: read on the CPU (no device to wait for: a whole-batch
     scatter of zeros costs more than the test), always True on an accelerator (reading it
     would be a host-device sync inside the bounce loop). (On the CPU torch's count_nonzero of
-    2^18 bools takes ~33 us, its any() ~110 us.)"""
-    return mask.device.type != "cpu" or bool(torch.count_nonzero(mask))
+    2^18 bools takes ~33 us, its any() ~110 us, vecmath.count_rows' native pass ~20 us.)"""
+    return mask.device.type != "cpu" or bool(count_rows(mask))
 
 
 @dataclass
@@ -109,7 +109,7 @@ class LiStats:
                technique: str = "", x: Optional[Tensor] = None) -> Tensor:
         """`check` with the mask of bad rows (M,) already computed (by a fused stage); x, the
         values, only names the first bad one in strict mode."""
-        n = torch.count_nonzero(bad)
+        n = count_rows(bad)  # (an int on the CPU, a 0-d tensor elsewhere: no sync)
         self.count(cause, depth, n)
         if self.flagged is not None and owner.numel() and (bad.device.type != "cpu" or bool(n)):
             self.flagged.index_add_(0, owner, bad.to(torch.int32))
