@@ -69,10 +69,10 @@ def test_native_nonzero_equals_torchs_on_every_thread_count(monkeypatch):
     """rows_where (two native passes over 64 blocks: a count, then each block's indices written
     after those of the blocks before it, sparse blocks by a branch, dense ones without) equals
     mask.nonzero()[:, 0]: densities 0 to 1 (both kinds of block), runs of True across block
-    edges, lengths not a multiple of anything, 1 to 7 threads; masks it does not take (short,
-    not bool, not 1-D, other devices) go to torch's."""
+    edges, lengths not a multiple of anything, 1 to 7 threads, and count_rows its count; masks
+    it does not take (short, not bool, not 1-D, other devices) go to torch's."""
     from mcrender import gather_native as G
-    from mcrender.vecmath import rows_where
+    from mcrender.vecmath import count_rows, rows_where
     if G.load() is None:
         pytest.skip(f"native gather: {G.reason()}")
     g = torch.Generator().manual_seed(3)
@@ -86,6 +86,13 @@ def test_native_nonzero_equals_torchs_on_every_thread_count(monkeypatch):
             for m in masks:
                 got = rows_where(m)
                 assert got.dtype == torch.int64 and torch.equal(got, m.nonzero()[:, 0]), (k, m.shape, int(m.sum()))
+                assert int(count_rows(m)) == int(m.sum())
+    # (bool storage holding bytes other than 0 and 1, as a uint8 tensor viewed as bool: a byte
+    # counts where it is nonzero)
+    u = torch.randint(0, 256, (100003,), dtype=torch.uint8, generator=g)
+    u[u < 200] = 0
+    assert torch.equal(rows_where(u.view(torch.bool)), (u != 0).nonzero()[:, 0])
+    assert int(count_rows(u.view(torch.bool))) == int((u != 0).sum())
     short = torch.rand(G.NONZERO_MIN - 1, generator=g) < 0.5
     assert torch.equal(rows_where(short), short.nonzero()[:, 0])
     assert torch.equal(rows_where(torch.tensor([0, 2, 0, 5] * 2000)), torch.arange(1, 8000, 2))  # (int: torch's)
