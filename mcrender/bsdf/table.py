@@ -42,6 +42,14 @@ def _scatter(parts, n: int):
     return out
 
 
+def _own_buffers(out, inputs) -> bool:
+    """Whether the tensors out are contiguous and share no storage with each other or with the
+    inputs (a fused stage's results may alias: then they are copied before rows are put in)."""
+    ptrs = [t.untyped_storage().data_ptr() for t in out]
+    seen = {t.untyped_storage().data_ptr() for t in inputs}
+    return all(t.is_contiguous() for t in out) and len(set(ptrs)) == len(ptrs) and not seen.intersection(ptrs)
+
+
 def unit_keys(bsdfs: Sequence[BSDF], merge) -> list:
     """Each material's merge key, None where it is not merged: a kind merges only where its
     own class defines merge_key (a subclass, e.g. a research plugin with settings of its own,
@@ -235,13 +243,37 @@ class BSDFTable:
             groups = sp.groups(self.units.on(sp.mat.device)[0], len(self.units))
             if groups[0][1] is None:  # (one unit present: all points)
                 return BSDFSample(*_sample_unit(self, groups[0][0], sp, u1, u2))
-            return BSDFSample(*_scatter([(idx, _sample_unit(self, u, sp.index(idx), take(u1, idx), take(u2, idx)))
-                                         for u, idx in groups], sp.rows))
+            base = self._base_unit(groups)
+            if base is None:
+                return BSDFSample(*_scatter([(idx, _sample_unit(self, u, sp.index(idx), take(u1, idx),
+                                                                take(u2, idx))) for u, idx in groups], sp.rows))
+            # the base unit samples every point (as a masked query would: the other materials'
+            # lanes stay in bounds and are overwritten), so that its points, the most, are not
+            # gathered and put back; the other units' points are, into its results
+            out = list(_sample_unit(self, base, sp, u1, u2))
+            if not _own_buffers(out, (sp.wo, u1, u2)):
+                out = [o.clone() for o in out]
+            for u, idx in groups:
+                if u != base:
+                    vals = _sample_unit(self, u, sp.index(idx), take(u1, idx), take(u2, idx))
+                    for o, v in zip(out, vals):
+                        put(o, idx, v.to(o.dtype))
+            return BSDFSample(*out)
 
         def q(b, s, a, c):
             r = b.sample(s, a, c)
             return r.wi, r.weight, r.pdf, r.is_delta, r.eta
         return BSDFSample(*self._apply(sp, q, u1, u2))
+
+    def _base_unit(self, groups):
+        """The unit that samples every point of a grouped sampling query: the one with the most
+        points among those whose sampling does not iterate (sampling one of them where another
+        material's point is costs less than gathering its own points and putting their samples
+        back: Veach scene, diffuse ~10 ns a point against ~40 ns of row copies), None where
+        every unit present iterates."""
+        cheap = [(idx.numel(), u) for u, idx in groups
+                 if all(self.units.bsdfs[k].sample_fuses for k in self.units.members[u])]
+        return max(cheap)[1] if cheap else None
 
 
 @fused.fused

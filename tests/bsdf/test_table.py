@@ -185,3 +185,47 @@ def test_masked_albedo_over_many_albedo_units(monkeypatch):
     monkeypatch.setattr(table_mod.torch.compiler, "is_compiling", lambda: True)
     monkeypatch.setattr(ShadingPoint, "groups", lambda *a: pytest.fail("grouped inside a trace"))
     torch.testing.assert_close(table.albedo(sp), want, rtol=0, atol=0)
+
+
+def test_grouped_sampling_lets_its_cheap_unit_sample_every_point(monkeypatch):
+    """Compiled renders sample a table with an iterating sampler grouped by unit: the largest
+    unit whose sampling does not iterate samples every point (no gather) and the other units'
+    samples are put into its results. The samples equal each material's alone, bit for bit, as
+    the gather-and-scatter of every group; with only iterating units there is no base unit; a
+    base unit whose results alias its inputs is copied first."""
+    rough = [build_bsdf({"type": "roughconductor", "alpha": a}) for a in (0.05, 0.3)]
+    diffuse = [build_bsdf({"type": "diffuse", "reflectance": r}) for r in (0.2, 0.7)]
+    bsdfs = [diffuse[0], rough[0], diffuse[1], rough[1]]
+    table = BSDFTable(bsdfs)
+    assert not table.sampling_fuses_well and table.units.members == [[0, 2], [1, 3]]
+    g = torch.Generator().manual_seed(8)
+    mat = torch.where(torch.rand(N, generator=g) < 0.8, 0, 1) + 2 * torch.randint(0, 2, (N,), generator=g)
+    sp = _points(N, g, mat)
+    u1, u2 = torch.rand(N, generator=g), torch.rand(N, 2, generator=g)
+    monkeypatch.setattr(table_mod.fused, "running", lambda: True)  # (the stages themselves run eager)
+    groups = sp.groups(table.units.on(sp.mat.device)[0], len(table.units))
+    assert table._base_unit(groups) == 0  # (diffuse: the most points, and it does not iterate)
+    calls = []
+    unit = table_mod._sample_unit
+
+    def counted(t, u, s, a, b):
+        calls.append((u, s.rows))
+        return unit(t, u, s, a, b)
+    monkeypatch.setattr(table_mod, "_sample_unit", counted)
+    got = table.sample(sp, u1, u2)
+    assert calls == [(0, N), (1, int((mat % 2 == 1).sum()))]
+    monkeypatch.setattr(BSDFTable, "_base_unit", lambda self, groups: None)  # (every group gathered)
+    ref = table.sample(sp, u1, u2)
+    monkeypatch.undo()
+    alone = _alone(bsdfs, sp, sp.wo, u1, u2)
+    for name, a, b, c in (("wi", got.wi, ref.wi, alone["wi"]), ("weight", got.weight, ref.weight, alone["weight"]),
+                          ("pdf", got.pdf, ref.pdf, alone["spdf"]), ("delta", got.is_delta, ref.is_delta, alone["delta"]),
+                          ("eta", got.eta, ref.eta, alone["eta"])):
+        assert torch.equal(a, b), name
+        torch.testing.assert_close(a, c, rtol=1e-6, atol=1e-7, msg=name)
+    iterating = BSDFTable([rough[0], build_bsdf({"type": "roughplastic"})])
+    assert len(iterating.units) == 2 and iterating._base_unit([(0, torch.arange(5)), (1, torch.arange(3))]) is None
+    x, y = torch.zeros(4), torch.zeros(4, 3)
+    assert table_mod._own_buffers([x, y], (torch.ones(2),))
+    assert not table_mod._own_buffers([x, x], ()) and not table_mod._own_buffers([x], (x,))
+    assert not table_mod._own_buffers([y.T], ())
