@@ -18,6 +18,8 @@ from torch import Tensor
 
 from .native import load_loop
 
+NONZERO_BLOCKS = 64  # the fixed blocks of rows_where's two passes (NB in the loop's source)
+
 _SOURCE = r"""
 #include <stdint.h>
 #include <string.h>
@@ -71,12 +73,13 @@ int64_t mc_put(char* dst, int64_t rows, const int64_t* idx, int64_t n, int64_t r
 
 /* The indices of the nonzero bytes of m (n), ascending, in two passes over NB fixed blocks of
    the mask (the same blocks on any thread count). mc_count_blocks counts each block's nonzero
-   bytes into cnt (NB) and returns the total; the caller allocates total entries, and
+   bytes into cnt (NB) and returns the total; the caller allocates total entries and a block's
+   length more (n / NB + 1), and
    mc_fill_blocks writes each block's indices after those of the blocks before it. A dense
    block writes without a branch, up to its last nonzero byte; a sparse one (under 1/8 nonzero)
    writes only its indices, skipping 8 zero bytes at a time, so a mask with few rows set costs
    its count, not len(mask) writes. */
-#define NB 64
+#define NB @NB@
 /* how many of the 8 bytes at p are nonzero (any byte values: the high bit of each byte's
    (low 7 bits + 0x7f) | byte is set exactly where the byte is nonzero) */
 static inline int64_t nonzero_bytes(const uint8_t* p) {
@@ -106,19 +109,23 @@ void mc_fill_blocks(const uint8_t* m, int64_t n, const int64_t* cnt, int64_t* ou
   for (int b = 0; b < NB; ++b) {
     const int64_t i0 = n * b / NB, i1 = n * (b + 1) / NB;
     int64_t off = first[b];
+    /* (lim: the block's share. Where the mask changed between the two passes, another thread's
+       bug, a sparse block stops at its share, and a dense one writes at most a block's length
+       past it: the caller's buffer has that much more) */
+    const int64_t lim = off + cnt[b];
     if (8 * cnt[b] < i1 - i0) {
       int64_t i = i0;
       for (; i + 8 <= i1; i += 8)
         if (nonzero_bytes(m + i))
           for (int64_t j = i; j < i + 8; ++j)
-            if (m[j]) out[off++] = j;
+            if (m[j] && off < lim) out[off++] = j;
       for (; i < i1; ++i)
-        if (m[i]) out[off++] = i;
+        if (m[i] && off < lim) out[off++] = i;
     } else if (cnt[b] > 0) {
       /* without a branch up to the block's last nonzero byte: every index is written and the
          position advances where the byte is nonzero (no write lands past the block's share) */
       int64_t last = i1 - 1;
-      while (!m[last]) --last;
+      while (last >= i0 && !m[last]) --last;
       for (int64_t i = i0; i <= last; ++i) {
         out[off] = i;
         off += m[i] != 0;
@@ -126,7 +133,7 @@ void mc_fill_blocks(const uint8_t* m, int64_t n, const int64_t* cnt, int64_t* ou
     }
   }
 }
-"""
+""".replace("@NB@", str(NONZERO_BLOCKS))
 
 _state: dict = {}
 MIN_BYTES = 1 << 16  # smaller gathers stay with index_select (the call costs more than it saves)
@@ -181,7 +188,6 @@ def rows(x: Tensor, idx: Tensor) -> Tensor:
 NONZERO_MIN = 1 << 12  # shorter masks stay with torch's nonzero
 
 
-NONZERO_BLOCKS = 64  # (NB in the loop's source)
 
 
 def nonzero_rows(mask: Tensor) -> Tensor:
@@ -200,15 +206,16 @@ def nonzero_rows(mask: Tensor) -> Tensor:
     lib = _state["lib"]
     cnt = torch.empty(NONZERO_BLOCKS, dtype=torch.int64)
     count = lib.mc_count_blocks(m.data_ptr(), m.shape[0], cnt.data_ptr(), k)
-    out = torch.empty(count, dtype=torch.int64)
+    # (a block's length more than the count: see the loop's lim)
+    out = torch.empty(count + m.shape[0] // NONZERO_BLOCKS + 1, dtype=torch.int64)
     lib.mc_fill_blocks(m.data_ptr(), m.shape[0], cnt.data_ptr(), out.data_ptr(), k)
-    return out
+    return out[:count]
 
 
 def count_rows(mask: Tensor):
     """torch.count_nonzero of a 1-D bool mask: on the CPU (mask large enough, the loop built, not
-    inside a traced stage) an int from the native count pass (~3x faster than torch's for 2^18
-    rows), else torch's 0-d tensor (no host-device sync on an accelerator).
+    inside a traced stage) an int from the native count pass (~20 against ~38 us for 2^18 rows),
+    else torch's 0-d tensor (no host-device sync on an accelerator).
 
     >>> int(count_rows(torch.tensor([False, True, True])))
     2

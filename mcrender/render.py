@@ -5,7 +5,9 @@ Sample s of the S = H·W·spp samples goes to pixel s mod (H·W), as its sample 
 and told each lane's pixel and sample number: the independent sampler draws from one stream per
 chunk, so its result does not depend on how many chunks run in one call (resuming is exact) as
 long as `chunk_size` stays the same; stratified and Sobol values depend on (seed, pixel, sample
-number, dimension) only, so their images are the same for every chunk size. Non-finite samples are counted (by cause, see LiStats) and dropped,
+number, dimension) only, so their images are the same for every chunk size (with a splatting
+filter to the rounding of the film's float64 sums, which a chunk adds in the order of its
+samples' own rows). Non-finite samples are counted (by cause, see LiStats) and dropped,
 never splatted; they still count in the pixel's sample number, so a dropped sample weighs as 0.
 """
 from __future__ import annotations

@@ -6,16 +6,19 @@ it adds (w L, w, w L², w², w² L, w² L²) and then scattered them with `index
 the CPU walks its index once per row; with a tent filter that was a quarter of a direct-light
 render's time. The loop here forms the products in registers and adds them where they go.
 
-Order and threads: the film's image rows are cut into blocks of a few rows (BLOCK_PIXELS
-pixels), one task each, and the samples ordered by their own pixel's row (in sample order
+Order and threads: the film's image rows are cut into blocks of a few rows (`block_rows`:
+BLOCK_BYTES of sums), one task each, and the samples ordered by their own pixel's row (in sample order
 within a row); a block adds, in that order, the targets inside it of the samples whose window
 can reach it. Every sum is thus added to by one task in the same order (own row, then
 sample) whatever the thread count and the block height, so a render is bit-for-bit the same
-on 1 or 2 threads. Why blocks: a block's sums stay in the core's cache while its samples add
-to them; in the chunk's own order (the film's pixels 2-3 times over) every target's 18 sums
-were fetched from memory anew on each pass over the film. (The torch path adds target by
-target, so the two agree to float64 rounding, not bit for bit.) A target outside the film
-raises IndexError, as index_add_ does.
+on any thread count. (The order holds within one call, a chunk or a piece of one: a render
+cut into other chunks adds in another order, the same sums to float64 rounding.) Why blocks:
+a block's sums stay in the core's cache while its samples add to them; in the chunk's own
+order (the film's pixels 2-3 times over) every target's 18 sums were fetched from memory anew
+on each pass over the film. (The torch path adds target by target, so the two agree to
+float64 rounding, not bit for bit.) A target outside the film, outside the footprint's slots or
+more than k rows or columns from its sample's own raises IndexError, as index_add_ does. `add` (targets
+given one by one, tests) keeps two parts of the sums, one thread each, in sample order.
 
     MCRENDER_SPLAT_NATIVE=0    the torch path (used anyway on other devices, for chunks whose
                                radiance carries an autograd graph, and where the loop does not build)
@@ -94,6 +97,14 @@ static int64_t block_axes(int64_t y0, int64_t y1, const int64_t* order, int64_t 
     const int64_t ox = own[2 * i], oy = own[2 * i + 1];
     const double l0 = L[3 * i], l1 = L[3 * i + 1], l2 = L[3 * i + 2];
     const double s0 = l0 * l0, s1 = l1 * l1, s2 = l2 * l2;
+    const int64_t oyc = oy < 0 ? 0 : (oy >= H ? H - 1 : oy);
+    if (oyc >= y0 && oyc < y1) {
+      /* (the one block that checks the sample's window, the block of its own row) a row or a
+         column more than k from the sample's own: no block would take such a row, and its
+         slot would be another's (counted) */
+      for (int64_t b = 0; b < m; ++b) bad += fy[b] != 0 && (cy[b] - oy > k || oy - cy[b] > k);
+      for (int64_t a = 0; a < m; ++a) bad += fx[a] != 0 && (cx[a] - ox > k || ox - cx[a] > k);
+    }
     for (int64_t b = 0; b < m; ++b) {
       const double wy = fy[b];
       const int64_t y = cy[b], iy = y < 0 ? 0 : (y >= H ? H - 1 : y);
@@ -119,7 +130,9 @@ static int64_t block_axes(int64_t y0, int64_t y1, const int64_t* order, int64_t 
    blocks: a block's sums (50 float64 a pixel with the variance layer) stay in the core's cache
    while its samples add to them, where the chunk's samples in their own order (the film's
    pixels 2-3 times over) swept all of the film's ~40 MB each time. Returns the targets out of
-   range, or -1 where the order's memory could not be had (nothing added). */
+   range (a pixel or slot outside the film's, or a row or column more than k from the sample's
+   own: each sample's window is checked by the block of its own row), or -1 where the order's memory could
+   not be had (nothing added). */
 int64_t mc_splat_axes(int64_t n, int64_t m, const int64_t* cand, const double* f, const int64_t* own, int64_t W,
                       int64_t H, int64_t k, const double* L, int64_t P, int64_t K, double* sum, double* wmom,
                       double* pairs, int moments, int nthreads, int64_t rows) {
@@ -171,9 +184,16 @@ int64_t mc_splat(int64_t n, int64_t Q, const int64_t* pix, const double* w, cons
 """
 
 _state: dict = {}
-# pixels of one block of image rows in add_axes (at least one row): with the variance layer's
-# 50 float64 a pixel, 2048 pixels are 0.8 MB, within one core's L2 cache
-BLOCK_PIXELS = 2048
+# bytes of the sums of one block of image rows in add_axes (at least one row): within one
+# core's L2 cache (2048 pixels of the tent's 50 float64 with the variance layer)
+BLOCK_BYTES = 800 * 1024
+
+
+def block_rows(width: int, wmom_rows: int, K: int, moments: bool) -> int:
+    """Image rows of one block of add_axes: BLOCK_BYTES of the film's sums (3 + wmom_rows
+    float64 a pixel, 4 K more with the variance layer), at least one row."""
+    per_pixel = 8 * (3 + wmom_rows + (4 * K if moments else 0))
+    return max(1, BLOCK_BYTES // max(1, per_pixel * int(width)))
 VP, I64 = ctypes.c_void_p, ctypes.c_int64
 
 
@@ -252,21 +272,21 @@ def add_axes(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], c
     m = cand.shape[2] if cand.dim() == 3 else 0
     P, moments, K, ok = _sums_layout(sum_rows, wmom_rows, pair_rows)
     ok = ok and P == width * height and cand.shape == f.shape == (n, 2, m) and own.shape == (n, 2) \
-        and L.shape == (n, 3)
+        and L.shape == (n, 3) and int(k) >= 0
     if not ok:
         raise ValueError("splat_native.add_axes: sums (3, P), (11 or 1, P), (4, P K) contiguous float64, "
-                         f"P = width x height and cand, f (n, 2, m), own (n, 2), L (n, 3) expected; got "
+                         f"P = width x height, k >= 0 and cand, f (n, 2, m), own (n, 2), L (n, 3) expected; got "
                          f"{tuple(sum_rows.shape)}, {tuple(wmom_rows.shape)}, "
                          f"{None if pair_rows is None else tuple(pair_rows.shape)}, {width}x{height}, "
-                         f"{tuple(cand.shape)}, {tuple(f.shape)}, {tuple(own.shape)}, {tuple(L.shape)}")
+                         f"{tuple(cand.shape)}, {tuple(f.shape)}, {tuple(own.shape)}, {tuple(L.shape)}, k = {k}")
     cand, own = cand.to(torch.int64).contiguous(), own.to(torch.int64).contiguous()
     f, L = f.to(torch.float64).contiguous(), L.detach().to(torch.float64).contiguous()
     ptr = lambda t: None if t is None else t.data_ptr()  # noqa: E731
     bad = load().mc_splat_axes(n, m, ptr(cand), ptr(f), ptr(own), int(width), int(height), int(k), ptr(L), P, K,
                                ptr(sum_rows), ptr(wmom_rows), ptr(pair_rows), int(moments),
-                               max(1, torch.get_num_threads()), max(1, BLOCK_PIXELS // max(int(width), 1)))
+                               max(1, torch.get_num_threads()), block_rows(width, wmom_rows.shape[0], K, moments))
     if bad < 0:
         raise MemoryError(f"splat_native.add_axes: no memory for the order of {n} samples")
     if bad:
         raise IndexError(f"splat_native.add_axes: {bad} (target, sample) entries outside the film's {P} pixels "
-                         f"or {K} footprint slots")
+                         f"or {K} footprint slots, or more than k = {k} rows or columns from their sample's own")

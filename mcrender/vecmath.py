@@ -58,8 +58,8 @@ def add_rows(dst: Tensor, idx: Tensor, src: Tensor) -> Tensor:
 
 def rows_where(mask: Tensor) -> Tensor:
     """The indices of the True rows of a 1-D bool mask, ascending: mask.nonzero()[:, 0] (on the
-    CPU one native pass on torch's threads, ~5x faster than torch's for 2^18 rows; see
-    gather_native.nonzero_rows).
+    CPU two native passes on torch's threads, a count and a fill: for 2^18 rows 45-90 us,
+    several times torch's speed; see gather_native.nonzero_rows).
 
     Example:
         >>> rows_where(torch.tensor([True, False, True]))
@@ -69,9 +69,9 @@ def rows_where(mask: Tensor) -> Tensor:
 
 
 def count_rows(mask: Tensor):
-    """The number of True rows of a 1-D bool mask: an int on the CPU (one native pass on torch's
-    threads, see gather_native.count_rows), torch.count_nonzero's 0-d tensor elsewhere (no
-    host-device sync).
+    """The number of True rows of a 1-D bool mask: an int where the native count pass runs (on
+    the CPU, see gather_native.count_rows), torch.count_nonzero's 0-d tensor elsewhere (no
+    host-device sync on an accelerator).
 
     Example:
         >>> int(count_rows(torch.tensor([True, False, True])))

@@ -283,18 +283,18 @@ def test_the_native_splat_is_the_same_on_any_thread_count_and_agrees_with_torch(
     pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
     L = torch.rand(n, 3, generator=g, dtype=torch.float64) * 3
     spec = FilmSpec(make_filter("gaussian"), W, H)
-    threads, block = torch.get_num_threads(), splat_native.BLOCK_PIXELS
+    threads, block_rows = torch.get_num_threads(), splat_native.block_rows
     for moments in (True, False):
         films = []
         for k, rows in ((1, H), (2, 1), (3, 3), (2, H)):
             torch.set_num_threads(k)
-            splat_native.BLOCK_PIXELS = rows * W
+            splat_native.block_rows = lambda *a, rows=rows: rows
             try:
                 acc = Accumulator(W * H, moments=moments, film=spec)
                 acc.add(_chunk(pos, L, W))
             finally:
                 torch.set_num_threads(threads)
-                splat_native.BLOCK_PIXELS = block
+                splat_native.block_rows = block_rows
             films.append(acc)
         ref = Accumulator(W * H, moments=moments, film=spec)
         usable = splat_native.usable
@@ -367,8 +367,9 @@ def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
     """The film's native loop takes each sample's window as its two axes (splat_axes) and forms
     the m² targets itself, adding them in the order (the sample's own row, sample): the same
     sums, bit for bit, as the loop fed splat_window's targets of the samples in that order
-    (negative lobes, image borders, the tent's repeated candidate included); a slot outside the
-    footprint raises."""
+    (negative lobes, image borders, the tent's repeated candidate, samples just outside the
+    image included); a slot outside the footprint, a window row or column beyond it, and k < 0
+    raise."""
     from mcrender.filters import splat_axes
     if splat_native.load() is None:
         pytest.skip(f"native splat loop: {splat_native.reason()}")
@@ -377,6 +378,7 @@ def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
     g = torch.Generator().manual_seed(8)
     pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
     pos[:40] = pos[:40].floor() + 1 - 1e-12       # (at a pixel's far edge)
+    pos[40:50, 1], pos[50:60, 1], pos[60:70, 0] = -0.4, H + 0.3, -0.3  # (just outside: own rows clamped)
     L = torch.rand(n, 3, generator=g, dtype=torch.float64) * 2
     k = f.footprint()
     K = (2 * k + 1) ** 2
@@ -395,6 +397,14 @@ def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
     assert float(a[1][0].sum()) > 0
     with pytest.raises(IndexError, match="outside"):
         splat_native.add_axes(*sums(), cand, fw, own + 2 * k + 1, W, H, k, L)
+    # a window row or column beyond the footprint, without the variance layer (no slots): no
+    # block would add such a row, so it raises too
+    for shift in ((0, k + 1), (k + 1, 0)):
+        with pytest.raises(IndexError, match="more than k"):
+            splat_native.add_axes(torch.zeros(3, P, dtype=torch.float64), torch.zeros(1, P, dtype=torch.float64),
+                                  None, cand, fw, own + torch.tensor(shift), W, H, k, L)
+    with pytest.raises(ValueError, match="k >= 0"):
+        splat_native.add_axes(*sums(), cand, fw, own, W, H, -1, L)
     with pytest.raises(ValueError, match="add_axes"):
         splat_native.add_axes(*sums(), cand, fw, own, W + 1, H, k, L)
 
@@ -402,8 +412,8 @@ def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
 def test_the_native_splat_blocks_catch_a_mutant(monkeypatch):
     """The blocked loop's two rules, each broken in turn, fail the bit-for-bit check against the
     window loop in (own row, sample) order: a block that takes only the samples of its own rows
-    (not those within the footprint of them), and samples taken in their chunk order instead of
-    the row order."""
+    (not those within the footprint of them: sums missing), and every sample taken in its chunk
+    order instead of the row order (the same sums to rounding, other bits)."""
     from mcrender.filters import splat_axes
     if splat_native.load() is None:
         pytest.skip(f"native splat loop: {splat_native.reason()}")
@@ -424,12 +434,20 @@ def test_the_native_splat_blocks_catch_a_mutant(monkeypatch):
         splat_native.add_axes(*b, cand, fw, own, W, H, k, L)
         return all(torch.equal(x, y) for x, y in zip(a, b))
 
-    monkeypatch.setattr(splat_native, "BLOCK_PIXELS", 2 * W)
+    # (blocks of the tent's sums, 50 float64 a pixel with the variance layer, 4 without)
+    assert splat_native.block_rows(384, 11, 9, True) == 5 and splat_native.block_rows(384, 1, 9, False) == 66
+    assert splat_native.block_rows(10 ** 6, 11, 9, True) == 1
+    monkeypatch.setattr(splat_native, "block_rows", lambda *a: 2)
     assert same()
-    for wrong in (("r0 = y0 - k < 0 ? 0 : y0 - k, r1 = y1 + k > H ? H : y1 + k;", "r0 = y0, r1 = y1;"),
-                  ("const int64_t i = order[o];", "const int64_t i = o;")):
-        mutant = splat_native._SOURCE.replace(*wrong)
-        assert mutant != splat_native._SOURCE
+    src = splat_native._SOURCE
+    # (the second: every sample, in chunk order, each block adding its own targets: the same
+    # targets and sums in another order)
+    for wrong in ((("r0 = y0 - k < 0 ? 0 : y0 - k, r1 = y1 + k > H ? H : y1 + k;", "r0 = y0, r1 = y1;"),),
+                  (("const int64_t i = order[o];", "const int64_t i = o;"), ("start[r0], start[r1]", "0, n"))):
+        mutant = src
+        for a, b in wrong:
+            assert a in mutant
+            mutant = mutant.replace(a, b)
         monkeypatch.setattr(splat_native, "_SOURCE", mutant)
         monkeypatch.setattr(splat_native, "_state", {})
         assert not same(), wrong

@@ -78,7 +78,7 @@ def test_native_nonzero_equals_torchs_on_every_thread_count(monkeypatch):
     g = torch.Generator().manual_seed(3)
     masks = [torch.rand(n, generator=g) < p for n in (G.NONZERO_MIN, 4099, 65537, 262144) for p in (0.0, 0.03, 0.5, 0.97, 1.0)]
     runs = torch.zeros(100003, dtype=torch.bool)
-    runs[30000:70000] = True  # (one run over the middle: every block edge of 2-7 threads falls in it)
+    runs[30000:70000] = True  # (one run over the middle: many of the 64 blocks' edges fall in it)
     masks.append(runs)
     for k in (1, 2, 3, 7):
         monkeypatch.setattr(torch, "get_num_threads", lambda k=k: k)
@@ -88,11 +88,16 @@ def test_native_nonzero_equals_torchs_on_every_thread_count(monkeypatch):
                 assert got.dtype == torch.int64 and torch.equal(got, m.nonzero()[:, 0]), (k, m.shape, int(m.sum()))
                 assert int(count_rows(m)) == int(m.sum())
     # (bool storage holding bytes other than 0 and 1, as a uint8 tensor viewed as bool: a byte
-    # counts where it is nonzero)
-    u = torch.randint(0, 256, (100003,), dtype=torch.uint8, generator=g)
-    u[u < 200] = 0
-    assert torch.equal(rows_where(u.view(torch.bool)), (u != 0).nonzero()[:, 0])
-    assert int(count_rows(u.view(torch.bool))) == int((u != 0).sum())
+    # counts where it is nonzero; every byte value, sparse and dense, and a run of 0x80, whose
+    # low 7 bits are 0)
+    every = torch.randperm(100003, generator=g) % 256
+    sparse = torch.where(torch.rand(100003, generator=g) < 0.05, every, 0)
+    only_top = torch.zeros(100003, dtype=torch.int64)
+    only_top[1000:9000] = 0x80
+    for u in (every, sparse, only_top):
+        u = u.to(torch.uint8)
+        assert torch.equal(rows_where(u.view(torch.bool)), (u != 0).nonzero()[:, 0])
+        assert int(count_rows(u.view(torch.bool))) == int((u != 0).sum())
     short = torch.rand(G.NONZERO_MIN - 1, generator=g) < 0.5
     assert torch.equal(rows_where(short), short.nonzero()[:, 0])
     assert torch.equal(rows_where(torch.tensor([0, 2, 0, 5] * 2000)), torch.arange(1, 8000, 2))  # (int: torch's)

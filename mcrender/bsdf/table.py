@@ -5,7 +5,9 @@ scene, the diffuse walls of a Cornell box) are one evaluation unit, evaluated on
 parameters gathered per point. Only the units present in the batch are evaluated
 (`ShadingPoint.groups`, computed once per vertex); a batch of one unit skips masking. Compiled
 (mcrender.fused), a scene of up to MASKED_MAX units evaluates each on every lane and selects per
-lane: no data-dependent grouping.
+lane: no data-dependent grouping. Sampling where a material's sampler iterates stays grouped
+(each unit a fused stage of its own points), except that a unit that does not iterate and
+holds a quarter of the points or more samples every point (`BSDFTable._base_unit`).
 """
 from __future__ import annotations
 
@@ -26,6 +28,9 @@ from .base import BSDF, BSDFSample
 MASKED_MAX = 8
 # ... and stages made mostly of BSDF queries run fused up to this many (see fuses_well)
 MASKED_CHEAP = 4
+# grouped sampling: a unit with at least this share of the points samples all of them
+# (BSDFTable._base_unit)
+BASE_SHARE = 0.25
 
 
 def _scatter(parts, n: int):
@@ -43,10 +48,15 @@ def _scatter(parts, n: int):
 
 
 def _own_buffers(out, inputs) -> bool:
-    """Whether the tensors out are contiguous and share no storage with each other or with the
-    inputs (a fused stage's results may alias: then they are copied before rows are put in)."""
+    """Whether the tensors out are contiguous and share no storage with each other or with any
+    tensor of inputs (tensors, or dataclasses and tuples of them, e.g. a ShadingPoint): a fused
+    stage's results may alias (a result that is an input, or one tensor twice); then they are
+    copied before rows are put into them."""
+    from ..aot import flatten
+    leaves: list = []
+    flatten(tuple(inputs), leaves)
     ptrs = [t.untyped_storage().data_ptr() for t in out]
-    seen = {t.untyped_storage().data_ptr() for t in inputs}
+    seen = {t.untyped_storage().data_ptr() for t in leaves}
     return all(t.is_contiguous() for t in out) and len(set(ptrs)) == len(ptrs) and not seen.intersection(ptrs)
 
 
@@ -251,8 +261,8 @@ class BSDFTable:
             # lanes stay in bounds and are overwritten), so that its points, the most, are not
             # gathered and put back; the other units' points are, into its results
             out = list(_sample_unit(self, base, sp, u1, u2))
-            if not _own_buffers(out, (sp.wo, u1, u2)):
-                out = [o.clone() for o in out]
+            if not _own_buffers(out, (sp, u1, u2)):
+                out = [o.clone(memory_format=torch.contiguous_format) for o in out]
             for u, idx in groups:
                 if u != base:
                     vals = _sample_unit(self, u, sp.index(idx), take(u1, idx), take(u2, idx))
@@ -267,13 +277,17 @@ class BSDFTable:
 
     def _base_unit(self, groups):
         """The unit that samples every point of a grouped sampling query: the one with the most
-        points among those whose sampling does not iterate (sampling one of them where another
-        material's point is costs less than gathering its own points and putting their samples
-        back: Veach scene, diffuse ~10 ns a point against ~40 ns of row copies), None where
-        every unit present iterates."""
+        points among those whose sampling does not iterate, where it holds at least BASE_SHARE
+        of the points; else None (every group gathered). Why: sampling such a unit where
+        another material's point is costs less than gathering its own points and putting their
+        samples back (Veach scene: diffuse ~10 ns a point, the row copies ~30 ns a point of the
+        group), so it pays where its points are more than a quarter of all."""
         cheap = [(idx.numel(), u) for u, idx in groups
                  if all(self.units.bsdfs[k].sample_fuses for k in self.units.members[u])]
-        return max(cheap)[1] if cheap else None
+        if not cheap:
+            return None
+        n_base, base = max(cheap)
+        return base if n_base >= BASE_SHARE * sum(idx.numel() for _, idx in groups) else None
 
 
 @fused.fused

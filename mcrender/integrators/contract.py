@@ -109,7 +109,7 @@ class LiStats:
                technique: str = "", x: Optional[Tensor] = None) -> Tensor:
         """`check` with the mask of bad rows (M,) already computed (by a fused stage); x, the
         values, only names the first bad one in strict mode."""
-        n = count_rows(bad)  # (an int on the CPU, a 0-d tensor elsewhere: no sync)
+        n = count_rows(bad)  # (an int where the native count runs, else a 0-d tensor: no sync)
         self.count(cause, depth, n)
         if self.flagged is not None and owner.numel() and (bad.device.type != "cpu" or bool(n)):
             self.flagged.index_add_(0, owner, bad.to(torch.int32))

@@ -191,8 +191,9 @@ def test_grouped_sampling_lets_its_cheap_unit_sample_every_point(monkeypatch):
     """Compiled renders sample a table with an iterating sampler grouped by unit: the largest
     unit whose sampling does not iterate samples every point (no gather) and the other units'
     samples are put into its results. The samples equal each material's alone, bit for bit, as
-    the gather-and-scatter of every group; with only iterating units there is no base unit; a
-    base unit whose results alias its inputs is copied first."""
+    the gather-and-scatter of every group; with only iterating units, or a cheap unit of under a
+    quarter of the points, there is no base unit; a base unit whose results alias its inputs is
+    copied first (the input stays as it was)."""
     rough = [build_bsdf({"type": "roughconductor", "alpha": a}) for a in (0.05, 0.3)]
     diffuse = [build_bsdf({"type": "diffuse", "reflectance": r}) for r in (0.2, 0.7)]
     bsdfs = [diffuse[0], rough[0], diffuse[1], rough[1]]
@@ -225,6 +226,24 @@ def test_grouped_sampling_lets_its_cheap_unit_sample_every_point(monkeypatch):
         torch.testing.assert_close(a, c, rtol=1e-6, atol=1e-7, msg=name)
     iterating = BSDFTable([rough[0], build_bsdf({"type": "roughplastic"})])
     assert len(iterating.units) == 2 and iterating._base_unit([(0, torch.arange(5)), (1, torch.arange(3))]) is None
+    # a cheap unit with under a quarter of the points: every group gathered
+    assert table._base_unit([(0, torch.arange(24)), (1, torch.arange(76))]) is None
+    assert table._base_unit([(0, torch.arange(25)), (1, torch.arange(75))]) == 0
+    # the base unit's results aliasing an input (here its pdf is u1 itself): they are copied
+    # before the other units' rows are put in, and u1 stays as it was
+    def aliasing(t, u, s, a, b):
+        vals = list(unit(t, u, s, a, b))
+        if u == 0:
+            vals[2] = a
+        return tuple(vals)
+    monkeypatch.setattr(table_mod.fused, "running", lambda: True)
+    monkeypatch.setattr(table_mod, "_sample_unit", aliasing)
+    u1_before = u1.clone()
+    alias = table.sample(sp, u1, u2)
+    monkeypatch.undo()
+    assert torch.equal(u1, u1_before)
+    odd = mat % 2 == 1
+    assert torch.equal(alias.pdf[odd], ref.pdf[odd]) and torch.equal(alias.pdf[~odd], u1[~odd])
     x, y = torch.zeros(4), torch.zeros(4, 3)
     assert table_mod._own_buffers([x, y], (torch.ones(2),))
     assert not table_mod._own_buffers([x, x], ()) and not table_mod._own_buffers([x], (x,))
