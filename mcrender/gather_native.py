@@ -74,8 +74,8 @@ int64_t mc_put(char* dst, int64_t rows, const int64_t* idx, int64_t n, int64_t r
 /* The indices of the nonzero bytes of m (n), ascending, in two passes over NB fixed blocks of
    the mask (the same blocks on any thread count). mc_count_blocks counts each block's nonzero
    bytes into cnt (NB) and returns the total; the caller allocates total entries and a block's
-   length more (n / NB + 1), and
-   mc_fill_blocks writes each block's indices after those of the blocks before it. A dense
+   length more (n / NB + 1), and mc_fill_blocks writes each block's indices after those of the
+   blocks before it. A dense
    block writes without a branch, up to its last nonzero byte; a sparse one (under 1/8 nonzero)
    writes only its indices, skipping 8 zero bytes at a time, so a mask with few rows set costs
    its count, not len(mask) writes. */
@@ -123,7 +123,8 @@ void mc_fill_blocks(const uint8_t* m, int64_t n, const int64_t* cnt, int64_t* ou
         if (m[i] && off < lim) out[off++] = i;
     } else if (cnt[b] > 0) {
       /* without a branch up to the block's last nonzero byte: every index is written and the
-         position advances where the byte is nonzero (no write lands past the block's share) */
+         position advances where the byte is nonzero (with the counted mask, no write lands
+         past the block's share) */
       int64_t last = i1 - 1;
       while (last >= i0 && !m[last]) --last;
       for (int64_t i = i0; i <= last; ++i) {

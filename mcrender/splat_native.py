@@ -7,18 +7,19 @@ the CPU walks its index once per row; with a tent filter that was a quarter of a
 render's time. The loop here forms the products in registers and adds them where they go.
 
 Order and threads: the film's image rows are cut into blocks of a few rows (`block_rows`:
-BLOCK_BYTES of sums), one task each, and the samples ordered by their own pixel's row (in sample order
-within a row); a block adds, in that order, the targets inside it of the samples whose window
-can reach it. Every sum is thus added to by one task in the same order (own row, then
+BLOCK_BYTES of sums), one task each, and the samples ordered by their own pixel's row (in
+sample order within a row); a block adds, in that order, the targets inside it of the samples
+whose window can reach it. Every sum is thus added to by one task in the same order (own row, then
 sample) whatever the thread count and the block height, so a render is bit-for-bit the same
 on any thread count. (The order holds within one call, a chunk or a piece of one: a render
 cut into other chunks adds in another order, the same sums to float64 rounding.) Why blocks:
 a block's sums stay in the core's cache while its samples add to them; in the chunk's own
 order (the film's pixels 2-3 times over) every target's 18 sums were fetched from memory anew
 on each pass over the film. (The torch path adds target by target, so the two agree to
-float64 rounding, not bit for bit.) A target outside the film, outside the footprint's slots or
-more than k rows or columns from its sample's own raises IndexError, as index_add_ does. `add` (targets
-given one by one, tests) keeps two parts of the sums, one thread each, in sample order.
+float64 rounding, not bit for bit.) A target outside the film, outside the footprint's slots
+or more than k rows or columns from its sample's own raises IndexError, as index_add_ does.
+`add` (targets given one by one, for tests) keeps two parts of the sums, one thread each, in
+sample order.
 
     MCRENDER_SPLAT_NATIVE=0    the torch path (used anyway on other devices, for chunks whose
                                radiance carries an autograd graph, and where the loop does not build)
@@ -127,12 +128,12 @@ static int64_t block_axes(int64_t y0, int64_t y1, const int64_t* order, int64_t 
    counting sort); a block takes those whose own row lies within k of its rows, whose window
    can reach it, and adds their targets inside it. So each sum is added to by one task, in the
    order (own row, sample): the same bits on any thread count and for any block height. Why
-   blocks: a block's sums (50 float64 a pixel with the variance layer) stay in the core's cache
-   while its samples add to them, where the chunk's samples in their own order (the film's
-   pixels 2-3 times over) swept all of the film's ~40 MB each time. Returns the targets out of
-   range (a pixel or slot outside the film's, or a row or column more than k from the sample's
-   own: each sample's window is checked by the block of its own row), or -1 where the order's memory could
-   not be had (nothing added). */
+   blocks: a block's sums (the tent's 50 float64 a pixel with the variance layer) stay in the
+   core's cache while its samples add to them, where the chunk's samples in their own order
+   (the film's pixels 2-3 times over) swept all of the film's ~40 MB each time. Returns the
+   targets out of range (a pixel or slot outside the film's, or a row or column more than k
+   from the sample's own: each sample's window is checked by the block of its own row), or -1
+   where the order's memory could not be had (nothing added). */
 int64_t mc_splat_axes(int64_t n, int64_t m, const int64_t* cand, const double* f, const int64_t* own, int64_t W,
                       int64_t H, int64_t k, const double* L, int64_t P, int64_t K, double* sum, double* wmom,
                       double* pairs, int moments, int nthreads, int64_t rows) {
@@ -184,6 +185,7 @@ int64_t mc_splat(int64_t n, int64_t Q, const int64_t* pix, const double* w, cons
 """
 
 _state: dict = {}
+VP, I64 = ctypes.c_void_p, ctypes.c_int64
 # bytes of the sums of one block of image rows in add_axes (at least one row): within one
 # core's L2 cache (2048 pixels of the tent's 50 float64 with the variance layer)
 BLOCK_BYTES = 800 * 1024
@@ -194,7 +196,6 @@ def block_rows(width: int, wmom_rows: int, K: int, moments: bool) -> int:
     float64 a pixel, 4 K more with the variance layer), at least one row."""
     per_pixel = 8 * (3 + wmom_rows + (4 * K if moments else 0))
     return max(1, BLOCK_BYTES // max(1, per_pixel * int(width)))
-VP, I64 = ctypes.c_void_p, ctypes.c_int64
 
 
 def _declare(lib) -> None:
