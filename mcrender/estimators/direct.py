@@ -148,10 +148,11 @@ def emission_along(scene, sp: ShadingPoint, bs: BSDFSample, cfg: EstimatorConfig
 
 @fused
 def _emission_stage(scene, x: Interaction, rays: Rays, hits, bs: BSDFSample, cfg: EstimatorConfig,
-                    n_dir: float, n_light: float):
+                    n_dir: float, n_light: float, with_hit: bool = True):
     """The weighted emission found along the sampled directions rays.d from the points x, and
-    the interactions found (a fused stage). hits: Hits, or the Interaction of a scene that only
-    offers `trace`."""
+    the interactions found, None without with_hit (a fused stage; a caller that does not use
+    them saves their ~60 bytes a row of results). hits: Hits, or the Interaction of a scene
+    that only offers `trace`."""
     hit = hits if isinstance(hits, Interaction) else scene.interaction(rays, hits)
     L = torch.where(hit.valid[:, None], scene.lights.emitted(hit, -bs.wi), scene.lights.environment(bs.wi))
     c = L * bs.weight
@@ -160,7 +161,8 @@ def _emission_stage(scene, x: Interaction, rays: Rays, hits, bs: BSDFSample, cfg
         w = mis_weight(pdf=bs.pdf, count=n_dir, is_delta=bs.is_delta, other_pdfs=[p_light],
                        other_counts=[n_light], heuristic=cfg.heuristic, **cfg.mis_options)
         c = c * w[:, None]
-    return torch.where(((bs.pdf > 0) | nonfinite(c) | torch.isnan(bs.pdf))[:, None], c, 0.0), hit
+    return torch.where(((bs.pdf > 0) | nonfinite(c) | torch.isnan(bs.pdf))[:, None], c, 0.0), \
+        (hit if with_hit else None)
 
 
 def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
@@ -196,7 +198,7 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
     if nl > 0:
         out = out + mean_over(shadowed(c_light, occ), nl)
     if nd > 0:
-        c, _ = _emission_stage(scene, s2.si, rays, hits, bs, cfg, nd, nl if mis else 0.0)
+        c, _ = _emission_stage(scene, s2.si, rays, hits, bs, cfg, nd, nl if mis else 0.0, False)
         if nl > 0 and not mis:
             # light sampling already covers emitters with a density; direction samples only
             # add what it cannot find: emitters seen through delta lobes
@@ -227,6 +229,6 @@ def _one_sample(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig) -> Tenso
     if nl:
         out = out.index_put((li,), shadowed(c_light, occ) / cl)
     if nd:
-        c, _ = _emission_stage(scene, s2.si, rays, hits, bs, cfg, 1 - cl, cl)
+        c, _ = _emission_stage(scene, s2.si, rays, hits, bs, cfg, 1 - cl, cl, False)
         out = out.index_put((di,), c / (1 - cl))
     return out

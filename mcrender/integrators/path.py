@@ -170,17 +170,17 @@ class PathIntegrator(Integrator):
             # the throughput rule runs at every depth with q = 1 before rr_depth (one graph); the
             # albedo rule only where it applies (a BSDF need not know its albedo otherwise)
             rule = rr_rule if rr or rr_rule == "throughput" else None
-            bs, β, η, bad_w, bad_pdf, bad_q, bad, survive, rays = _continue(
+            pdf, delta, β, η, bad_w, bad_pdf, bad_q, bad, survive, rays = _continue(
                 scene, sp, direction, u_dir, β, η, rule, torch.tensor(rr), u_rr)  # (fused)
             stats.record("bsdf_weight", depth, bad_w, idx, sp.mat, direction, β)
-            stats.record("bsdf_pdf", depth, bad_pdf, idx, sp.mat, direction, bs.pdf)
+            stats.record("bsdf_pdf", depth, bad_pdf, idx, sp.mat, direction, pdf)
             if rr:  # (a throughput already counted as non-finite is not counted again)
                 stats.record("roulette", depth, bad_q, idx, sp.mat, self.rr)
             # a non-finite throughput or roulette probability ends the path and voids its sample
             if maybe_any(bad):
                 Lp = torch.where(bad[:, None], nan3, Lp)
             s = rows_where(survive)
-            prev = (si.p, bs.pdf, bs.is_delta, pick_dir)
+            prev = (si.p, pdf, delta, pick_dir)
             traced = s.numel()
             compact = s.numel() < survive.numel()
             if compact and DEFER_ENDED_ROWS and drop_escaped and s.numel() and isinstance(hits, Hits):
@@ -298,10 +298,12 @@ def _continue(scene, sp: ShadingPoint, direction: str, u_dir, β: Tensor, η: Te
     u_dir: the lobe (N,) and direction (N, 2) uniforms; rule: the roulette rule ('albedo':
     decided before sampling, 'throughput': after) or None; rr: 0-d bool, whether it applies at
     this depth (else q = 1); u_rr: its uniforms (N,).
-    Returns the BSDF sample, the new throughput and IOR product, the masks of non-finite
-    weights, pdfs and roulette probabilities (each counted only where the previous ones were
-    finite) and their union, the survivors and the continuation rays (an empty interval,
-    tmax = -1, where the path ends: no intersector work if the caller keeps their rows)."""
+    Returns the BSDF sample's pdf and delta flags (the rest of it enters β, η and the rays:
+    not returned, as results it would cost each row ~30 bytes of writes), the new throughput
+    and IOR product, the masks of non-finite weights, pdfs and roulette probabilities (each
+    counted only where the previous ones were finite) and their union, the survivors and the
+    continuation rays (an empty interval, tmax = -1, where the path ends: no intersector work if
+    the caller keeps their rows)."""
     q = None                                   # survival probability (None: no roulette rule)
     if rule == "albedo":
         q = scene.bsdf_table.albedo(sp).amax(-1).clamp(0, 1)
@@ -324,4 +326,4 @@ def _continue(scene, sp: ShadingPoint, direction: str, u_dir, β: Tensor, η: Te
     survive = survive & (bs.pdf > 0) & (β.detach().amax(-1) > 0) & ~bad
     rays = spawn_ray(sp.si, bs.wi)
     rays = Rays(rays.o, rays.d, rays.tmin, torch.where(survive, rays.tmax, torch.full_like(rays.tmax, -1.0)))
-    return bs, β, η, bad_w, bad_pdf, bad_q, bad, survive, rays
+    return bs.pdf, bs.is_delta, β, η, bad_w, bad_pdf, bad_q, bad, survive, rays

@@ -127,3 +127,24 @@ def test_estimator_config_errors():
         estimator_config({"direction": None, "light": None})
     assert estimator_config({"preset": "mis", "heuristic": "balance", "n_light": 2}).n_light == 2
     assert set(ESTIMATORS) <= set(PRESETS)
+
+
+def test_the_emission_stage_without_its_hits_gives_the_same_emission():
+    """estimate_direct asks the emission stage for its weighted emission alone (with_hit=False:
+    the hit interactions, ~60 bytes a row of a fused stage's results, are not returned); the
+    emission is the same bits as with them, and emission_along still returns both."""
+    from mcrender.estimators import direct as D
+    from mcrender.estimators.techniques import sample_direction
+    scene, _ = light_over_plane("rect")
+    n = 4096
+    si = points_on_plane([0.1, 0.3, 0.0], count=n)
+    wo = (torch.tensor([[0.3, 0.0, 1.0]]) / math.sqrt(1.09)).expand(n, 3)
+    sp = shading_points(scene, si, wo)
+    cfg = estimator_config("mis_balance")
+    bs = sample_direction(scene, sp, cfg.direction, Sampler(4))
+    rays = D.spawn_direction_rays(sp.si, bs.wi)
+    hits = D.closest_hits(scene, rays)
+    c1, hit = D._emission_stage(scene, sp.si, rays, hits, bs, cfg, 1.0, 1.0)
+    c2, none = D._emission_stage(scene, sp.si, rays, hits, bs, cfg, 1.0, 1.0, False)
+    assert none is None and hit is not None and bool(hit.valid.any())
+    assert torch.equal(c1, c2) and float(c1.abs().sum()) > 0
