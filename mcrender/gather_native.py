@@ -191,6 +191,14 @@ NONZERO_MIN = 1 << 12  # shorter masks stay with torch's nonzero
 
 
 
+def _mask_usable(mask: Tensor) -> bool:
+    """Whether a mask goes through the native passes: 1-D bool on the CPU, at least NONZERO_MIN
+    rows, not inside a traced stage, the loop built."""
+    return (mask.device.type == "cpu" and mask.dtype == torch.bool and mask.ndim == 1
+            and mask.shape[0] >= NONZERO_MIN and not (torch.compiler.is_compiling() or torch.compiler.is_exporting())
+            and load() is not None)
+
+
 def nonzero_rows(mask: Tensor) -> Tensor:
     """mask.nonzero()[:, 0] for a 1-D bool mask: (count,) int64, ascending. On the CPU (mask
     large enough, the loop built, not inside a traced stage) two native passes on torch's
@@ -199,8 +207,7 @@ def nonzero_rows(mask: Tensor) -> Tensor:
     >>> nonzero_rows(torch.tensor([False, True, True]))
     tensor([1, 2])
     """
-    if (mask.device.type != "cpu" or mask.dtype != torch.bool or mask.ndim != 1 or mask.shape[0] < NONZERO_MIN
-            or torch.compiler.is_compiling() or torch.compiler.is_exporting() or load() is None):
+    if not _mask_usable(mask):
         return mask.nonzero()[:, 0]
     m = mask.contiguous()
     k = max(1, torch.get_num_threads())
@@ -221,8 +228,7 @@ def count_rows(mask: Tensor):
     >>> int(count_rows(torch.tensor([False, True, True])))
     2
     """
-    if (mask.device.type != "cpu" or mask.dtype != torch.bool or mask.ndim != 1 or mask.shape[0] < NONZERO_MIN
-            or torch.compiler.is_compiling() or torch.compiler.is_exporting() or load() is None):
+    if not _mask_usable(mask):
         return torch.count_nonzero(mask)
     m = mask.contiguous()
     cnt = torch.empty(NONZERO_BLOCKS, dtype=torch.int64)

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from ..bsdf.base import BSDFSample
 from ..fused import fused
-from ..geometry.interaction import offset_point, spawn_ray, spawn_ray_to
+from ..geometry.interaction import spawn_ray, spawn_ray_to
 from ..shading import ShadingPoint
 from ..types import Interaction, Rays
 from ..vecmath import nonfinite_rows, rows_where
@@ -49,16 +49,16 @@ def shadow_rays(sp: ShadingPoint, ls) -> Rays:
 
 
 @fused
-def _spawn_stage(p: Tensor, ng: Tensor, eps: Tensor, wi: Tensor) -> Rays:
+def _spawn_stage(si: Interaction, wi: Tensor) -> Rays:
     """`spawn_ray` for the direction samples as a fused stage (see mcrender.fused): where the
     directions' sampling runs eager (grouped by BSDF unit), the offset's eight passes (where,
     nextafter, sign, ...) are one loop."""
-    return Rays.make(offset_point(p, ng, eps, wi), wi)
+    return spawn_ray(si, wi)
 
 
 def spawn_direction_rays(si: Interaction, wi: Tensor) -> Rays:
     """Rays leaving si along the sampled directions wi (N, 3): `spawn_ray`, fused."""
-    return _spawn_stage(si.p, si.ng, si.eps, wi)
+    return _spawn_stage(si, wi)
 
 
 def closest_hits(scene, rays):
