@@ -8,8 +8,8 @@ an (N,) tensor or an anisotropic pair (αx, αy)
 its visible-normal sampler draws from; here the sampler, the pdf and eval use the same G1).
 Visible normals are sampled by inverting the CDF of the visible slopes (Heitz and d'Eon 2014,
 "Importance sampling microfacet-based BSDFs using the distribution of visible normals", with
-Jakob's numerically robust inversion: a fitted first guess, then safeguarded Newton steps on
-the CDF in the erf domain), p(m | v) = G1(v) max(0, v·m) D(m) / v_z. Computed in float64.
+Jakob's fitted first guess, then safeguarded Halley steps on the CDF of the slope: see
+`_visible_slopes`), p(m | v) = G1(v) max(0, v·m) D(m) / v_z. Computed in float64.
 """
 from __future__ import annotations
 
@@ -80,37 +80,58 @@ def beckmann_pdf_normal(m: Tensor, alpha) -> Tensor:
     return beckmann_d(m, alpha) * m[:, 2].clamp_min(0)
 
 
+def _erfinv_guess(y: Tensor) -> Tensor:
+    """Winitzki's approximation of erfinv(y), |y| < 1 (relative error below 2e-3): a log and two
+    square roots, a first guess for Halley's steps (the exact erfinv costs as much as three of
+    them in a fused stage's float64 code)."""
+    w = torch.log((1 - y) * (1 + y))
+    b = 4.330746750799873 + 0.5 * w  # 2 / (π a) + w / 2, a = 0.147
+    return torch.copysign(torch.sqrt(torch.sqrt(b * b - w / 0.147) - b), y)
+
+
 def _visible_slopes(theta: Tensor, u: Tensor, tan_t: Optional[Tensor] = None):
     """Slopes (x, y) of the unit-roughness Beckmann surface seen from elevation θ (from the
     normal; tan_t its tangent, else tan θ), x along the view: the inverse of the visible-slope
-    CDF, float64 (N,). At normal incidence (θ = 0: tan θ = 0, CDF(b) = (1 + b) / 2) the first
-    guess is exact and x = erfinv(2 u1 - 1): the slopes' own 2D Gaussian, no case of its own."""
+    CDF, float64 (N,).
+
+    CDF(x) = norm (1 + erf(x) + tanθ e^{-x²} / √π) on x ≤ cot θ; its derivatives
+    CDF' = norm (2 / √π) e^{-x²} (1 - x tanθ) and CDF'' = norm (2 / √π) e^{-x²} (-2x (1 - x tanθ) - tanθ)
+    cost no transcendental beyond the e^{-x²} the value has. The first guess is Jakob's fit in the
+    erf domain (b = erf(x)), mapped to x by Winitzki's approximation; then three safeguarded
+    Halley steps on CDF(x) - u1 (bisection when a step leaves the bracket [-6, min(cot θ, 6)],
+    which holds the root for u1 in [1e-6, 1 - 1e-7]: CDF(-6) < 3e-16, 1 - CDF(6) < 1e-16).
+    Measured against 12 of the Newton steps in the erf domain that this replaced (each an erfinv):
+    relative error of the slope at most 1.9e-10 over θ in [1e-4, π/2 - 1e-4] and u1 in
+    [1e-6, 1 - 1e-7] (2^20 random pairs and the domain's ends; 2 steps: 5.9e-5), far below the
+    float32 normal it becomes. At normal incidence (tan θ = 0, CDF = (1 + erf x) / 2) the guess
+    is Winitzki's erfinv(2 u1 - 1) and the steps refine it: no case of its own."""
     u1 = u[:, 0].clamp(1e-6, 1 - 1e-7)
     if tan_t is None:
         tan_t = torch.tan(theta)
     cot_t = 1.0 / tan_t.clamp_min(1e-300)
-    # everything in the erf domain: b = erf(x), CDF(b) = norm (1 + b + tanθ e^{-x²} / √π)
-    lo = torch.full_like(u1, -1.0)
-    hi = torch.erf(cot_t)
-    norm = 1.0 / (1 + hi + INV_SQRT_PI * tan_t * torch.exp(-cot_t * cot_t))
+    hi_b = torch.erf(cot_t)
+    norm = 1.0 / (1 + hi_b + INV_SQRT_PI * tan_t * torch.exp(-cot_t * cot_t))
     fit = 1 + theta * (-0.876 + theta * (0.4265 - 0.0594 * theta))
-    # a good first guess, (1 - u1)^fit by exp and log1p: a loop of the stage's package stays
-    # vector code (std::pow, like tan, sin and cos of float64, is a scalar call per lane there)
-    b = hi - (1 + hi) * torch.exp(fit * torch.log1p(-u1))
-    # safeguarded Newton (bisection when a step leaves the bracket) from the fitted guess: 5 steps
-    # reach 1e-10 relative error in the slope over θ in [1e-4, π/2 - 1e-4] and u1 in
-    # [1e-6, 1 - 1e-7] (measured against 12 steps on 2^20 random pairs and the domain's ends;
-    # 4 steps: 7.5e-7), far below the float32 normal it becomes
-    for _ in range(5):
-        b = torch.where((b >= lo) & (b <= hi), b, 0.5 * (lo + hi))
-        x = torch.erfinv(b.clamp(-1 + 1e-15, 1 - 1e-15))
-        value = norm * (1 + b + INV_SQRT_PI * tan_t * torch.exp(-x * x)) - u1
-        deriv = norm * (1 - x * tan_t)
-        lo = torch.where(value > 0, lo, b)
-        hi = torch.where(value > 0, b, hi)
-        b = b - value / torch.where(deriv.abs() > 1e-300, deriv, torch.full_like(deriv, 1e-300))
-    b = torch.where((b >= lo) & (b <= hi), b, 0.5 * (lo + hi))
-    sx = torch.erfinv(b.clamp(-1 + 1e-15, 1 - 1e-15))
+    # the fitted guess b = hi - (1 + hi) (1 - u1)^fit, by exp and log1p: a loop of the stage's
+    # package stays vector code (std::pow, like tan, sin and cos of float64, is a scalar call
+    # per lane there)
+    b = hi_b - (1 + hi_b) * torch.exp(fit * torch.log1p(-u1))
+    x = _erfinv_guess(b.clamp(-1 + 1e-15, 1 - 1e-15))
+    lo = torch.full_like(u1, -6.0)
+    hi = cot_t.clamp_max(6.0)
+    c = norm * (2 * INV_SQRT_PI)
+    for _ in range(3):
+        x = torch.where((x >= lo) & (x <= hi), x, 0.5 * (lo + hi))
+        e = torch.exp(-x * x)
+        f = norm * (1 + torch.erf(x) + INV_SQRT_PI * tan_t * e) - u1   # CDF(x) - u1
+        g = 1 - x * tan_t
+        d1 = c * e * g                                                  # CDF'(x) ≥ 0
+        d2 = c * e * (-2 * x * g - tan_t)                               # CDF''(x)
+        lo = torch.where(f > 0, lo, x)
+        hi = torch.where(f > 0, x, hi)
+        den = 2 * d1 * d1 - f * d2
+        x = x - 2 * f * d1 / torch.where(den.abs() > 1e-300, den, torch.full_like(den, 1e-300))
+    sx = torch.where((x >= lo) & (x <= hi), x, 0.5 * (lo + hi))
     sy = torch.erfinv((2 * u[:, 1].clamp(1e-7, 1 - 1e-7) - 1))
     return sx, sy
 

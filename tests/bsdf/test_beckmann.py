@@ -81,6 +81,9 @@ def test_visible_slopes_invert_their_cdf_to_float64_precision():
     th = torch.cat([torch.tensor([0.0, 1e-8, 5e-5, 2e-4, 1e-3, 0.01]), torch.linspace(0.05, 1.5, 40), torch.tensor([1.56, 1.569, 1.5707])])
     theta = th.double().repeat_interleave(len(u1))
     u = torch.stack([u1.repeat(len(th)), torch.full_like(theta, 0.3)], -1)
+    g = torch.Generator().manual_seed(3)  # and random pairs over the whole domain
+    theta = torch.cat([theta, torch.rand(1 << 14, generator=g, dtype=torch.float64) * (math.pi / 2)])
+    u = torch.cat([u, torch.rand(1 << 14, 2, generator=g, dtype=torch.float64) * (1 - 1e-7 - 1e-6) + 1e-6])
     x = _visible_slopes(theta, u)[0]
     tan_t = torch.tan(theta)
     cot = 1 / tan_t
