@@ -244,6 +244,15 @@ def sample_sphere(x: Tensor, c: Tensor, r: Tensor, flip: Tensor, radiance: Tenso
     Returns the fields of a LightSample (without is_delta), float32 like x."""
     dt = x.dtype
     xd, cd, rd = x.detach().double(), c.detach().double(), r.double()
+    # the azimuth's cosine and sine in x's precision, made a unit pair in float64: the cone's
+    # direction and the area sample's normal stay unit to float64 (the point on the sphere to
+    # ~1e-16), and a fused stage keeps vector code (float64 sin and cos are scalar calls per
+    # lane there, a fifth of the Veach scene's light stage); the azimuth itself is exact to the
+    # float32 rounding of 2π u, ~4e-7 rad
+    phi = (2 * math.pi * u[:, 1]).to(dt)
+    cos_p, sin_p = torch.cos(phi).double(), torch.sin(phi).double()
+    unit = (cos_p * cos_p + sin_p * sin_p).rsqrt()
+    cos_p, sin_p = cos_p * unit, sin_p * unit
     u = u.double()
     wc = cd - xd
     dc = wc.norm(dim=-1)
@@ -257,10 +266,9 @@ def sample_sphere(x: Tensor, c: Tensor, r: Tensor, flip: Tensor, radiance: Tenso
     x1 = u[:, 0] * one_minus                                   # 1 - cos θ, uniform in [0, 1 - cos θmax]
     cos_t = 1 - x1
     sin_t = (x1 * (2 - x1)).clamp_min(0).sqrt()
-    phi = 2 * math.pi * u[:, 1]
     from ..sampling.frame import Frame
     fr = Frame.from_normal(wc)
-    d_cone = fr.to_world(torch.stack([sin_t * torch.cos(phi), sin_t * torch.sin(phi), cos_t], -1))
+    d_cone = fr.to_world(torch.stack([sin_t * cos_p, sin_t * sin_p, cos_t], -1))
     # the near intersection with the sphere: t = (d² - r²) / (d cos θ + sqrt(r² - d² sin² θ))
     disc = (rd * rd - dc * dc * sin_t * sin_t).clamp_min(0)
     t_near = (dc - rd) * (dc + rd) / (dc * cos_t + disc.sqrt()).clamp_min(1e-300)
@@ -268,7 +276,7 @@ def sample_sphere(x: Tensor, c: Tensor, r: Tensor, flip: Tensor, radiance: Tenso
     # area: uniform on the sphere
     z = 1 - 2 * u[:, 0]
     rr = (1 - z * z).clamp_min(0).sqrt()
-    nrm = torch.stack([rr * torch.cos(phi), rr * torch.sin(phi), z], -1)
+    nrm = torch.stack([rr * cos_p, rr * sin_p, z], -1)
     y_area = cd + rd[:, None] * nrm
     y = torch.where(cone[:, None], y_cone, y_area)
     n_out = (y - cd) / rd[:, None]
