@@ -17,6 +17,7 @@ from .errors import ParameterError
 from .filters import FILTER_SAMPLING, make_filter
 from .fused import fused
 from .types import Rays
+from .vecmath import matmul_small
 
 FOV_AXES = ("x", "y", "diagonal", "smaller", "larger")
 MAX_SIDE, MAX_PIXELS = 1 << 16, 1 << 28  # a 16K x 16K film holds 12 GiB of float64 sums
@@ -136,7 +137,7 @@ def _pinhole_rays(cam: _Pinhole, pixel: Tensor, jitter: Tensor, m: Tensor) -> Ra
     x = -(2 * px / cam.width - 1) * cam.tx  # image right = camera -x (camera +x is left)
     y = -(2 * py / cam.height - 1) * cam.ty
     d_cam = torch.stack([x, y, torch.ones_like(x)], -1)
-    d = d_cam @ m[:3, :3].T
+    d = matmul_small(d_cam, m[:3, :3].T)
     d = d / d.norm(dim=-1, keepdim=True)
     inv_z = d_cam.norm(dim=-1)  # 1 / cos(angle to the optical axis) (for unit dir)
     # near/far planes are planes of constant camera-z: t = clip / cos

@@ -132,6 +132,26 @@ def dot(a: Tensor, b: Tensor, keepdim: bool = False) -> Tensor:
     return r.unsqueeze(-1) if keepdim else r
 
 
+def matmul_small(v: Tensor, m: Tensor) -> Tensor:
+    """v (N, K) @ m (K, C) or (K,) for a small K (a rotation, a colour's weights), differentiable.
+    Inside a fused stage written out as K multiply-adds over the columns of v: inductor lowers a
+    matmul to an external BLAS call on the CPU, which cuts the stage's loop in two around a
+    buffer, and BLAS multiplies (N, 3) by (3, 3) slowly (the camera stage's sgemm was 2% of a
+    Veach render); eager, torch's matmul.
+
+    Example:
+        >>> matmul_small(torch.tensor([[1., 2.]]), torch.tensor([[1., 0.], [0., 3.]]))
+        tensor([[1., 6.]])
+    """
+    if not torch.compiler.is_compiling():
+        return v @ m
+    col = (lambda k: v[:, k]) if m.ndim == 1 else (lambda k: v[:, k:k + 1])
+    r = col(0) * m[0]
+    for k in range(1, m.shape[0]):
+        r = r + col(k) * m[k]
+    return r
+
+
 def cross(a: Tensor, b: Tensor) -> Tensor:
     """Row-wise cross product of (N, 3) batches, (N, 3); differentiable.
     (Inside a fused stage written out by components: inductor lowers torch.cross to gathers at

@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from mcrender.vecmath import cross, nonfinite_rows, take
+from mcrender.vecmath import cross, matmul_small, nonfinite_rows, take
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.float16])
@@ -39,6 +39,27 @@ def test_cross_by_components_inside_a_compiled_stage_equals_torch_cross():
     got = torch.compile(cross, backend="aot_eager", fullgraph=True)(a, b)  # (traced: the component form)
     assert torch.allclose(got, want, rtol=1e-5, atol=1e-5)
     assert torch.equal(cross(torch.tensor([[1.0, 0, 0]]), torch.tensor([[0.0, 1, 0]])), torch.tensor([[0.0, 0, 1]]))
+
+
+def test_matmul_small_written_out_inside_a_compiled_stage_equals_matmul():
+    """vecmath.matmul_small: torch's matmul eager; K multiply-adds over the columns when traced
+    (no external BLAS call in a fused stage), for a matrix and a vector, to float rounding; the
+    traced graph holds no matmul."""
+    g = torch.Generator().manual_seed(4)
+    v, m, w = torch.randn(4096, 3, generator=g), torch.randn(3, 3, generator=g), torch.randn(3, generator=g)
+    for rhs in (m, m.T, w):
+        want = v @ rhs
+        assert torch.equal(matmul_small(v, rhs), want)
+        got = torch.compile(matmul_small, backend="aot_eager", fullgraph=True)(v, rhs)
+        assert got.shape == want.shape and torch.allclose(got, want, rtol=1e-5, atol=1e-5)
+    ops = []
+
+    def record(gm, example):
+        ops.extend(str(n.target) for n in gm.graph.nodes if n.op == "call_function")
+        return gm
+    torch._dynamo.reset()
+    torch.compile(matmul_small, backend=record, fullgraph=True)(v, m)
+    assert ops and not any("matmul" in o or "mm" in o.split(".")[-1] for o in ops), ops
 
 
 # -- take's native row gather (mcrender.gather_native) ------------------------------------------

@@ -26,6 +26,7 @@ from torch import Tensor
 
 from ..errors import ConfigError, ParameterError
 from ..registry import EMITTERS, Param
+from ..vecmath import matmul_small
 from .base import Emitter
 
 LUM = (0.212671, 0.715160, 0.072169)
@@ -124,7 +125,7 @@ class EnvironmentMap(Emitter):
 
     # -- mapping ---------------------------------------------------------------------------
     def _uv(self, d: Tensor):
-        loc = d @ self.R.to(d.device, d.dtype)  # world -> local: R^T d (rows: d · columns of R)
+        loc = matmul_small(d, self.R.to(d.device, d.dtype))  # world -> local: R^T d (rows: d · columns of R)
         u = torch.remainder(torch.atan2(loc[:, 0], -loc[:, 2]) / (2 * math.pi), 1.0)
         v = torch.acos(loc[:, 1].clamp(-1, 1)) / math.pi
         return u, v
@@ -169,9 +170,11 @@ class EnvironmentMap(Emitter):
         ct = self.cos_t.to(dev)
         cos_theta = ct[j] + tv * (ct[j + 1] - ct[j])  # uniform in cos θ within the row
         sin_theta = (1 - cos_theta * cos_theta).clamp_min(0).sqrt()
-        phi = 2 * math.pi * (i.double() + tu) / W
-        loc = torch.stack([sin_theta * torch.sin(phi), cos_theta, -sin_theta * torch.cos(phi)], -1)
-        wi = (loc @ self.R.double().to(dev).T).to(u.dtype)
+        # (the azimuth's sine and cosine in u's precision, as the direction it becomes: float64
+        # sin and cos are scalar calls per lane in a fused stage's vector code)
+        phi = (2 * math.pi * (i.double() + tu) / W).to(u.dtype)
+        loc = torch.stack([sin_theta * torch.sin(phi).double(), cos_theta, -sin_theta * torch.cos(phi).double()], -1)
+        wi = matmul_small(loc, self.R.double().to(dev).T).to(u.dtype)
         wi = wi / wi.norm(dim=-1, keepdim=True)
         p = (self.P.to(dev)[j, i] / self.cell_omega.to(dev)[j, i]).to(u.dtype) * pmf
         L = self.eval(wi)

@@ -6,6 +6,7 @@ from torch import Tensor
 
 from ..errors import ParameterError
 from ..registry import Plugin
+from ..vecmath import matmul_small
 
 # Rec. 709 luminance: a colour texture bound to a scalar parameter gives its luminance (Mitsuba)
 LUMINANCE = (0.212671, 0.715160, 0.072169)
@@ -42,7 +43,7 @@ class Texture(Plugin):
 
     def transform(self, uv: Tensor) -> Tensor:
         m = self.to_uv.to(uv.device, uv.dtype)
-        return uv @ m[:, :2].T + m[:, 2]
+        return matmul_small(uv, m[:, :2].T) + m[:, 2]
 
     def eval(self, uv: Tensor) -> Tensor:
         raise NotImplementedError
@@ -52,7 +53,7 @@ class Texture(Plugin):
         luminance of a colour)."""
         v = self.eval(uv)
         if ptype == "float":
-            return v[:, 0] if v.shape[1] == 1 else v @ torch.tensor(LUMINANCE, dtype=v.dtype, device=v.device)
+            return v[:, 0] if v.shape[1] == 1 else matmul_small(v, torch.tensor(LUMINANCE, dtype=v.dtype, device=v.device))
         return v.expand(-1, 3) if v.shape[1] == 1 else v
 
     def mean(self) -> Tensor:
