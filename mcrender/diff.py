@@ -26,7 +26,11 @@ from torch import Tensor
 
 from .integrators import make_integrator
 from .params import scene_parameters
-from .render import DEFAULT_CHUNK, effective_chunk, num_chunks, render, render_chunk
+from .render import effective_chunk, num_chunks, render, render_chunk
+
+GRAD_CHUNK = 1 << 18  # camera samples per chunk of a gradient render: each chunk's autograd
+                      # graph holds its intermediates until its backward pass, so its memory
+                      # grows with the chunk (the forward renders' 2^20 would take ~4x as much)
 
 
 @dataclass
@@ -41,7 +45,7 @@ class GradResult:
 
 
 def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp: Optional[int] = None,
-                seed: int = 0, chunk_size: int = DEFAULT_CHUNK, sampler=None) -> GradResult:
+                seed: int = 0, chunk_size: int = GRAD_CHUNK, sampler=None) -> GradResult:
     """Render, evaluate loss_fn(image), and accumulate d loss / d parameter into each scene
     parameter that requires grad (`.grad`, like loss.backward()), chunk by chunk.
 

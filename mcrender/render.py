@@ -29,7 +29,14 @@ from .samplers import make_sampler, sampler_spec
 from .samplers.base import Slot
 from .vecmath import nonfinite_rows
 
-DEFAULT_CHUNK = 1 << 18
+# Camera samples per chunk. Each chunk pays the render loop's fixed costs once per depth (~20
+# stage and native calls, their Python and eager bookkeeping), and a larger one spends them over
+# more rows: 2^20 against 2^18, 64 spp, compiled, alternated in one process (2-core EPYC,
+# 2026-12-25): Cornell box median 1.59 against 1.85 s, Veach scene 1.28 against 1.36 s, eager
+# Cornell 5.75 against 7.44 s; ~0.4 GB more resident (compiled Cornell 785 against 393 MB
+# peak). Gradients keep 2^18 (mcrender.diff.GRAD_CHUNK: a chunk's autograd graph holds its
+# intermediates).
+DEFAULT_CHUNK = 1 << 20
 
 
 @dataclass

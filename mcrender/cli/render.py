@@ -144,7 +144,8 @@ def add_commands(sub):
                       "Render SCENE and write an EXR (linear RGB, metadata in the header) and a PNG "
                       "preview next to it.")
     r.add_argument("--spp", type=positive_int, help="samples per pixel (default: the scene's)")
-    add_sampling_args(r, 1 << 18, "random seed (default 0)")
+    from ..render import DEFAULT_CHUNK
+    add_sampling_args(r, DEFAULT_CHUNK, "random seed (default 0)")
     from ..samplers import SAMPLERS
     r.add_argument("--sampler", choices=SAMPLERS.names(),
                    help="sample pattern (default: the scene's, else independent); see docs/samplers.md")
