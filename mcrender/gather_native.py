@@ -134,6 +134,31 @@ void mc_fill_blocks(const uint8_t* m, int64_t n, const int64_t* cnt, int64_t* ou
     }
   }
 }
+
+/* out[i] = 1 where row i of x (n rows of C values of B bytes, contiguous) holds a NaN or an
+   infinity (every exponent bit set), else 0: one pass, on torch's threads */
+#define NONFINITE_LOOP(T, EXP, CC)                                                   \
+  for (int64_t i = i0; i < i1; ++i) {                                               \
+    int bad = 0;                                                                    \
+    for (int64_t j = 0; j < (CC); ++j) bad |= (((const T*)x)[i * (CC) + j] & (EXP)) == (EXP); \
+    out[i] = (uint8_t)bad;                                                          \
+  }
+void mc_nonfinite_rows(const void* x, int64_t n, int64_t C, int B, uint8_t* out, int nthreads) {
+#pragma omp parallel num_threads(nthreads)
+  {
+#ifdef _OPENMP
+    const int T = omp_get_num_threads(), t = omp_get_thread_num();
+#else
+    const int T = 1, t = 0;
+#endif
+    const int64_t i0 = n * t / T, i1 = n * (t + 1) / T;
+    if (B == 4) {
+      if (C == 3) { NONFINITE_LOOP(uint32_t, 0x7f800000u, 3) } else { NONFINITE_LOOP(uint32_t, 0x7f800000u, C) }
+    } else {
+      if (C == 3) { NONFINITE_LOOP(uint64_t, 0x7ff0000000000000ull, 3) } else { NONFINITE_LOOP(uint64_t, 0x7ff0000000000000ull, C) }
+    }
+  }
+}
 """.replace("@NB@", str(NONZERO_BLOCKS))
 
 _state: dict = {}
@@ -149,6 +174,9 @@ def _declare(lib) -> None:
     lib.mc_fill_blocks.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
     lib.mc_fill_blocks.restype = None
     lib.mc_put.argtypes = lib.mc_gather.argtypes
+    lib.mc_nonfinite_rows.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_int, ctypes.c_void_p,
+                                      ctypes.c_int]
+    lib.mc_nonfinite_rows.restype = None
     lib.mc_put.restype = ctypes.c_int64
 
 
@@ -234,6 +262,25 @@ def count_rows(mask: Tensor):
     cnt = torch.empty(NONZERO_BLOCKS, dtype=torch.int64)
     return int(_state["lib"].mc_count_blocks(m.data_ptr(), m.shape[0], cnt.data_ptr(),
                                              max(1, torch.get_num_threads())))
+
+
+def nonfinite_rows(x: Tensor) -> Optional[Tensor]:
+    """(N,) bool: the rows of a contiguous float32 or float64 CPU x (N, C) that hold a NaN or an
+    infinity, by one native pass over x's bits (a value's exponent bits all set); None where the
+    loop does not serve x (another device or dtype, not contiguous, under MIN_BYTES, inside a
+    traced stage, the loop not built): the caller's torch form then.
+
+    >>> nonfinite_rows(torch.tensor([[1.0, 2, 3], [0, float("inf"), 1]] * 3000))[:2]
+    tensor([False,  True])
+    """
+    if (torch.compiler.is_compiling() or torch.compiler.is_exporting() or x.device.type != "cpu" or x.ndim != 2
+            or x.dtype not in (torch.float32, torch.float64) or not x.is_contiguous()
+            or x.numel() * x.element_size() < MIN_BYTES or load() is None):
+        return None
+    out = torch.empty(x.shape[0], dtype=torch.bool)
+    _state["lib"].mc_nonfinite_rows(x.data_ptr(), x.shape[0], x.shape[1], x.element_size(), out.data_ptr(),
+                                    max(1, torch.get_num_threads()))
+    return out
 
 
 def put_rows(dst: Tensor, idx: Tensor, src: Tensor) -> Tensor:

@@ -84,7 +84,8 @@ def nonfinite_rows(x: Tensor) -> Tensor:
     """(N,) bool: the rows of x (N, C, ...) that hold a NaN or an infinity ((N,) or 0-d x: its
     entries).
 
-    (Up to 4 columns, eager: the columns of x · 0 summed, ±0 where every entry is finite and
+    (Eager on the CPU, contiguous float32 or float64 of at least gather_native.MIN_BYTES: one
+    native pass over the bits, `gather_native.nonfinite_rows`. Else, up to 4 columns, eager: the columns of x · 0 summed, ±0 where every entry is finite and
     NaN where one is a NaN or an infinity, and compared with 0: 5 passes over (N,) where
     testing each column with isfinite took 11 (its own 3 each, and the ands), 2.7x faster on
     the CPU. `~isfinite(x).all(-1)` reduces a last dimension of 3 on torch's slow path. Inside
@@ -98,6 +99,9 @@ def nonfinite_rows(x: Tensor) -> Tensor:
     if x.ndim <= 1:
         return ~torch.isfinite(x)
     x = x.flatten(1)
+    fast = gather_native.nonfinite_rows(x.detach())
+    if fast is not None:
+        return fast
     C = x.shape[1]
     if C == 0 or C > 4:
         return ~torch.isfinite(x).all(-1)

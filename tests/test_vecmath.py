@@ -25,6 +25,33 @@ def test_nonfinite_rows_equals_isfinite_all(shape, dtype):
     assert not nonfinite_rows(torch.arange(150).view(50, 3)).any()  # (integers: always finite)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_native_nonfinite_rows_equal_isfinite(dtype):
+    """gather_native.nonfinite_rows (vecmath.nonfinite_rows's eager CPU path): the rows holding
+    a NaN, +inf or -inf, for 1-5 columns; the largest finite values, subnormals and -0 are
+    finite; below MIN_BYTES and for other dtypes the torch form answers (None)."""
+    from mcrender import gather_native as G
+    if G.load() is None:
+        pytest.skip(f"native loop: {G.reason()}")
+    g = torch.Generator().manual_seed(5)
+    fi = torch.finfo(dtype)
+    for C in (1, 2, 3, 4, 5):
+        x = torch.randn(40000, C, generator=g, dtype=dtype)
+        x[::7, 0] = fi.max
+        x[1::7, C - 1] = -fi.max
+        x[2::7, 0] = fi.tiny / 4  # (subnormal)
+        x[3::7, C - 1] = -0.0
+        for v in (float("nan"), float("inf"), -float("inf")):
+            rows = torch.randint(0, 40000, (50,), generator=g)
+            x[rows, torch.randint(0, C, (50,), generator=g)] = v
+        want = ~torch.isfinite(x).all(-1)
+        got = G.nonfinite_rows(x)
+        assert got is not None and torch.equal(got, want), C
+        assert torch.equal(nonfinite_rows(x), want)
+    assert G.nonfinite_rows(torch.zeros(10, 3, dtype=dtype)) is None  # (under MIN_BYTES)
+    assert G.nonfinite_rows(torch.zeros(40000, 3, dtype=torch.float16)) is None
+
+
 def test_nonfinite_rows_of_a_scalar():
     assert nonfinite_rows(torch.tensor(float("nan"))) and not nonfinite_rows(torch.tensor(1.0))
 
