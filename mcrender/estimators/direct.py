@@ -13,6 +13,8 @@ Le and geometry terms are re-evaluated with autograd and divided by detached pdf
 """
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 from torch import Tensor
 
@@ -148,11 +150,13 @@ def emission_along(scene, sp: ShadingPoint, bs: BSDFSample, cfg: EstimatorConfig
 
 @fused
 def _emission_stage(scene, x: Interaction, rays: Rays, hits, bs: BSDFSample, cfg: EstimatorConfig,
-                    n_dir: float, n_light: float, with_hit: bool = True):
+                    n_dir: float, n_light: float, with_hit: bool = True, light: Optional[tuple] = None):
     """The weighted emission found along the sampled directions rays.d from the points x, and
     the interactions found, None without with_hit (a fused stage; a caller that does not use
     them saves their ~60 bytes a row of results). hits: Hits, or the Interaction of a scene
-    that only offers `trace`."""
+    that only offers `trace`. light: (c (N, 3), occluded (N,)) of one light sample at each of
+    the same points, whose shadowed contribution is added to the result (estimate_direct's one
+    light and one direction sample a point, in this one pass instead of three eager ones)."""
     hit = hits if isinstance(hits, Interaction) else scene.interaction(rays, hits)
     L = torch.where(hit.valid[:, None], scene.lights.emitted(hit, -bs.wi), scene.lights.environment(bs.wi))
     c = L * bs.weight
@@ -161,8 +165,10 @@ def _emission_stage(scene, x: Interaction, rays: Rays, hits, bs: BSDFSample, cfg
         w = mis_weight(pdf=bs.pdf, count=n_dir, is_delta=bs.is_delta, other_pdfs=[p_light],
                        other_counts=[n_light], heuristic=cfg.heuristic, **cfg.mis_options)
         c = c * w[:, None]
-    return torch.where(((bs.pdf > 0) | nonfinite(c) | torch.isnan(bs.pdf))[:, None], c, 0.0), \
-        (hit if with_hit else None)
+    c = torch.where(((bs.pdf > 0) | nonfinite(c) | torch.isnan(bs.pdf))[:, None], c, 0.0)
+    if light is not None:
+        c = c + shadowed(*light)
+    return c, (hit if with_hit else None)
 
 
 def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
@@ -195,6 +201,8 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
         bs = sample_direction(scene, s2, cfg.direction, sampler)
         rays = spawn_direction_rays(s2.si, bs.wi)
     hits, occ = closest_hits_and_occluded(scene, rays, shadow)
+    if nl == 1 and nd == 1 and mis:  # (the light sample's shadowed contribution added in the stage)
+        return _emission_stage(scene, s2.si, rays, hits, bs, cfg, nd, nl, False, (c_light, occ))[0]
     if nl > 0:
         out = out + mean_over(shadowed(c_light, occ), nl)
     if nd > 0:
