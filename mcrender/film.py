@@ -34,7 +34,11 @@ from .filters import splat_axes, splat_window, window_width
 from .fused import fused
 from .integrators.contract import LiStats
 
-MAX_RUNS = 8  # a chunk of more runs than this (a film smaller than an eighth of it) takes index_add_
+MAX_RUNS = 8  # a chunk of more runs than this takes index_add_ where the film is small ...
+RUN_PIXELS = 1 << 12  # ... below this many pixels: runs that short cost more slice adds than
+                      # index_add_ saves (2^20 samples of 3 float64 and their count, 2-core EPYC:
+                      # 256 px 37 against 7.4 ms, 1024 px 9.6 against 7.2, 4096 px 3.4 against
+                      # 5.2, 65536 px 0.74 against 5.3)
 
 
 def pixel_runs(first: int, n: int, P: int) -> list:
@@ -136,7 +140,7 @@ class Accumulator:
     def add(self, chunk: ChunkResult) -> None:
         L = chunk.L.to(torch.float64)
         runs = None if chunk.first is None or L.requires_grad else pixel_runs(chunk.first, L.shape[0], self.n_pixels)
-        if runs is not None and len(runs) > MAX_RUNS:  # (a small film: many short runs, index_add_ is faster)
+        if runs is not None and len(runs) > MAX_RUNS and self.n_pixels < RUN_PIXELS:  # (short runs: index_add_)
             runs = None
         if self.weighted:
             self._add_weighted(chunk, L)
