@@ -54,6 +54,30 @@ def pixel_runs(first: int, n: int, P: int) -> list:
     return out
 
 
+def row_stride(n: int) -> int:
+    """Elements from one row of a splatted film's (columns, pixels) float64 sums to the next: n
+    rounded up to 2^14 (128 KB), plus 1544 (193 cache lines).
+
+    Why: a target's 18 sums lie one row apart, and with rows of exactly n pixels, n a multiple
+    of 2^14 (the Veach scene's 384 x 256), all 18 fall in the same sets of a 1 MB 8-way cache
+    wherever the pages are physically contiguous, as fresh ones often are: more lines than the
+    set has ways, and the splat's blocks (sized to stay in that cache) miss. Measured, Veach
+    scene 64 spp, 2-core EPYC: each first render of a process spent 17-21 ms a splat call
+    against 9-10 ms in later ones (whose film reused freed, scattered pages), until the rows
+    were padded. With the pad a row's lines shift by 193 sets against the last."""
+    return -(-n // (1 << 14)) * (1 << 14) + 1544
+
+
+def padded_rows(c: int, n: int, device="cpu") -> Tensor:
+    """(c, n) float64 zeros whose rows start `row_stride(n)` elements apart (unit stride within)."""
+    return torch.zeros(c, row_stride(n), dtype=torch.float64, device=device)[:, :n]
+
+
+def _unit_rows(t: Tensor) -> bool:
+    """Whether (C, n, ...) t keeps each row's entries consecutive (rows may be padded)."""
+    return t[0].is_contiguous() if t.shape[0] else True
+
+
 @dataclass
 class ChunkResult:
     """pix: (n,) pixel of each sample; L: (n, 3) radiance (dropped samples are 0);
@@ -117,10 +141,10 @@ class Accumulator:
             # (P, ...) views of (columns, pixels) storage: a chunk adds each column as one
             # contiguous row (see _add_weighted)
             K = (2 * film.rfilter.footprint() + 1) ** 2
-            cm = lambda c: torch.zeros(c, n_pixels, dtype=torch.float64, device=device).T  # noqa: E731
+            cm = lambda c: padded_rows(c, n_pixels, device).T  # noqa: E731  (rows padded: see row_stride)
             self.sum = cm(3)
             self.wmom = cm(11) if moments else cm(1)
-            self.pairs = torch.zeros(4, n_pixels, K, dtype=torch.float64, device=device).permute(1, 2, 0) \
+            self.pairs = padded_rows(4, n_pixels * K, device).view(4, n_pixels, K).permute(1, 2, 0) \
                 if moments else None
             self._views()
         self.samples = 0
@@ -173,11 +197,11 @@ class Accumulator:
     def _column_major(self) -> None:
         """The weighted sums back in (columns, pixels) storage where a merge or a checkpoint
         left them otherwise (one copy)."""
-        if not self.sum.T.is_contiguous():
+        if not _unit_rows(self.sum.T):
             self.sum = self.sum.T.contiguous().T
-        if not self.wmom.T.is_contiguous():
+        if not _unit_rows(self.wmom.T):
             self.wmom = self.wmom.T.contiguous().T
-        if self.pairs is not None and not self.pairs.permute(2, 0, 1).is_contiguous():
+        if self.pairs is not None and not _unit_rows(self.pairs.permute(2, 0, 1)):
             self.pairs = self.pairs.permute(2, 0, 1).contiguous().permute(1, 2, 0)
         self._views()
 

@@ -44,34 +44,36 @@ _SOURCE = r"""
    pairs (4, P K) at j K + slot += [w L, w]. Returns 1 where the pixel or slot is out of range
    (nothing added: counted, and the caller raises). */
 static inline int64_t add_one(int which, int64_t j, int64_t sl, double a, double l0, double l1, double l2,
-                              double s0, double s1, double s2, int64_t P, int64_t K, double* restrict sum,
-                              double* restrict wmom, double* restrict pairs, int moments) {
+                              double s0, double s1, double s2, int64_t P, int64_t K, const int64_t* ld,
+                              double* restrict sum, double* restrict wmom, double* restrict pairs, int moments) {
   if ((uint64_t)j >= (uint64_t)P || (which && (uint64_t)sl >= (uint64_t)K)) return 1;
   const double a2 = a * a;
+  const int64_t S = ld[0], M = ld[1];  /* (the rows' strides: see mc_splat_axes) */
   if (which == 0) {
-    sum[j] += a * l0; sum[P + j] += a * l1; sum[2 * P + j] += a * l2; wmom[j] += a;
+    sum[j] += a * l0; sum[S + j] += a * l1; sum[2 * S + j] += a * l2; wmom[j] += a;
     if (moments) {
-      wmom[P + j] += a * s0; wmom[2 * P + j] += a * s1; wmom[3 * P + j] += a * s2; wmom[4 * P + j] += a2;
+      wmom[M + j] += a * s0; wmom[2 * M + j] += a * s1; wmom[3 * M + j] += a * s2; wmom[4 * M + j] += a2;
     }
   } else {
-    const int64_t PK = P * K, kk = j * K + sl;
-    wmom[5 * P + j] += a2 * l0; wmom[6 * P + j] += a2 * l1; wmom[7 * P + j] += a2 * l2;
-    wmom[8 * P + j] += a2 * s0; wmom[9 * P + j] += a2 * s1; wmom[10 * P + j] += a2 * s2;
-    pairs[kk] += a * l0; pairs[PK + kk] += a * l1; pairs[2 * PK + kk] += a * l2; pairs[3 * PK + kk] += a;
+    const int64_t R = ld[2], kk = j * K + sl;
+    wmom[5 * M + j] += a2 * l0; wmom[6 * M + j] += a2 * l1; wmom[7 * M + j] += a2 * l2;
+    wmom[8 * M + j] += a2 * s0; wmom[9 * M + j] += a2 * s1; wmom[10 * M + j] += a2 * s2;
+    pairs[kk] += a * l0; pairs[R + kk] += a * l1; pairs[2 * R + kk] += a * l2; pairs[3 * R + kk] += a;
   }
   return 0;
 }
 
 /* part `which` of the sums for pix, w, slot (n, Q) row-major, L (n, 3) */
 static int64_t part(int which, int64_t n, int64_t Q, const int64_t* pix, const double* w, const int64_t* slot,
-                    const double* L, int64_t P, int64_t K, double* sum, double* wmom, double* pairs, int moments) {
+                    const double* L, int64_t P, int64_t K, const int64_t* ld, double* sum, double* wmom,
+                    double* pairs, int moments) {
   int64_t bad = 0;
   for (int64_t i = 0; i < n; ++i) {
     const double l0 = L[3 * i], l1 = L[3 * i + 1], l2 = L[3 * i + 2];
     const double s0 = l0 * l0, s1 = l1 * l1, s2 = l2 * l2;
     for (int64_t q = 0; q < Q; ++q) {
       const int64_t e = i * Q + q;
-      bad += add_one(which, pix[e], which ? slot[e] : 0, w[e], l0, l1, l2, s0, s1, s2, P, K, sum, wmom, pairs,
+      bad += add_one(which, pix[e], which ? slot[e] : 0, w[e], l0, l1, l2, s0, s1, s2, P, K, ld, sum, wmom, pairs,
                      moments);
     }
   }
@@ -87,8 +89,8 @@ static int64_t part(int which, int64_t n, int64_t Q, const int64_t* pix, const d
    add nothing (the sums, never -0, stay as they are). Returns the targets out of range. */
 static int64_t block_axes(int64_t y0, int64_t y1, const int64_t* order, int64_t b0, int64_t b1, int64_t m,
                           const int64_t* cand, const double* f, const int64_t* own, int64_t W, int64_t H, int64_t k,
-                          const double* L, int64_t P, int64_t K, double* restrict sum, double* restrict wmom,
-                          double* restrict pairs, int moments) {
+                          const double* L, int64_t P, int64_t K, const int64_t* ld, double* restrict sum,
+                          double* restrict wmom, double* restrict pairs, int moments) {
   const int64_t side = 2 * k + 1;
   int64_t bad = 0;
   for (int64_t o = b0; o < b1; ++o) {
@@ -115,8 +117,8 @@ static int64_t block_axes(int64_t y0, int64_t y1, const int64_t* order, int64_t 
         const double w = wy * fx[a];
         if (w == 0) continue;
         const int64_t x = cx[a], ix = x < 0 ? 0 : (x >= W ? W - 1 : x), j = iy * W + ix, sl = dy * side + (x - ox + k);
-        bad += add_one(0, j, sl, w, l0, l1, l2, s0, s1, s2, P, K, sum, wmom, pairs, moments);
-        if (moments) bad += add_one(1, j, sl, w, l0, l1, l2, s0, s1, s2, P, K, sum, wmom, pairs, moments);
+        bad += add_one(0, j, sl, w, l0, l1, l2, s0, s1, s2, P, K, ld, sum, wmom, pairs, moments);
+        if (moments) bad += add_one(1, j, sl, w, l0, l1, l2, s0, s1, s2, P, K, ld, sum, wmom, pairs, moments);
       }
     }
   }
@@ -135,8 +137,8 @@ static int64_t block_axes(int64_t y0, int64_t y1, const int64_t* order, int64_t 
    from the sample's own: each sample's window is checked by the block of its own row), or -1
    where the order's memory could not be had (nothing added). */
 int64_t mc_splat_axes(int64_t n, int64_t m, const int64_t* cand, const double* f, const int64_t* own, int64_t W,
-                      int64_t H, int64_t k, const double* L, int64_t P, int64_t K, double* sum, double* wmom,
-                      double* pairs, int moments, int nthreads, int64_t rows) {
+                      int64_t H, int64_t k, const double* L, int64_t P, int64_t K, const int64_t* ld, double* sum,
+                      double* wmom, double* pairs, int moments, int nthreads, int64_t rows) {
   if (n <= 0 || H <= 0) return 0;
   if (rows < 1) rows = 1;
   int64_t* order = (int64_t*)malloc(sizeof(int64_t) * (size_t)n);
@@ -164,7 +166,7 @@ int64_t mc_splat_axes(int64_t n, int64_t m, const int64_t* cand, const double* f
   for (int64_t t = 0; t < blocks; ++t) {
     const int64_t y0 = t * rows, y1 = y0 + rows < H ? y0 + rows : H;
     const int64_t r0 = y0 - k < 0 ? 0 : y0 - k, r1 = y1 + k > H ? H : y1 + k;
-    bad += block_axes(y0, y1, order, start[r0], start[r1], m, cand, f, own, W, H, k, L, P, K, sum, wmom, pairs,
+    bad += block_axes(y0, y1, order, start[r0], start[r1], m, cand, f, own, W, H, k, L, P, K, ld, sum, wmom, pairs,
                       moments);
   }
   free(order);
@@ -174,11 +176,12 @@ int64_t mc_splat_axes(int64_t n, int64_t m, const int64_t* cand, const double* f
 
 /* Returns the entries out of range (part 0's count; part 1 also checks the slot). */
 int64_t mc_splat(int64_t n, int64_t Q, const int64_t* pix, const double* w, const int64_t* slot, const double* L,
-                 int64_t P, int64_t K, double* sum, double* wmom, double* pairs, int moments, int nthreads) {
+                 int64_t P, int64_t K, const int64_t* ld, double* sum, double* wmom, double* pairs, int moments,
+                 int nthreads) {
   const int parts = moments ? 2 : 1;
   int64_t bad[2] = {0, 0};
 #pragma omp parallel for schedule(static, 1) num_threads(nthreads)
-  for (int p = 0; p < parts; ++p) bad[p] = part(p, n, Q, pix, w, slot, L, P, K, sum, wmom, pairs, moments);
+  for (int p = 0; p < parts; ++p) bad[p] = part(p, n, Q, pix, w, slot, L, P, K, ld, sum, wmom, pairs, moments);
   return bad[0] > bad[1] ? bad[0] : bad[1];
 }
 
@@ -199,9 +202,9 @@ def block_rows(width: int, wmom_rows: int, K: int, moments: bool) -> int:
 
 
 def _declare(lib) -> None:
-    lib.mc_splat.argtypes = [I64, I64, VP, VP, VP, VP, I64, I64, VP, VP, VP, ctypes.c_int, ctypes.c_int]
+    lib.mc_splat.argtypes = [I64, I64, VP, VP, VP, VP, I64, I64, VP, VP, VP, VP, ctypes.c_int, ctypes.c_int]
     lib.mc_splat.restype = I64
-    lib.mc_splat_axes.argtypes = [I64, I64, VP, VP, VP, I64, I64, I64, VP, I64, I64, VP, VP, VP, ctypes.c_int,
+    lib.mc_splat_axes.argtypes = [I64, I64, VP, VP, VP, I64, I64, I64, VP, I64, I64, VP, VP, VP, VP, ctypes.c_int,
                                   ctypes.c_int, I64]
     lib.mc_splat_axes.restype = I64
 
@@ -224,18 +227,25 @@ def usable(sums: Tensor, L: Tensor) -> bool:
         and load() is not None
 
 
+def _rows(t: Optional[Tensor], C: int, n: int) -> bool:
+    """Whether t is (C, n) float64 rows of unit stride, each row's start at least n apart (the
+    film pads its rows: see mcrender.film.row_stride)."""
+    return (t is not None and t.dtype == torch.float64 and t.dim() == 2 and t.shape == (C, n)
+            and (n <= 1 or t.stride(1) == 1) and (C <= 1 or t.stride(0) >= n))
+
+
 def _sums_layout(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor]):
-    """(P, moments, K, ok) of a film's sums as `add` and `add_axes` take them: ok says whether
-    they are contiguous float64 of shapes (3, P), (11 or 1, P) and (4, P K) or None."""
-    P = sum_rows.shape[1]
-    moments = wmom_rows.shape[0] == 11
-    ok = (sum_rows.dtype == wmom_rows.dtype == torch.float64 and sum_rows.is_contiguous() and wmom_rows.is_contiguous()
-          and sum_rows.shape[0] == 3 and wmom_rows.shape == (11 if moments else 1, P)
-          and moments == (pair_rows is not None)
-          and (pair_rows is None or (pair_rows.dtype == torch.float64 and pair_rows.is_contiguous()
-                                     and pair_rows.shape[0] == 4 and pair_rows.shape[1] % max(P, 1) == 0)))
-    K = pair_rows.shape[1] // P if moments and ok else 1
-    return P, moments, K, ok
+    """(P, moments, K, ok, ld) of a film's sums as `add` and `add_axes` take them: ok says whether
+    they are float64 rows (3, P), (11 or 1, P) and (4, P K) or None, each of unit stride (rows
+    may be padded); ld (3,) int64: the row strides of the three."""
+    P = sum_rows.shape[1] if sum_rows.dim() == 2 else 0
+    moments = wmom_rows.dim() == 2 and wmom_rows.shape[0] == 11
+    K = pair_rows.shape[1] // P if moments and pair_rows is not None and pair_rows.dim() == 2 and P else 1
+    ok = (_rows(sum_rows, 3, P) and _rows(wmom_rows, 11 if moments else 1, P) and moments == (pair_rows is not None)
+          and (pair_rows is None or (pair_rows.shape[1] == P * K and _rows(pair_rows, 4, P * K))))
+    ld = torch.tensor([sum_rows.stride(0), wmom_rows.stride(0), P * K if pair_rows is None else pair_rows.stride(0)],
+                      dtype=torch.int64) if ok else None
+    return P, moments, K, ok, ld
 
 
 def add(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], pix: Tensor, w: Tensor,
@@ -243,20 +253,21 @@ def add(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], pix: T
     """Add samples to a splatted film's sums in place.
 
     sum_rows (3, P), wmom_rows (11, P) with moments or (1, P) without, pair_rows (4, P K) or
-    None without moments: contiguous float64 (the film's column-major storage); pix, w, slot
+    None without moments: float64 rows of unit stride, padded or not (the film's column-major
+    storage); pix, w, slot
     (n, Q) from splat_window; L (n, 3) the samples' radiance (detached)."""
     n, Q = pix.shape
-    P, moments, K, ok = _sums_layout(sum_rows, wmom_rows, pair_rows)
+    P, moments, K, ok, ld = _sums_layout(sum_rows, wmom_rows, pair_rows)
     ok = ok and w.shape == slot.shape == (n, Q) and L.shape == (n, 3)
     if not ok:
-        raise ValueError("splat_native.add: sums (3, P), (11 or 1, P), (4, P K) contiguous float64 and "
+        raise ValueError("splat_native.add: sums (3, P), (11 or 1, P), (4, P K) float64 rows and "
                          f"pix, w, slot (n, Q), L (n, 3) expected; got {tuple(sum_rows.shape)}, "
                          f"{tuple(wmom_rows.shape)}, {None if pair_rows is None else tuple(pair_rows.shape)}, "
                          f"{tuple(pix.shape)}, {tuple(w.shape)}, {tuple(slot.shape)}, {tuple(L.shape)}")
     pix, slot = pix.to(torch.int64).contiguous(), slot.to(torch.int64).contiguous()
     w, L = w.to(torch.float64).contiguous(), L.detach().to(torch.float64).contiguous()
     ptr = lambda t: None if t is None else t.data_ptr()  # noqa: E731
-    bad = load().mc_splat(n, Q, ptr(pix), ptr(w), ptr(slot), ptr(L), P, K, ptr(sum_rows), ptr(wmom_rows),
+    bad = load().mc_splat(n, Q, ptr(pix), ptr(w), ptr(slot), ptr(L), P, K, ptr(ld), ptr(sum_rows), ptr(wmom_rows),
                           ptr(pair_rows), int(moments), max(1, torch.get_num_threads()))
     if bad:  # (as index_add_ would: a window outside the film is a caller's bug, never dropped silently)
         raise IndexError(f"splat_native.add: {bad} (target, sample) entries outside the film's {P} pixels "
@@ -271,11 +282,11 @@ def add_axes(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], c
     the m² targets of each sample in memory."""
     n = cand.shape[0]
     m = cand.shape[2] if cand.dim() == 3 else 0
-    P, moments, K, ok = _sums_layout(sum_rows, wmom_rows, pair_rows)
+    P, moments, K, ok, ld = _sums_layout(sum_rows, wmom_rows, pair_rows)
     ok = ok and P == width * height and cand.shape == f.shape == (n, 2, m) and own.shape == (n, 2) \
         and L.shape == (n, 3) and int(k) >= 0
     if not ok:
-        raise ValueError("splat_native.add_axes: sums (3, P), (11 or 1, P), (4, P K) contiguous float64, "
+        raise ValueError("splat_native.add_axes: sums (3, P), (11 or 1, P), (4, P K) float64 rows, "
                          f"P = width x height, k >= 0 and cand, f (n, 2, m), own (n, 2), L (n, 3) expected; got "
                          f"{tuple(sum_rows.shape)}, {tuple(wmom_rows.shape)}, "
                          f"{None if pair_rows is None else tuple(pair_rows.shape)}, {width}x{height}, "
@@ -284,7 +295,7 @@ def add_axes(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], c
     f, L = f.to(torch.float64).contiguous(), L.detach().to(torch.float64).contiguous()
     ptr = lambda t: None if t is None else t.data_ptr()  # noqa: E731
     bad = load().mc_splat_axes(n, m, ptr(cand), ptr(f), ptr(own), int(width), int(height), int(k), ptr(L), P, K,
-                               ptr(sum_rows), ptr(wmom_rows), ptr(pair_rows), int(moments),
+                               ptr(ld), ptr(sum_rows), ptr(wmom_rows), ptr(pair_rows), int(moments),
                                max(1, torch.get_num_threads()), block_rows(width, wmom_rows.shape[0], K, moments))
     if bad < 0:
         raise MemoryError(f"splat_native.add_axes: no memory for the order of {n} samples")

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from mcrender.film import Accumulator, ChunkResult, pixel_runs
+from mcrender.film import MAX_RUNS, RUN_PIXELS, Accumulator, ChunkResult, pixel_runs
 from mcrender.integrators import LiStats
 
 
@@ -32,7 +32,7 @@ def test_a_chunk_in_render_order_adds_the_same_bits_as_index_add(moments):
     assert torch.equal(a.sum, b.sum) and torch.equal(a.count, b.count) and a.samples == b.samples
     assert not moments or torch.equal(a.sum2, b.sum2)
     assert a.count.sum() == 2500 + 7 + 1000 + 493 + 3333
-    from mcrender.film import MAX_RUNS, RUN_PIXELS  # (a film of RUN_PIXELS: many runs still sliced)
+    # (a film of RUN_PIXELS pixels: many runs still sliced)
     a, b = Accumulator(RUN_PIXELS, moments=moments), Accumulator(RUN_PIXELS, moments=moments)
     n = (MAX_RUNS + 2) * RUN_PIXELS + 5
     L = torch.randn(n, 3, generator=g, dtype=torch.float64)

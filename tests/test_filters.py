@@ -409,6 +409,45 @@ def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
         splat_native.add_axes(*sums(), cand, fw, own, W + 1, H, k, L)
 
 
+def test_the_native_splat_adds_into_padded_rows_the_same_bits():
+    """The film's sums are rows padded to `film.row_stride` (the cache-set spread of a target's
+    18 sums): the native loops read each row's own stride, so padded rows (the film's, and
+    rows with other pads) hold the same bits as contiguous ones, the pads stay 0, and a
+    row without unit stride is refused."""
+    from mcrender.film import Accumulator, FilmSpec, padded_rows, row_stride
+    from mcrender.filters import splat_axes
+    if splat_native.load() is None:
+        pytest.skip(f"native splat loop: {splat_native.reason()}")
+    f = make_filter("tent")
+    W, H, n = 13, 7, 3000
+    g = torch.Generator().manual_seed(9)
+    pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
+    L = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    k = f.footprint()
+    K, P = (2 * k + 1) ** 2, W * H
+    cand, fw, own = splat_axes(f, pos, W, H)
+    flat = (torch.zeros(3, P, dtype=torch.float64), torch.zeros(11, P, dtype=torch.float64),
+            torch.zeros(4, P * K, dtype=torch.float64))
+    padded = (padded_rows(3, P), padded_rows(11, P), padded_rows(4, P * K))
+    odd = tuple(torch.zeros(c, m + 5, dtype=torch.float64)[:, :m] for c, m in ((3, P), (11, P), (4, P * K)))
+    assert padded[1].stride(0) == row_stride(P) > P
+    for sums in (flat, padded, odd):
+        splat_native.add_axes(*sums, cand, fw, own, W, H, k, L)
+    for x, y, z in zip(flat, padded, odd):
+        assert torch.equal(x, y) and torch.equal(x, z)
+    assert float(odd[1].as_strided((11, 5), (P + 5, 1), P).abs().sum()) == 0  # (the pads untouched)
+    splat_native.add(*padded, *splat_window(f, pos, W, H), L)  # (the window loop reads the strides too)
+    assert torch.allclose(padded[1], 2 * flat[1])
+    with pytest.raises(ValueError, match="add_axes"):
+        splat_native.add_axes(flat[0].T.contiguous().T, *flat[1:], cand, fw, own, W, H, k, L)
+    # the film allocates its rows padded
+    from mcrender.camera import PerspectiveCamera, look_at
+    cam = PerspectiveCamera(look_at([0, 0, 3], [0, 0, 0], [0, 1, 0]), 30, "x", W, H, rfilter="tent")
+    acc = Accumulator(P, moments=True, film=FilmSpec.of(cam))
+    assert acc.wmom.T.stride(0) == acc.sum.T.stride(0) == row_stride(P)
+    assert acc.pairs.permute(2, 0, 1).stride(0) == row_stride(P * K)
+
+
 def test_the_native_splat_blocks_catch_a_mutant(monkeypatch):
     """The blocked loop's two rules, each broken in turn, fail the bit-for-bit check against the
     window loop in (own row, sample) order: a block that takes only the samples of its own rows
