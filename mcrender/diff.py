@@ -49,6 +49,10 @@ def render_grad(scene, loss_fn: Callable[[Tensor], Tensor], integrator=None, spp
     """Render, evaluate loss_fn(image), and accumulate d loss / d parameter into each scene
     parameter that requires grad (`.grad`, like loss.backward()), chunk by chunk.
 
+    chunk_size defaults to GRAD_CHUNK (2^18), not render()'s DEFAULT_CHUNK (2^20): with the
+    independent sampler a chunk's random streams follow the chunk size, so a finite-difference
+    check against render() passes the same chunk_size to both.
+
     Example:
         >>> p = scene.params; p["red.reflectance"].requires_grad_()
         >>> r = render_grad(scene, lambda img: ((img - ref) ** 2).mean(), "path", spp=4)

@@ -74,8 +74,15 @@ def padded_rows(c: int, n: int, device="cpu") -> Tensor:
 
 
 def _unit_rows(t: Tensor) -> bool:
-    """Whether (C, n, ...) t keeps each row's entries consecutive (rows may be padded)."""
-    return t[0].is_contiguous() if t.shape[0] else True
+    """Whether (C, n, ...) t keeps each row's entries consecutive and its rows apart (padded or
+    not): the layout the native splat takes (splat_native._rows)."""
+    return t.shape[0] == 0 or (t[0].is_contiguous() and (t.shape[0] == 1 or t.stride(0) >= t[0].numel()))
+
+
+def _padded_copy(t: Tensor) -> Tensor:
+    """(C, n, ...) t as padded rows (`padded_rows`), one copy."""
+    out = padded_rows(t.shape[0], t[0].numel(), t.device).view(t.shape)
+    return out.copy_(t)
 
 
 @dataclass
@@ -198,11 +205,11 @@ class Accumulator:
         """The weighted sums back in (columns, pixels) storage where a merge or a checkpoint
         left them otherwise (one copy)."""
         if not _unit_rows(self.sum.T):
-            self.sum = self.sum.T.contiguous().T
+            self.sum = _padded_copy(self.sum.T).T
         if not _unit_rows(self.wmom.T):
-            self.wmom = self.wmom.T.contiguous().T
+            self.wmom = _padded_copy(self.wmom.T).T
         if self.pairs is not None and not _unit_rows(self.pairs.permute(2, 0, 1)):
-            self.pairs = self.pairs.permute(2, 0, 1).contiguous().permute(1, 2, 0)
+            self.pairs = _padded_copy(self.pairs.permute(2, 0, 1)).permute(1, 2, 0)
         self._views()
 
     def _add_weighted(self, chunk: ChunkResult, L: Tensor) -> None:
@@ -328,9 +335,10 @@ class Accumulator:
 
     # -- checkpoints -----------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        weighted = {k: (None if getattr(self, k) is None else getattr(self, k).cpu()) for k in self.WEIGHTED} \
+        # (clone: a padded view's own entries only, not its storage's pads; see row_stride)
+        weighted = {k: (None if getattr(self, k) is None else getattr(self, k).cpu().clone()) for k in self.WEIGHTED} \
             if self.weighted else None
-        return {"sum": self.sum.detach().cpu(), "sum2": None if self.sum2 is None else self.sum2.cpu(),
+        return {"sum": self.sum.detach().cpu().clone(), "sum2": None if self.sum2 is None else self.sum2.cpu().clone(),
                 "weighted": weighted,
                 "count": self.count.cpu(), "samples": self.samples, "invalid": self.invalid,
                 "unslotted": self.unslotted,

@@ -41,14 +41,16 @@ _SOURCE = r"""
 /* One target j (its footprint slot sl) of weight a of a sample of radiance l, squares s, added
    to part `which` of the sums. part 0: sum (3, P) += w L, wmom row 0 += w; with moments also wmom
    rows 1-3 += w L², row 4 += w². part 1 (moments only): wmom rows 5-7 += w² L, rows 8-10 += w² L²,
-   pairs (4, P K) at j K + slot += [w L, w]. Returns 1 where the pixel or slot is out of range
-   (nothing added: counted, and the caller raises). */
+   pairs (4, P K) at j K + slot += [w L, w]. ld: the row strides of sum, wmom and pairs in
+   elements (at least P, P and P K: the film pads its rows, see mcrender.film.row_stride).
+   Returns 1 where the pixel or slot is out of range (nothing added: counted, and the caller
+   raises). */
 static inline int64_t add_one(int which, int64_t j, int64_t sl, double a, double l0, double l1, double l2,
                               double s0, double s1, double s2, int64_t P, int64_t K, const int64_t* ld,
                               double* restrict sum, double* restrict wmom, double* restrict pairs, int moments) {
   if ((uint64_t)j >= (uint64_t)P || (which && (uint64_t)sl >= (uint64_t)K)) return 1;
   const double a2 = a * a;
-  const int64_t S = ld[0], M = ld[1];  /* (the rows' strides: see mc_splat_axes) */
+  const int64_t S = ld[0], M = ld[1];  /* (the rows' strides) */
   if (which == 0) {
     sum[j] += a * l0; sum[S + j] += a * l1; sum[2 * S + j] += a * l2; wmom[j] += a;
     if (moments) {

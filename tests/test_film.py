@@ -32,20 +32,33 @@ def test_a_chunk_in_render_order_adds_the_same_bits_as_index_add(moments):
     assert torch.equal(a.sum, b.sum) and torch.equal(a.count, b.count) and a.samples == b.samples
     assert not moments or torch.equal(a.sum2, b.sum2)
     assert a.count.sum() == 2500 + 7 + 1000 + 493 + 3333
-    # (a film of RUN_PIXELS pixels: many runs still sliced)
-    a, b = Accumulator(RUN_PIXELS, moments=moments), Accumulator(RUN_PIXELS, moments=moments)
-    n = (MAX_RUNS + 2) * RUN_PIXELS + 5
-    L = torch.randn(n, 3, generator=g, dtype=torch.float64)
-    a.add(ChunkResult(torch.arange(3, 3 + n) % RUN_PIXELS, L, 0, LiStats(), first=3))
-    b.add(ChunkResult(torch.arange(3, 3 + n) % RUN_PIXELS, L, 0, LiStats()))
-    assert torch.equal(a.sum, b.sum) and torch.equal(a.count, b.count)
-    assert not moments or torch.equal(a.sum2, b.sum2)
     x = torch.randn(50, 3, dtype=torch.float64, requires_grad=True)
     c = Accumulator(P)
     c.add(ChunkResult(torch.arange(50), x, 0, LiStats(), first=0))
     assert "IndexAdd" in type(c.sum.grad_fn).__name__  # (the differentiable path, not slice adds)
     c.sum.sum().backward()
     assert torch.equal(x.grad, torch.ones_like(x))
+
+
+@pytest.mark.parametrize("moments", [True, False])
+def test_a_film_of_run_pixels_is_sliced_however_many_runs(monkeypatch, moments):
+    """A chunk of more than MAX_RUNS passes over a film of RUN_PIXELS pixels or more is added
+    by slices (no index_add), the same bits as index_add_; a smaller film takes index_add_."""
+    calls = []
+    for name in ("index_add", "index_add_"):
+        orig = getattr(torch.Tensor, name)
+        monkeypatch.setattr(torch.Tensor, name, lambda self, *a, _o=orig, **k: (calls.append(1), _o(self, *a, **k))[1])
+    g = torch.Generator().manual_seed(2)
+    for P, sliced in ((RUN_PIXELS, True), (RUN_PIXELS - 1, False)):
+        a, b = Accumulator(P, moments=moments), Accumulator(P, moments=moments)
+        n = (MAX_RUNS + 2) * P + 5
+        L = torch.randn(n, 3, generator=g, dtype=torch.float64)
+        calls.clear()
+        a.add(ChunkResult(torch.arange(3, 3 + n) % P, L, 0, LiStats(), first=3))
+        assert (len(calls) == 0) == sliced, (P, len(calls))
+        b.add(ChunkResult(torch.arange(3, 3 + n) % P, L, 0, LiStats()))  # (no first: index_add_)
+        assert torch.equal(a.sum, b.sum) and torch.equal(a.count, b.count)
+        assert not moments or torch.equal(a.sum2, b.sum2)
 
 
 def test_chunk_pixels_and_film_positions_are_the_divisions_they_replace():

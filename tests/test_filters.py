@@ -446,6 +446,14 @@ def test_the_native_splat_adds_into_padded_rows_the_same_bits():
     acc = Accumulator(P, moments=True, film=FilmSpec.of(cam))
     assert acc.wmom.T.stride(0) == acc.sum.T.stride(0) == row_stride(P)
     assert acc.pairs.permute(2, 0, 1).stride(0) == row_stride(P * K)
+    # a checkpoint holds the sums, not the pads; sums merged back in another layout are padded again
+    st = acc.state_dict()
+    for t in (st["sum"], st["sum2"], *st["weighted"].values()):
+        assert t.untyped_storage().nbytes() == t.numel() * t.element_size()
+    back = Accumulator.from_state({**st, "weighted": {k: v.contiguous() for k, v in st["weighted"].items()}})
+    back._column_major()
+    assert back.wmom.T.stride(0) == row_stride(P) and back.pairs.permute(2, 0, 1).stride(0) == row_stride(P * K)
+    assert torch.equal(back.wmom, acc.wmom) and torch.equal(back.pairs, acc.pairs)
 
 
 def test_the_native_splat_blocks_catch_a_mutant(monkeypatch):

@@ -201,7 +201,7 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
         bs = sample_direction(scene, s2, cfg.direction, sampler)
         rays = spawn_direction_rays(s2.si, bs.wi)
     hits, occ = closest_hits_and_occluded(scene, rays, shadow)
-    if nl == 1 and nd == 1 and mis:  # (the light sample's shadowed contribution added in the stage)
+    if nl == 1 and nd == 1 and mis and LIGHT_IN_EMISSION_STAGE:  # (one pass: see _emission_stage's light)
         return _emission_stage(scene, s2.si, rays, hits, bs, cfg, nd, nl, False, (c_light, occ))[0]
     if nl > 0:
         out = out + mean_over(shadowed(c_light, occ), nl)
@@ -213,6 +213,12 @@ def estimate_direct(scene, sp: ShadingPoint, sampler, cfg=None) -> Tensor:
             c = torch.where(bs.is_delta[:, None], c, 0.0)
         out = out + mean_over(c, nd)
     return out
+
+
+# One light and one direction sample a point with MIS: the light sample's shadowed contribution
+# is added inside the emission stage (one pass where the eager sum took three). The same values
+# either way (to the sign of an exact zero): False (tests) takes the general sum.
+LIGHT_IN_EMISSION_STAGE = True
 
 
 def _one_sample(scene, sp: ShadingPoint, sampler, cfg: EstimatorConfig) -> Tensor:

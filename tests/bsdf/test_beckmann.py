@@ -74,7 +74,7 @@ def test_anisotropic_frames_follow_dpdu_only_where_needed():
 
 
 def test_visible_slopes_invert_their_cdf_to_float64_precision():
-    """The safeguarded Newton inversion of the visible-slope CDF lands on u1 over the whole
+    """The safeguarded Halley inversion of the visible-slope CDF lands on u1 over the whole
     domain, normal incidence (no case of its own), grazing views and the ends of u1 included:
     |CDF(slope) - u1| < 1e-12."""
     u1 = torch.tensor([1e-6, 1e-4, 1e-2, 0.1, 0.3, 0.5, 0.7, 0.9, 0.99, 1 - 1e-4, 1 - 1e-6, 1 - 1e-7], dtype=torch.float64)

@@ -129,6 +129,23 @@ def test_estimator_config_errors():
     assert set(ESTIMATORS) <= set(PRESETS)
 
 
+@pytest.mark.parametrize("preset", ["mis_balance", "mis_power"])
+def test_the_light_sum_inside_the_emission_stage_equals_the_general_sum(monkeypatch, preset):
+    """estimate_direct with one light and one direction sample (MIS) adds the light sample's
+    shadowed contribution inside the emission stage: the same values as the general sum
+    (light, then direction), bit for bit."""
+    from mcrender.estimators import direct as D
+    scene, _ = light_over_plane("rect")
+    n = 4096
+    si = points_on_plane([0.1, 0.3, 0.0], count=n)
+    wo = (torch.tensor([[0.3, 0.0, 1.0]]) / math.sqrt(1.09)).expand(n, 3)
+    sp = shading_points(scene, si, wo)
+    fused_sum = D.estimate_direct(scene, sp, Sampler(5), preset)
+    monkeypatch.setattr(D, "LIGHT_IN_EMISSION_STAGE", False)
+    general = D.estimate_direct(scene, sp, Sampler(5), preset)
+    assert torch.equal(fused_sum, general) and float(general.abs().sum()) > 0
+
+
 def test_the_emission_stage_without_its_hits_gives_the_same_emission():
     """estimate_direct asks the emission stage for its weighted emission alone (with_hit=False:
     the hit interactions, ~60 bytes a row of a fused stage's results, are not returned); the
