@@ -2,9 +2,10 @@
 
 Why: every stage call allocates its outputs anew, tens of arrays of 1-6 MB per bounce (a chunk
 of 2^18 rows, as measured below; 4-24 MB at the 2^20 of render.DEFAULT_CHUNK, below the 32 MB
-threshold: a Veach render at 2^20 faulted ~10^4 pages, 12 ms of system time, re-measured). glibc serves a block of 128 KB or more with mmap at first and raises that
-threshold as such blocks are freed, but it gives the top of its heap back to the kernel
-whenever more than twice the threshold is free there. So each bounce's arrays are mapped
+threshold: a Veach render at 2^20 faulted ~10^4 pages, 12 ms of system time, re-measured).
+glibc serves a block of 128 KB or more with mmap at first and raises that threshold as such
+blocks are freed, but it gives the top of its heap back to the kernel whenever more than
+twice the threshold is free there. So each bounce's arrays are mapped
 anew, and every page of them faults in on its first write: `perf` put ~8% of a Cornell render
 in the kernel's page-fault paths. With blocks up to 32 MB taken from the heap (glibc's largest
 mmap threshold on 64-bit) and the heap trimmed only above 1 GB free, a stage's arrays reuse

@@ -85,7 +85,8 @@ def nonfinite_rows(x: Tensor) -> Tensor:
     entries).
 
     (Eager on the CPU, contiguous float32 or float64 of at least gather_native.MIN_BYTES: one
-    native pass over the bits, `gather_native.nonfinite_rows`. Else, up to 4 columns, eager: the columns of x · 0 summed, ±0 where every entry is finite and
+    native pass over the bits, `gather_native.nonfinite_rows`. Else, up to 4 columns, eager:
+    the columns of x · 0 summed, ±0 where every entry is finite and
     NaN where one is a NaN or an infinity, and compared with 0: 5 passes over (N,) where
     testing each column with isfinite took 11 (its own 3 each, and the ands), 2.7x faster on
     the CPU. `~isfinite(x).all(-1)` reduces a last dimension of 3 on torch's slow path. Inside
