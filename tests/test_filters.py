@@ -409,23 +409,29 @@ def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
         splat_native.add_axes(*sums(), cand, fw, own, W + 1, H, k, L)
 
 
+def _tent_samples(W: int, H: int, n: int, seed: int):
+    """n random samples on a W x H film with a tent filter, for the native splat's tests (skips
+    without the loop): the filter, positions, radiance, footprint k, slots K, pixels P, and
+    splat_axes' (cand, f, own)."""
+    from mcrender.filters import splat_axes
+    if splat_native.load() is None:
+        pytest.skip(f"native splat loop: {splat_native.reason()}")
+    f = make_filter("tent")
+    g = torch.Generator().manual_seed(seed)
+    pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
+    L = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    k = f.footprint()
+    return (f, pos, L, k, (2 * k + 1) ** 2, W * H, *splat_axes(f, pos, W, H))
+
+
 def test_the_native_splat_adds_into_padded_rows_the_same_bits():
     """The film's sums are rows padded to `film.row_stride` (the cache-set spread of a target's
     18 sums): the native loops read each row's own stride, so padded rows (the film's, and
     rows with other pads) hold the same bits as contiguous ones, the pads stay 0, and a
     row without unit stride is refused."""
     from mcrender.film import Accumulator, FilmSpec, padded_rows, row_stride
-    from mcrender.filters import splat_axes
-    if splat_native.load() is None:
-        pytest.skip(f"native splat loop: {splat_native.reason()}")
-    f = make_filter("tent")
-    W, H, n = 13, 7, 3000
-    g = torch.Generator().manual_seed(9)
-    pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
-    L = torch.rand(n, 3, generator=g, dtype=torch.float64)
-    k = f.footprint()
-    K, P = (2 * k + 1) ** 2, W * H
-    cand, fw, own = splat_axes(f, pos, W, H)
+    W, H = 13, 7
+    f, pos, L, k, K, P, cand, fw, own = _tent_samples(W, H, 3000, 9)
     flat = (torch.zeros(3, P, dtype=torch.float64), torch.zeros(11, P, dtype=torch.float64),
             torch.zeros(4, P * K, dtype=torch.float64))
     padded = (padded_rows(3, P), padded_rows(11, P), padded_rows(4, P * K))
@@ -461,18 +467,9 @@ def test_the_native_splat_blocks_catch_a_mutant(monkeypatch):
     window loop in (own row, sample) order: a block that takes only the samples of its own rows
     (not those within the footprint of them: sums missing), and every sample taken in its chunk
     order instead of the row order (the same sums to rounding, other bits)."""
-    from mcrender.filters import splat_axes
-    if splat_native.load() is None:
-        pytest.skip(f"native splat loop: {splat_native.reason()}")
-    f = make_filter("tent")
-    W, H, n = 10, 9, 900
-    g = torch.Generator().manual_seed(3)
-    pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
-    L = torch.rand(n, 3, generator=g, dtype=torch.float64)
-    k = f.footprint()
-    cand, fw, own = splat_axes(f, pos, W, H)
+    W, H = 10, 9
+    f, pos, L, k, K, P, cand, fw, own = _tent_samples(W, H, 900, 3)
     order = torch.sort(own[:, 1].clamp(0, H - 1), stable=True).indices
-    P, K = W * H, (2 * k + 1) ** 2
 
     def same() -> bool:
         a, b = ((torch.zeros(3, P, dtype=torch.float64), torch.zeros(11, P, dtype=torch.float64),
