@@ -53,7 +53,7 @@ from .errors import ConfigError
 # for even the cold compile
 AUTO_MIN_SAMPLES = 1 << 25
 _ON, _OFF = ("1", "on", "true", "yes"), ("0", "off", "false", "no")
-_state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None,
+_state = {"active": False, "inside": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None,
           "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "swept": 0, "warm_ups": 0, "scene_keys": None,
           "used": set(), "variants": {}}
 # (used: keys of the packages the current render ran; variants: key -> its aot variant)
@@ -248,7 +248,8 @@ def _package(fn, args, kwargs):
         return _no_package(fn, None, exc)
     if warm_up:  # (outside the try: an error of the stage itself is the caller's)
         _state["warm_ups"] += 1
-        fn(*args, **kwargs)
+        with _inside():
+            fn(*args, **kwargs)
         if _state["scene_keys"] is not None:
             _state["scene_keys"].pop(id(ctx), None)
     try:
@@ -278,7 +279,8 @@ def _package(fn, args, kwargs):
             def call(c, a, k):
                 return fn(c, *a, **k)
         call.__qualname__ = fn.__qualname__  # (the stage's name, for messages)
-        pkg, built = aot.obtain(key, call, ctx, spec, leaves, batched)
+        with _inside():
+            pkg, built = aot.obtain(key, call, ctx, spec, leaves, batched)
         _state["built" if built else "loaded"] += 1
         if built:
             _built_shapes.add(shape_key)
@@ -288,6 +290,18 @@ def _package(fn, args, kwargs):
         _state["compile_s"] += time.perf_counter() - t0
     _packages[key] = pkg
     return pkg, leaves
+
+
+@contextlib.contextmanager
+def _inside():
+    """A stage's eager warm-up or its trace for a package: the stages it calls run as its own
+    code (a stage made of others, path._vertex, would otherwise build or call their packages;
+    torch.export's non-strict trace is not `is_compiling`)."""
+    was, _state["inside"] = _state["inside"], True
+    try:
+        yield
+    finally:
+        _state["inside"] = was
 
 
 def _no_package(fn, key, exc):
@@ -330,7 +344,8 @@ def fused(fn=None, *, when=None):
 
     @functools.wraps(fn)
     def run(*args, **kwargs):
-        if not _state["active"] or torch.is_grad_enabled() or torch.compiler.is_compiling() or _rows(args) < 2 \
+        if not _state["active"] or _state["inside"] or torch.is_grad_enabled() or torch.compiler.is_compiling() \
+                or _rows(args) < 2 \
                 or (when is not None and not when(*args, **kwargs)):
             # (batches of 0 or 1 rows run eager: dynamo specializes those sizes, and a late
             # chunk or the last live path would otherwise compile a graph of its own; a stage

@@ -107,9 +107,9 @@ def shares_cornell_packages(test):
 
 @shares_cornell_packages
 def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
-    """Path tracing with MIS and roulette from depth 2: the stages, built into five
-    ahead-of-time packages (the three shading stages, the light samples' accumulation and the
-    camera rays; the sphere queries run in their native loop), give the eager
+    """Path tracing with MIS and roulette from depth 2: the stages, built into four
+    ahead-of-time packages (the vertex stage, the last depth's `_arrive`, the light samples'
+    accumulation and the camera rays; the sphere queries run in their native loop), give the eager
     image to float tolerance with the same discarded counts; a second render with another
     chunk size, more depths and another spp builds nothing new; another
     process loads the packages (auto then compiles even this small render) and gives the same
@@ -122,7 +122,7 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     monkeypatch.setenv("MCRENDER_COMPILE", "1")
     res = _compiled(lambda: render(scene, INTEG, spp=3, seed=3, chunk_size=1024))
     c = res.compile
-    assert c["active"] and c["packages_built"] + c["packages_loaded"] == 5 and c["graphs"] == 0, c
+    assert c["active"] and c["packages_built"] + c["packages_loaded"] == 4 and c["graphs"] == 0, c
     assert c["aot_calls"] == c["calls"] > 0 and "aot_fallback" not in c, c
     # (a stage runs eager once before its package is built, not before one is loaded)
     assert c.get("eager_warm_ups", 0) == c["packages_built"], c
@@ -138,7 +138,7 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     env = {**os.environ, "MCRENDER_COMPILE": "auto", "MCRENDER_AOT_DIR": str(aot_dir), "MCRENDER_THREADS": "1"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     loaded = json.loads(out.stdout.strip().splitlines()[-1])
-    assert loaded["active"] and loaded["packages_loaded"] == 5 and loaded["packages_built"] == 0, loaded
+    assert loaded["active"] and loaded["packages_loaded"] == 4 and loaded["packages_built"] == 0, loaded
     assert "eager_warm_ups" not in loaded and loaded["aot_calls"] == c["aot_calls"], loaded
     assert loaded["compile_s"] < 2.0, loaded  # (loading: milliseconds; a re-trace would take seconds)
     np.testing.assert_array_equal(np.load(tmp_path / "loaded.npy"), np.load(tmp_path / "compiled.npy"))
@@ -152,7 +152,7 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     from mcrender import aot
     assert fused.is_warm(scene, make_integrator(INTEG))
     keys = aot.render_key(aot.scene_key(scene), fused._render_what(make_integrator(INTEG))).read_text().split()
-    assert len(keys) == 5 and all(aot.exists(k) for k in keys)
+    assert len(keys) == 4 and all(aot.exists(k) for k in keys)
     lib = Path(aot_dir) / f"{keys[0]}.pt2"
     lib.rename(lib.with_suffix(".away"))
     try:
@@ -163,7 +163,7 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
 
 @shares_cornell_packages
 def test_stage_that_cannot_be_exported_runs_through_torch_compile(monkeypatch, tmp_path, aot_dir):
-    """A stage without a package (here: _continue, made to fail) is reported and runs through
+    """A stage without a package (here: _vertex, made to fail) is reported and runs through
     torch.compile: one graph, the eager image, and no new graph for other chunk sizes and depths."""
     from mcrender import aot
     scene = _cornell_with_sphere(tmp_path, res=12)
@@ -173,7 +173,7 @@ def test_stage_that_cannot_be_exported_runs_through_torch_compile(monkeypatch, t
     orig = aot.obtain
 
     def obtain(key, call, ctx, spec, leaves, batched):
-        if call.__qualname__ == "_continue":
+        if call.__qualname__ == "_vertex":
             raise RuntimeError("cannot export this stage")
         return orig(key, call, ctx, spec, leaves, batched)
 
@@ -184,7 +184,7 @@ def test_stage_that_cannot_be_exported_runs_through_torch_compile(monkeypatch, t
     with pytest.warns(RuntimeWarning, match="no ahead-of-time package"):
         res = _compiled(lambda: render(scene, INTEG, spp=2, seed=5, chunk_size=200))
     c = res.compile
-    assert c["graphs"] == 1 and 0 < c["aot_calls"] < c["calls"] and "_continue" in c["aot_fallback"], c
+    assert c["graphs"] == 1 and 0 < c["aot_calls"] < c["calls"] and "_vertex" in c["aot_fallback"], c
     assert fused.holds_threads()  # (a torch.compile graph guards on the thread count)
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
     assert res.discarded == ref.discarded

@@ -19,6 +19,7 @@ from ..errors import ConfigError
 from ..estimators.direct import (
     closest_hits,
     closest_hits_and_occluded,
+    light_sample_setup,
     light_unshadowed,
     mean_over,
     nonfinite,
@@ -74,8 +75,9 @@ class PathIntegrator(Integrator):
         next-event estimation, samples the continuation and plays Russian roulette. A
         non-finite value is counted by cause and depth and makes its camera sample NaN (the
         render loop drops it); the path stops there. The tensor math between ray queries is
-        three stages (`_arrive`, `light_sample_setup`, `_continue`) that run fused under
-        mcrender.fused; random numbers are drawn here, outside them.
+        three stages (`_arrive`, `light_sample_setup`, `_continue`), or one that joins them
+        (`_vertex`, see VERTEX_STAGE), run fused under mcrender.fused; random numbers are drawn
+        here, outside them.
         """
         cfg = self.estimator
         direction = cfg.direction or "bsdf"            # technique of the continuation
@@ -102,6 +104,11 @@ class PathIntegrator(Integrator):
         # rays that leave a scene without an environment find no emission and end: they are
         # dropped before their (empty) vertices are built (else: below, with the other ends)
         drop_escaped = getattr(scene.lights, "env", True) is None
+        # the vertex's three stages as one (`_vertex`) where each vertex takes one light sample
+        # and its rows are hits (no environment: the escaped rays' rows are dropped first) whose
+        # BSDFs run fused; not in strict renders, which name each bad emission value
+        one_stage = (VERTEX_STAGE and nee and not one and cfg.n_light == 1 and drop_escaped and not stats.strict
+                     and fuses_bsdf_stages(scene) and fuses_bsdf_stages(scene, sampling=True))
         def end(rows: Tensor) -> None:
             # the paths at these rows end: their radiance is final (each camera sample's path
             # ends once, so writing it equals adding it: the same bits, without index_add_)
@@ -123,64 +130,84 @@ class PathIntegrator(Integrator):
                     end(rows_where(~hit))
                     rays, hits, β, η, idx = rays.index(h), hits.index(h), take(β, h), take(η, h), take(idx, h)
                     Lp, prev = take(Lp, h), tuple(take(x, h) for x in prev)
-            # ---------------------- emission found by the previous direction sample ------
             first = torch.tensor(depth == 0)  # (a CPU scalar: reading it is no device sync)
-            si, Le, mat, frame, wo_local, Lp, bad_e, keep, wo = _arrive(scene, rays, hits, prev, first, weigh, β,
-                                                                         Lp)  # (fused)
-            stats.record("emission", depth, bad_e, idx, technique=direction, x=β * Le if stats.strict else None)
-            # ---------------------- continue? ----------------------
-            if not self.continues(depth):
-                if self.max_depth < 0:  # the safety cap of "unlimited": drop and count, never truncate
-                    live = live if live_of is None else take(live, rows_where(live_of))
-                    stats.count("depth_cap", depth, live.numel())
-                    stats.flagged.index_add_(0, live, torch.ones_like(live, dtype=torch.int32))
-                    cap = live  # (voided below, once every path's radiance is written)
-                break
-            k = rows_where(keep)  # (keep: a valid vertex and some β > 0, from _arrive)
-            if k.numel() == 0:
-                break
-            if k.numel() < keep.numel():
-                end(rows_where(~keep))
-                si, wo, β, η, idx, mat = si.index(k), take(wo, k), take(β, k), take(η, k), take(idx, k), take(mat, k)
-                frame, wo_local, Lp = frame.index(k), take(wo_local, k), take(Lp, k)
-            sp = ShadingPoint(si, wo, mat, frame, wo_local, Slot.of(idx, depth))
-            m = len(sp)
-            # ---------------------- next-event estimation (eq. 15) ----------------------
-            # (the unshadowed contributions now; their shadow rays are traced with the
-            # continuation rays in one pass, below: `pending` holds the contributions, the shadow
-            # rays, and the throughput, camera samples and materials of their vertices, with how
-            # a vertex's samples combine)
-            pick_dir = torch.ones(m, dtype=torch.bool, device=dev)
-            pending = shadow = None
-            if nee and one:
-                pick_dir = sampler.next_1d(m, "technique", sp.slot) >= c_l
-                sub = rows_where(~pick_dir)
-                c_nee, shadow = light_unshadowed(scene, sp.index(sub), sampler, cfg, n_light=c_l, n_dir=c_d)
-                pending = (c_nee, take(β, sub), sub, take(sp.mat, sub), lambda c: c / c_l)
-            elif nee:
-                nl = cfg.n_light
-                c_nee, shadow = light_unshadowed(scene, sp.repeat(nl), sampler, cfg, n_light=nl,
-                                                 n_dir=1.0 if mis else 0.0)
-                pending = (c_nee, β, None, sp.mat, (lambda c: mean_over(c, nl)) if nl > 1 else None)
-            # ---------------------- sample the continuation; roulette ----------------------
-            rr = rr_rule is not None and depth >= self.rr_depth    # roulette at this depth?
-            u_dir = sampler.next_1d(m, "lobe", sp.slot), sampler.next_2d(m, "direction", sp.slot)
-            # (without roulette: u = 0 survives q = 1; a tensor flag keeps one graph for all depths)
-            u_rr = sampler.next_1d(m, "roulette", sp.slot) if rr else torch.zeros_like(η)
-            # the throughput rule runs at every depth with q = 1 before rr_depth (one graph); the
-            # albedo rule only where it applies (a BSDF need not know its albedo otherwise)
+            # roulette at this depth? (without it: u = 0 survives q = 1; a tensor flag keeps one
+            # graph for all depths) The throughput rule runs at every depth with q = 1 before
+            # rr_depth (one graph); the albedo rule only where it applies (a BSDF need not know
+            # its albedo otherwise)
+            rr = rr_rule is not None and depth >= self.rr_depth
             rule = rr_rule if rr or rr_rule == "throughput" else None
-            pdf, delta, β, η, bad_w, bad_pdf, bad_q, bad, survive, rays = _continue(
-                scene, sp, direction, u_dir, β, η, rule, torch.tensor(rr), u_rr)  # (fused)
-            stats.record("bsdf_weight", depth, bad_w, idx, sp.mat, direction, β)
-            stats.record("bsdf_pdf", depth, bad_pdf, idx, sp.mat, direction, pdf)
+            if one_stage and self.continues(depth):
+                # ---------------------- the vertex as one stage ----------------------
+                # (emission, next-event estimation and the continuation of every row in one
+                # pass, `_vertex`; the numbers drawn for all rows first, in the order of the
+                # separate stages below)
+                m = idx.numel()
+                slot = Slot.of(idx, depth)
+                u_light = sampler.next_1d(m, "light_choice", slot), sampler.next_2d(m, "light_point", slot)
+                u_dir = sampler.next_1d(m, "lobe", slot), sampler.next_2d(m, "direction", slot)
+                u_rr = sampler.next_1d(m, "roulette", slot) if rr else torch.zeros_like(η)
+                β_v = β                                        # (the light sample's throughput)
+                (p, mat, Lp, bad_e, c_nee, shadow, pdf, delta, β, η, bad_w, bad_pdf, bad_q, bad, survive,
+                 rays) = _vertex(scene, rays, hits, prev, first, weigh, β, Lp, η, u_light, cfg,
+                                 1.0 if mis else 0.0, direction, u_dir, rule, torch.tensor(rr), u_rr)  # (fused)
+                stats.record("emission", depth, bad_e, idx, technique=direction)
+                pending = (c_nee, β_v, None, mat, None)
+                pick_dir = torch.ones(m, dtype=torch.bool, device=dev)
+            else:
+                # ---------------------- emission found by the previous direction sample ------
+                si, Le, mat, frame, wo_local, Lp, bad_e, keep, wo = _arrive(scene, rays, hits, prev, first, weigh, β,
+                                                                             Lp)  # (fused)
+                stats.record("emission", depth, bad_e, idx, technique=direction, x=β * Le if stats.strict else None)
+                # ---------------------- continue? ----------------------
+                if not self.continues(depth):
+                    if self.max_depth < 0:  # the safety cap of "unlimited": drop and count, never truncate
+                        live = live if live_of is None else take(live, rows_where(live_of))
+                        stats.count("depth_cap", depth, live.numel())
+                        stats.flagged.index_add_(0, live, torch.ones_like(live, dtype=torch.int32))
+                        cap = live  # (voided below, once every path's radiance is written)
+                    break
+                k = rows_where(keep)  # (keep: a valid vertex and some β > 0, from _arrive)
+                if k.numel() == 0:
+                    break
+                if k.numel() < keep.numel():
+                    end(rows_where(~keep))
+                    si, wo, β, η, idx, mat = si.index(k), take(wo, k), take(β, k), take(η, k), take(idx, k), take(mat, k)
+                    frame, wo_local, Lp = frame.index(k), take(wo_local, k), take(Lp, k)
+                sp = ShadingPoint(si, wo, mat, frame, wo_local, Slot.of(idx, depth))
+                m = len(sp)
+                # ---------------------- next-event estimation (eq. 15) ----------------------
+                # (the unshadowed contributions now; their shadow rays are traced with the
+                # continuation rays in one pass, below: `pending` holds the contributions, the shadow
+                # rays, and the throughput, camera samples and materials of their vertices, with how
+                # a vertex's samples combine)
+                pick_dir = torch.ones(m, dtype=torch.bool, device=dev)
+                pending = shadow = None
+                if nee and one:
+                    pick_dir = sampler.next_1d(m, "technique", sp.slot) >= c_l
+                    sub = rows_where(~pick_dir)
+                    c_nee, shadow = light_unshadowed(scene, sp.index(sub), sampler, cfg, n_light=c_l, n_dir=c_d)
+                    pending = (c_nee, take(β, sub), sub, take(sp.mat, sub), lambda c: c / c_l)
+                elif nee:
+                    nl = cfg.n_light
+                    c_nee, shadow = light_unshadowed(scene, sp.repeat(nl), sampler, cfg, n_light=nl,
+                                                     n_dir=1.0 if mis else 0.0)
+                    pending = (c_nee, β, None, sp.mat, (lambda c: mean_over(c, nl)) if nl > 1 else None)
+                # ---------------------- sample the continuation; roulette ----------------------
+                u_dir = sampler.next_1d(m, "lobe", sp.slot), sampler.next_2d(m, "direction", sp.slot)
+                u_rr = sampler.next_1d(m, "roulette", sp.slot) if rr else torch.zeros_like(η)
+                pdf, delta, β, η, bad_w, bad_pdf, bad_q, bad, survive, rays = _continue(
+                    scene, sp, direction, u_dir, β, η, rule, torch.tensor(rr), u_rr)  # (fused)
+                p, mat = si.p, sp.mat
+            stats.record("bsdf_weight", depth, bad_w, idx, mat, direction, β)
+            stats.record("bsdf_pdf", depth, bad_pdf, idx, mat, direction, pdf)
             if rr:  # (a throughput already counted as non-finite is not counted again)
-                stats.record("roulette", depth, bad_q, idx, sp.mat, self.rr)
+                stats.record("roulette", depth, bad_q, idx, mat, self.rr)
             # a non-finite throughput or roulette probability ends the path and voids its sample
             if maybe_any(bad):
                 Lp = torch.where(bad[:, None], nan3, Lp)
             s = rows_where(survive)
-            prev = (si.p, pdf, delta, pick_dir)
+            prev = (p, pdf, delta, pick_dir)
             traced = s.numel()
             compact = s.numel() < survive.numel()
             if compact and DEFER_ENDED_ROWS and drop_escaped and s.numel() and isinstance(hits, Hits):
@@ -216,6 +243,12 @@ class PathIntegrator(Integrator):
             L.index_add_(0, cap, nan3.expand(cap.numel(), 3))
         return L, stats.finish()
 
+
+# Emission, next-event estimation and the continuation of a vertex in one stage where Li can
+# (`_vertex`): the shading point is read once instead of written and read twice. The same
+# images, counts and rays per depth where every vertex is kept (its numbers are drawn for all
+# rows, before _arrive knows which are kept): False (tests, A/B timings) takes the three stages.
+VERTEX_STAGE = True
 
 # Without an environment, the rows of paths that end at a vertex leave with the next depth's
 # escaped rays (one compaction a depth; see Li). The same images, rays per depth and counts
@@ -277,6 +310,32 @@ def _arrive(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight
     keep = si.valid & (torch.maximum(torch.maximum(b[:, 0], b[:, 1]), b[:, 2]) > 0)
     wo = -d
     return si, Le, mat, frame, frame.to_local(wo), Lp + contrib, nonfinite(contrib), keep, wo
+
+
+@fused(when=lambda scene, *a, **k: fuses_bsdf_stages(scene) and fuses_bsdf_stages(scene, sampling=True))
+def _vertex(scene, rays: Rays, hits, prev, first: Tensor, weigh: _EmissionWeight, β: Tensor, Lp: Tensor, η: Tensor,
+            u_light, cfg, n_dir: float, direction: str, u_dir, rule: Optional[str], rr: Tensor, u_rr: Tensor):
+    """`_arrive`, `light_sample_setup` (one light sample a vertex) and `_continue` as one fused
+    stage: the vertices the rays found, the emission they see, their light sample and their
+    continuation, for every row (a row that _arrive does not keep gets no light sample, no
+    continuation and no counts: zero, an empty shadow interval, survive False).
+
+    u_light: the light choice (N,) and point (N, 2) uniforms; n_dir: the direction technique's
+    count in the light sample's MIS weight (0: none competes); the rest as in the three stages.
+    Returns the vertex positions (N, 3), the materials (N,), Lp + β Le, the emission's non-finite
+    mask, the light sample's unshadowed contribution (N, 3) and shadow rays, then _continue's
+    results (pdf, delta, β, η, bad_w, bad_pdf, bad_q, bad, survive, rays)."""
+    si, Le, mat, frame, wo_local, Lp, bad_e, keep, wo = _arrive(scene, rays, hits, prev, first, weigh, β, Lp)
+    sp = ShadingPoint(si, wo, mat, frame, wo_local)
+    c, shadow = light_sample_setup(scene, sp, *u_light, cfg, 1, n_dir)
+    c = torch.where(keep[:, None], c, 0.0)
+    none = torch.full_like(shadow.tmax, -1.0)
+    shadow = Rays(shadow.o, shadow.d, shadow.tmin, torch.where(keep, shadow.tmax, none))
+    pdf, delta, β, η, bad_w, bad_pdf, bad_q, bad, survive, rays = _continue(scene, sp, direction, u_dir, β, η, rule,
+                                                                            rr, u_rr)
+    bad_w, bad_pdf, bad_q, bad, survive = bad_w & keep, bad_pdf & keep, bad_q & keep, bad & keep, survive & keep
+    rays = Rays(rays.o, rays.d, rays.tmin, torch.where(keep, rays.tmax, none))
+    return si.p, mat, Lp, bad_e, c, shadow, pdf, delta, β, η, bad_w, bad_pdf, bad_q, bad, survive, rays
 
 
 @fused

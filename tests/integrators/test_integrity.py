@@ -282,3 +282,35 @@ def test_ended_paths_leaving_with_the_escaped_rays_change_nothing_but_the_gather
     assert gb < ga, (gb, ga)
     if integ["max_depth"] < 0:
         assert b.discarded.get("depth_cap@3", 0) > 0, b.discarded
+
+
+@pytest.mark.parametrize("integ", [{"type": "path", "max_depth": 7, "rr_depth": 1},
+                                   {"type": "path", "max_depth": 6, "rr": "albedo", "rr_depth": 2},
+                                   {"type": "path", "max_depth": 5, "estimator": "light"},
+                                   {"type": "path", "max_depth": -1, "rr_depth": 1}],
+                         ids=["mis-throughput", "mis-albedo", "light", "unlimited-capped"])
+def test_vertex_as_one_stage_changes_nothing(monkeypatch, integ):
+    """Where each vertex takes one light sample and no environment exists, emission, next-event
+    estimation and the continuation run as one stage (path._vertex, eager here): the image bit
+    for bit, the rays per depth and the discarded counts of the three stages, with its numbers
+    drawn for every row before _arrive (every row is a kept vertex there)."""
+    import mcrender.integrators.base as base
+    import mcrender.integrators.path as path
+    if integ["max_depth"] < 0:
+        monkeypatch.setattr(base, "MAX_BOUNCES", 4)
+    scene = cornell(res=12)
+    calls, orig = [0], path._vertex
+
+    def vertex(*a, **k):
+        calls[0] += 1
+        return orig(*a, **k)
+    monkeypatch.setattr(path, "_vertex", vertex)
+    out = {}
+    for one in (False, True):
+        monkeypatch.setattr(path, "VERTEX_STAGE", one)
+        calls[0] = 0
+        out[one] = render(scene, integ, spp=8, seed=13, chunk_size=500), calls[0]
+    (a, ca), (b, cb) = out[False], out[True]
+    assert ca == 0 and cb > 0, (ca, cb)
+    assert torch.equal(a.image.nan_to_num(-1.0), b.image.nan_to_num(-1.0))
+    assert a.rays_per_depth == b.rays_per_depth and a.discarded == b.discarded and a.invalid == b.invalid
