@@ -1,6 +1,8 @@
 """Optional Embree backend through `embreex` (CPU only), with the torch backends' contract."""
 from __future__ import annotations
 
+from typing import Optional
+
 import numpy as np
 import torch
 from torch import Tensor
@@ -83,6 +85,19 @@ class EmbreeBackend:
             return h, self.occluded(shadow)
         prim, t, u, v, occ = self._native.trace(closest, shadow, distances, self._threads())
         return self._hits(closest, prim, t, u, v), occ.to(shadow.o.device)
+
+    @property
+    def traces_spheres(self) -> bool:
+        """Whether `trace_with_spheres` runs (the native loop is in use)."""
+        return self._native is not None
+
+    def trace_with_spheres(self, closest: Optional[Rays], shadow: Optional[Rays], spheres):
+        """Closest hits of `closest` (Hits with t, u, v) and occlusion of `shadow` ((M,) bool),
+        None where not asked, against the triangles and the analytic spheres (centres, radii,
+        primitive index of sphere 0) in one pass of the native loop (see NativeScene.trace)."""
+        prim, t, u, v, occ = self._native.trace(closest, shadow, True, self._threads(), spheres)
+        return (None if closest is None else self._hits(closest, prim, t, u, v),
+                None if shadow is None else occ.to(shadow.o.device))
 
     @staticmethod
     def _hits(rays: Rays, prim, t, u, v) -> Hits:

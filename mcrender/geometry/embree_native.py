@@ -13,7 +13,9 @@ thread and mcrender's thread pool share the work). Rays go to Embree 8 at a time
 Embree's packet traversal shares each node's visit among the lanes. A mesh of a few dozen
 triangles skips Embree altogether: the same loop tests every ray against every triangle, 16 rays
 a SIMD sweep (`allpairs_native`: up to 6 triangles per vector lane, 2-3x faster than Embree's
-query there; the rays it nearly hits near an edge are given to Embree's robust query).
+query there; the rays it nearly hits near an edge are given to Embree's robust query). A scene's
+analytic spheres can ride along (`trace(spheres=...)`): each task's rays meet them right after
+their triangles, in sphere_native's float64 solve, while the rays are still in the core's cache.
 
 The library is embreex's own Embree 4 (its wheel bundles it); the scene is built through ctypes
 with the same settings embreex uses (robust traversal, default build quality), so hits agree
@@ -39,7 +41,7 @@ from typing import Optional
 import torch
 
 from ..native import UNAVAILABLE, build, failure, switched_off
-from . import allpairs_native
+from . import allpairs_native, sphere_native
 
 _SOURCE = r"""
 #include <stdint.h>
@@ -129,10 +131,10 @@ static int64_t trace8(isect8_fn fi8, occ8_fn fo8, void* scene,
   return queries;
 }
 
-""" + allpairs_native.SOURCE + r"""
-/* One share of a pass: Embree's queries, or all pairs where no Embree function is given and
-   `scene` is a Tris (mcrender.geometry.allpairs_native). */
-int64_t mc_trace(void* fi, void* fo, void* fi8, void* fo8, void* scene,
+""" + allpairs_native.SOURCE + sphere_native.CORE + sphere_native.SPHERE_RANGES + r"""
+/* One share of a pass (triangles): Embree's queries, or all pairs where no Embree function is
+   given and `scene` is a Tris (mcrender.geometry.allpairs_native). */
+static int64_t trace_tris(void* fi, void* fo, void* fi8, void* fo8, void* scene,
               const float* co, const float* cd, const float* ctmin, const float* ctmax,
               int64_t cb, int64_t ce, int64_t* prim, float* t, float* u, float* v,
               const float* oo, const float* od, const float* otmin, const float* otmax,
@@ -169,6 +171,23 @@ int64_t mc_trace(void* fi, void* fo, void* fi8, void* fo8, void* scene,
   return queries;
 }
 
+/* One share of a pass: the triangles' queries, then, where sp holds spheres, the same rays
+   against them while they are still in this core's cache (the closest hits need t, u, v: the
+   spheres' interval ends at the triangle hit). The spheres' queries are not counted. */
+int64_t mc_trace(void* fi, void* fo, void* fi8, void* fo8, void* scene,
+              const float* co, const float* cd, const float* ctmin, const float* ctmax,
+              int64_t cb, int64_t ce, int64_t* prim, float* t, float* u, float* v,
+              const float* oo, const float* od, const float* otmin, const float* otmax,
+              int64_t ob, int64_t oe, uint8_t* occ, const struct Spheres* sp) {
+  const int64_t q = trace_tris(fi, fo, fi8, fo8, scene, co, cd, ctmin, ctmax, cb, ce, prim, t, u, v,
+                               oo, od, otmin, otmax, ob, oe, occ);
+  if (sp && sp->S > 0) {
+    if (ce > cb) spheres_merge_range(sp, co, cd, ctmin, ctmax, cb, ce, t, prim, u, v);
+    if (oe > ob) spheres_occluded_range(sp, oo, od, otmin, otmax, ob, oe, occ);
+  }
+  return q;
+}
+
 /* The whole pass on nthreads OpenMP threads: torch's own pool (the loop links libgomp.so.1,
    which resolves to the copy torch loaded), whose threads spin-wait after torch's kernels;
    threads of another pool would compete with those spinners for the cores. Tasks of `grain`
@@ -177,7 +196,7 @@ int64_t mc_trace_par(void* fi, void* fo, void* fi8, void* fo8, void* scene,
               const float* co, const float* cd, const float* ctmin, const float* ctmax, int64_t n,
               int64_t* prim, float* t, float* u, float* v,
               const float* oo, const float* od, const float* otmin, const float* otmax, int64_t m,
-              uint8_t* occ, int nthreads, int64_t grain) {
+              uint8_t* occ, int nthreads, int64_t grain, const struct Spheres* sp) {
   int64_t next = 0, total = 0;
   const int64_t nc = (n + grain - 1) / grain, no = (m + grain - 1) / grain;
 #pragma omp parallel num_threads(nthreads)
@@ -188,10 +207,12 @@ int64_t mc_trace_par(void* fi, void* fo, void* fi8, void* fo8, void* scene,
       if (j >= nc + no) break;
       if (j < nc) {
         int64_t b = j * grain, e = b + grain < n ? b + grain : n;
-        mine += mc_trace(fi, fo, fi8, fo8, scene, co, cd, ctmin, ctmax, b, e, prim, t, u, v, oo, od, otmin, otmax, 0, 0, occ);
+        mine += mc_trace(fi, fo, fi8, fo8, scene, co, cd, ctmin, ctmax, b, e, prim, t, u, v, oo, od, otmin, otmax, 0, 0, occ,
+                         sp);
       } else {
         int64_t b = (j - nc) * grain, e = b + grain < m ? b + grain : m;
-        mine += mc_trace(fi, fo, fi8, fo8, scene, co, cd, ctmin, ctmax, 0, 0, prim, t, u, v, oo, od, otmin, otmax, b, e, occ);
+        mine += mc_trace(fi, fo, fi8, fo8, scene, co, cd, ctmin, ctmax, 0, 0, prim, t, u, v, oo, od, otmin, otmax, b, e, occ,
+                         sp);
       }
     }
     __atomic_fetch_add(&total, mine, __ATOMIC_RELAXED);
@@ -273,9 +294,9 @@ def _declare(emb, loop):
     emb.rtcGetDeviceError.argtypes, emb.rtcGetDeviceError.restype = [VP], ctypes.c_int
     if hasattr(emb, "rtcGetDeviceProperty"):
         emb.rtcGetDeviceProperty.argtypes, emb.rtcGetDeviceProperty.restype = [VP, ctypes.c_int], ctypes.c_ssize_t
-    loop.mc_trace.argtypes = [VP] * 9 + [I64, I64] + [VP] * 8 + [I64, I64, VP]
+    loop.mc_trace.argtypes = [VP] * 9 + [I64, I64] + [VP] * 8 + [I64, I64, VP, VP]
     loop.mc_trace.restype = I64
-    loop.mc_trace_par.argtypes = [VP] * 9 + [I64] + [VP] * 8 + [I64, VP, ctypes.c_int, I64]
+    loop.mc_trace_par.argtypes = [VP] * 9 + [I64] + [VP] * 8 + [I64, VP, ctypes.c_int, I64, VP]
     loop.mc_trace_par.restype = I64
     loop.mc_openmp.argtypes, loop.mc_openmp.restype = [], ctypes.c_int
     loop.mc_lanes.argtypes, loop.mc_lanes.restype = [], ctypes.c_int
@@ -362,13 +383,17 @@ class NativeScene:
         except Exception:  # (interpreter shutdown)
             pass
 
-    def trace(self, closest=None, shadow=None, distances: bool = False, threads: int = 1):
+    def trace(self, closest=None, shadow=None, distances: bool = False, threads: int = 1, spheres=None):
         """Closest hits of `closest` and occlusion of `shadow` (Rays or None), one pass.
 
         Returns (prim (N,) int64, -1 on a miss; t, u, v (N,) float32 or None unless distances;
         occluded (M,) bool) with None for a query not asked. threads: how many threads share the
         work: torch's OpenMP threads where the loop was built with OpenMP, else the calling
         thread and `threads - 1` of mcrender's pool (ctypes releases the GIL during each share).
+        spheres: (centres (S, 3) float32, radii (S,) float64, primitive index of sphere 0) of
+        analytic spheres queried in the same pass, each task's rays right after their
+        triangles: `sphere_native.merge` and `occluded_or`'s results, bit for bit, without their
+        passes over the rays (the closest hits then carry t, u, v).
         """
         # (CPU float32 whatever torch's default dtype and device: the loop writes float32 and int64)
         f32 = lambda x: x.detach().to("cpu", torch.float32).contiguous()  # noqa: E731  (no copy if so)
@@ -377,6 +402,11 @@ class NativeScene:
         cargs = [None] * 4
         oargs = [None] * 4
         prim = t = u = v = occ = None
+        sp = None
+        if spheres is not None and spheres[0].shape[0] > 0:
+            c, r = f32(spheres[0]), spheres[1].detach().to("cpu", torch.float64).contiguous()
+            sp = sphere_native.Spheres(c.shape[0], c.data_ptr(), r.data_ptr(), int(spheres[2]))
+            distances = True
         if closest is not None:
             cargs = [f32(closest.o), f32(closest.d), f32(closest.tmin), f32(closest.tmax)]
             n = cargs[0].shape[0]
@@ -391,16 +421,18 @@ class NativeScene:
         cp, op = [P(x) for x in cargs], [P(x) for x in oargs]
         outs = [P(prim), P(t), P(u), P(v)]
 
+        spp = None if sp is None else ctypes.addressof(sp)  # (c, r and sp live until the pass returns)
+
         def share(cb, ce, ob, oe):
             return self._loop.mc_trace(self._fi_loop, self._fo, *self._packet, self._target, *cp, cb, ce, *outs,
-                                       *op, ob, oe, P(occ))
+                                       *op, ob, oe, P(occ), spp)
 
         k = max(1, min(threads, (n + m) // PARALLEL_MIN_RAYS))
         if k == 1:
             queries = share(0, n, 0, m)
         elif self._loop.mc_openmp():
             queries = self._loop.mc_trace_par(self._fi_loop, self._fo, *self._packet, self._target, *cp, n, *outs,
-                                              *op, m, P(occ), k, GRAIN)
+                                              *op, m, P(occ), k, GRAIN, spp)
         else:  # k shares of the combined work: cut both ranges at the same fractions
             from ..threads import pool
             cn = [n * i // k for i in range(k + 1)]

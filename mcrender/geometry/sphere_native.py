@@ -8,7 +8,8 @@ here). The loop solves each pair in registers with the same robust formulas, in 
 float64 operations (`SphereSet._roots_of`, `_first`), and the occlusion query stops at the
 first sphere that blocks. Rays are split over torch's OpenMP threads; each ray's spheres are
 visited in index order, so ties keep the lowest index and the result does not depend on the
-thread count.
+thread count. Where Embree's native loop traces the scene's triangles, the same solve (`CORE`,
+`SPHERE_RANGES`) runs inside its pass instead (mcrender.scene.scene.SPHERES_IN_PASS).
 
     MCRENDER_SPHERES_NATIVE=0    the torch path everywhere
 """
@@ -22,7 +23,11 @@ from torch import Tensor
 
 from ..native import load_loop
 
-_SOURCE = r"""
+# the per-ray float64 solve, shared with the Embree loop (mcrender.geometry.embree_native), which
+# runs it on each of its tasks' rays after their triangle query (`SPHERE_RANGES`): both libraries
+# are built with the same flags for the baseline target (no FMA to contract into), so the two give
+# the same bits
+CORE = r"""
 #include <math.h>
 #include <stdint.h>
 
@@ -68,6 +73,9 @@ static double nearest(const float* o, const float* d, int64_t i, double t_lo, do
   *k_out = kbest;
   return best;
 }
+"""
+
+_SOURCE = CORE + r"""
 
 /* For n rays (o, d (n, 3) float32, tmin, lim (n,) float32) and S spheres (c (S, 3) float32, r (S,)
    float64): the nearest root t_out (n,) float32 (INFINITY: none) and its sphere k_out (n,), -1 for
@@ -120,6 +128,44 @@ void mc_spheres_occluded(int64_t n, const float* o, const float* d, const float*
   }
 }
 """
+
+# The merge and the occlusion of `_SOURCE`'s loops for a range of rays, on the calling thread: what
+# the Embree loop runs after each of its tasks' triangle queries, on rays still in the core's cache.
+SPHERE_RANGES = r"""
+/* The scene's analytic spheres as the Embree loop takes them (NULL or S = 0: none) */
+struct Spheres { int64_t S; const float* c; const double* r; int64_t offset; };
+
+/* mc_spheres_merge's body for rays [b, e), in place on the triangle hits (t, prim, u, v) */
+static void spheres_merge_range(const struct Spheres* sp, const float* o, const float* d, const float* tmin,
+                                const float* tmax, int64_t b, int64_t e, float* t, int64_t* prim, float* u,
+                                float* v) {
+  for (int64_t i = b; i < e; ++i) {
+    const float a = tmax[i], h = t[i];
+    const float lim = (a != a || h != h) ? NAN : (a < h ? a : h);
+    int64_t kbest;
+    const double best = nearest(o, d, i, tmin[i], lim, sp->S, sp->c, sp->r, 0, &kbest);
+    if (kbest >= 0) { t[i] = (float)best; prim[i] = kbest + sp->offset; u[i] = 0.0f; v[i] = 0.0f; }
+  }
+}
+
+/* mc_spheres_occluded's body for rays [b, e), in place on occ */
+static void spheres_occluded_range(const struct Spheres* sp, const float* o, const float* d, const float* tmin,
+                                   const float* tmax, int64_t b, int64_t e, uint8_t* occ) {
+  for (int64_t i = b; i < e; ++i) {
+    if (occ[i]) continue;
+    int64_t k;
+    nearest(o, d, i, tmin[i], tmax[i], sp->S, sp->c, sp->r, 1, &k);
+    occ[i] = k >= 0;
+  }
+}
+"""
+
+
+class Spheres(ctypes.Structure):
+    """SPHERE_RANGES' view of the spheres: S, centres (S, 3) float32, radii (S,) float64 and the
+    primitive index of sphere 0 (the arrays are the caller's to keep alive)."""
+    _fields_ = [("S", ctypes.c_int64), ("c", ctypes.c_void_p), ("r", ctypes.c_void_p), ("offset", ctypes.c_int64)]
+
 
 _state: dict = {}
 VP, I64 = ctypes.c_void_p, ctypes.c_int64

@@ -26,6 +26,11 @@ from ..lights import AreaEmitter, ConstantEnvironment, LightSet, PointLight
 from ..types import Hits, Interaction, Rays, take
 from ..vecmath import rows_where
 
+# The analytic spheres queried inside the Embree loop's pass, each task's rays right after their
+# triangles (Scene._spheres_in_pass): the same bits as the spheres' own passes after it. False
+# (tests, A/B timings): those passes.
+SPHERES_IN_PASS = True
+
 
 @dataclass
 class Shape:
@@ -251,6 +256,9 @@ class Scene:
         threads.adapt()  # a shared machine: see mcrender.threads
         if not distances and self.spheres is None and hasattr(self.intersector, "closest_prim"):
             return Hits(None, self.intersector.closest_prim(rays), None, None)
+        spheres = self._spheres_in_pass(rays)
+        if spheres is not None:
+            return self.intersector.trace_with_spheres(rays, None, spheres)[0]
         h = self.intersector.intersect(rays) if self.intersector is not None else \
             Hits.empty(len(rays), rays.o.device, rays.o.dtype)
         return self._nearer_spheres(rays, h)
@@ -267,8 +275,22 @@ class Scene:
         return Hits(torch.where(hit, t.to(h.t.dtype), h.t), torch.where(hit, k + self.spheres.offset, h.prim),
                     torch.where(hit, torch.zeros_like(h.u), h.u), torch.where(hit, torch.zeros_like(h.v), h.v))
 
+    def _spheres_in_pass(self, *rays: Optional[Rays]):
+        """(centres, radii, primitive index of sphere 0) where the analytic spheres are queried
+        in the intersector's own pass over these rays (Embree's native loop, where the spheres'
+        native loop would serve them: the same bits without its passes over the rays), else None."""
+        sph = self.spheres
+        if sph is None or not SPHERES_IN_PASS or not getattr(self.intersector, "traces_spheres", False):
+            return None
+        if not all(r is None or sph._native(r, r.tmax) for r in rays):
+            return None
+        return sph.center, sph.radius, sph.offset
+
     def occluded(self, rays: Rays) -> Tensor:
         threads.adapt()  # a shared machine: see mcrender.threads
+        spheres = self._spheres_in_pass(rays)
+        if spheres is not None:
+            return self.intersector.trace_with_spheres(None, rays, spheres)[1]
         occ = self.intersector.occluded(rays) if self.intersector is not None else \
             torch.zeros(len(rays), dtype=torch.bool, device=rays.o.device)
         if self.spheres is not None:
@@ -282,6 +304,9 @@ class Scene:
         if not hasattr(self.intersector, "closest_and_occluded"):
             return self.intersect(rays, distances), self.occluded(shadow)
         threads.adapt()  # a shared machine: see mcrender.threads
+        spheres = self._spheres_in_pass(rays, shadow)
+        if spheres is not None:
+            return self.intersector.trace_with_spheres(rays, shadow, spheres)
         h, occ = self.intersector.closest_and_occluded(rays, shadow, distances or self.spheres is not None)
         if self.spheres is not None:
             h, occ = self._nearer_spheres(rays, h), self.spheres.occluded_or(shadow, occ)
@@ -407,8 +432,10 @@ class Scene:
                "compaction": "native row gather" if gw is None else f"torch index_select ({gw})"}
         if self.spheres is not None:
             sw = sphere_native.reason()
-            out["sphere_queries"] = "native float64 loop (torch inside traced stages)" if sw is None else \
-                f"torch float64 ops ({sw})"
+            inside = " inside the Embree loop's pass" if SPHERES_IN_PASS and \
+                getattr(self.intersector, "traces_spheres", False) else ""
+            out["sphere_queries"] = f"native float64 loop{inside} (torch inside traced stages)" if sw is None \
+                else f"torch float64 ops ({sw})"
         return out
 
     def _stages(self) -> str:

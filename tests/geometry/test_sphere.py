@@ -316,3 +316,84 @@ def test_the_native_sphere_loop_is_thread_independent_and_catches_a_mutant(monke
                   {"w": Lambertian(0.5)})
     assert scene.summary()["native_loops"]["sphere_queries"] == \
         "torch float64 ops (off (MCRENDER_SPHERES_NATIVE=0))"
+
+
+def _scene_with_spheres_and(mesh):
+    """The awkward spheres of `_awkward_rays` beside a triangle mesh, queried through Embree."""
+    from mcrender.geometry import embree_native
+    if embree_native.load() is None:
+        pytest.skip(f"native Embree loop: {embree_native.reason()}")
+    S, _, _ = _awkward_rays(8, 3)
+    shapes = [Shape("mesh", mesh, "w")] + [Shape(f"ball{i}", AnalyticSphere(c.double(), float(r)), "w")
+                                           for i, (c, r) in enumerate(zip(S.center, S.radius))]
+    scene = Scene(shapes, {"w": Lambertian(0.5)}, backend="embree")
+    scene.prepare()
+    return scene
+
+
+def check_spheres_in_pass(scene, rays, shadow):
+    """The spheres queried inside the Embree loop's pass (scene.SPHERES_IN_PASS) give the hits
+    and occlusion of their own passes after it, bit for bit, through each of the scene's three
+    queries."""
+    import mcrender.scene.scene as scene_mod
+    out = {}
+    for inside in (False, True):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(scene_mod, "SPHERES_IN_PASS", inside)
+            assert (scene._spheres_in_pass(rays, shadow) is not None) == inside
+            h, occ = scene.intersect_and_occluded(rays, shadow, distances=False)
+            out[inside] = (h, occ, scene.intersect(rays, distances=False), scene.occluded(shadow))
+    (h0, o0, i0, c0), (h1, o1, i1, c1) = out[False], out[True]
+    for a, b in ((h0, h1), (i0, i1)):
+        assert all(torch.equal(x.nan_to_num(-7.0), y.nan_to_num(-7.0)) for x, y in
+                   zip((a.t, a.prim, a.u, a.v), (b.t, b.prim, b.u, b.v)))
+    assert torch.equal(o0, o1) and torch.equal(c0, c1)
+    return h1, o1
+
+
+@pytest.mark.parametrize("mesh", ["few", "many"], ids=["all-pairs", "embree-bvh"])
+def test_spheres_in_the_embree_pass_change_nothing(mesh):
+    """Rays against triangles (a few: the all-pairs kernel; hundreds: Embree's BVH) and the
+    awkward spheres: the one pass equals the three (triangles, then the spheres' merge and
+    occlusion), on one and two threads and over both of the loop's ways of sharing work
+    (tasks of GRAIN rays above PARALLEL_MIN_RAYS); spheres and triangles both win some rays."""
+    from mcrender.geometry import embree_native
+    from mcrender.scene.shapes import sphere as sphere_mesh
+    m = rectangle().transformed(scale(3.0)) if mesh == "few" else sphere_mesh(3, (0.5, -0.3, 0.2), 1.2)
+    scene = _scene_with_spheres_and(m)
+    assert scene.intersector._native.all_pairs == (mesh == "few")
+    _, rays, _ = _awkward_rays(embree_native.PARALLEL_MIN_RAYS + 5000, 11)
+    _, shadow, _ = _awkward_rays(embree_native.PARALLEL_MIN_RAYS + 3000, 12)
+    shadow = Rays(shadow.o, shadow.d, shadow.tmin, torch.where(torch.isinf(shadow.tmax), 5.0, shadow.tmax))
+    n = torch.get_num_threads()
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            h, occ = check_spheres_in_pass(scene, rays, shadow)
+    finally:
+        torch.set_num_threads(n)
+    F = scene.spheres.offset
+    assert 0.05 < float((h.prim >= F).float().mean()) < 0.9 and 0.02 < float(((h.prim >= 0) & (h.prim < F)).float().mean())
+    assert 0 < int(occ.sum()) < len(occ)
+
+
+def test_spheres_in_the_embree_pass_catch_a_mutant(monkeypatch):
+    """Each of three 1% errors in the folded pass fails the check: the sphere's primitive
+    offset dropped, the triangle hit not ending the spheres' interval, a blocked shadow ray
+    asked again and marked free."""
+    from mcrender.geometry import embree_native
+    scene = _scene_with_spheres_and(rectangle().transformed(scale(3.0)))
+    _, rays, _ = _awkward_rays(4000, 13)
+    _, shadow, _ = _awkward_rays(4000, 14)
+    check_spheres_in_pass(scene, rays, shadow)
+    src = embree_native._SOURCE
+    for wrong in (("prim[i] = kbest + sp->offset;", "prim[i] = kbest;"),
+                  ("const float lim = (a != a || h != h) ? NAN : (a < h ? a : h);", "const float lim = a;"),
+                  ("    if (occ[i]) continue;\n    int64_t k;", "    int64_t k;")):
+        mutant = src.replace(*wrong)
+        assert mutant != src, wrong
+        monkeypatch.setattr(embree_native, "_SOURCE", mutant)
+        monkeypatch.setattr(embree_native, "_state", {})
+        mut = _scene_with_spheres_and(rectangle().transformed(scale(3.0)))
+        with pytest.raises(AssertionError):
+            check_spheres_in_pass(mut, rays, shadow)
