@@ -10,8 +10,8 @@ from ..estimators.direct import closest_hits, estimate_direct
 from ..registry import INTEGRATORS
 from ..samplers.base import Slot
 from ..shading import ShadingPoint
-from ..types import take
-from ..vecmath import add_rows, rows_where
+from ..types import Hits, take
+from ..vecmath import add_rows, put, rows_where
 from .base import Integrator, depth_param, estimator_param
 from .contract import LiStats
 from .path import _arrive, _EmissionWeight
@@ -37,8 +37,21 @@ class DirectIntegrator(Integrator):
         stats = (stats or LiStats()).begin(len(rays), rays.o.device)
         stats.rays_per_depth.append(len(rays))
         # ---------------------- emission seen directly ----------------------
-        si, L, mat, frame, wo_local = _arrive(scene, rays, closest_hits(scene, rays), None, torch.tensor(True),
-                                              _UNWEIGHTED)  # (fused)
+        hits = closest_hits(scene, rays)
+        if COMPACT_BEFORE_ARRIVE and self.continues(0) and isinstance(hits, Hits):
+            # (the hit rows first: their vertices are built once, compact, and the rays that
+            # escaped see the environment)
+            idx = rows_where(hits.valid)
+            if idx.numel() < len(rays):
+                L = scene.lights.environment(rays.d).expand(len(rays), 3).contiguous()  # (dense: written below)
+                if idx.numel():
+                    si, Le, mat, frame, wo_local = _arrive(scene, rays.index(idx), hits.index(idx), None,
+                                                           torch.tensor(True), _UNWEIGHTED)  # (fused)
+                    put(L, idx, Le)
+                    sp = ShadingPoint(si, take(-rays.d, idx), mat, frame, wo_local, Slot.of(idx, 0))
+                    return self._direct(scene, sp, sampler, stats, L, idx)
+                return L, stats.finish()
+        si, L, mat, frame, wo_local = _arrive(scene, rays, hits, None, torch.tensor(True), _UNWEIGHTED)  # (fused)
         if not self.continues(0):
             return L, stats.finish()
         # ---------------------- direct lighting at the first hit ----------------------
@@ -46,7 +59,18 @@ class DirectIntegrator(Integrator):
         if idx.numel():
             sp = ShadingPoint(si.index(idx), take(-rays.d, idx), take(mat, idx), frame.index(idx),
                               take(wo_local, idx), Slot.of(idx, 0))
-            c = estimate_direct(scene, sp, sampler, self.estimator)
-            stats.check("direct", 1, c, idx, sp.mat, self.estimator.describe())
-            L = add_rows(L, idx, c)  # (L is this function's own: added in place)
+            return self._direct(scene, sp, sampler, stats, L, idx)
         return L, stats.finish()
+
+    def _direct(self, scene, sp: ShadingPoint, sampler, stats, L, idx):
+        """L (N, 3) plus the direct lighting at the shading points sp of its rows idx."""
+        c = estimate_direct(scene, sp, sampler, self.estimator)
+        stats.check("direct", 1, c, idx, sp.mat, self.estimator.describe())
+        L = add_rows(L, idx, c)  # (L is this function's own: added in place)
+        return L, stats.finish()
+
+
+# The direct integrator's camera hits compacted before `_arrive` builds their vertices (rays that
+# escape get the environment's radiance apart): the same image bit for bit. False (tests, A/B
+# timings): every row's vertex is built, then the hits gathered out of them.
+COMPACT_BEFORE_ARRIVE = True

@@ -314,3 +314,31 @@ def test_vertex_as_one_stage_changes_nothing(monkeypatch, integ):
     assert ca == 0 and cb > 0, (ca, cb)
     assert torch.equal(a.image.nan_to_num(-1.0), b.image.nan_to_num(-1.0))
     assert a.rays_per_depth == b.rays_per_depth and a.discarded == b.discarded and a.invalid == b.invalid
+
+
+@pytest.mark.parametrize("estimator", ["mis", "light", "bsdf"])
+def test_direct_hits_compacted_before_their_vertices_change_nothing(monkeypatch, estimator):
+    """The direct integrator builds the vertices of its camera hits only (the escaped rays take
+    the environment's radiance apart): the image bit for bit, the counts and rays per depth of
+    building every row's vertex first, in a scene whose camera sees the environment."""
+    from pathlib import Path
+
+    import mcrender.integrators.direct as direct
+    from mcrender.scene import load_mitsuba
+    xml = Path(__file__).resolve().parents[1] / "data" / "veach_mis.xml"
+    scene = load_mitsuba(str(xml), params={"res_x": "40", "res_y": "24", "spp": "4"})
+    calls, orig = [], direct.rows_where
+
+    def rows_where(mask):
+        r = orig(mask)
+        calls.append((r.numel(), mask.numel()))
+        return r
+    monkeypatch.setattr(direct, "rows_where", rows_where)
+    out = {}
+    for first in (False, True):
+        monkeypatch.setattr(direct, "COMPACT_BEFORE_ARRIVE", first)
+        out[first] = render(scene, {"type": "direct", "estimator": estimator}, spp=4, seed=17, chunk_size=1500)
+    a, b = out[False], out[True]
+    assert calls and all(k < n for k, n in calls) and len(calls) % 2 == 0  # (some rays escape in every chunk)
+    assert torch.equal(a.image, b.image)
+    assert a.rays_per_depth == b.rays_per_depth and a.discarded == b.discarded and a.invalid == b.invalid
