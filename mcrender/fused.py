@@ -3,8 +3,9 @@
 A bounce of the path tracer is three stages between the ray queries (see
 mcrender.integrators.path): *arrive* (the surface interaction, the emission found and its MIS
 weight, the shading point), *next-event setup* (light sample, f at its direction, MIS weight,
-shadow ray) and *continue* (BSDF sample, throughput, roulette probability, next ray). Each is
-one Python function over batched tensors; decorated with `@fused`, it runs as one inductor
+shadow ray) and *continue* (BSDF sample, throughput, roulette probability, next ray), or where
+it can, one stage that calls the three (`_vertex`: a stage called inside another's trace or
+warm-up is part of it). Each is one Python function over batched tensors; decorated with `@fused`, it runs as one inductor
 graph (C++/OpenMP on the CPU, Triton on the GPU) instead of ~50 whole-array eager ops. Random
 numbers are drawn outside the stages, so compiled and eager renders take the same decisions
 from the same seed.
@@ -38,6 +39,7 @@ import collections
 import contextlib
 import functools
 import os
+import threading
 import time
 import warnings
 from typing import Optional
@@ -53,7 +55,7 @@ from .errors import ConfigError
 # for even the cold compile
 AUTO_MIN_SAMPLES = 1 << 25
 _ON, _OFF = ("1", "on", "true", "yes"), ("0", "off", "false", "no")
-_state = {"active": False, "inside": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None,
+_state = {"active": False, "compile_s": 0.0, "graphs": 0, "calls": 0, "unavailable": None,
           "built": 0, "loaded": 0, "aot_calls": 0, "fallback": {}, "swept": 0, "warm_ups": 0, "scene_keys": None,
           "used": set(), "variants": {}}
 # (used: keys of the packages the current render ran; variants: key -> its aot variant)
@@ -129,34 +131,36 @@ def holds_threads() -> bool:
     return mode() == "jit" or bool(_failed)
 
 
-def _render_what(integrator) -> str:
-    return repr(sorted(integrator.describe().items(), key=lambda kv: kv[0]))
+def _render_what(integrator, strict: bool = False) -> str:
+    # (strict renders run other stages: the path tracer's vertex as three, see path.VERTEX_STAGE)
+    return repr(sorted(integrator.describe().items(), key=lambda kv: kv[0])) + ("|strict" if strict else "")
 
 
-def is_warm(scene, integrator) -> bool:
+def is_warm(scene, integrator, strict: bool = False) -> bool:
     """Whether an earlier compiled render of this scene (same content, same code) with this
-    integrator ran all its stages from packages, and those packages are still on disk."""
+    integrator (strict or not) ran all its stages from packages, and those packages are still
+    on disk."""
     if mode() != "auto":
         return False
     from . import aot
     try:
-        marker = aot.render_key(aot.scene_key(scene), _render_what(integrator))
+        marker = aot.render_key(aot.scene_key(scene), _render_what(integrator, strict))
         keys = marker.read_text().split() if marker.exists() else []
     except Exception:  # (a scene the fingerprint cannot walk: no packages for it either)
         return False
     return bool(keys) and all(aot.exists(k) for k in keys)
 
 
-def note_render(scene, integrator) -> None:
-    """After a compiled render: mark its setting warm when every stage ran from a package (the
-    marker lists the packages' keys), and mark those packages used now."""
+def note_render(scene, integrator, strict: bool = False) -> None:
+    """After a compiled render (strict or not): mark its setting warm when every stage ran from a
+    package (the marker lists the packages' keys), and mark those packages used now."""
     if not _state["active"] or _state["aot_calls"] == 0 or _state["calls"] != _state["aot_calls"]:
         return
     from . import aot
     keys = sorted(_state["used"])
     aot.touch(keys)
     try:
-        p = aot.render_key(_scene_key(scene), _render_what(integrator))
+        p = aot.render_key(_scene_key(scene), _render_what(integrator, strict))
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp")
         tmp.write_text("\n".join(keys) + "\n")
@@ -292,16 +296,19 @@ def _package(fn, args, kwargs):
     return pkg, leaves
 
 
+_inside_depth = threading.local()  # (per thread: another thread's stages run as usual meanwhile)
+
+
 @contextlib.contextmanager
 def _inside():
     """A stage's eager warm-up or its trace for a package: the stages it calls run as its own
     code (a stage made of others, path._vertex, would otherwise build or call their packages;
     torch.export's non-strict trace is not `is_compiling`)."""
-    was, _state["inside"] = _state["inside"], True
+    _inside_depth.n = getattr(_inside_depth, "n", 0) + 1
     try:
         yield
     finally:
-        _state["inside"] = was
+        _inside_depth.n -= 1
 
 
 def _no_package(fn, key, exc):
@@ -344,7 +351,8 @@ def fused(fn=None, *, when=None):
 
     @functools.wraps(fn)
     def run(*args, **kwargs):
-        if not _state["active"] or _state["inside"] or torch.is_grad_enabled() or torch.compiler.is_compiling() \
+        if not _state["active"] or getattr(_inside_depth, "n", 0) or torch.is_grad_enabled() \
+                or torch.compiler.is_compiling() \
                 or _rows(args) < 2 \
                 or (when is not None and not when(*args, **kwargs)):
             # (batches of 0 or 1 rows run eager: dynamo specializes those sizes, and a late

@@ -267,7 +267,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
     malloc.keep_freed_memory()  # (once per process: stage outputs reuse freed pages, mcrender.malloc)
     scene.prepare()
     needs_grad = _needs_graph(scene)
-    compiled = fused.decide(P * spp, needs_grad, warm=not needs_grad and fused.is_warm(scene, integ))
+    compiled = fused.decide(P * spp, needs_grad, warm=not needs_grad and fused.is_warm(scene, integ, strict))
     fused.reset_report()
     with ctx, fused.active(compiled, fixed_scene=True):
         try:
@@ -279,7 +279,7 @@ def render(scene, integrator=None, spp: Optional[int] = None, seed: int = 0, chu
         finally:
             threads.hold(False)
         if not interrupted:
-            fused.note_render(scene, integ)
+            fused.note_render(scene, integ, strict)
         compile_report = fused.report()
     if scene.device.type == "cuda":
         torch.cuda.synchronize()

@@ -109,7 +109,7 @@ def shares_cornell_packages(test):
 def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
     """Path tracing with MIS and roulette from depth 2: the stages, built into four
     ahead-of-time packages (the vertex stage, the last depth's `_arrive`, the light samples'
-    accumulation and the camera rays; the sphere queries run in their native loop), give the eager
+    accumulation and the camera rays; the sphere queries run inside the Embree loop's pass), give the eager
     image to float tolerance with the same discarded counts; a second render with another
     chunk size, more depths and another spp builds nothing new; another
     process loads the packages (auto then compiles even this small render) and gives the same

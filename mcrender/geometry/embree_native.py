@@ -182,7 +182,7 @@ int64_t mc_trace(void* fi, void* fo, void* fi8, void* fo8, void* scene,
   const int64_t q = trace_tris(fi, fo, fi8, fo8, scene, co, cd, ctmin, ctmax, cb, ce, prim, t, u, v,
                                oo, od, otmin, otmax, ob, oe, occ);
   if (sp && sp->S > 0) {
-    if (ce > cb) spheres_merge_range(sp, co, cd, ctmin, ctmax, cb, ce, t, prim, u, v);
+    if (ce > cb && t && u && v) spheres_merge_range(sp, co, cd, ctmin, ctmax, cb, ce, t, prim, u, v);
     if (oe > ob) spheres_occluded_range(sp, oo, od, otmin, otmax, ob, oe, occ);
   }
   return q;

@@ -75,7 +75,7 @@ static double nearest(const float* o, const float* d, int64_t i, double t_lo, do
 }
 """
 
-_SOURCE = CORE + r"""
+_LOOPS = r"""
 
 /* For n rays (o, d (n, 3) float32, tmin, lim (n,) float32) and S spheres (c (S, 3) float32, r (S,)
    float64): the nearest root t_out (n,) float32 (INFINITY: none) and its sphere k_out (n,), -1 for
@@ -92,39 +92,32 @@ void mc_spheres(int64_t n, const float* o, const float* d, const float* tmin, co
 /* The closest query merged with the triangle hits (ht, hprim, hu, hv) (n,): each ray's interval
    ends at min(its tmax, ht) (NaN in either: NaN, as torch.minimum); where a sphere is nearer,
    its root (as float32), sphere index + offset and u = v = 0, else the triangle hit's own
-   fields: the values of `SceneGeometry._nearer_spheres`' torch.where's, in one pass. */
+   fields: the values of `SceneGeometry._nearer_spheres`' torch.where's, in one pass (the
+   triangle hits copied, then SPHERE_RANGES' merge in place, blocks of 4096 rays a task). */
 void mc_spheres_merge(int64_t n, const float* o, const float* d, const float* tmin, const float* tmax,
                       int64_t S, const float* c, const double* r, const float* ht, const int64_t* hprim,
                       const float* hu, const float* hv, int64_t offset, float* t_out, int64_t* prim_out,
                       float* u_out, float* v_out, int nthreads) {
+  const struct Spheres sp = {S, c, r, offset};
 #pragma omp parallel for schedule(static) num_threads(nthreads)
-  for (int64_t i = 0; i < n; ++i) {
-    const float a = tmax[i], h = ht[i];
-    const float lim = (a != a || h != h) ? NAN : (a < h ? a : h);
-    int64_t kbest;
-    const double best = nearest(o, d, i, tmin[i], lim, S, c, r, 0, &kbest);
-    const int hit = kbest >= 0;
-    t_out[i] = hit ? (float)best : h;
-    prim_out[i] = hit ? kbest + offset : hprim[i];
-    u_out[i] = hit ? 0.0f : hu[i];
-    v_out[i] = hit ? 0.0f : hv[i];
+  for (int64_t b = 0; b < n; b += 4096) {
+    const int64_t e = b + 4096 < n ? b + 4096 : n;
+    for (int64_t i = b; i < e; ++i) { t_out[i] = ht[i]; prim_out[i] = hprim[i]; u_out[i] = hu[i]; v_out[i] = hv[i]; }
+    spheres_merge_range(&sp, o, d, tmin, tmax, b, e, t_out, prim_out, u_out, v_out);
   }
 }
 
 /* occ_out = occ_in | (a sphere blocks the ray's interval (tmin, tmax)): the spheres are not
-   asked where the triangles block already. */
+   asked where the triangles block already (occ_in copied, then SPHERE_RANGES' occlusion). */
 void mc_spheres_occluded(int64_t n, const float* o, const float* d, const float* tmin, const float* tmax,
                          int64_t S, const float* c, const double* r, const uint8_t* occ_in, uint8_t* occ_out,
                          int nthreads) {
+  const struct Spheres sp = {S, c, r, 0};
 #pragma omp parallel for schedule(static) num_threads(nthreads)
-  for (int64_t i = 0; i < n; ++i) {
-    uint8_t blocked = occ_in[i] != 0;
-    if (!blocked) {
-      int64_t k;
-      nearest(o, d, i, tmin[i], tmax[i], S, c, r, 1, &k);
-      blocked = k >= 0;
-    }
-    occ_out[i] = blocked;
+  for (int64_t b = 0; b < n; b += 4096) {
+    const int64_t e = b + 4096 < n ? b + 4096 : n;
+    for (int64_t i = b; i < e; ++i) occ_out[i] = occ_in[i] != 0;
+    spheres_occluded_range(&sp, o, d, tmin, tmax, b, e, occ_out);
   }
 }
 """
@@ -159,6 +152,9 @@ static void spheres_occluded_range(const struct Spheres* sp, const float* o, con
   }
 }
 """
+
+
+_SOURCE = CORE + SPHERE_RANGES + _LOOPS
 
 
 class Spheres(ctypes.Structure):

@@ -43,14 +43,18 @@ class DirectIntegrator(Integrator):
             # escaped see the environment)
             idx = rows_where(hits.valid)
             if idx.numel() < len(rays):
-                L = scene.lights.environment(rays.d).expand(len(rays), 3).contiguous()  # (dense: written below)
+                env = scene.lights.environment(rays.d).expand(len(rays), 3)
                 if idx.numel():
                     si, Le, mat, frame, wo_local = _arrive(scene, rays.index(idx), hits.index(idx), None,
                                                            torch.tensor(True), _UNWEIGHTED)  # (fused)
+                    # (a copy of the environment's values, in torch.where's dtype, written in
+                    # place: never the environment's own tensor, which autograd may have saved)
+                    L = torch.empty_like(env, dtype=torch.result_type(env, Le), memory_format=torch.contiguous_format)
+                    L.copy_(env)
                     put(L, idx, Le)
                     sp = ShadingPoint(si, take(-rays.d, idx), mat, frame, wo_local, Slot.of(idx, 0))
                     return self._direct(scene, sp, sampler, stats, L, idx)
-                return L, stats.finish()
+                return env.clone(memory_format=torch.contiguous_format), stats.finish()
         si, L, mat, frame, wo_local = _arrive(scene, rays, hits, None, torch.tensor(True), _UNWEIGHTED)  # (fused)
         if not self.continues(0):
             return L, stats.finish()

@@ -105,9 +105,11 @@ class PathIntegrator(Integrator):
         # dropped before their (empty) vertices are built (else: below, with the other ends)
         drop_escaped = getattr(scene.lights, "env", True) is None
         # the vertex's three stages as one (`_vertex`) where each vertex takes one light sample
-        # and its rows are hits (no environment: the escaped rays' rows are dropped first) whose
-        # BSDFs run fused; not in strict renders, which name each bad emission value
+        # and its rows are all hits (no environment, and a scene whose closest hits are Hits: the
+        # escaped rays' rows are dropped first) whose BSDFs run fused; not in strict renders,
+        # which name each bad emission value (fused.is_warm keeps their packages apart)
         one_stage = (VERTEX_STAGE and nee and not one and cfg.n_light == 1 and drop_escaped and not stats.strict
+                     and hasattr(scene, "intersect") and hasattr(scene, "interaction")
                      and fuses_bsdf_stages(scene) and fuses_bsdf_stages(scene, sampling=True))
         def end(rows: Tensor) -> None:
             # the paths at these rows end: their radiance is final (each camera sample's path
@@ -137,7 +139,7 @@ class PathIntegrator(Integrator):
             # its albedo otherwise)
             rr = rr_rule is not None and depth >= self.rr_depth
             rule = rr_rule if rr or rr_rule == "throughput" else None
-            if one_stage and self.continues(depth):
+            if one_stage and isinstance(hits, Hits) and self.continues(depth):
                 # ---------------------- the vertex as one stage ----------------------
                 # (emission, next-event estimation and the continuation of every row in one
                 # pass, `_vertex`; the numbers drawn for all rows first, in the order of the

@@ -300,8 +300,8 @@ def test_the_native_sphere_loop_is_thread_independent_and_catches_a_mutant(monke
     finally:
         torch.set_num_threads(n)
     assert all(torch.equal(a, b) for a, b in zip(one, two))
-    for wrong in (("- r * r;", "- 1.02 * r * r;"), ("? kbest + offset :", "? kbest :"),
-                  ("uint8_t blocked = occ_in[i] != 0;", "uint8_t blocked = 0;")):
+    for wrong in (("- r * r;", "- 1.02 * r * r;"), ("prim[i] = kbest + sp->offset;", "prim[i] = kbest;"),
+                  ("occ_out[i] = occ_in[i] != 0;", "occ_out[i] = 0;")):
         mutant = sphere_native._SOURCE.replace(*wrong)
         assert mutant != sphere_native._SOURCE
         monkeypatch.setattr(sphere_native, "_SOURCE", mutant)
@@ -323,6 +323,8 @@ def _scene_with_spheres_and(mesh):
     from mcrender.geometry import embree_native
     if embree_native.load() is None:
         pytest.skip(f"native Embree loop: {embree_native.reason()}")
+    if sphere_native.load() is None:
+        pytest.skip(f"native sphere loop: {sphere_native.reason()}")
     S, _, _ = _awkward_rays(8, 3)
     shapes = [Shape("mesh", mesh, "w")] + [Shape(f"ball{i}", AnalyticSphere(c.double(), float(r)), "w")
                                            for i, (c, r) in enumerate(zip(S.center, S.radius))]
@@ -355,8 +357,8 @@ def check_spheres_in_pass(scene, rays, shadow):
 def test_spheres_in_the_embree_pass_change_nothing(mesh):
     """Rays against triangles (a few: the all-pairs kernel; hundreds: Embree's BVH) and the
     awkward spheres: the one pass equals the three (triangles, then the spheres' merge and
-    occlusion), on one and two threads and over both of the loop's ways of sharing work
-    (tasks of GRAIN rays above PARALLEL_MIN_RAYS); spheres and triangles both win some rays."""
+    occlusion), on one and two threads (two: tasks of GRAIN rays, the batch being above
+    PARALLEL_MIN_RAYS); spheres and triangles both win some rays."""
     from mcrender.geometry import embree_native
     from mcrender.scene.shapes import sphere as sphere_mesh
     m = rectangle().transformed(scale(3.0)) if mesh == "few" else sphere_mesh(3, (0.5, -0.3, 0.2), 1.2)

@@ -316,6 +316,49 @@ def test_vertex_as_one_stage_changes_nothing(monkeypatch, integ):
     assert a.rays_per_depth == b.rays_per_depth and a.discarded == b.discarded and a.invalid == b.invalid
 
 
+def test_vertex_stage_is_not_taken_where_rows_may_not_be_kept(monkeypatch):
+    """A scene that offers `trace` alone (its escaped rows reach the vertex stage, not kept
+    there) and a strict render take the three stages: _vertex is never called, and the trace-only
+    scene's radiance is the same with VERTEX_STAGE on and off."""
+    import mcrender.integrators.path as path
+    from mcrender.sampler import Sampler
+    scene = cornell(res=8)
+    scene.prepare()
+
+    class TraceOnly:  # (SceneLike's required queries only)
+        def __init__(self, s):
+            self.bsdf_table, self.lights, self._s = s.bsdf_table, s.lights, s
+
+        def trace(self, rays):
+            return self._s.trace(rays)
+
+        def occluded(self, rays):
+            return self._s.occluded(rays)
+
+        def material(self, si):
+            return self._s.material(si)
+
+    calls, orig = [0], path._vertex
+
+    def vertex(*a, **k):
+        calls[0] += 1
+        return orig(*a, **k)
+    monkeypatch.setattr(path, "_vertex", vertex)
+    integ = make_integrator({"type": "path", "max_depth": 5, "rr_depth": 1})
+    n = 500
+    rays = scene.camera.sample_rays(torch.arange(n) % 64, torch.rand(n, 2, generator=torch.Generator().manual_seed(2)))
+    out = {}
+    for one in (False, True):
+        monkeypatch.setattr(path, "VERTEX_STAGE", one)
+        out[one] = integ.Li(TraceOnly(scene), rays, Sampler(3))[0]
+    assert calls[0] == 0 and torch.equal(out[False].nan_to_num(-1.0), out[True].nan_to_num(-1.0))
+    assert (out[True] > 0).any()
+    render(scene, {"type": "path", "max_depth": 4}, spp=2, seed=1, strict=True)
+    assert calls[0] == 0
+    render(scene, {"type": "path", "max_depth": 4}, spp=2, seed=1)
+    assert calls[0] > 0
+
+
 @pytest.mark.parametrize("estimator", ["mis", "light", "bsdf"])
 def test_direct_hits_compacted_before_their_vertices_change_nothing(monkeypatch, estimator):
     """The direct integrator builds the vertices of its camera hits only (the escaped rays take
@@ -327,18 +370,17 @@ def test_direct_hits_compacted_before_their_vertices_change_nothing(monkeypatch,
     from mcrender.scene import load_mitsuba
     xml = Path(__file__).resolve().parents[1] / "data" / "veach_mis.xml"
     scene = load_mitsuba(str(xml), params={"res_x": "40", "res_y": "24", "spp": "4"})
-    calls, orig = [], direct.rows_where
-
-    def rows_where(mask):
-        r = orig(mask)
-        calls.append((r.numel(), mask.numel()))
-        return r
-    monkeypatch.setattr(direct, "rows_where", rows_where)
+    rows, orig = {False: [], True: []}, direct._arrive
     out = {}
     for first in (False, True):
+        def arrive(scene, rays, *a, **k):
+            rows[first].append(len(rays))
+            return orig(scene, rays, *a, **k)
+        monkeypatch.setattr(direct, "_arrive", arrive)
         monkeypatch.setattr(direct, "COMPACT_BEFORE_ARRIVE", first)
         out[first] = render(scene, {"type": "direct", "estimator": estimator}, spp=4, seed=17, chunk_size=1500)
     a, b = out[False], out[True]
-    assert calls and all(k < n for k, n in calls) and len(calls) % 2 == 0  # (some rays escape in every chunk)
+    # (the new path builds the vertices of fewer rows: some rays escape in every chunk)
+    assert len(rows[True]) == len(rows[False]) > 1 and all(x < y for x, y in zip(rows[True], rows[False]))
     assert torch.equal(a.image, b.image)
     assert a.rays_per_depth == b.rays_per_depth and a.discarded == b.discarded and a.invalid == b.invalid
