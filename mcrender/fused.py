@@ -5,8 +5,8 @@ mcrender.integrators.path): *arrive* (the surface interaction, the emission foun
 weight, the shading point), *next-event setup* (light sample, f at its direction, MIS weight,
 shadow ray) and *continue* (BSDF sample, throughput, roulette probability, next ray), or where
 it can, one stage that calls the three (`_vertex`: a stage called inside another's trace or
-warm-up is part of it). Each is one Python function over batched tensors; decorated with `@fused`, it runs as one inductor
-graph (C++/OpenMP on the CPU, Triton on the GPU) instead of ~50 whole-array eager ops. Random
+warm-up is part of it). Each is one Python function over batched tensors; decorated with
+`@fused`, it runs as one inductor graph (C++/OpenMP on the CPU, Triton on the GPU) instead of ~50 whole-array eager ops. Random
 numbers are drawn outside the stages, so compiled and eager renders take the same decisions
 from the same seed.
 
