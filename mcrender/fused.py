@@ -6,9 +6,9 @@ weight, the shading point), *next-event setup* (light sample, f at its direction
 shadow ray) and *continue* (BSDF sample, throughput, roulette probability, next ray), or where
 it can, one stage that calls the three (`_vertex`: a stage called inside another's trace or
 warm-up is part of it). Each is one Python function over batched tensors; decorated with
-`@fused`, it runs as one inductor graph (C++/OpenMP on the CPU, Triton on the GPU) instead of ~50 whole-array eager ops. Random
-numbers are drawn outside the stages, so compiled and eager renders take the same decisions
-from the same seed.
+`@fused`, it runs as one inductor graph (C++/OpenMP on the CPU, Triton on the GPU) instead of
+~50 whole-array eager ops. Random numbers are drawn outside the stages, so compiled and eager
+renders take the same decisions from the same seed.
 
     MCRENDER_COMPILE=auto   (default) compile renders that need no gradient when packages of
                             their stages are on disk already (a scene rendered compiled
