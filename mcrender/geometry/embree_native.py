@@ -173,7 +173,9 @@ static int64_t trace_tris(void* fi, void* fo, void* fi8, void* fo8, void* scene,
 
 /* One share of a pass: the triangles' queries, then, where sp holds spheres, the same rays
    against them while they are still in this core's cache (the closest hits need t, u, v: the
-   spheres' interval ends at the triangle hit). The spheres' queries are not counted. */
+   spheres' interval ends at the triangle hit: NativeScene.trace always asks for them with
+   spheres, and the guard below only keeps a NULL from being read). The spheres' queries are not
+   counted. */
 int64_t mc_trace(void* fi, void* fo, void* fi8, void* fo8, void* scene,
               const float* co, const float* cd, const float* ctmin, const float* ctmax,
               int64_t cb, int64_t ce, int64_t* prim, float* t, float* u, float* v,

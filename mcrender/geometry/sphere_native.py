@@ -122,13 +122,14 @@ void mc_spheres_occluded(int64_t n, const float* o, const float* d, const float*
 }
 """
 
-# The merge and the occlusion of `_SOURCE`'s loops for a range of rays, on the calling thread: what
-# the Embree loop runs after each of its tasks' triangle queries, on rays still in the core's cache.
+# The merge and the occlusion for a range of rays, on the calling thread: what `_LOOPS` run on each
+# of their blocks, and the Embree loop after each of its tasks' triangle queries, on rays still in
+# the core's cache (one copy of the code: the two give the same bits).
 SPHERE_RANGES = r"""
 /* The scene's analytic spheres as the Embree loop takes them (NULL or S = 0: none) */
 struct Spheres { int64_t S; const float* c; const double* r; int64_t offset; };
 
-/* mc_spheres_merge's body for rays [b, e), in place on the triangle hits (t, prim, u, v) */
+/* The spheres merged into the triangle hits (t, prim, u, v) of rays [b, e), in place */
 static void spheres_merge_range(const struct Spheres* sp, const float* o, const float* d, const float* tmin,
                                 const float* tmax, int64_t b, int64_t e, float* t, int64_t* prim, float* u,
                                 float* v) {
@@ -141,7 +142,7 @@ static void spheres_merge_range(const struct Spheres* sp, const float* o, const 
   }
 }
 
-/* mc_spheres_occluded's body for rays [b, e), in place on occ */
+/* occ |= a sphere blocks the ray, for rays [b, e), in place (rays occ marks are not asked) */
 static void spheres_occluded_range(const struct Spheres* sp, const float* o, const float* d, const float* tmin,
                                    const float* tmax, int64_t b, int64_t e, uint8_t* occ) {
   for (int64_t i = b; i < e; ++i) {
