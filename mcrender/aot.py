@@ -88,7 +88,13 @@ TIMING_ROUNDS = 5  # calls of each variant, alternated, on the build's inputs (t
 TIMING_ROWS = 1 << 16  # a smaller batch is repeated to this many rows for the timing (call
                        # overheads would decide otherwise)
 AGREE_FRACTION = 1e-3  # a variant is dropped when more of an output's entries than this differ
-                       # from the eager stage's beyond float32 rounding
+                       # from the eager stage's beyond float32 rounding ...
+AGREE_ROWS = 4  # ... and than this many rows' worth of them: in a small build batch one lane whose
+                # value rounds the other way is more than AGREE_FRACTION (the Cornell-with-sphere
+                # test scene, 197 rows: two inactive shadow rays between nearly coplanar points,
+                # tmax -1 and contribution 0, pointed elsewhere in split-scalar, which was dropped
+                # for the unrewritten graph, a second whole build); at most one row in
+AGREE_ROWS_PER = 50  # this many (an output of a few rows, or a number, is checked entry by entry)
 
 
 def _build_options() -> dict:
@@ -684,9 +690,10 @@ def _fastest(libs: dict, example: tuple, batched: list, device: torch.device, re
 
 def _agrees(out: list, ref: list) -> None:
     """Raise ValueError unless each output matches the eager stage's: the same dtypes and
-    shapes, and at most AGREE_FRACTION of the entries of each output differ (floats: by more
-    than 1e-4 of their row's largest entry plus 1e-6; NaN only where NaN). A lane whose
-    comparison flips by float rounding changes many of its outputs; a wrong rewrite, most lanes."""
+    shapes, and at most AGREE_FRACTION of the entries of each output differ, or AGREE_ROWS rows'
+    worth of them where that is more (at most one row in AGREE_ROWS_PER; floats: by more than
+    1e-4 of their row's largest entry plus 1e-6; NaN only where NaN). A lane whose comparison flips by float rounding changes many
+    of its outputs; a wrong rewrite, most lanes."""
     if len(out) != len(ref):
         raise ValueError(f"{len(out)} outputs, the stage has {len(ref)}")
     for i, (x, y) in enumerate(zip(out, ref)):
@@ -700,7 +707,10 @@ def _agrees(out: list, ref: list) -> None:
         else:
             same = x == y
         bad = int((~same).sum())
-        if bad > AGREE_FRACTION * max(1, same.numel()):
+        rows = same.shape[0] if same.ndim else 0
+        # (rows' worth: up to AGREE_ROWS, at most one in AGREE_ROWS_PER of the output's rows)
+        flips = min(AGREE_ROWS, rows // AGREE_ROWS_PER) * (same.numel() // rows if rows else 0)
+        if bad > max(AGREE_FRACTION * max(1, same.numel()), flips):
             raise ValueError(f"output {i}: {bad} of {same.numel()} entries differ from the eager stage's")
 
 

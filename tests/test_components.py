@@ -489,6 +489,22 @@ def test_agreement_check():
                 [x, x > 0], [x, x < 0, torch.arange(1000)]):
         with pytest.raises(ValueError):
             aot._agrees(bad, ref)
+    # a small batch: up to AGREE_ROWS whole rows may round the other way (one in AGREE_ROWS_PER
+    # rows at most), not more; an output of a few rows or a number is checked entry by entry
+    for rows, wrong, ok in ((200, 4, True), (200, 5, False), (100, 2, True), (100, 3, False),
+                            (1000, 4, True), (1000, 5, False), (49, 1, False)):
+        y = torch.randn(rows, 3)
+        got = y.clone()
+        got[:wrong] = -got[:wrong] - 1
+        if ok:
+            aot._agrees([got], [y])
+        else:
+            with pytest.raises(ValueError, match=f"output 0: {3 * wrong} of {3 * rows}"):
+                aot._agrees([got], [y])
+    with pytest.raises(ValueError):
+        aot._agrees([torch.tensor(2.0), torch.ones(3)], [torch.tensor(1.0), torch.ones(3)])
+    with pytest.raises(ValueError):
+        aot._agrees([torch.tensor([1.0, 2.0, 3.0])], [torch.tensor([1.0, 2.0, 4.0])])
 
 
 def test_the_variant_setting_is_in_the_keys(monkeypatch, tmp_path):

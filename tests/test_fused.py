@@ -430,14 +430,18 @@ def test_mixed_light_kinds_get_a_package(monkeypatch, aot_dir):
 def test_albedo_roulette_builds_its_lazy_tables_before_export(monkeypatch, tmp_path, aot_dir):
     """Albedo roulette reads the rough metal's albedo table, built lazily at its first use: a
     stage runs eager once before its package is built, so the table exists as real values before export traces the
-    stage (a table built inside the trace would be a fake tensor). Same image as eager."""
+    stage (a table built inside the trace would be a fake tensor). Same image as eager. (Roulette
+    from depth 0: every vertex takes the albedo rule, one vertex package, the one this test adds
+    to the other tests' packages: with roulette from depth 1, depth 0 would need a package of its
+    own, without the rule, ~70 s more of building.)"""
     scene = _cornell_with_sphere(tmp_path, res=12)
-    integ = {"type": "path", "max_depth": 5, "rr": "albedo", "rr_depth": 1}
+    integ = {"type": "path", "max_depth": 5, "rr": "albedo", "rr_depth": 0}
     monkeypatch.setenv("MCRENDER_AOT_DIR", str(aot_dir))
     monkeypatch.setenv("MCRENDER_COMPILE", "1")
     res = _compiled(lambda: render(scene, integ, spp=2, seed=8, chunk_size=300))
     c = res.compile
     assert c["aot_calls"] == c["calls"] > 0 and "aot_fallback" not in c, c
+    assert sum(c["aot_variants"].values()) == 4 and c["packages_built"] >= 1, c  # (packages run)
     monkeypatch.setenv("MCRENDER_COMPILE", "0")
     ref = render(scene, integ, spp=2, seed=8, chunk_size=300)
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
