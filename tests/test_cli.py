@@ -34,6 +34,27 @@ def test_cli_render_writes_exr_and_png(tmp_path):
     assert r.returncode == 0 and "triangles" in r.stdout and "intersector" in r.stdout
 
 
+def test_cli_render_keeps_the_variance_sums_only_for_exr(tmp_path, monkeypatch):
+    """A .png keeps the image alone: its render takes no sums of squares (nothing else changes);
+    an .exr's render takes them for its variance layers."""
+    from mcrender import render as render_module
+    from mcrender.cli import main
+    scene = tmp_path / "tiny.yaml"
+    scene.write_text(TINY)
+    seen, orig = [], render_module.render
+
+    def spy(*a, **k):
+        seen.append(k["moments"])
+        return orig(*a, **k)
+
+    monkeypatch.setattr(render_module, "render", spy)
+    assert main(["render", str(scene), "--spp", "2", "--out", str(tmp_path / "a.png")]) == 0
+    assert main(["render", str(scene), "--spp", "2", "--out", str(tmp_path / "b.exr")]) == 0
+    assert seen == [False, True]
+    assert (tmp_path / "a.png").read_bytes() == (tmp_path / "b.png").read_bytes()
+    assert read_exr(tmp_path / "b.exr", with_metadata=True)[1]["layers"]
+
+
 def test_cli_bad_input_exits_nonzero_with_one_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text(TINY.replace("fov: 40", "fov: -1"))

@@ -55,8 +55,10 @@ def cmd_render(args):
     scene = scene_from_args(args)
     integ = make_integrator(integrator_spec(scene, args))
     spp = args.spp or scene.spp
+    # (the per-pixel sums of squares only where a file keeps the variance layers: a .png keeps
+    # the image alone; with a tent filter the layers' sums cost ~10% of a direct-light render)
     res = render(scene, integ, spp=spp, seed=args.seed, chunk_size=args.chunk_size, progress=None,
-                 strict=args.strict, sampler=args.sampler, moments=True)
+                 strict=args.strict, sampler=args.sampler, moments=out.suffix.lower() == ".exr")
     meta = render_metadata(args, scene, res, spp)
     if out.suffix.lower() == ".exr":
         write_exr(out, res.image, meta, {"variance": res.variance_of_mean(), "relvariance": res.relative_variance()})
