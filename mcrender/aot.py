@@ -692,8 +692,8 @@ def _agrees(out: list, ref: list) -> None:
     """Raise ValueError unless each output matches the eager stage's: the same dtypes and
     shapes, and at most AGREE_FRACTION of the entries of each output differ, or AGREE_ROWS rows'
     worth of them where that is more (at most one row in AGREE_ROWS_PER; floats: by more than
-    1e-4 of their row's largest entry plus 1e-6; NaN only where NaN). A lane whose comparison flips by float rounding changes many
-    of its outputs; a wrong rewrite, most lanes."""
+    1e-4 of their row's largest entry plus 1e-6; NaN only where NaN). A lane whose comparison
+    flips by float rounding changes many of its outputs; a wrong rewrite, most lanes."""
     if len(out) != len(ref):
         raise ValueError(f"{len(out)} outputs, the stage has {len(ref)}")
     for i, (x, y) in enumerate(zip(out, ref)):
