@@ -89,7 +89,7 @@ TIMING_ROWS = 1 << 16  # a smaller batch is repeated to this many rows for the t
                        # overheads would decide otherwise)
 AGREE_FRACTION = 1e-3  # a variant is dropped when more of an output's entries than this differ
                        # from the eager stage's beyond float32 rounding ...
-AGREE_ROWS = 4  # ... and than this many rows' worth of them: in a small build batch one lane whose
+AGREE_ROWS = 4  # ... and lie in more rows than this: in a small build batch one lane whose
                 # value rounds the other way is more than AGREE_FRACTION (the Cornell-with-sphere
                 # test scene, 197 rows: two inactive shadow rays between nearly coplanar points,
                 # tmax -1 and contribution 0, pointed elsewhere in split-scalar, which was dropped
@@ -690,9 +690,9 @@ def _fastest(libs: dict, example: tuple, batched: list, device: torch.device, re
 
 def _agrees(out: list, ref: list) -> None:
     """Raise ValueError unless each output matches the eager stage's: the same dtypes and
-    shapes, and at most AGREE_FRACTION of the entries of each output differ, or AGREE_ROWS rows'
-    worth of them where that is more (at most one row in AGREE_ROWS_PER; floats: by more than
-    1e-4 of their row's largest entry plus 1e-6; NaN only where NaN). A lane whose comparison
+    shapes, and at most AGREE_FRACTION of the entries of each output differ, or they lie in at
+    most AGREE_ROWS of its rows (at most one row in AGREE_ROWS_PER; floats: by more than 1e-4
+    of their row's largest entry plus 1e-6; NaN only where NaN). A lane whose comparison
     flips by float rounding changes many of its outputs; a wrong rewrite, most lanes."""
     if len(out) != len(ref):
         raise ValueError(f"{len(out)} outputs, the stage has {len(ref)}")
@@ -707,11 +707,14 @@ def _agrees(out: list, ref: list) -> None:
         else:
             same = x == y
         bad = int((~same).sum())
+        if bad <= AGREE_FRACTION * max(1, same.numel()):
+            continue
+        # (else whole rows: up to AGREE_ROWS of them, at most one in AGREE_ROWS_PER; rows, not
+        # entries, so that one wrong column over many rows does not pass)
         rows = same.shape[0] if same.ndim else 0
-        # (rows' worth: up to AGREE_ROWS, at most one in AGREE_ROWS_PER of the output's rows)
-        flips = min(AGREE_ROWS, rows // AGREE_ROWS_PER) * (same.numel() // rows if rows else 0)
-        if bad > max(AGREE_FRACTION * max(1, same.numel()), flips):
-            raise ValueError(f"output {i}: {bad} of {same.numel()} entries differ from the eager stage's")
+        if rows and int((~same).reshape(rows, -1).any(1).sum()) <= min(AGREE_ROWS, rows // AGREE_ROWS_PER):
+            continue
+        raise ValueError(f"output {i}: {bad} of {same.numel()} entries differ from the eager stage's")
 
 
 _machine: dict = {}

@@ -501,6 +501,13 @@ def test_agreement_check():
         else:
             with pytest.raises(ValueError, match=f"output 0: {3 * wrong} of {3 * rows}"):
                 aot._agrees([got], [y])
+    # (rows, not entries: 12 single entries in 12 of 200 rows are not 4 rows' worth)
+    y = torch.randn(200, 3)
+    got = y.clone()
+    got[torch.arange(12) * 16, torch.arange(12) % 3] += 10
+    with pytest.raises(ValueError, match="output 0: 12 of 600"):
+        aot._agrees([got], [y])
+    aot._agrees([torch.empty(0, 3)], [torch.empty(0, 3)])
     with pytest.raises(ValueError):
         aot._agrees([torch.tensor(2.0), torch.ones(3)], [torch.tensor(1.0), torch.ones(3)])
     with pytest.raises(ValueError):
