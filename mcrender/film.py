@@ -199,11 +199,11 @@ class Accumulator:
     # elements of one block of per-target columns (14 rows of float64: 8 MB per 2^16)
     BLOCK = 1 << 22
     # (target, sample) entries of one call of the native loop (the tent's window: ~20 MB per
-    # 2^20 entries, ~80 MB a call): a default chunk of the tent filter in one call. Each call sweeps all of
-    # the film's sums block by block (~40 MB at 384x256 with the variance layer), so fewer,
-    # larger calls sweep them less often: Veach, 64 spp, alternated in one process, medians of
-    # eight, the film's accumulation 0.321 s against 0.429 with 2^20 (four calls a chunk),
-    # the render B/A 0.91
+    # 2^20 entries, ~80 MB a call): a default chunk of the tent filter in one call. Each call
+    # sweeps all of the film's sums block by block (~40 MB at 384x256 with the variance layer),
+    # so fewer, larger calls sweep them less often: Veach, 64 spp, alternated in one process,
+    # medians of eight, the film's accumulation 0.321 s against 0.429 with 2^20 (four calls a
+    # chunk), the render B/A 0.91
     NATIVE_BLOCK = 1 << 22
 
     def _column_major(self) -> None:

@@ -501,7 +501,8 @@ def test_agreement_check():
         else:
             with pytest.raises(ValueError, match=f"output 0: {3 * wrong} of {3 * rows}"):
                 aot._agrees([got], [y])
-    # (rows, not entries: 12 single entries in 12 of 200 rows are not 4 rows' worth)
+    # (rows, not entries: 12 single entries spread over 12 of 200 rows are dropped, though
+    # they are no more than 4 rows' worth of entries)
     y = torch.randn(200, 3)
     got = y.clone()
     got[torch.arange(12) * 16, torch.arange(12) % 3] += 10
