@@ -29,7 +29,7 @@ from typing import Dict, List, Optional
 import torch
 from torch import Tensor
 
-from . import splat_native
+from . import splat_native, tail_native
 from .filters import splat_axes, splat_window, window_width
 from .fused import fused
 from .integrators.contract import LiStats
@@ -428,6 +428,20 @@ class TailStats:
 
     def add(self, L: Tensor) -> None:
         Ld = L.detach()
+        if Ld.shape[0] and tail_native.usable(Ld):  # (one native pass instead of ~12 of torch's)
+            full = self.top.numel() >= self.k
+            cut = max(0, min(Ld.shape[0], self.total // 2 - self.seen))
+            mx, first, second, x_top = tail_native.tail_pass(Ld, cut, float(self.top[-1]) if full else -math.inf)
+            self.max_sample = max(self.max_sample, mx)
+            self._add_top(x_top)
+            for h, (k, (s, s2)) in enumerate(((cut, first), (Ld.shape[0] - cut, second))):
+                if k:
+                    self.energy += s
+                    self.halves[h][0] += k
+                    self.halves[h][1] += s
+                    self.halves[h][2] += s2
+            self.seen += Ld.shape[0]
+            return
         if Ld.dim() == 2 and Ld.shape[1] == 3:  # (the columns summed: the same bits as mean(-1), 4x faster)
             x = ((Ld[:, 0].double() + Ld[:, 1].double()) + Ld[:, 2].double()) / 3
         else:
@@ -439,9 +453,7 @@ class TailStats:
             x_top = x[x > self.top[-1]]
         else:
             x_top = x
-        if x_top.numel():
-            self.top = torch.topk(torch.cat([self.top, x_top.to(self.top.device)]),
-                                  min(self.k, self.top.numel() + x_top.numel())).values
+        self._add_top(x_top)
         cut = max(0, min(x.numel(), self.total // 2 - self.seen))
         for h, part in ((0, x[:cut]), (1, x[cut:])):
             if part.numel():
@@ -451,6 +463,12 @@ class TailStats:
                 self.halves[h][1] += s
                 self.halves[h][2] += float(torch.dot(part, part))
         self.seen += x.numel()
+
+    def _add_top(self, x_top: Tensor) -> None:
+        """The k largest of the top so far and the candidates x_top (float64)."""
+        if x_top.numel():
+            self.top = torch.topk(torch.cat([self.top, x_top.to(self.top.device)]),
+                                  min(self.k, self.top.numel() + x_top.numel())).values
 
     def _var(self, h) -> float:
         n, s, s2 = self.halves[h]

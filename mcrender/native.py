@@ -2,8 +2,9 @@
 on torch's own CPU buffers: the Embree query loop (`mcrender.geometry.embree_native`, with its
 all-pairs kernel for small meshes, `mcrender.geometry.allpairs_native`), the
 splatting film's accumulation (`mcrender.splat_native`), the independent sampler's numbers
-(`mcrender.samplers.splitmix`), `take`'s row gather (`mcrender.gather_native`) and the analytic
-spheres' ray queries (`mcrender.geometry.sphere_native`).
+(`mcrender.samplers.splitmix`), `take`'s row gather (`mcrender.gather_native`), the heavy-tail
+statistics of each chunk's samples (`mcrender.tail_native`) and the analytic spheres' ray queries
+(`mcrender.geometry.sphere_native`).
 
 A loop is compiled with `-fopenmp` where the compiler has OpenMP: its `libgomp.so.1` resolves
 to the copy torch has loaded (same soname), so its parallel regions run on torch's own OpenMP

@@ -416,20 +416,23 @@ class Scene:
 
     def _native_loops(self) -> dict:
         """Which CPU loops run native (mcrender.native) and, where not, why: the independent
-        sampler's numbers, the compaction's row gather and, in scenes with analytic spheres,
-        their ray queries (the same results either way)."""
-        from .. import gather_native
+        sampler's numbers, the compaction's row gather, the heavy-tail statistics' pass and, in
+        scenes with analytic spheres, their ray queries (the same results either way; the tail
+        figures to float64 rounding)."""
+        from .. import gather_native, tail_native
         from ..geometry import sphere_native
         from ..samplers import splitmix
         if self.device.type != "cpu":
             out = {"random_numbers": f"SplitMix64 in torch int64 ops ({self.device.type})",
-                   "compaction": f"torch index_select ({self.device.type})"}
+                   "compaction": f"torch index_select ({self.device.type})",
+                   "tail_statistics": f"torch ops ({self.device.type})"}
             if self.spheres is not None:
                 out["sphere_queries"] = f"torch float64 ops ({self.device.type})"
             return out
-        rw, gw = splitmix.reason(), gather_native.reason()
+        rw, gw, tw = splitmix.reason(), gather_native.reason(), tail_native.reason()
         out = {"random_numbers": "SplitMix64, native loop" if rw is None else f"SplitMix64 in torch int64 ops ({rw})",
-               "compaction": "native row gather" if gw is None else f"torch index_select ({gw})"}
+               "compaction": "native row gather" if gw is None else f"torch index_select ({gw})",
+               "tail_statistics": "native pass" if tw is None else f"torch ops ({tw})"}
         if self.spheres is not None:
             sw = sphere_native.reason()
             inside = " inside the Embree loop's pass" if SPHERES_IN_PASS and \

@@ -92,16 +92,19 @@ def test_chunks_own_disjoint_ranges_and_the_end_is_guarded():
 def test_info_says_which_loops_run_native(monkeypatch):
     from pathlib import Path
 
-    from mcrender import gather_native
+    from mcrender import gather_native, tail_native
     from mcrender.scene import load_mitsuba
     scene = load_mitsuba(Path(__file__).parents[1] / "data" / "cornell_box.xml")
     monkeypatch.setattr(splitmix, "_state", {})
     monkeypatch.setattr(gather_native, "_state", {})
+    monkeypatch.setattr(tail_native, "_state", {})
     monkeypatch.setenv("MCRENDER_RNG_NATIVE", "0")
     monkeypatch.setenv("MCRENDER_GATHER_NATIVE", "0")
+    monkeypatch.setenv("MCRENDER_TAIL_NATIVE", "0")
     loops = scene.summary()["native_loops"]
     assert loops == {"random_numbers": "SplitMix64 in torch int64 ops (off (MCRENDER_RNG_NATIVE=0))",
-                     "compaction": "torch index_select (off (MCRENDER_GATHER_NATIVE=0))"}, loops
+                     "compaction": "torch index_select (off (MCRENDER_GATHER_NATIVE=0))",
+                     "tail_statistics": "torch ops (off (MCRENDER_TAIL_NATIVE=0))"}, loops
     assert splitmix.load() is None   # (the switch is obeyed, not only reported)
     x = torch.randn(100000, 3)
     idx = torch.arange(99999, -1, -1)
