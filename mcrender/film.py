@@ -169,10 +169,13 @@ class Accumulator:
             self.pairA, self.pairB = self.pairs[..., :3], self.pairs[..., 3]
 
     def add(self, chunk: ChunkResult) -> None:
-        L = chunk.L.to(torch.float64)
-        runs = None if chunk.first is None or L.requires_grad else pixel_runs(chunk.first, L.shape[0], self.n_pixels)
+        n = chunk.L.shape[0]
+        runs = None if chunk.first is None or chunk.L.requires_grad else pixel_runs(chunk.first, n, self.n_pixels)
         if runs is not None and len(runs) > MAX_RUNS and self.n_pixels < RUN_PIXELS:  # (short runs: index_add_)
             runs = None
+        if self.weighted and self._add_native(chunk):  # (the native loop widens float32 radiance itself)
+            return self._add_counts(chunk, runs)
+        L = chunk.L.to(torch.float64)
         if self.weighted:
             self._add_weighted(chunk, L)
         elif runs is not None:  # (the same additions in the same order as index_add_: the same bits)
@@ -186,6 +189,11 @@ class Accumulator:
             if self.sum2 is not None:
                 Ld = L.detach()
                 self.sum2.index_add_(0, chunk.pix, Ld * Ld)
+        self._add_counts(chunk, runs)
+
+    def _add_counts(self, chunk: ChunkResult, runs) -> None:
+        """The chunk's samples counted per pixel (in runs of consecutive pixels where given) and
+        its bookkeeping."""
         if runs is not None:
             for i, p, m in runs:
                 self.count[p:p + m] += 1
@@ -237,14 +245,6 @@ class Accumulator:
         Ld = L.detach()
         sumT, wmomT = self.sum.T, self.wmom.T
         pairsT = None if K is None else self.pairs.permute(2, 0, 1).view(4, -1)  # (a view of the storage)
-        if splat_native.usable(sumT, L):  # (the products formed and added in one native loop)
-            step = max(1, self.NATIVE_BLOCK // Q)
-            for s0 in range(0, n, step):
-                s1 = min(n, s0 + step)
-                cand, fw, own = _splat_axes(f.rfilter, chunk.pos[s0:s1], *size)
-                splat_native.add_axes(sumT, wmomT, pairsT, cand, fw, own, f.width, f.height, f.rfilter.footprint(),
-                                      Ld[s0:s1])
-            return
         for s0 in range(0, n, step):
             s1 = min(n, s0 + step)
             G, idx, pidx = _splat_rows(f.rfilter, chunk.pos[s0:s1], Ld[s0:s1], *size, K)
@@ -258,6 +258,28 @@ class Accumulator:
                 pairsT.index_add_(1, pidx, G[0:4])
         self.sum = sumT.T
         self._views()
+
+    def _add_native(self, chunk: ChunkResult) -> bool:
+        """Add a chunk to a splatted film with the native loop (mcrender.splat_native: the
+        products formed and added in place), in pieces of NATIVE_BLOCK (target, sample) entries;
+        False where the loop does not take it (another device, a graph, no compiler)."""
+        if not splat_native.usable(self.sum.T, chunk.L):
+            return False
+        L = chunk.L.detach()
+        self._column_major()
+        f = self.film
+        size = self._size.get(L.device)
+        if size is None:  # (made once per device: no host-to-device copy per chunk)
+            size = self._size[L.device] = tuple(torch.tensor(v, device=L.device) for v in (f.width, f.height))
+        pairsT = None if self.pairs is None else self.pairs.permute(2, 0, 1).view(4, -1)  # (a view of the storage)
+        n = L.shape[0]
+        step = max(1, self.NATIVE_BLOCK // window_width(f.rfilter) ** 2)
+        for s0 in range(0, n, step):
+            s1 = min(n, s0 + step)
+            cand, fw, own = _splat_axes(f.rfilter, chunk.pos[s0:s1], *size)
+            splat_native.add_axes(self.sum.T, self.wmom.T, pairsT, cand, fw, own, f.width, f.height,
+                                  f.rfilter.footprint(), L[s0:s1])
+        return True
 
     def _add_stats(self, discarded: dict, per: list) -> None:
         for cause, k in discarded.items():
@@ -370,8 +392,10 @@ class Accumulator:
 def _splat_axes(rfilter, pos: Tensor, width: Tensor, height: Tensor):
     """splat_axes of a piece of samples, for the native loop (a fused stage): cand, f (n, 2, m),
     own (n, 2) -- width, height: the film size (0-d int64: inputs, so that one package serves
-    every resolution)."""
-    return splat_axes(rfilter, pos, width, height)
+    every resolution); cand and own as int32 (the film's pixels fit: half the bytes to write and
+    read back)."""
+    cand, f, own = splat_axes(rfilter, pos, width, height)
+    return cand.int(), f, own.int()
 
 
 @fused

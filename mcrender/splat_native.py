@@ -90,17 +90,24 @@ static int64_t part(int which, int64_t n, int64_t Q, const int64_t* pix, const d
    targets, weights and order of splat_window, added to both parts (see add_one). Zero weights
    add nothing (the sums, never -0, stay as they are). Returns the targets out of range. */
 static int64_t block_axes(int64_t y0, int64_t y1, const int64_t* order, int64_t b0, int64_t b1, int64_t m,
-                          const int64_t* cand, const double* f, const int64_t* own, int64_t W, int64_t H, int64_t k,
-                          const double* L, int64_t P, int64_t K, const int64_t* ld, double* restrict sum,
+                          const int32_t* cand, const double* f, const int32_t* own, int64_t W, int64_t H, int64_t k,
+                          const void* Lv, int L64, int64_t P, int64_t K, const int64_t* ld, double* restrict sum,
                           double* restrict wmom, double* restrict pairs, int moments) {
   const int64_t side = 2 * k + 1;
   int64_t bad = 0;
   for (int64_t o = b0; o < b1; ++o) {
     const int64_t i = order[o];
-    const int64_t *cx = cand + 2 * m * i, *cy = cx + m;
+    const int32_t *cx = cand + 2 * m * i, *cy = cx + m;
     const double *fx = f + 2 * m * i, *fy = fx + m;
     const int64_t ox = own[2 * i], oy = own[2 * i + 1];
-    const double l0 = L[3 * i], l1 = L[3 * i + 1], l2 = L[3 * i + 2];
+    double l0, l1, l2;  /* (float32 radiance widened here: exact, as torch's .double()) */
+    if (L64) {
+      const double* L = (const double*)Lv;
+      l0 = L[3 * i], l1 = L[3 * i + 1], l2 = L[3 * i + 2];
+    } else {
+      const float* L = (const float*)Lv;
+      l0 = L[3 * i], l1 = L[3 * i + 1], l2 = L[3 * i + 2];
+    }
     const double s0 = l0 * l0, s1 = l1 * l1, s2 = l2 * l2;
     const int64_t oyc = oy < 0 ? 0 : (oy >= H ? H - 1 : oy);
     if (oyc >= y0 && oyc < y1) {
@@ -138,9 +145,9 @@ static int64_t block_axes(int64_t y0, int64_t y1, const int64_t* order, int64_t 
    targets out of range (a pixel or slot outside the film's, or a row or column more than k
    from the sample's own: each sample's window is checked by the block of its own row), or -1
    where the order's memory could not be had (nothing added). */
-int64_t mc_splat_axes(int64_t n, int64_t m, const int64_t* cand, const double* f, const int64_t* own, int64_t W,
-                      int64_t H, int64_t k, const double* L, int64_t P, int64_t K, const int64_t* ld, double* sum,
-                      double* wmom, double* pairs, int moments, int nthreads, int64_t rows) {
+int64_t mc_splat_axes(int64_t n, int64_t m, const int32_t* cand, const double* f, const int32_t* own, int64_t W,
+                      int64_t H, int64_t k, const void* L, int L64, int64_t P, int64_t K, const int64_t* ld,
+                      double* sum, double* wmom, double* pairs, int moments, int nthreads, int64_t rows) {
   if (n <= 0 || H <= 0) return 0;
   if (rows < 1) rows = 1;
   int64_t* order = (int64_t*)malloc(sizeof(int64_t) * (size_t)n);
@@ -168,8 +175,8 @@ int64_t mc_splat_axes(int64_t n, int64_t m, const int64_t* cand, const double* f
   for (int64_t t = 0; t < blocks; ++t) {
     const int64_t y0 = t * rows, y1 = y0 + rows < H ? y0 + rows : H;
     const int64_t r0 = y0 - k < 0 ? 0 : y0 - k, r1 = y1 + k > H ? H : y1 + k;
-    bad += block_axes(y0, y1, order, start[r0], start[r1], m, cand, f, own, W, H, k, L, P, K, ld, sum, wmom, pairs,
-                      moments);
+    bad += block_axes(y0, y1, order, start[r0], start[r1], m, cand, f, own, W, H, k, L, L64, P, K, ld, sum, wmom,
+                      pairs, moments);
   }
   free(order);
   free(start);
@@ -206,8 +213,8 @@ def block_rows(width: int, wmom_rows: int, K: int, moments: bool) -> int:
 def _declare(lib) -> None:
     lib.mc_splat.argtypes = [I64, I64, VP, VP, VP, VP, I64, I64, VP, VP, VP, VP, ctypes.c_int, ctypes.c_int]
     lib.mc_splat.restype = I64
-    lib.mc_splat_axes.argtypes = [I64, I64, VP, VP, VP, I64, I64, I64, VP, I64, I64, VP, VP, VP, VP, ctypes.c_int,
-                                  ctypes.c_int, I64]
+    lib.mc_splat_axes.argtypes = [I64, I64, VP, VP, VP, I64, I64, I64, VP, ctypes.c_int, I64, I64, VP, VP, VP, VP,
+                                  ctypes.c_int, ctypes.c_int, I64]
     lib.mc_splat_axes.restype = I64
 
 
@@ -278,8 +285,9 @@ def add(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], pix: T
 
 def add_axes(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], cand: Tensor, f: Tensor,
              own: Tensor, width: int, height: int, k: int, L: Tensor) -> None:
-    """`add` for the separable windows of mcrender.filters.splat_axes: cand (n, 2, m) int64,
-    f (n, 2, m) float64, own (n, 2) int64 of a film width x height with footprint k; the same
+    """`add` for the separable windows of mcrender.filters.splat_axes: cand (n, 2, m) int32
+    (or int64, converted), f (n, 2, m) float64, own (n, 2) int32 (or int64) of a film width x
+    height with footprint k, L float32 or float64 (widened in the loop); the same
     targets, weights, order and sums as `add` of splat_window's (pix, w, slot), without forming
     the m² targets of each sample in memory."""
     n = cand.shape[0]
@@ -293,12 +301,21 @@ def add_axes(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], c
                          f"{tuple(sum_rows.shape)}, {tuple(wmom_rows.shape)}, "
                          f"{None if pair_rows is None else tuple(pair_rows.shape)}, {width}x{height}, "
                          f"{tuple(cand.shape)}, {tuple(f.shape)}, {tuple(own.shape)}, {tuple(L.shape)}, k = {k}")
-    cand, own = cand.to(torch.int64).contiguous(), own.to(torch.int64).contiguous()
-    f, L = f.to(torch.float64).contiguous(), L.detach().to(torch.float64).contiguous()
+    # (int32 windows and float32 radiance as they come: the fused stage writes int32, the chunk's
+    # radiance is float32; others are converted, wider integers only where they fit: a column
+    # past int32 would wrap onto the film instead of being refused)
+    for t in (cand, own):
+        if t.dtype != torch.int32 and t.numel() and not bool(((t >= -2 ** 31) & (t < 2 ** 31)).all()):
+            raise IndexError("splat_native.add_axes: candidate or own pixels beyond int32, outside any film")
+    cand, own = cand.to(torch.int32).contiguous(), own.to(torch.int32).contiguous()
+    L = L.detach()
+    L = (L if L.dtype in (torch.float32, torch.float64) else L.to(torch.float64)).contiguous()
+    f = f.to(torch.float64).contiguous()
     ptr = lambda t: None if t is None else t.data_ptr()  # noqa: E731
-    bad = load().mc_splat_axes(n, m, ptr(cand), ptr(f), ptr(own), int(width), int(height), int(k), ptr(L), P, K,
-                               ptr(ld), ptr(sum_rows), ptr(wmom_rows), ptr(pair_rows), int(moments),
-                               max(1, torch.get_num_threads()), block_rows(width, wmom_rows.shape[0], K, moments))
+    bad = load().mc_splat_axes(n, m, ptr(cand), ptr(f), ptr(own), int(width), int(height), int(k), ptr(L),
+                               int(L.dtype == torch.float64), P, K, ptr(ld), ptr(sum_rows), ptr(wmom_rows),
+                               ptr(pair_rows), int(moments), max(1, torch.get_num_threads()),
+                               block_rows(width, wmom_rows.shape[0], K, moments))
     if bad < 0:
         raise MemoryError(f"splat_native.add_axes: no memory for the order of {n} samples")
     if bad:

@@ -368,8 +368,8 @@ def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
     the m² targets itself, adding them in the order (the sample's own row, sample): the same
     sums, bit for bit, as the loop fed splat_window's targets of the samples in that order
     (negative lobes, image borders, the tent's repeated candidate, samples just outside the
-    image included); a slot outside the footprint, a window row or column beyond it, and k < 0
-    raise."""
+    image included), and so do int32 windows with float32 radiance; a slot outside the
+    footprint, a window row or column beyond it, a pixel beyond int32 and k < 0 raise."""
     from mcrender.filters import splat_axes
     if splat_native.load() is None:
         pytest.skip(f"native splat loop: {splat_native.reason()}")
@@ -395,6 +395,16 @@ def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
     for x, y in zip(a, b):
         assert torch.equal(x, y)
     assert float(a[1][0].sum()) > 0
+    # the fused stage's int32 windows and the chunk's float32 radiance (widened in the loop): the
+    # same bits as int64 windows and the radiance widened by torch
+    c = sums()
+    L32 = L.float()
+    splat_native.add_axes(*c, cand.int(), fw, own.int(), W, H, k, L32)
+    d = sums()
+    splat_native.add_axes(*d, cand, fw, own, W, H, k, L32.double())
+    assert all(torch.equal(x, y) for x, y in zip(c, d))
+    with pytest.raises(IndexError, match="beyond int32"):  # (not wrapped onto the film)
+        splat_native.add_axes(*sums(), cand + 2 ** 32, fw, own + 2 ** 32, W, H, k, L)
     with pytest.raises(IndexError, match="outside"):
         splat_native.add_axes(*sums(), cand, fw, own + 2 * k + 1, W, H, k, L)
     # a window row or column beyond the footprint, without the variance layer (no slots): no
