@@ -3,7 +3,7 @@ error against one reference, and the time ratio at equal error.
 
     DRJIT_LIBLLVM_PATH=/usr/lib/x86_64-linux-gnu/libLLVM-19.so \\
         python benchmarks/render_vs_mitsuba.py [--cases cornell,veach_light,veach_bsdf,veach_mis]
-            [--spp 64] [--reps 2] [--compile 0,1[,jit]] [--variants plain|all|NAMES]
+            [--spp 64] [--reps 2] [--compile 0,1[,jit]] [--variants plain|all|NAMES] [--moments 1[,0]]
 
 Cases: the shared Cornell box (path, max_depth 8, 256x256) and tests/data/veach_mis.xml at
 384x256 with Mitsuba's `direct` integrator as light sampling only (emitter_samples 1,
@@ -17,7 +17,10 @@ size (steady state). mcrender and Mitsuba runs alternate, so
 machine noise hits both alike. Whole-process time is the wall clock of the process. The error
 is the MSE of the steady-state image against one reference (Mitsuba at --ref-spp, cached under
 outputs/bench/); "equal-error ratio" = (t_mc MSE_mc) / (t_mi MSE_mi), the ratio of the times
-both need for the same MSE (MSE ∝ 1/time for unbiased estimators). Mitsuba is optional
+both need for the same MSE (MSE ∝ 1/time for unbiased estimators). `--moments` 1 renders
+with `render`'s default, the film's variance sums too (RenderResult.variance_of_mean, which
+Mitsuba's render does not give); 0 the image alone, as `mcrender render out.png` does; both
+(`1,0`) alternate as further rows, "(image only)". Mitsuba is optional
 (pip install mitsuba; its LLVM variant needs libLLVM 19, else scalar_rgb runs, much slower).
 """
 from __future__ import annotations
@@ -81,9 +84,9 @@ def worker(a):
         import torch
         scene = load_mitsuba(path, params=params)
         t0 = time.perf_counter()
-        r1 = render(scene, spp=a.spp, seed=a.seed, progress=False)
+        r1 = render(scene, spp=a.spp, seed=a.seed, progress=False, moments=a.moments != "0")
         t1 = time.perf_counter()
-        r2 = render(scene, spp=a.spp, seed=a.seed + 1, progress=False)
+        r2 = render(scene, spp=a.spp, seed=a.seed + 1, progress=False, moments=a.moments != "0")
         t2 = time.perf_counter()
         img = r2.image.numpy()
         info = {"compile": r1.compile, "threads": torch.get_num_threads(), "backend": scene.intersector.name}
@@ -107,9 +110,9 @@ def worker(a):
                       "pixels": int(img.shape[0] * img.shape[1]), **info}))
 
 
-def run_worker(renderer: str, case: str, spp: int, image: Path, env=None, seed: int = 1) -> dict:
+def run_worker(renderer: str, case: str, spp: int, image: Path, env=None, seed: int = 1, moments: str = "1") -> dict:
     cmd = [sys.executable, __file__, "--worker", "--renderer", renderer, "--case", case, "--spp", str(spp),
-           "--image", str(image), "--seed", str(seed)]
+           "--image", str(image), "--seed", str(seed), "--moments", moments]
     t = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})})
     wall = time.perf_counter() - t
@@ -165,6 +168,9 @@ def main():
     ap.add_argument("--variants", default="",
                     help="MCRENDER_AOT_VARIANTS for the packages' build (mcrender.aot): empty for the "
                          "default (split-scalar on the CPU), plain, all, or names")
+    ap.add_argument("--moments", default="1",
+                    help="1: mcrender renders with the variance sums (render's default); 0: the image alone "
+                         "(as `mcrender render out.png`); 1,0: both, alternated")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--renderer", default="mcrender", help=argparse.SUPPRESS)
     ap.add_argument("--case", default="cornell", help=argparse.SUPPRESS)
@@ -175,6 +181,9 @@ def main():
         return worker(a)
     have_mi = mitsuba_available()
     modes = [m.strip() for m in a.compile.split(",")]
+    moments = [m.strip() for m in a.moments.split(",")]
+    if not moments or set(moments) - {"0", "1"}:
+        ap.error(f"--moments takes 1, 0 or 1,0; got {a.moments!r}")
     # (packages of the compiled stages: built by the warm-up, loaded after; one directory per
     # variant setting, since a package keeps the variant it was built with)
     os.environ["MCRENDER_AOT_VARIANTS"] = a.variants
@@ -190,13 +199,14 @@ def main():
             build = w["compile"]
         for rep in range(a.reps):  # alternate the renderers: noise hits both alike
             for m in modes:
-                img = OUT / f"mc_{case}_{m}.npy"
-                r = run_worker("mcrender", case, a.spp, img, {"MCRENDER_COMPILE": m})
-                x = np.load(img)
-                r["mse"] = float(((x - ref) ** 2).mean()) if ref is not None else float("nan")
-                r["max_z"] = block_z(x, ref) if ref is not None else float("nan")
-                r["mse_robust"] = mse_robust(x, ref) if ref is not None else float("nan")
-                runs.setdefault(f"mcrender (compile {m})", []).append(r)
+                for mo in moments:
+                    img = OUT / f"mc_{case}_{m}_{mo}.npy"
+                    r = run_worker("mcrender", case, a.spp, img, {"MCRENDER_COMPILE": m}, moments=mo)
+                    x = np.load(img)
+                    r["mse"] = float(((x - ref) ** 2).mean()) if ref is not None else float("nan")
+                    r["max_z"] = block_z(x, ref) if ref is not None else float("nan")
+                    r["mse_robust"] = mse_robust(x, ref) if ref is not None else float("nan")
+                    runs.setdefault(f"mcrender (compile {m}{'' if mo == '1' else ', image only'})", []).append(r)
             if have_mi:
                 img = OUT / f"mi_{case}.npy"
                 r = run_worker("mitsuba", case, a.spp, img)
@@ -219,7 +229,7 @@ def main():
                 row["equal_error_ratio"] = b["steady_s"] * b["mse"] / (m["steady_s"] * m["mse"])
             if k.startswith("mcrender"):
                 row["compile_s"] = b["info"]["compile"]["compile_s"]
-                if k == "mcrender (compile 1)" and build:
+                if k.startswith("mcrender (compile 1") and build:
                     row["warmup_build_s"] = build["compile_s"] if build.get("packages_built") else 0.0
                     row["aot_variants"] = b["info"]["compile"].get("aot_variants")
             rows.append(row)
