@@ -265,7 +265,10 @@ def code_hash(modules=()) -> str:
     h = hashlib.blake2b(digest_size=16)
     h.update(f"{FORMAT}|{torch.__version__}|{sys.version_info[:2]}".encode())
     for rel, p in _sources:
-        h.update(f"{rel}:{_file_hash(p)}".encode())
+        try:
+            h.update(f"{rel}:{_file_hash(p)}".encode())
+        except FileNotFoundError:  # (removed since it was listed: left out, as a fresh walk would)
+            continue
     for name in sorted(set(modules)):
         mod = sys.modules.get(name)
         f = getattr(mod, "__file__", None)

@@ -392,8 +392,10 @@ class Accumulator:
 def _splat_axes(rfilter, pos: Tensor, width: Tensor, height: Tensor):
     """splat_axes of a piece of samples, for the native loop (a fused stage): cand, f (n, 2, m),
     own (n, 2) -- width, height: the film size (0-d int64: inputs, so that one package serves
-    every resolution); cand and own as int32 (the film's pixels fit: half the bytes to write and
-    read back)."""
+    every resolution); cand and own as int32, half the bytes to write and read back. (The cast is
+    exact where it matters: own lies in the film or within the filter's radius of it, and a
+    candidate of nonzero weight within k of own; one outside the film has weight 0, which the
+    native loop skips before it reads the candidate.)"""
     cand, f, own = splat_axes(rfilter, pos, width, height)
     return cand.int(), f, own.int()
 
@@ -455,7 +457,7 @@ class TailStats:
         if Ld.shape[0] and tail_native.usable(Ld):  # (one native pass instead of ~12 of torch's)
             full = self.top.numel() >= self.k
             cut = max(0, min(Ld.shape[0], self.total // 2 - self.seen))
-            mx, first, second, x_top = tail_native.tail_pass(Ld, cut, float(self.top[-1]) if full else -math.inf)
+            mx, first, second, x_top = tail_native.tail_pass(Ld, cut, float(self.top[-1]) if full else None)
             self.max_sample = max(self.max_sample, mx)
             self._add_top(x_top)
             for h, (k, (s, s2)) in enumerate(((cut, first), (Ld.shape[0] - cut, second))):

@@ -301,9 +301,10 @@ def add_axes(sum_rows: Tensor, wmom_rows: Tensor, pair_rows: Optional[Tensor], c
                          f"{tuple(sum_rows.shape)}, {tuple(wmom_rows.shape)}, "
                          f"{None if pair_rows is None else tuple(pair_rows.shape)}, {width}x{height}, "
                          f"{tuple(cand.shape)}, {tuple(f.shape)}, {tuple(own.shape)}, {tuple(L.shape)}, k = {k}")
-    # (int32 windows and float32 radiance as they come: the fused stage writes int32, the chunk's
-    # radiance is float32; others are converted, wider integers only where they fit: a column
-    # past int32 would wrap onto the film instead of being refused)
+    # (int32 windows and float32 radiance as they come: the fused stage writes int32, see
+    # film._splat_axes; the chunk's radiance is float32. Others are converted, wider integers
+    # only where they fit: a caller's column past int32 would wrap onto the film instead of
+    # being refused)
     for t in (cand, own):
         if t.dtype != torch.int32 and t.numel() and not bool(((t >= -2 ** 31) & (t < 2 ** 31)).all()):
             raise IndexError("splat_native.add_axes: candidate or own pixels beyond int32, outside any film")

@@ -44,9 +44,10 @@ static inline double mean_of(const void* L, int f64, int64_t i) {
 
 /* For n samples of radiance L (n, 3), float32 (f64 0) or float64 rows: out[0] the largest mean
    (NaN where a mean is NaN), out[1], out[2] the sum and the sum of squares of the means of samples
-   i < cut, out[3], out[4] of those i >= cut; the means > thr written to cand in sample order.
+   i < cut, out[3], out[4] of those i >= cut; the means > thr written to cand in sample order, or
+   with `all` every mean (NaN and -inf too, as torch's path takes them while its top is not full).
    Returns their count, or -1 where the blocks' memory could not be had (nothing written). */
-int64_t mc_tail(int64_t n, const void* L, int f64, int64_t cut, double thr, double* out, double* cand,
+int64_t mc_tail(int64_t n, const void* L, int f64, int64_t cut, double thr, int all, double* out, double* cand,
                 int nthreads) {
   out[0] = -INFINITY; out[1] = out[2] = out[3] = out[4] = 0;
   if (n <= 0) return 0;
@@ -64,7 +65,7 @@ int64_t mc_tail(int64_t n, const void* L, int f64, int64_t cut, double thr, doub
       const double x = mean_of(L, f64, i);
       if (x > mx || x != x) mx = (mx != mx) ? mx : x;  /* (NaN sticks, as torch's max) */
       if (i < cut) { s0 += x; q0 += x * x; } else { s1 += x; q1 += x * x; }
-      c += x > thr;
+      c += all || x > thr;
     }
     part[5 * b] = mx; part[5 * b + 1] = s0; part[5 * b + 2] = q0; part[5 * b + 3] = s1; part[5 * b + 4] = q1;
     count[b + 1] = c;
@@ -85,7 +86,7 @@ int64_t mc_tail(int64_t n, const void* L, int f64, int64_t cut, double thr, doub
       double* w = cand + count[b];
       for (int64_t i = i0; i < i1; ++i) {
         const double x = mean_of(L, f64, i);
-        if (x > thr) *w++ = x;
+        if (all || x > thr) *w++ = x;
       }
     }
   }
@@ -100,7 +101,7 @@ _state: dict = {}
 
 def _declare(lib) -> None:
     lib.mc_tail.argtypes = [ctypes.c_int64, ctypes.c_void_p, ctypes.c_int, ctypes.c_int64, ctypes.c_double,
-                            ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+                            ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
     lib.mc_tail.restype = ctypes.c_int64
 
 
@@ -121,13 +122,14 @@ def usable(L: Tensor) -> bool:
             and L.dtype in (torch.float32, torch.float64) and load() is not None)
 
 
-def tail_pass(L: Tensor, cut: int, thr: float):
+def tail_pass(L: Tensor, cut: int, thr: Optional[float]):
     """One pass over the samples' radiance L (n, 3): (the largest mean over RGB, [Σx, Σx²] of
     the samples before `cut`, [Σx, Σx²] of those from it on, the means above `thr` in sample
-    order as a float64 tensor), x = ((L0 + L1) + L2) / 3 in float64.
+    order as a float64 tensor, or every mean where thr is None), x = ((L0 + L1) + L2) / 3 in
+    float64.
 
     Example:
-        >>> mx, first, second, above = tail_pass(torch.ones(4, 3), 2, float("-inf"))
+        >>> mx, first, second, above = tail_pass(torch.ones(4, 3), 2, None)
         >>> mx, first, second, above.tolist()
         (1.0, [2.0, 2.0], [2.0, 2.0], [1.0, 1.0, 1.0, 1.0])
     """
@@ -135,8 +137,8 @@ def tail_pass(L: Tensor, cut: int, thr: float):
     n = L.shape[0]
     out = torch.empty(5, dtype=torch.float64)
     cand = torch.empty(n, dtype=torch.float64)  # (pages untouched beyond the count are never mapped)
-    c = load().mc_tail(n, L.data_ptr(), int(L.dtype == torch.float64), int(cut), float(thr), out.data_ptr(),
-                       cand.data_ptr(), max(1, torch.get_num_threads()))
+    c = load().mc_tail(n, L.data_ptr(), int(L.dtype == torch.float64), int(cut), 0.0 if thr is None else float(thr),
+                       int(thr is None), out.data_ptr(), cand.data_ptr(), max(1, torch.get_num_threads()))
     if c < 0:
         raise MemoryError(f"tail_native.tail_pass: no memory for the blocks of {n} samples")
     o = out.tolist()

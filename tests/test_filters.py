@@ -310,6 +310,24 @@ def test_the_native_splat_is_the_same_on_any_thread_count_and_agrees_with_torch(
             assert torch.allclose(a, getattr(ref, name), rtol=1e-13, atol=1e-14), name
 
 
+def test_a_float32_chunk_adds_what_its_float64_copy_adds(film_path):
+    """The film takes a chunk's float32 radiance as it comes (the native loop widens it): every
+    sum is the same bits as for the same values in float64, with and without the variance layer,
+    on both paths."""
+    W, H, n = 13, 8, 3000
+    g = torch.Generator().manual_seed(9)
+    pos = torch.rand(n, 2, generator=g, dtype=torch.float64) * torch.tensor([W, H], dtype=torch.float64)
+    L = (torch.rand(n, 3, generator=g) * 3).float()
+    spec = FilmSpec(make_filter("tent"), W, H)
+    for moments in (True, False):
+        a, b = Accumulator(W * H, moments=moments, film=spec), Accumulator(W * H, moments=moments, film=spec)
+        a.add(_chunk(pos, L, W))
+        b.add(_chunk(pos, L.double(), W))
+        names = ("sum", "wsum", "count") + (("sum2", "w2sum", "w2L", "w2L2", "pairA", "pairB") if moments else ())
+        assert all(torch.equal(getattr(a, x), getattr(b, x)) for x in names)
+        assert a.samples == b.samples == n
+
+
 def test_the_native_splat_refuses_targets_outside_the_film():
     """A window target outside the film (a pixel >= P or a slot >= K) raises, as index_add_
     would, instead of writing past the sums; mismatched shapes raise before any work."""
@@ -395,13 +413,12 @@ def test_the_separable_native_splat_equals_the_window_one_bit_for_bit(spec):
     for x, y in zip(a, b):
         assert torch.equal(x, y)
     assert float(a[1][0].sum()) > 0
-    # the fused stage's int32 windows and the chunk's float32 radiance (widened in the loop): the
-    # same bits as int64 windows and the radiance widened by torch
-    c = sums()
+    # the fused stage's int32 windows and a chunk's float32 radiance (widened in the loop): the
+    # same bits as the window loop fed the radiance widened by torch
+    c, d = sums(), sums()
     L32 = L.float()
     splat_native.add_axes(*c, cand.int(), fw, own.int(), W, H, k, L32)
-    d = sums()
-    splat_native.add_axes(*d, cand, fw, own, W, H, k, L32.double())
+    splat_native.add(*d, *splat_window(f, pos[order], W, H), L32.double()[order])
     assert all(torch.equal(x, y) for x, y in zip(c, d))
     with pytest.raises(IndexError, match="beyond int32"):  # (not wrapped onto the film)
         splat_native.add_axes(*sums(), cand + 2 ** 32, fw, own + 2 ** 32, W, H, k, L)

@@ -74,16 +74,30 @@ def test_native_pass_is_the_same_on_any_thread_count(native):
 
 
 def test_native_pass_edges(native):
-    """Every sample above -inf is a candidate; a cut at 0 or past the end puts all in one half;
+    """Without a threshold every sample is a candidate; a cut at 0 or past the end puts all in one half;
     an empty chunk changes nothing."""
     L = torch.tensor([[1.0, 2.0, 3.0], [0.0, 0.0, 0.0], [9.0, 0.0, 0.0]])
-    mx, first, second, above = tail_native.tail_pass(L, 0, -math.inf)
+    mx, first, second, above = tail_native.tail_pass(L, 0, None)
     assert mx == 3.0 and first == [0.0, 0.0] and second == [5.0, 13.0] and above.tolist() == [2.0, 0.0, 3.0]
     mx, first, second, above = tail_native.tail_pass(L, 3, 2.5)
     assert first == [5.0, 13.0] and second == [0.0, 0.0] and above.tolist() == [3.0]
     t = TailStats(10)
     t.add(torch.zeros(0, 3))
     assert t.seen == 0 and t.top.numel() == 0
+
+
+def test_native_pass_takes_non_finite_means_as_torch_does(native, monkeypatch):
+    """Before the top is full every sample is a candidate, NaN and -inf too (torch.topk ranks
+    NaN highest): the native and torch paths keep the same top and figures."""
+    L = _stream(torch.float32, n=5000)
+    L[10, 1], L[20] = float("nan"), float("-inf")
+    a, b = _summaries(L, [3000], monkeypatch)
+    assert torch.equal(a.top.isnan(), b.top.isnan()) and a.top.isnan().any()
+    assert torch.equal(a.top.nan_to_num(), b.top.nan_to_num())
+    assert math.isnan(a.energy) and math.isnan(b.energy) and a.max_sample == b.max_sample
+    assert a.summary()["top_fraction"] == b.summary()["top_fraction"]
+    above = tail_native.tail_pass(L[:30], 0, None)[3]
+    assert above.shape == (30,) and above[10].isnan() and above[20] == -math.inf
 
 
 def test_native_pass_steps_aside_when_off(monkeypatch):
