@@ -65,6 +65,14 @@ FORMAT = 2  # bump when the package layout or the flattening changes
 # warning). MCRENDER_AOT_VARIANTS=all (or a list of names) makes a build compile each variant named, time them on the build's own inputs and keep the
 # fastest (each variant is a whole build, ~15 s per stage: for studies that render a scene many
 # times; the choice is stored with the package).
+
+# (inductor fuses at most `max_fusion_size` operations into one loop, 64 by default: the Cornell
+# box's vertex stage was three loops over the rows, the first writing 19 values a row that the
+# second read back. Fused into one, and with clang's vectors not interleaved (clang_simd's
+# flags), the stage took 0.78-0.87 of its time, the Veach scene's light stage 0.89-0.97 (README,
+# Speed). Fusion alone, with clang's interleaving, was no faster: spilled registers. `split-scalar`
+# keeps inductor's default: g++'s code was not measured this way.)
+CLANG_FUSION = 4096
 VARIANTS = {
     "plain": (False, {}),
     "split": (True, {}),
@@ -76,8 +84,9 @@ VARIANTS = {
     # (no vector code: inductor's invalid vector ISA, the C compiler's own code)
     "split-scalar": (True, {"cpp.simdlen": 1}),
     # (the same code compiled by clang into vector code, on torch's OpenMP threads:
-    # mcrender.clang_simd; the CPU's default where clang++ is found)
-    "split-clang": (True, {"cpp.simdlen": 1}),
+    # mcrender.clang_simd; the CPU's default where clang++ is found; its loops fuse beyond
+    # inductor's 64 operations: CLANG_FUSION)
+    "split-clang": (True, {"cpp.simdlen": 1, "max_fusion_size": CLANG_FUSION}),
 }
 CLANG = {"split-clang"}  # variants built by mcrender.clang_simd's compiler and code generation
 DEFAULT_CPU = "split-scalar"  # what a CPU build compiles without MCRENDER_AOT_VARIANTS ...

@@ -492,8 +492,12 @@ MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p", "exp", "l
 # float32 sin and cos, whose libmvec and libm values differ, and the float64 exp and log). (clang 19
 # maps libmvec's 128- and 256-bit functions only: in a 512-bit loop of an AVX-512 CPU it calls the
 # scalar function lane by lane. -mprefer-vector-width=256 avoids that, but made the Veach scene's
-# hit stage 10-25% slower on an AVX-512 EPYC, its light stage no faster: not passed.)
-OPENMP_PASSTHROUGH = ["-Xclang", "-fopenmp", "-fno-math-errno", "-fveclib=libmvec"]
+# hit stage 10-25% slower on an AVX-512 EPYC, its light stage no faster: not passed.) Vector
+# loops are not interleaved (-force-vector-interleave=1): the variant's stages fuse into loops of
+# ~1000 operations a row (aot.CLANG_FUSION), where clang's default of four vectors a trip at once
+# spills registers (measured: README, Speed).
+OPENMP_PASSTHROUGH = ["-Xclang", "-fopenmp", "-fno-math-errno", "-fveclib=libmvec",
+                      "-mllvm", "-force-vector-interleave=1"]
 OPENMP_LIBS = ["gomp", "mvec"]
 
 _found: dict = {}  # "cxx": the clang++ found (or None), "why": why none
