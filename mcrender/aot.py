@@ -68,11 +68,11 @@ FORMAT = 2  # bump when the package layout or the flattening changes
 
 # (inductor fuses at most `max_fusion_size` operations into one loop, 64 by default: the Cornell
 # box's vertex stage was three loops over the rows, the first writing 19 values a row that the
-# second read back. Fused into one, and with clang's vectors not interleaved (clang_simd's
-# flags), the stage took 0.78-0.87 of its time, the Veach scene's light stage 0.89-0.97 (README,
-# Speed). Fusion alone, with clang's interleaving, was no faster: spilled registers. `split-scalar`
-# keeps inductor's default: g++'s code was not measured this way.)
-CLANG_FUSION = 4096
+# third read back. The split variants fuse up to FUSION_SIZE: one loop. Alternated in one process,
+# the vertex stage took 0.78-0.87 of its time with split-clang (whose vectors are then not
+# interleaved: clang_simd's flags) and 0.89-0.90 with split-scalar; the Veach scene's light stage
+# 0.89-0.97 and 0.99 (README, Speed). The same values: fusion keeps each operation and its dtype.)
+FUSION_SIZE = 4096
 VARIANTS = {
     "plain": (False, {}),
     "split": (True, {}),
@@ -81,12 +81,12 @@ VARIANTS = {
     "split-vec": (True, {"cpp.enable_tiling_heuristics": False}),
     # (the same with 256-bit vectors: fewer lanes gathered per strided load)
     "split-256": (True, {"cpp.simdlen": 256, "cpp.enable_tiling_heuristics": False}),
-    # (no vector code: inductor's invalid vector ISA, the C compiler's own code)
-    "split-scalar": (True, {"cpp.simdlen": 1}),
+    # (no vector code: inductor's invalid vector ISA, the C compiler's own code; loops of up to
+    # FUSION_SIZE operations)
+    "split-scalar": (True, {"cpp.simdlen": 1, "max_fusion_size": FUSION_SIZE}),
     # (the same code compiled by clang into vector code, on torch's OpenMP threads:
-    # mcrender.clang_simd; the CPU's default where clang++ is found; its loops fuse beyond
-    # inductor's 64 operations: CLANG_FUSION)
-    "split-clang": (True, {"cpp.simdlen": 1, "max_fusion_size": CLANG_FUSION}),
+    # mcrender.clang_simd; the CPU's default where clang++ is found)
+    "split-clang": (True, {"cpp.simdlen": 1, "max_fusion_size": FUSION_SIZE}),
 }
 CLANG = {"split-clang"}  # variants built by mcrender.clang_simd's compiler and code generation
 DEFAULT_CPU = "split-scalar"  # what a CPU build compiles without MCRENDER_AOT_VARIANTS ...

@@ -836,36 +836,3 @@ def test_a_split_clang_gather_checks_its_indices_after_the_loop_and_runs_on_torc
     assert f"reduction(|:{clang_simd.FLAG})" in src and "AOTI_TORCH_CHECK((0 <=" not in src
     assert b"libgomp.so" in lib and b"libomp.so" not in lib
 
-
-def _chain_stage(x, y):
-    """100 values a row, each from the one before (all returned: each one a buffer of its own)"""
-    out = [x]
-    for i in range(100):
-        out.append(out[-1] * 0.75 + y)
-    return tuple(out[1:])
-
-
-def _row_loops(src: str) -> int:
-    """The loops of a kernel's source that run over the batch's rows (bound ks0, not a constant)."""
-    return len(re.findall(r"for\(int64_t x0=static_cast<int64_t>\(0L\); x0<static_cast<int64_t>\(ks0\)", src))
-
-
-@pytest.mark.slow
-def test_a_split_clang_stage_of_more_than_64_operations_is_one_loop(monkeypatch, tmp_path):
-    """Where clang++ with OpenMP is there: a split-clang stage of a chain of 100 values a row
-    (inductor's default fuses at most 64 operations into a loop, and wrote two) is one loop over
-    the rows, with the eager stage's values."""
-    _split_clang_builds(monkeypatch, tmp_path)
-    g = torch.Generator().manual_seed(5)
-    n = 2048
-    x, y = torch.randn(n, generator=g), torch.randn(n, generator=g)
-    _, spec, leaves, batched = aot.args_key(((x, y), {}), n)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        pkg = aot.build("toyfuse", lambda _, a, k: _chain_stage(*a, **k), None, spec, leaves, batched)
-    assert pkg.variant == "split-clang"
-    for got, want in zip(pkg(leaves), _chain_stage(x, y)):
-        assert torch.equal(got, want)
-    with zipfile.ZipFile(next(tmp_path.glob("toyfuse*.pt2"))) as z:
-        src = "".join(z.read(k).decode() for k in z.namelist() if k.endswith("kernel.cpp"))
-    assert _row_loops(src) == 1, _row_loops(src)

@@ -1,6 +1,9 @@
 """mcrender.components: a stage's (N, K) rows split into (N,) components compute what the
 unsplit graph computes, on toy graphs that use every rule and on the renderer's own stages."""
+import re
 import shutil
+import warnings
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -433,7 +436,47 @@ def test_builds_compile_the_wrapper_fast_and_the_kernels_as_the_variant_says(mon
     monkeypatch.setattr(aot, "_fastest", lambda libs, *a: (next(iter(libs)), {}))
     _toy_build(monkeypatch, tmp_path, "split-scalar")
     assert seen[0]["cpp.simdlen"] == 1 and seen[0]["cpp.dynamic_threads"] is True, seen
+    assert seen[0]["max_fusion_size"] == aot.FUSION_SIZE > 64, seen
 
+
+
+def _chain_stage(x, y):
+    """100 values a row, each from the one before (all returned: each one a buffer of its own)"""
+    out = [x]
+    for _ in range(100):
+        out.append(out[-1] * 0.75 + y)
+    return tuple(out[1:])
+
+
+def _row_loops(src: str) -> int:
+    """The loops of a kernel's source over the batch's rows (bound ks0, not a constant)."""
+    return len(re.findall(r"for\(int64_t x0=static_cast<int64_t>\(0L\); x0<static_cast<int64_t>\(ks0\)", src))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["split-scalar", "split-clang"])
+def test_a_split_stage_of_more_than_64_operations_is_one_loop(monkeypatch, tmp_path, variant):
+    """A split variant's package of a chain of 100 values a row is one loop over the rows, with
+    the eager stage's values (inductor's default fuses at most 64 operations into a loop, and
+    wrote two: aot.FUSION_SIZE). split-clang where clang++ is found."""
+    from mcrender import clang_simd
+    if variant in aot.CLANG and clang_simd.compiler() is None:
+        pytest.skip(f"no clang for the split-clang variant: {clang_simd.why_not()}")
+    monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
+    monkeypatch.setenv("MCRENDER_AOT_VARIANTS", variant)
+    g = torch.Generator().manual_seed(5)
+    n = 2048
+    x, y = torch.randn(n, generator=g), torch.randn(n, generator=g)
+    _, spec, leaves, batched = aot.args_key(((x, y), {}), n)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # (no fallback: the variant itself built)
+        pkg = aot.build("toyfuse", lambda _, a, k: _chain_stage(*a, **k), None, spec, leaves, batched)
+    assert pkg.variant == variant
+    for got, want in zip(pkg(leaves), _chain_stage(x, y)):
+        assert torch.equal(got, want)
+    with zipfile.ZipFile(next(tmp_path.glob("toyfuse*.pt2"))) as z:
+        src = "".join(z.read(k).decode() for k in z.namelist() if k.endswith("kernel.cpp"))
+    assert _row_loops(src) == 1, _row_loops(src)
 
 def test_a_variant_that_disagrees_with_the_eager_stage_is_dropped(monkeypatch, tmp_path):
     """Each variant's outputs on the build's inputs are checked against the eager stage before
