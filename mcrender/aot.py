@@ -71,7 +71,7 @@ FORMAT = 2  # bump when the package layout or the flattening changes
 # third read back. The split variants fuse up to FUSION_SIZE: one loop. Alternated in one process,
 # the vertex stage took 0.78-0.87 of its time with split-clang (whose vectors are then not
 # interleaved: clang_simd's flags) and 0.89-0.90 with split-scalar; the Veach scene's light stage
-# 0.89-0.97 and 0.99 (README, Speed). The same values: fusion keeps each operation and its dtype.)
+# 0.89-0.97 and 0.99 (README, Speed); the images the same bits in every comparison.)
 FUSION_SIZE = 4096
 VARIANTS = {
     "plain": (False, {}),
