@@ -494,7 +494,7 @@ MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p", "exp", "l
 # scalar function lane by lane. -mprefer-vector-width=256 avoids that, but made the Veach scene's
 # hit stage 10-25% slower on an AVX-512 EPYC, its light stage no faster: not passed.) Vector
 # loops are not interleaved (-force-vector-interleave=1): the variant's stages fuse into loops of
-# ~1000 operations a row (aot.FUSION_SIZE), which clang's default of four vectors a trip made no
+# ~1000 lines a row (aot.FUSION_SIZE), which clang's default of four vectors a trip made no
 # faster than the unfused loops (likely spilled registers; measured: README, Speed).
 OPENMP_PASSTHROUGH = ["-Xclang", "-fopenmp", "-fno-math-errno", "-fveclib=libmvec",
                       "-mllvm", "-force-vector-interleave=1"]

@@ -835,4 +835,3 @@ def test_a_split_clang_gather_checks_its_indices_after_the_loop_and_runs_on_torc
         lib = b"".join(z.read(k) for k in names if k.endswith(".so"))
     assert f"reduction(|:{clang_simd.FLAG})" in src and "AOTI_TORCH_CHECK((0 <=" not in src
     assert b"libgomp.so" in lib and b"libomp.so" not in lib
-

@@ -437,7 +437,11 @@ def test_builds_compile_the_wrapper_fast_and_the_kernels_as_the_variant_says(mon
     _toy_build(monkeypatch, tmp_path, "split-scalar")
     assert seen[0]["cpp.simdlen"] == 1 and seen[0]["cpp.dynamic_threads"] is True, seen
     assert seen[0]["max_fusion_size"] == aot.FUSION_SIZE > 64, seen
-
+    # (split-clang the same, with clang's vector loops not interleaved: its build is tested where
+    # clang++ is found, below)
+    from mcrender import clang_simd
+    assert aot.VARIANTS["split-clang"][1]["max_fusion_size"] == aot.FUSION_SIZE
+    assert clang_simd.OPENMP_PASSTHROUGH[-2:] == ["-mllvm", "-force-vector-interleave=1"]
 
 
 def _chain_stage(x, y):
@@ -462,6 +466,8 @@ def test_a_split_stage_of_more_than_64_operations_is_one_loop(monkeypatch, tmp_p
     from mcrender import clang_simd
     if variant in aot.CLANG and clang_simd.compiler() is None:
         pytest.skip(f"no clang for the split-clang variant: {clang_simd.why_not()}")
+    if not any(shutil.which(c) for c in ("g++", "c++", "clang++")):
+        pytest.skip("no C++ compiler for AOTInductor")
     monkeypatch.setenv("MCRENDER_AOT_DIR", str(tmp_path))
     monkeypatch.setenv("MCRENDER_AOT_VARIANTS", variant)
     g = torch.Generator().manual_seed(5)
@@ -477,6 +483,7 @@ def test_a_split_stage_of_more_than_64_operations_is_one_loop(monkeypatch, tmp_p
     with zipfile.ZipFile(next(tmp_path.glob("toyfuse*.pt2"))) as z:
         src = "".join(z.read(k).decode() for k in z.namelist() if k.endswith("kernel.cpp"))
     assert _row_loops(src) == 1, _row_loops(src)
+
 
 def test_a_variant_that_disagrees_with_the_eager_stage_is_dropped(monkeypatch, tmp_path):
     """Each variant's outputs on the build's inputs are checked against the eager stage before
