@@ -68,10 +68,10 @@ FORMAT = 2  # bump when the package layout or the flattening changes
 
 # (inductor fuses at most `max_fusion_size` operations into one loop, 64 by default: the Cornell
 # box's vertex stage was three loops over the rows, the first writing 19 values a row that the
-# third read back. split-scalar and split-clang fuse up to FUSION_SIZE: one loop. Alternated in one process,
-# the vertex stage took 0.78-0.87 of its time with split-clang (whose vectors are then not
-# interleaved: clang_simd's flags) and 0.89-0.90 with split-scalar; the Veach scene's light stage
-# 0.89-0.97 and 0.99 (README, Speed); the images the same bits in every comparison.)
+# third read back. split-scalar and split-clang fuse up to FUSION_SIZE: one loop. Alternated in
+# one process, the vertex stage took 0.78-0.87 of its time with split-clang (whose vectors are
+# then not interleaved: clang_simd's flags) and 0.89-0.90 with split-scalar; the Veach scene's
+# light stage 0.89-0.97 and 0.99 (README, Speed); the images the same bits in every comparison.)
 FUSION_SIZE = 4096
 VARIANTS = {
     "plain": (False, {}),

@@ -239,12 +239,9 @@ class Accumulator:
         C = 4 if K is None else 14
         n = L.shape[0]
         step = max(1, self.BLOCK // (C * Q))
-        size = self._size.get(L.device)
-        if size is None:  # (made once per device: no host-to-device copy per chunk)
-            size = self._size[L.device] = tuple(torch.tensor(v, device=L.device) for v in (f.width, f.height))
+        size = self._size_on(L.device)
         Ld = L.detach()
-        sumT, wmomT = self.sum.T, self.wmom.T
-        pairsT = None if K is None else self.pairs.permute(2, 0, 1).view(4, -1)  # (a view of the storage)
+        sumT, wmomT, pairsT = self.sum.T, self.wmom.T, self._pairs_T()
         for s0 in range(0, n, step):
             s1 = min(n, s0 + step)
             G, idx, pidx = _splat_rows(f.rfilter, chunk.pos[s0:s1], Ld[s0:s1], *size, K)
@@ -259,6 +256,18 @@ class Accumulator:
         self.sum = sumT.T
         self._views()
 
+    def _size_on(self, device) -> tuple:
+        """The film's width and height as 0-d int64 tensors on device (the window stages' inputs),
+        made once per device: no host-to-device copy per chunk."""
+        size = self._size.get(device)
+        if size is None:
+            size = self._size[device] = tuple(torch.tensor(v, device=device) for v in (self.film.width, self.film.height))
+        return size
+
+    def _pairs_T(self) -> Optional[Tensor]:
+        """The pair sums as (4, pixels K), a view of their storage; None without them."""
+        return None if self.pairs is None else self.pairs.permute(2, 0, 1).view(4, -1)
+
     def _add_native(self, chunk: ChunkResult) -> bool:
         """Add a chunk to a splatted film with the native loop (mcrender.splat_native: the
         products formed and added in place), in pieces of NATIVE_BLOCK (target, sample) entries;
@@ -268,10 +277,7 @@ class Accumulator:
         L = chunk.L.detach()
         self._column_major()
         f = self.film
-        size = self._size.get(L.device)
-        if size is None:  # (made once per device: no host-to-device copy per chunk)
-            size = self._size[L.device] = tuple(torch.tensor(v, device=L.device) for v in (f.width, f.height))
-        pairsT = None if self.pairs is None else self.pairs.permute(2, 0, 1).view(4, -1)  # (a view of the storage)
+        size, pairsT = self._size_on(L.device), self._pairs_T()
         n = L.shape[0]
         step = max(1, self.NATIVE_BLOCK // window_width(f.rfilter) ** 2)
         for s0 in range(0, n, step):
@@ -460,13 +466,7 @@ class TailStats:
             mx, first, second, x_top = tail_native.tail_pass(Ld, cut, float(self.top[-1]) if full else None)
             self.max_sample = max(self.max_sample, mx)
             self._add_top(x_top)
-            for h, (k, (s, s2)) in enumerate(((cut, first), (Ld.shape[0] - cut, second))):
-                if k:
-                    self.energy += s
-                    self.halves[h][0] += k
-                    self.halves[h][1] += s
-                    self.halves[h][2] += s2
-            self.seen += Ld.shape[0]
+            self._add_halves(((cut, *first), (Ld.shape[0] - cut, *second)))
             return
         if Ld.dim() == 2 and Ld.shape[1] == 3:  # (the columns summed: the same bits as mean(-1), 4x faster)
             x = ((Ld[:, 0].double() + Ld[:, 1].double()) + Ld[:, 2].double()) / 3
@@ -481,14 +481,19 @@ class TailStats:
             x_top = x
         self._add_top(x_top)
         cut = max(0, min(x.numel(), self.total // 2 - self.seen))
-        for h, part in ((0, x[:cut]), (1, x[cut:])):
-            if part.numel():
-                s = float(part.sum())
+        self._add_halves([(p.numel(), float(p.sum()), float(torch.dot(p, p))) if p.numel() else (0, 0.0, 0.0)
+                          for p in (x[:cut], x[cut:])])
+
+    def _add_halves(self, parts) -> None:
+        """A chunk's (count, Σx, Σx²) in the render's first and second half of samples, added (and
+        its samples counted as seen)."""
+        for h, (k, s, s2) in enumerate(parts):
+            if k:
                 self.energy += s
-                self.halves[h][0] += part.numel()
+                self.halves[h][0] += k
                 self.halves[h][1] += s
-                self.halves[h][2] += float(torch.dot(part, part))
-        self.seen += x.numel()
+                self.halves[h][2] += s2
+            self.seen += k
 
     def _add_top(self, x_top: Tensor) -> None:
         """The k largest of the top so far and the candidates x_top (float64)."""

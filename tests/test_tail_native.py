@@ -108,3 +108,29 @@ def test_native_pass_steps_aside_when_off(monkeypatch):
     t = TailStats(4)
     t.add(torch.ones(4, 3))
     assert t.max_sample == 1.0 and t.halves[0][:2] == [2, 2.0] and t.top.tolist() == [1.0]
+
+
+@pytest.mark.parametrize("path", ["native", "torch"])
+def test_both_paths_give_the_halves_sums_written_out(path, monkeypatch):
+    """Each path's counts, Σx and Σx² per half, energy and maximum against the same figures
+    summed directly from the means x = ((L0 + L1) + L2) / 3 in float64 (both paths share the
+    halves' bookkeeping: a 1% error in any of them fails it)."""
+    if path == "native" and tail_native.load() is None:
+        pytest.skip(f"native tail loop: {tail_native.reason()}")
+    if path == "torch":
+        monkeypatch.setattr(tail_native, "usable", lambda L: False)
+    L = _stream(torch.float32, n=40_001)
+    t = TailStats(L.shape[0])
+    for p in torch.tensor_split(L, [7_000, 20_000, 33_333]):
+        t.add(p)
+    Ld = L.double()
+    x = ((Ld[:, 0] + Ld[:, 1]) + Ld[:, 2]) / 3
+    cut = L.shape[0] // 2
+    for h, part in enumerate((x[:cut], x[cut:])):
+        n, s, s2 = t.halves[h]
+        assert n == part.numel()
+        assert abs(s - float(part.sum())) <= 1e-10 * float(part.sum())
+        assert abs(s2 - float((part * part).sum())) <= 1e-10 * float((part * part).sum())
+    assert abs(t.energy - float(x.sum())) <= 1e-10 * float(x.sum())
+    assert t.max_sample == float(x.max()) and t.seen == L.shape[0]
+    assert torch.equal(t.top, torch.topk(x, t.k).values)
