@@ -163,8 +163,11 @@ def test_compiled_render_equals_eager(monkeypatch, tmp_path, aot_dir):
 
 @shares_cornell_packages
 def test_stage_that_cannot_be_exported_runs_through_torch_compile(monkeypatch, tmp_path, aot_dir):
-    """A stage without a package (here: _vertex, made to fail) is reported and runs through
-    torch.compile: one graph, the eager image, and no new graph for other chunk sizes and depths."""
+    """A stage without a package (here: `_add_light`, made to fail) is reported and runs
+    through torch.compile: one graph, the eager image, and no new graph for other chunk sizes
+    and depths (it runs at every depth, on each depth's rows). (The light samples' accumulation,
+    not the vertex stage: torch.compile traces and compiles a small stage in seconds, the
+    vertex stage in about a minute, and the fallback's path is the same for any stage.)"""
     from mcrender import aot
     scene = _cornell_with_sphere(tmp_path, res=12)
     monkeypatch.setenv("MCRENDER_AOT_DIR", str(aot_dir))
@@ -173,7 +176,7 @@ def test_stage_that_cannot_be_exported_runs_through_torch_compile(monkeypatch, t
     orig = aot.obtain
 
     def obtain(key, call, ctx, spec, leaves, batched):
-        if call.__qualname__ == "_vertex":
+        if call.__qualname__ == "_add_light":
             raise RuntimeError("cannot export this stage")
         return orig(key, call, ctx, spec, leaves, batched)
 
@@ -184,7 +187,7 @@ def test_stage_that_cannot_be_exported_runs_through_torch_compile(monkeypatch, t
     with pytest.warns(RuntimeWarning, match="no ahead-of-time package"):
         res = _compiled(lambda: render(scene, INTEG, spp=2, seed=5, chunk_size=200))
     c = res.compile
-    assert c["graphs"] == 1 and 0 < c["aot_calls"] < c["calls"] and "_vertex" in c["aot_fallback"], c
+    assert c["graphs"] == 1 and 0 < c["aot_calls"] < c["calls"] and list(c["aot_fallback"]) == ["_add_light"], c
     assert fused.holds_threads()  # (a torch.compile graph guards on the thread count)
     np.testing.assert_allclose(res.image.numpy(), ref.image.numpy(), rtol=1e-4, atol=1e-5)
     assert res.discarded == ref.discarded
