@@ -12,7 +12,8 @@ a `split-clang` build
 
 - marks each parallel loop of a kernel `#pragma omp for simd`: its iterations are independent
   already (`omp for` shares them out between threads in any order), now also within a thread's
-  lanes; reduction loops are left as they are;
+  lanes; reduction loops are left as they are; the loop's rows go out in chunks to whichever
+  thread is free (`SCHEDULE`), so a thread the machine slows down does not hold the other up;
 - writes nextafter as integer arithmetic on the float's bits (the same value as
   `std::nextafter` for every input: NaN, ±0, subnormals, ±inf; tested against torch.nextafter);
 - checks the indirect indices of those loops after the loop (`defer_index_checks`): each lane
@@ -21,13 +22,13 @@ a `split-clang` build
   would have raised (with every bound checked named);
 - runs the kernels on libgomp, torch's OpenMP runtime: clang's code calls LLVM's `__kmpc_*`
   entry points, which `KMP_GOMP` (a header the kernel includes) serves with libgomp's
-  (GOMP_parallel, static loop shares, barriers, a lock for reductions). So there is one thread
+  (GOMP_parallel, static and dynamic loop shares, barriers, a lock for reductions). So there is one thread
   pool, torch's, with torch's thread count, instead of libomp's beside it;
 - compiles the kernels with clang (`MCRENDER_CLANG`, else `clang++` or the newest `clang++-N` on
   the PATH), found once per process (a test program with the header is compiled and linked).
 
-Where a kernel needs an entry point KMP_GOMP lacks (a dynamic schedule, say), the package does
-not load; the build then reports the variant as not built and keeps another.
+Where a kernel needs an entry point KMP_GOMP lacks (a guided or runtime schedule, say), the package
+does not load; the build then reports the variant as not built and keeps another.
 
 The CPU's default variant where clang++ is found (mcrender.aot.variants; else split-scalar,
 which is also what a failed or disagreeing split-clang build falls back to). Measured on the
@@ -71,6 +72,9 @@ NEXTAFTER = (
 #   extra ones to the caller; other targets get no such call: #error below);
 # - static loop shares (__kmpc_for_static_init_*): libomp's partition (schedule 33, chunked:
 #   round robin of `chunk` iterations; every other static kind: one block a thread, balanced);
+# - dynamic loop shares (__kmpc_dispatch_{init,next}_{4,8}, schedule 35 with any modifier; any
+#   other schedule traps): libgomp's dynamic work share (GOMP_loop_dynamic_start / _next, ended
+#   with GOMP_loop_end_nowait once a thread finds none left; clang's own barrier follows the loop);
 # - reductions (__kmpc_reduce*): always the "critical" method (return 1: the caller combines
 #   under a lock, then calls the matching end);
 # - gtid is the thread's number in the team (omp_get_thread_num), which the shim reads anew
@@ -93,6 +97,9 @@ void GOMP_barrier(void);
 void GOMP_critical_start(void);
 void GOMP_critical_end(void);
 bool GOMP_single_start(void);
+bool GOMP_loop_dynamic_start(long, long, long, long, long*, long*);
+bool GOMP_loop_dynamic_next(long*, long*);
+void GOMP_loop_end_nowait(void);
 }
 
 namespace mcrender_kmp {
@@ -140,6 +147,26 @@ inline void static_init(i32 sched, i32* last, T* lower, T* upper, U* stride, U i
   }
   *stride = U(trip) * incr;
 }
+// dynamic loop shares (`schedule(dynamic, chunk)`: __kmpc_dispatch_*): libgomp's dynamic work
+// share, chunks of `chunk` iterations handed out on request; kmp's bounds are inclusive,
+// GOMP's end exclusive. Only dynamic schedules come here (else: trap).
+struct Dispatch { long lo, end, st, chunk; bool started; };
+inline thread_local Dispatch dispatch = {0, 0, 1, 1, true};
+template <class T>
+inline void dispatch_init(i32 sched, T lo, T up, T st, T chunk) {
+  if ((sched & 0x3fffffff) != 35 || st == 0) __builtin_trap();  // (kmp_sch_dynamic_chunked, any modifier)
+  dispatch = {long(lo), long(up) + long(st), long(st), chunk > 0 ? long(chunk) : 1, false};
+}
+template <class T>
+inline i32 dispatch_next(i32* last, T* lo, T* up, T* st) {
+  long s = 0, e = 0;
+  const bool got = dispatch.started ? GOMP_loop_dynamic_next(&s, &e)
+      : (dispatch.started = true, GOMP_loop_dynamic_start(dispatch.lo, dispatch.end, dispatch.st, dispatch.chunk, &s, &e));
+  if (!got) { GOMP_loop_end_nowait(); return 0; }
+  *lo = T(s); *up = T(e - dispatch.st); *st = T(dispatch.st);
+  if (last) *last = e == dispatch.end;
+  return 1;
+}
 }  // namespace mcrender_kmp
 
 #define MCRENDER_KMP extern "C" __attribute__((visibility("hidden")))
@@ -163,6 +190,11 @@ MCRENDER_KMP void __kmpc_for_static_init_4u(void*, int32_t, int32_t s, int32_t* 
 MCRENDER_KMP void __kmpc_for_static_init_8(void*, int32_t, int32_t s, int32_t* l, int64_t* lo, int64_t* up, int64_t* st, int64_t inc, int64_t ch) { mcrender_kmp::static_init(s, l, lo, up, st, inc, ch); }
 MCRENDER_KMP void __kmpc_for_static_init_8u(void*, int32_t, int32_t s, int32_t* l, uint64_t* lo, uint64_t* up, int64_t* st, int64_t inc, int64_t ch) { mcrender_kmp::static_init(s, l, lo, up, st, inc, ch); }
 MCRENDER_KMP void __kmpc_for_static_fini(void*, int32_t) {}
+MCRENDER_KMP void __kmpc_dispatch_init_4(void*, int32_t, int32_t s, int32_t lo, int32_t up, int32_t st, int32_t ch) { mcrender_kmp::dispatch_init(s, lo, up, st, ch); }
+MCRENDER_KMP void __kmpc_dispatch_init_8(void*, int32_t, int32_t s, int64_t lo, int64_t up, int64_t st, int64_t ch) { mcrender_kmp::dispatch_init(s, lo, up, st, ch); }
+MCRENDER_KMP int32_t __kmpc_dispatch_next_4(void*, int32_t, int32_t* l, int32_t* lo, int32_t* up, int32_t* st) { return mcrender_kmp::dispatch_next(l, lo, up, st); }
+MCRENDER_KMP void __kmpc_dispatch_deinit(void*, int32_t) {}
+MCRENDER_KMP int32_t __kmpc_dispatch_next_8(void*, int32_t, int32_t* l, int64_t* lo, int64_t* up, int64_t* st) { return mcrender_kmp::dispatch_next(l, lo, up, st); }
 MCRENDER_KMP void __kmpc_barrier(void*, int32_t) { GOMP_barrier(); }
 MCRENDER_KMP int32_t __kmpc_reduce_nowait(void*, int32_t, int32_t, size_t, void*, void (*)(void*, void*), void*) { GOMP_critical_start(); return 1; }
 MCRENDER_KMP void __kmpc_end_reduce_nowait(void*, int32_t, void*) { GOMP_critical_end(); }
@@ -499,6 +531,15 @@ MATH_OPS = ("atan2", "atan", "asin", "acos", "erf", "erfinv", "log1p", "exp", "l
 OPENMP_PASSTHROUGH = ["-Xclang", "-fopenmp", "-fno-math-errno", "-fveclib=libmvec",
                       "-mllvm", "-force-vector-interleave=1"]
 OPENMP_LIBS = ["gomp", "mvec"]
+# the parallel loops' schedule: chunks of 2048 rows handed to whichever thread is free (KMP_GOMP's
+# dispatch, on libgomp's dynamic work share), not one fixed half per thread. On a machine whose
+# cores are not all the process's all the time (a VM whose host takes a core away for a while:
+# 3-33% steal time on the 2-core CI machine), a fixed share makes the other thread wait at the
+# loop's end; the idle one spun in libgomp for ~15% of each thread's samples (perf, Cornell).
+# Alternated in one process, eight renders each (README, Speed): Veach 13.32 s against 14.35 s,
+# the Cornell box 22.0 against 29.7 s and 24.45 against 24.83 s; CPU time 3-10% less; the
+# same images bit for bit (each row's values do not depend on which thread computes them).
+SCHEDULE = " schedule(dynamic, 2048)"
 
 _found: dict = {}  # "cxx": the clang++ found (or None), "why": why none
 
@@ -820,7 +861,7 @@ def codegen():
         out = lines(self)
         if out and self.parallel and not self.is_reduction and not getattr(self, "simd_vec", False) \
                 and isinstance(out[0], str) and out[0].startswith("#pragma omp for") and "simd" not in out[0]:
-            out = [out[0].replace("#pragma omp for", "#pragma omp for simd", 1), *out[1:]]
+            out = [out[0].replace("#pragma omp for", "#pragma omp for simd" + SCHEDULE, 1), *out[1:]]
         return out
 
     def clang_group(self, name=None):

@@ -110,7 +110,7 @@ def test_codegen_marks_parallel_loops_simd_and_leaves_reductions_and_restores():
         assert icpp.CppOverrides.nextafter("a", "b") == f"{clang_simd.NEXTAFTER}(a, b)"
         assert icpp.CppOverrides.atan2("a", "b") == "mcrender_math::atan2(a, b)"
         assert icpp.CppOverrides.erfinv("a") == "mcrender_math::erfinv(a)"
-    assert par[0] == "#pragma omp for simd" and par[1:] == before[0][1:], par
+    assert par[0] == "#pragma omp for simd" + clang_simd.SCHEDULE and par[1:] == before[0][1:], par
     assert red == before[1] and ser == before[2], (red, ser)
     assert [_loop(1, False).lines(), _loop(1, True).lines(), _loop(0, False).lines()] == before
     assert icpp.CppOverrides.nextafter("a", "b") == nx == "std::nextafter(a, b)"
@@ -248,6 +248,35 @@ static void share(int sched, long lo0, long up0, long incr, long chunk, int nt) 
   for (long k = 0; k < trip; k++) if (seen[k] != 1) fail("count", sched, nt, k, seen[k]);
   if (trip > 0 && (lasts != 1 || last_did_last != 1)) fail("last", sched, nt, lasts, last_did_last);
 }
+// clang's loop over a dynamic schedule's chunks: dispatch_next until it says none are left
+static void dyn_share(long lo0, long up0, long incr, long chunk, int nt) {
+  long trip = incr > 0 ? (up0 >= lo0 ? (up0 - lo0) / incr + 1 : 0) : (lo0 >= up0 ? (lo0 - up0) / -incr + 1 : 0);
+  std::vector<std::atomic<int>> seen(trip + 1);
+  std::atomic<int> lasts{0}, last_did_last{0};
+  #pragma omp parallel num_threads(nt)
+  {
+    const int g = omp_get_thread_num();
+    __kmpc_dispatch_init_8(nullptr, g, 35 | (1 << 30), lo0, up0, incr, chunk);
+    int32_t last = 0;
+    int64_t lo = 0, up = 0, st = 0;
+    bool did_last = false;
+    int told = 0;
+    for (int rounds = 0; rounds < 100000 && __kmpc_dispatch_next_8(nullptr, g, &last, &lo, &up, &st); rounds++) {
+      if (st != incr) fail("stride", lo0, up0, incr, st);
+      for (long i = lo; incr > 0 ? i <= up : i >= up; i += st) {
+        long k = (i - lo0) / incr;
+        if (k < 0 || k >= trip || (i - lo0) % incr) fail("dyn outside", lo0, up0, incr, i); else seen[k]++;
+        if (k == trip - 1) did_last = true;
+      }
+      told += last != 0;
+      last = 0;
+    }
+    __kmpc_dispatch_deinit(nullptr, g);
+    if (told) { lasts += told; if (did_last) last_did_last++; }
+  }
+  for (long k = 0; k < trip; k++) if (seen[k] != 1) fail("dyn count", lo0, nt, k, seen[k]);
+  if (trip > 0 && (lasts != 1 || last_did_last != 1)) fail("dyn last", lo0, nt, lasts, last_did_last);
+}
 static std::atomic<int> ran[8], args_ok{0};
 static int64_t total = 0;
 static void micro(int32_t* g, int32_t* b, void* a0, void* a1, void* a2) {
@@ -271,6 +300,7 @@ int main() {
   for (auto& c : cases) for (int nt : threads) {
     share(34, c[0], c[1], c[2], 0, nt);
     for (long ch : {1L, 3L, 7L}) share(33, c[0], c[1], c[2], ch, nt);
+    for (long ch : {1L, 3L, 64L}) dyn_share(c[0], c[1], c[2], ch, nt);
   }
   for (int nt : {1, 2, 3}) {
     for (auto& r : ran) r = 0;
@@ -312,8 +342,9 @@ def _run(tmp_path, name: str, src: str, header_text: str, stdin: bytes = b"", cl
 
 
 def test_kmp_entry_points_on_libgomp_share_every_loop_out_once(tmp_path):
-    """KMP_GOMP's static loop shares (libomp's schedules 34 and 33, chunks 1/3/7), on 1, 2, 3
-    and 5 threads, for loops up, down, empty, of one iteration and of strides 1, 3, 4, 7: every
+    """KMP_GOMP's static loop shares (libomp's schedules 34 and 33, chunks 1/3/7) and dynamic
+    ones (schedule 35, chunks 1/3/64: the kernels' `schedule(dynamic, ...)`), on 1, 2, 3 and 5
+    threads, for loops up, down, empty, of one iteration and of strides 1, 3, 4, 7: every
     iteration once, nothing outside, exactly one thread told it has the last (and it ran it).
     __kmpc_fork_call runs the microtask once on each of the pushed number of threads, with
     gtid = the thread's number and the arguments passed; a critical reduction sums right."""
@@ -326,10 +357,14 @@ def test_kmp_entry_points_on_libgomp_share_every_loop_out_once(tmp_path):
 @pytest.mark.parametrize("mutant", [("(tid < extras ? tid : extras)", "tid"),
                                     ("*stride = span * U(nth);", "*stride = span;"),
                                     ("if (last) *last = tid == nth - 1;", "if (last) *last = 1;"),
-                                    ("i32 g = omp_get_thread_num(), b = g;", "i32 g = 0, b = g;")])
+                                    ("i32 g = omp_get_thread_num(), b = g;", "i32 g = 0, b = g;"),
+                                    ("*lo = T(s); *up = T(e - dispatch.st);", "*lo = T(s); *up = T(e);"),
+                                    ("long(up) + long(st)", "long(up)"),
+                                    ("if (last) *last = e == dispatch.end;", "if (last) *last = 1;")])
 def test_a_wrong_kmp_entry_point_fails_the_check(tmp_path, mutant):
     """(a lost remainder of the balanced shares, a chunk stride of one thread, every thread told
-    it has the last iteration, gtid 0 on every thread: each fails the program above)"""
+    it has the last iteration, gtid 0 on every thread; a dynamic chunk one past its end, the
+    last iteration lost, every chunk the last: each fails the program above)"""
     if _gxx() is None:
         pytest.skip("no C++ compiler")
     wrong = clang_simd.KMP_GOMP.replace(*mutant)
