@@ -72,7 +72,8 @@ NEXTAFTER = (
 #   extra ones to the caller; other targets get no such call: #error below);
 # - static loop shares (__kmpc_for_static_init_*): libomp's partition (schedule 33, chunked:
 #   round robin of `chunk` iterations; every other static kind: one block a thread, balanced);
-# - dynamic loop shares (__kmpc_dispatch_{init,next}_{4,8}, schedule 35 with any modifier; any
+# - dynamic loop shares (__kmpc_dispatch_{init,next}_{4,8,4u,8u} (unsigned: collapsed loops, whose
+#   counts stay below 2^63), schedule 35 with any modifier; any
 #   other schedule traps): libgomp's dynamic work share (GOMP_loop_dynamic_start / _next, ended
 #   with GOMP_loop_end_nowait once a thread finds none left; clang's own barrier follows the loop);
 # - reductions (__kmpc_reduce*): always the "critical" method (return 1: the caller combines
@@ -152,18 +153,18 @@ inline void static_init(i32 sched, i32* last, T* lower, T* upper, U* stride, U i
 // GOMP's end exclusive. Only dynamic schedules come here (else: trap).
 struct Dispatch { long lo, end, st, chunk; bool started; };
 inline thread_local Dispatch dispatch = {0, 0, 1, 1, true};
-template <class T>
-inline void dispatch_init(i32 sched, T lo, T up, T st, T chunk) {
+template <class T, class S>
+inline void dispatch_init(i32 sched, T lo, T up, S st, S chunk) {
   if ((sched & 0x3fffffff) != 35 || st == 0) __builtin_trap();  // (kmp_sch_dynamic_chunked, any modifier)
   dispatch = {long(lo), long(up) + long(st), long(st), chunk > 0 ? long(chunk) : 1, false};
 }
-template <class T>
-inline i32 dispatch_next(i32* last, T* lo, T* up, T* st) {
+template <class T, class S>
+inline i32 dispatch_next(i32* last, T* lo, T* up, S* st) {
   long s = 0, e = 0;
   const bool got = dispatch.started ? GOMP_loop_dynamic_next(&s, &e)
       : (dispatch.started = true, GOMP_loop_dynamic_start(dispatch.lo, dispatch.end, dispatch.st, dispatch.chunk, &s, &e));
   if (!got) { GOMP_loop_end_nowait(); return 0; }
-  *lo = T(s); *up = T(e - dispatch.st); *st = T(dispatch.st);
+  *lo = T(s); *up = T(e - dispatch.st); *st = S(dispatch.st);
   if (last) *last = e == dispatch.end;
   return 1;
 }
@@ -193,6 +194,10 @@ MCRENDER_KMP void __kmpc_for_static_fini(void*, int32_t) {}
 MCRENDER_KMP void __kmpc_dispatch_init_4(void*, int32_t, int32_t s, int32_t lo, int32_t up, int32_t st, int32_t ch) { mcrender_kmp::dispatch_init(s, lo, up, st, ch); }
 MCRENDER_KMP void __kmpc_dispatch_init_8(void*, int32_t, int32_t s, int64_t lo, int64_t up, int64_t st, int64_t ch) { mcrender_kmp::dispatch_init(s, lo, up, st, ch); }
 MCRENDER_KMP int32_t __kmpc_dispatch_next_4(void*, int32_t, int32_t* l, int32_t* lo, int32_t* up, int32_t* st) { return mcrender_kmp::dispatch_next(l, lo, up, st); }
+MCRENDER_KMP void __kmpc_dispatch_init_4u(void*, int32_t, int32_t s, uint32_t lo, uint32_t up, int32_t st, int32_t ch) { mcrender_kmp::dispatch_init(s, lo, up, st, ch); }
+MCRENDER_KMP void __kmpc_dispatch_init_8u(void*, int32_t, int32_t s, uint64_t lo, uint64_t up, int64_t st, int64_t ch) { mcrender_kmp::dispatch_init(s, lo, up, st, ch); }
+MCRENDER_KMP int32_t __kmpc_dispatch_next_4u(void*, int32_t, int32_t* l, uint32_t* lo, uint32_t* up, int32_t* st) { return mcrender_kmp::dispatch_next(l, lo, up, st); }
+MCRENDER_KMP int32_t __kmpc_dispatch_next_8u(void*, int32_t, int32_t* l, uint64_t* lo, uint64_t* up, int64_t* st) { return mcrender_kmp::dispatch_next(l, lo, up, st); }
 MCRENDER_KMP void __kmpc_dispatch_deinit(void*, int32_t) {}
 MCRENDER_KMP int32_t __kmpc_dispatch_next_8(void*, int32_t, int32_t* l, int64_t* lo, int64_t* up, int64_t* st) { return mcrender_kmp::dispatch_next(l, lo, up, st); }
 MCRENDER_KMP void __kmpc_barrier(void*, int32_t) { GOMP_barrier(); }

@@ -277,6 +277,21 @@ static void dyn_share(long lo0, long up0, long incr, long chunk, int nt) {
   for (long k = 0; k < trip; k++) if (seen[k] != 1) fail("dyn count", lo0, nt, k, seen[k]);
   if (trip > 0 && (lasts != 1 || last_did_last != 1)) fail("dyn last", lo0, nt, lasts, last_did_last);
 }
+// the unsigned entry points (clang's collapsed loops): 0..n-1 in chunks, every iteration once
+static void dyn_share_u(uint64_t n, int64_t chunk, int nt) {
+  std::vector<std::atomic<int>> seen(n + 1);
+  #pragma omp parallel num_threads(nt)
+  {
+    const int g = omp_get_thread_num();
+    __kmpc_dispatch_init_8u(nullptr, g, 35, 0, n - 1, 1, chunk);
+    int32_t last = 0;
+    uint64_t lo = 0, up = 0;
+    int64_t st = 0;
+    while (__kmpc_dispatch_next_8u(nullptr, g, &last, &lo, &up, &st))
+      for (uint64_t i = lo; i <= up; i += st) { if (i >= n) fail("dyn u outside", (long)n, (long)i, 0, 0); else seen[i]++; }
+  }
+  for (uint64_t k = 0; k < n; k++) if (seen[k] != 1) fail("dyn u count", (long)n, nt, (long)k, seen[k]);
+}
 static std::atomic<int> ran[8], args_ok{0};
 static int64_t total = 0;
 static void micro(int32_t* g, int32_t* b, void* a0, void* a1, void* a2) {
@@ -302,6 +317,7 @@ int main() {
     for (long ch : {1L, 3L, 7L}) share(33, c[0], c[1], c[2], ch, nt);
     for (long ch : {1L, 3L, 64L}) dyn_share(c[0], c[1], c[2], ch, nt);
   }
+  for (int nt : threads) for (uint64_t n : {1ULL, 2ULL, 1000ULL}) dyn_share_u(n, 7, nt);
   for (int nt : {1, 2, 3}) {
     for (auto& r : ran) r = 0;
     args_ok = 0; total = 0;
