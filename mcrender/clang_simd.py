@@ -72,10 +72,10 @@ NEXTAFTER = (
 #   extra ones to the caller; other targets get no such call: #error below);
 # - static loop shares (__kmpc_for_static_init_*): libomp's partition (schedule 33, chunked:
 #   round robin of `chunk` iterations; every other static kind: one block a thread, balanced);
-# - dynamic loop shares (__kmpc_dispatch_{init,next}_{4,8,4u,8u} (unsigned: collapsed loops, whose
-#   counts stay below 2^63), schedule 35 with any modifier; any
-#   other schedule traps): libgomp's dynamic work share (GOMP_loop_dynamic_start / _next, ended
-#   with GOMP_loop_end_nowait once a thread finds none left; clang's own barrier follows the loop);
+# - dynamic loop shares (__kmpc_dispatch_{init,next}_{4,8,4u,8u}, schedule 35 with any modifier;
+#   any other schedule traps; the unsigned forms are collapsed loops, whose counts stay below
+#   2^63): libgomp's dynamic work share (GOMP_loop_dynamic_start / _next, ended with
+#   GOMP_loop_end_nowait once a thread finds none left; clang's own barrier follows the loop);
 # - reductions (__kmpc_reduce*): always the "critical" method (return 1: the caller combines
 #   under a lock, then calls the matching end);
 # - gtid is the thread's number in the team (omp_get_thread_num), which the shim reads anew
@@ -194,12 +194,12 @@ MCRENDER_KMP void __kmpc_for_static_fini(void*, int32_t) {}
 MCRENDER_KMP void __kmpc_dispatch_init_4(void*, int32_t, int32_t s, int32_t lo, int32_t up, int32_t st, int32_t ch) { mcrender_kmp::dispatch_init(s, lo, up, st, ch); }
 MCRENDER_KMP void __kmpc_dispatch_init_8(void*, int32_t, int32_t s, int64_t lo, int64_t up, int64_t st, int64_t ch) { mcrender_kmp::dispatch_init(s, lo, up, st, ch); }
 MCRENDER_KMP int32_t __kmpc_dispatch_next_4(void*, int32_t, int32_t* l, int32_t* lo, int32_t* up, int32_t* st) { return mcrender_kmp::dispatch_next(l, lo, up, st); }
+MCRENDER_KMP int32_t __kmpc_dispatch_next_8(void*, int32_t, int32_t* l, int64_t* lo, int64_t* up, int64_t* st) { return mcrender_kmp::dispatch_next(l, lo, up, st); }
 MCRENDER_KMP void __kmpc_dispatch_init_4u(void*, int32_t, int32_t s, uint32_t lo, uint32_t up, int32_t st, int32_t ch) { mcrender_kmp::dispatch_init(s, lo, up, st, ch); }
 MCRENDER_KMP void __kmpc_dispatch_init_8u(void*, int32_t, int32_t s, uint64_t lo, uint64_t up, int64_t st, int64_t ch) { mcrender_kmp::dispatch_init(s, lo, up, st, ch); }
 MCRENDER_KMP int32_t __kmpc_dispatch_next_4u(void*, int32_t, int32_t* l, uint32_t* lo, uint32_t* up, int32_t* st) { return mcrender_kmp::dispatch_next(l, lo, up, st); }
 MCRENDER_KMP int32_t __kmpc_dispatch_next_8u(void*, int32_t, int32_t* l, uint64_t* lo, uint64_t* up, int64_t* st) { return mcrender_kmp::dispatch_next(l, lo, up, st); }
 MCRENDER_KMP void __kmpc_dispatch_deinit(void*, int32_t) {}
-MCRENDER_KMP int32_t __kmpc_dispatch_next_8(void*, int32_t, int32_t* l, int64_t* lo, int64_t* up, int64_t* st) { return mcrender_kmp::dispatch_next(l, lo, up, st); }
 MCRENDER_KMP void __kmpc_barrier(void*, int32_t) { GOMP_barrier(); }
 MCRENDER_KMP int32_t __kmpc_reduce_nowait(void*, int32_t, int32_t, size_t, void*, void (*)(void*, void*), void*) { GOMP_critical_start(); return 1; }
 MCRENDER_KMP void __kmpc_end_reduce_nowait(void*, int32_t, void*) { GOMP_critical_end(); }
